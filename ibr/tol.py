@@ -1,0 +1,21 @@
+"""The one place that holds numerical tolerances (in the manner of trimesh's ``tol``)."""
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Tolerances:
+    """Numerical tolerances shared by every stage; change them here and nowhere else."""
+
+    unit: float = 1e-12
+    """Length below which a direction vector is treated as zero (normalisation guard)."""
+    depth_rel: float = 1e-4
+    """Relative agreement expected between stored planar depth and analytic depth."""
+    merge_depth_rel: float = 0.02
+    """Relative depth difference under which two nodes' samples are the same surface."""
+    discontinuity_rel: float = 0.04
+    """Relative depth jump between neighbouring samples that marks a silhouette (tear)."""
+    weight_eps: float = 1e-8
+    """Sum of blend weights under which a pixel falls back to the nearest sample."""
+
+
+tol = Tolerances()
