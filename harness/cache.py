@@ -1,0 +1,104 @@
+"""A content-addressed cache of rendered images: one EXR per node face and per truth frame.
+
+The key is a sha256 over everything that changes the pixels (see `cache_key`). Entries are
+written through a temporary file and renamed into place, so a killed run leaves either a whole
+entry or a temporary file; temporary files are never read and are swept when a cache is opened.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from ibr.node import read_channels, write_exr_atomic
+
+CACHE_FORMAT = 1
+"""Bump when the meaning of an entry changes, so old entries stop matching."""
+ENV_VAR = "IBR_HARNESS_CACHE"
+DEFAULT_DIR = Path(__file__).resolve().parent.parent / ".cache" / "ibr-harness"
+TEMP_SUFFIX = ".tmp.exr"
+"""Suffix `ibr.node.write_exr_atomic` gives its temporary files."""
+STALE_TEMP_S = 600.0
+"""Age after which a temporary file belongs to a dead writer (a write takes milliseconds)."""
+
+
+@dataclass(frozen=True)
+class CacheStats:
+    """How many entries were found and how many had to be rendered."""
+
+    hits: int = 0
+    """Entries read from the cache."""
+    misses: int = 0
+    """Entries rendered (and stored, if the cache is enabled)."""
+
+
+def cache_key(**parts) -> str:
+    """sha256 (hex) of the parts, in name order; floats enter by ``repr`` so no digit is lost."""
+    h = hashlib.sha256(f"ibr-harness-cache:{CACHE_FORMAT}".encode())
+    for name in sorted(parts):
+        h.update(f"\n{name}={parts[name]!r}".encode())
+    return h.hexdigest()
+
+
+class Cache:
+    """A folder of EXR entries named by key; ``Cache(None)`` stores nothing and always misses."""
+
+    def __init__(self, root: Path | str | None):
+        self.root = None if root is None else Path(root)
+        self.stats = CacheStats()
+        if self.root is not None:
+            self._sweep()
+
+    @classmethod
+    def default(cls, cache_dir: Path | str | None = None, *, enabled: bool = True) -> "Cache":
+        """The cache at ``cache_dir``, else ``$IBR_HARNESS_CACHE``, else ``.cache/ibr-harness`` in the repo."""
+        if not enabled:
+            return cls(None)
+        return cls(cache_dir or os.environ.get(ENV_VAR) or DEFAULT_DIR)
+
+    def path(self, key: str) -> Path:
+        """Where the entry for ``key`` lives (whether or not it exists)."""
+        if self.root is None:
+            raise ValueError("a disabled cache has no entry paths; open it with a folder")
+        return self.root / key[:2] / f"{key}.exr"
+
+    def get(self, key: str) -> tuple[dict, dict] | None:
+        """Header and channels of the entry, or None (counted as a miss) if absent or unreadable."""
+        if self.root is not None and self.path(key).is_file():
+            try:
+                entry = read_channels(self.path(key))
+            except ValueError:
+                entry = None  # a damaged entry is re-rendered and overwritten
+            if entry is not None:
+                self.stats = replace(self.stats, hits=self.stats.hits + 1)
+                return entry
+        self.stats = replace(self.stats, misses=self.stats.misses + 1)
+        return None
+
+    def put(self, key: str, header: dict, channels: dict) -> None:
+        """Store an entry atomically (nothing happens for a disabled cache)."""
+        if self.root is not None:
+            write_exr_atomic(self.path(key), dict(header, ibr_cache_key=key), channels)
+
+    def entries(self) -> list[Path]:
+        """Whole entries in the cache folder (temporary files excluded)."""
+        if self.root is None or not self.root.is_dir():
+            return []
+        return sorted(p for p in self.root.glob("*/*.exr") if not p.name.startswith("."))
+
+    def temp_files(self) -> list[Path]:
+        """Temporary files left in the cache folder (writes in progress or from killed runs)."""
+        if self.root is None or not self.root.is_dir():
+            return []
+        return sorted(self.root.glob(f"*/.*{TEMP_SUFFIX}"))
+
+    def _sweep(self) -> None:
+        now = time.time()
+        for p in self.temp_files():
+            try:
+                if now - p.stat().st_mtime > STALE_TEMP_S:
+                    p.unlink()
+            except FileNotFoundError:
+                pass  # its writer just finished or another process swept it

@@ -1,0 +1,168 @@
+"""The ``scenes`` and ``render`` subcommands: outputs, caching, face skipping, bad input, kills."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from harness.cache import Cache
+from harness.cli import main
+from ibr.node import read_channels
+from tests.harness.test_render import markers_xml, room_xml, write_scene
+
+REPO = Path(__file__).resolve().parents[2]
+PATHS = [{"name": "short", "frames": 3, "fov": 40.0, "resolution": [24, 16],
+          "keys": [((0, 0, 0.5), (0, 0.1, 3)), ((0.3, 0.2, 0.8), (0.5, 0.2, 4))]},
+         {"name": "turn", "frames": 2, "fov": 60.0, "resolution": [24, 16],
+          "keys": [((0, 0, 0), (1, 0, 0)), ((0, 0, 0), (0, 0, 1))]}]
+NODES = [(0.3, -0.2, 0.5), (0.0, 0.1, -0.5)]
+
+
+def run_cli(capsys, *argv):
+    rc = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def outputs(folder: Path) -> dict:
+    """Every EXR under ``folder`` by relative path: its channels."""
+    return {str(p.relative_to(folder)): read_channels(p)[1] for p in sorted(folder.rglob("*.exr"))}
+
+
+def assert_same_outputs(a: Path, b: Path) -> None:
+    oa, ob = outputs(a), outputs(b)
+    assert sorted(oa) == sorted(ob)
+    for name in oa:
+        for ch in oa[name]:
+            np.testing.assert_array_equal(oa[name][ch], ob[name][ch], err_msg=f"{name}:{ch}")
+
+
+@pytest.fixture()
+def scene(tmp_path):
+    return write_scene(tmp_path / "scene", room_xml(), nodes=NODES, paths=PATHS, face_resolution=16, spp=2)
+
+
+def test_render_writes_nodes_and_truth_and_second_run_renders_nothing(scene, tmp_path, capsys, mitsuba_variant):
+    common = ("--out", tmp_path / "out", "--cache-dir", tmp_path / "cache", "--variant", mitsuba_variant)
+    rc, out, err = run_cli(capsys, "render", scene, *common)
+    assert rc == 0, err
+    # The two "turn" frames differ (slerp between keys); nothing was in the cache yet.
+    assert "17 rendered, 0 from cache" in out, out  # 2 x 6 faces + 5 frames
+    files = sorted(str(p.relative_to(tmp_path / "out")) for p in (tmp_path / "out").rglob("*.exr"))
+    assert files == ["nodes/0.exr", "nodes/1.exr", "truth/short/0000.exr", "truth/short/0001.exr",
+                     "truth/short/0002.exr", "truth/turn/0000.exr", "truth/turn/0001.exr"]
+    rc, out, _ = run_cli(capsys, "render", scene, *common)
+    assert rc == 0 and "0 rendered, 17 from cache" in out, out
+    rc, out, _ = run_cli(capsys, "render", scene, "--no-cache", *common)
+    assert rc == 0 and "17 rendered, 0 from cache" in out, out
+
+
+def test_render_with_path_skips_unseen_faces_and_says_so(scene, tmp_path, capsys, mitsuba_variant):
+    rc, out, err = run_cli(capsys, "render", scene, "--path", "short", "--out", tmp_path / "out",
+                           "--no-cache", "--variant", mitsuba_variant)
+    assert rc == 0, err
+    assert "node 0: skipped faces" in out and "(not seen by path 'short')" in out and "-Z" in out.splitlines()[0]
+    assert not (tmp_path / "out" / "truth" / "turn").exists()
+    header, _ = read_channels(tmp_path / "out" / "nodes" / "0.exr")
+    assert header["ibr_faces"] != "111111"
+
+
+def _toml(tmp_path, body: str) -> Path:
+    p = tmp_path / "bad.toml"
+    p.write_text(body)
+    return p
+
+
+BAD = {
+    "unknown scene": lambda t: ["no-such-scene"],
+    "malformed TOML": lambda t: [_toml(t, "[scene\nmitsuba = 1")],
+    "missing XML": lambda t: [_toml(t, '[scene]\nmitsuba = "nowhere.xml"\n[[node]]\ncenter = [0, 0, 0]\n')],
+    "missing mesh": lambda t: [write_scene(t / "m", room_xml() + '<shape type="ply"><string name="filename" '
+                                           'value="lost.ply"/></shape>', nodes=NODES)],
+    "centre outside": lambda t: [write_scene(t / "o", room_xml(), nodes=[(0, 0, 0), (0, 50, 0)])],
+    "unknown path": lambda t: [write_scene(t / "p", room_xml(), nodes=NODES), "--path", "nope"],
+    "unknown variant": lambda t: [write_scene(t / "v", room_xml(), nodes=NODES), "--variant", "fancy_rgb"],
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_bad_input_is_one_line_exit_2_and_writes_nothing(case, tmp_path, capsys, mitsuba_variant):
+    argv = BAD[case](tmp_path)
+    if "--variant" not in argv:
+        argv += ["--variant", mitsuba_variant]
+    rc, out, err = run_cli(capsys, "render", *argv, "--out", tmp_path / "out", "--cache-dir", tmp_path / "cache")
+    assert rc == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("ibr-harness: error: "), err
+    assert "Traceback" not in err
+    assert not (tmp_path / "out").exists() and not (tmp_path / "cache").exists()
+
+
+def test_scenes_lists_every_builtin(capsys):
+    pytest.importorskip("harness.scenes")
+    from harness.spec import builtin_names
+
+    rc, out, err = run_cli(capsys, "scenes")
+    assert rc == 0, err
+    for name in builtin_names():
+        assert name in out
+
+
+def _cli(*argv) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "harness.cli", *map(str, argv)], cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _stop_after_first_entry(proc: subprocess.Popen, cache: Path, sig: int) -> tuple[int, str]:
+    deadline = time.time() + 120
+    while proc.poll() is None and time.time() < deadline:
+        if Cache(cache).entries():
+            proc.send_signal(sig)
+            break
+        time.sleep(0.002)
+    _, err = proc.communicate(timeout=120)
+    return proc.returncode, err
+
+
+@pytest.fixture()
+def slow_scene(tmp_path):
+    """Enough samples that the run takes seconds after its first cache entry appears."""
+    return write_scene(tmp_path / "slow", markers_xml(NODES[0]) + room_xml(), nodes=NODES, paths=PATHS[:1],
+                       face_resolution=32, spp=2048)
+
+
+def test_kill_mid_render_leaves_a_usable_cache(slow_scene, tmp_path, mitsuba_variant):
+    cache = tmp_path / "cache"
+    args = ("render", slow_scene, "--cache-dir", cache, "--variant", mitsuba_variant)
+    rc, _ = _stop_after_first_entry(_cli(*args, "--out", tmp_path / "killed"), cache, signal.SIGKILL)
+    assert rc == -signal.SIGKILL, "the run finished before it could be killed: raise spp"
+    entries = Cache(cache).entries()
+    assert 1 <= len(entries) < 15
+    # Whatever a killed writer leaves behind must never be taken for an entry.
+    for e in entries:
+        (e.parent / f".{e.name}.dead.tmp.exr").write_bytes(b"truncated")
+    resumed = _cli(*args, "--out", tmp_path / "resumed")
+    out, err = resumed.communicate(timeout=300)
+    assert resumed.returncode == 0, err
+    assert f"{15 - len(entries)} rendered, {len(entries)} from cache" in out, out
+    clean = _cli(*args[:2], "--no-cache", "--variant", mitsuba_variant, "--out", tmp_path / "clean")
+    out, err = clean.communicate(timeout=300)
+    assert clean.returncode == 0, err
+    assert_same_outputs(tmp_path / "resumed", tmp_path / "clean")
+
+
+def test_ctrl_c_exits_130_with_only_whole_files(slow_scene, tmp_path, mitsuba_variant):
+    cache = tmp_path / "cache"
+    proc = _cli("render", slow_scene, "--cache-dir", cache, "--variant", mitsuba_variant, "--out", tmp_path / "out")
+    rc, err = _stop_after_first_entry(proc, cache, signal.SIGINT)
+    assert rc == 130, err
+    for p in list((tmp_path / "out").rglob("*")) + list(cache.rglob("*")):
+        if p.is_file():
+            assert not p.name.endswith(".tmp.exr"), p
+            read_channels(p)  # every file left is a whole EXR

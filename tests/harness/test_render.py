@@ -1,0 +1,266 @@
+"""Mitsuba reference renders against analytic geometry: orientation, planar depth, seams, culling."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from harness.cache import Cache
+from harness.errors import UserError
+from harness.render import (Frame, needed_faces, read_frame, render_node, render_truth, scene_hash,
+                            validate_nodes, write_frame)
+from harness.spec import load_scene
+from ibr.camera import Camera
+from ibr.cubemap import AXIS, FACE_NAMES, RIGHT, UP, direction_to_face, face_directions
+from ibr.node import read_node, write_node
+from ibr.tol import tol
+from tests.conftest import dump_images
+
+ROOM = np.array([3.0, 2.0, 4.0])
+"""Half extents of the test room (not a cube, so its edges do not line up with cube-face edges)."""
+WALL_RADIANCE = np.array([[0.9, 0.1, 0.1], [0.1, 0.9, 0.1], [0.1, 0.1, 0.9],
+                          [0.9, 0.9, 0.1], [0.9, 0.1, 0.9], [0.1, 0.9, 0.9]])
+"""Emitted colour of the walls at +X, -X, +Y, -Y, +Z, -Z (same order as the cube faces)."""
+_WALL_UP = [(0, 1, 0), (0, 1, 0), (0, 0, 1), (0, 0, 1), (0, 1, 0), (0, 1, 0)]
+_WALL_SCALE = [(2, 1), (2, 1), (0, 2), (0, 2), (0, 1), (0, 1)]  # room axes that lookat's local x, y map to
+
+
+def _v(x) -> str:
+    return ", ".join(repr(float(a)) for a in x)
+
+
+def emitter(radiance) -> str:
+    """Black BSDF plus an area light: the pixel colour is exactly ``radiance`` (no noise)."""
+    return (f'<bsdf type="diffuse"><rgb name="reflectance" value="0"/></bsdf>'
+            f'<emitter type="area"><rgb name="radiance" value="{_v(radiance)}"/></emitter>')
+
+
+def room_xml(omit=()) -> str:
+    """Six inward-facing emitting walls around the origin (half extents ``ROOM``), minus ``omit``."""
+    out = []
+    for w in range(6):
+        if w in omit:
+            continue
+        a, b = _WALL_SCALE[w]
+        # Oversized a little so no ray slips between walls at the room's edges.
+        sx, sy = ROOM[a] * 1.001, ROOM[b] * 1.001
+        origin = AXIS[w] * ROOM[w // 2]
+        out.append(f'<shape type="rectangle"><transform name="to_world"><scale x="{sx}" y="{sy}"/>'
+                   f'<lookat origin="{_v(origin)}" target="0, 0, 0" up="{_v(_WALL_UP[w])}"/></transform>'
+                   f'{emitter(WALL_RADIANCE[w])}</shape>')
+    return "\n".join(out)
+
+
+def markers_xml(center, radius=0.3, dist=2.0) -> str:
+    """A small emitting sphere on each of the six axes around ``center``, coloured WALL_RADIANCE[k]."""
+    return "\n".join(f'<shape type="sphere"><point name="center" value="{_v(np.asarray(center) + dist * AXIS[k])}"/>'
+                     f'<float name="radius" value="{radius}"/>{emitter(WALL_RADIANCE[k])}</shape>'
+                     for k in range(6))
+
+
+def write_scene(folder: Path, shapes: str, *, nodes, paths=None, face_resolution=16, spp=4,
+                integrator="direct", name="scene"):
+    """Write ``<name>.xml`` and ``<name>.toml`` into ``folder``; returns the TOML path."""
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / f"{name}.xml").write_text(f'<scene version="3.0.0">\n{shapes}\n</scene>\n')
+    paths = paths or [{"name": "main", "frames": 2, "fov": 60.0, "resolution": [24, 16],
+                       "keys": [((0.2, 0.1, 0.0), (0.2, 0.1, 1.0)), ((0.4, 0.1, 0.3), (1.0, 0.1, 1.0))]}]
+    lines = [f'[scene]\nmitsuba = "{name}.xml"\n',
+             f'[render]\nface_resolution = {face_resolution}\nspp = {spp}\nintegrator = "{integrator}"\n']
+    for c in nodes:
+        lines.append(f"[[node]]\ncenter = [{_v(c)}]\n")
+    for p in paths:
+        keys = ", ".join(f"{{eye = [{_v(e)}], look_at = [{_v(t)}]}}" for e, t in p["keys"])
+        lines.append(f'[[path]]\nname = "{p["name"]}"\nframes = {p["frames"]}\nfov = {p["fov"]}\n'
+                     f'resolution = {list(p["resolution"])}\nkeys = [{keys}]\n')
+    toml = folder / f"{name}.toml"
+    toml.write_text("\n".join(lines))
+    return toml
+
+
+def room_depth(center, dirs) -> tuple[np.ndarray, np.ndarray]:
+    """Analytic distance along ``dirs`` (major component +-1, so it is the planar depth) to the room,
+    and which wall (0..5 in cube-face order) each ray hits."""
+    c = np.asarray(center)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(dirs > 0, (ROOM - c) / dirs, np.where(dirs < 0, (-ROOM - c) / dirs, np.inf))
+    axis = np.argmin(t, axis=-1)
+    wall = 2 * axis + (np.take_along_axis(dirs, axis[..., None], -1)[..., 0] < 0)
+    return t.min(axis=-1), wall
+
+
+CENTER = (0.3, -0.2, 0.5)
+
+
+@pytest.fixture(scope="module")
+def room(tmp_path_factory, mitsuba_variant):
+    """The room scene with one node at CENTER, rendered at 32 px, and its spec."""
+    spec = load_scene(write_scene(tmp_path_factory.mktemp("room"), room_xml(), nodes=[CENTER],
+                                  face_resolution=32))
+    return spec, render_node(spec, 0, variant=mitsuba_variant, cache=Cache(None))
+
+
+def test_room_depth_matches_analytic_planar_depth_on_every_face(room):
+    spec, node = room
+    z, _ = room_depth(CENTER, face_directions(node.size))
+    assert node.hit.all(), "a closed room leaves no background"
+    rel = np.abs(node.depth - z) / z
+    if rel.max() > tol.depth_rel:
+        dump_images("room_depth", rel=rel.reshape(-1, node.size))
+    # Corners included: the geometry pass samples the exact edge-to-edge pixel-centre rays.
+    np.testing.assert_array_less(rel, tol.depth_rel)
+    assert rel[:, [0, 0, -1, -1], [0, -1, 0, -1]].max() < tol.depth_rel
+
+
+def test_room_colour_and_normals_are_those_of_the_wall_hit(room):
+    spec, node = room
+    _, wall = room_depth(CENTER, face_directions(node.size))
+    # Pixels straddling a wall edge mix two colours under the box filter: compare the rest.
+    interior = np.ones_like(wall, bool)
+    for ax in (1, 2):
+        interior &= np.roll(wall, 1, ax) == wall
+        interior &= np.roll(wall, -1, ax) == wall
+    np.testing.assert_allclose(node.color[interior], WALL_RADIANCE[wall[interior]], atol=1e-5)
+    # Inward-facing walls: each normal is minus the axis of the wall it belongs to.
+    np.testing.assert_allclose(node.normal[interior], -AXIS[wall[interior]], atol=1e-5)
+
+
+def test_neighbouring_faces_agree_on_shared_border_samples(room):
+    _, node = room
+    s = node.size
+    d = face_directions(s)
+    pairs = 0
+    for k in range(6):
+        border = np.zeros((s, s), bool)
+        border[[0, -1], :] = border[:, [0, -1]] = True
+        for j in range(6):
+            a = np.argmax(np.abs(AXIS[j]))
+            on_j = np.isclose(d[k, ..., a] * AXIS[j, a], 1.0) & border & (j != k)
+            if not on_j.any():
+                continue
+            dk = d[k][on_j]
+            col = np.rint((dk @ RIGHT[j] + 1) / 2 * (s - 1)).astype(int)
+            row = np.rint((-(dk @ UP[j]) + 1) / 2 * (s - 1)).astype(int)
+            np.testing.assert_allclose(d[j, row, col], dk, atol=1e-12)  # the same ray
+            np.testing.assert_allclose(node.depth[j, row, col], node.depth[k][on_j], rtol=1e-6)
+            np.testing.assert_array_equal(node.hit[j, row, col], node.hit[k][on_j])
+            diff = np.abs(node.color[j, row, col] - node.color[k][on_j]).max(axis=-1)
+            # Colour is a box average over each face's own pixel square around the shared sample:
+            # equal except where a wall edge crosses one of the two squares.
+            assert np.median(diff) < 1e-5 and np.mean(diff > 0.05) < 0.15, (k, j, diff)
+            pairs += 1
+    assert pairs == 24  # 12 cube edges, seen from both faces
+
+
+def test_markers_land_at_the_centre_of_the_right_face(tmp_path, mitsuba_variant):
+    c = (0.1, 0.2, -0.3)
+    spec = load_scene(write_scene(tmp_path, markers_xml(c), nodes=[c], face_resolution=33))
+    node = render_node(spec, 0, variant=mitsuba_variant, cache=Cache(None))
+    face, fr, fc = direction_to_face(AXIS)
+    np.testing.assert_array_equal(face, np.arange(6))
+    rows, cols = np.rint(fr * (node.size - 1)).astype(int), np.rint(fc * (node.size - 1)).astype(int)
+    got = node.color[face, rows, cols]
+    if not np.allclose(got, WALL_RADIANCE, atol=1e-4):
+        dump_images("markers", cube=node.color.reshape(-1, node.size, 3))
+    np.testing.assert_allclose(got, WALL_RADIANCE, atol=1e-4)
+    # Each marker is seen in its own face only, a near-circle around the centre (no flip).
+    for k in range(6):
+        lit = node.hit[k]
+        rr, cc = np.nonzero(lit)
+        assert abs(rr.mean() - 16) < 0.5 and abs(cc.mean() - 16) < 0.5, FACE_NAMES[k]
+        assert not np.any(np.all(np.isclose(node.color[np.arange(6) != k], WALL_RADIANCE[k], atol=1e-3), -1))
+    # Sphere normals at the centre pixel point back at the node centre.
+    np.testing.assert_allclose(node.normal[face, rows, cols], -AXIS, atol=1e-4)
+    np.testing.assert_allclose(node.depth[face, rows, cols], 2.0 - 0.3, rtol=tol.depth_rel)
+
+
+def test_node_exr_round_trip_is_exact(room, tmp_path):
+    _, node = room
+    write_node(tmp_path / "n.exr", node)
+    back = read_node(tmp_path / "n.exr")
+    for name in ("color", "depth", "hit", "normal", "center"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(node, name), err_msg=name)
+    assert back.faces == node.faces
+    assert back.meta["scene_hash"] == node.meta["scene_hash"] and back.meta["variant"] == node.meta["variant"]
+
+
+def test_oblique_plane_depth_and_background(tmp_path, mitsuba_variant):
+    n = np.array([1.0, 2.0, 3.0]) / np.linalg.norm([1.0, 2.0, 3.0])
+    c, h, half = np.array([0.2, -0.1, 0.3]), 2.5, 50.0
+    shapes = (f'<shape type="rectangle"><transform name="to_world"><scale value="{half}"/>'
+              f'<lookat origin="{_v(c + h * n)}" target="{_v(c)}" up="0, 0, 1"/></transform>'
+              f'{emitter((0.5, 0.5, 0.5))}</shape>')
+    spec = load_scene(write_scene(tmp_path, shapes, nodes=[tuple(c)], face_resolution=24))
+    node = render_node(spec, 0, variant=mitsuba_variant, cache=Cache(None))
+    d = face_directions(node.size)
+    nd = d @ n
+    with np.errstate(divide="ignore"):
+        z = np.where(nd > 0, h / nd, np.inf)
+    # Where the plane's hit point is well inside the 100 x 100 rectangle, it must be hit at z.
+    inside = np.linalg.norm(z[..., None] * d - h * n, axis=-1) < 0.8 * half
+    assert inside.sum() > 1000 and (nd <= 0).sum() > 1000
+    assert node.hit[inside].all()
+    np.testing.assert_allclose(node.depth[inside], z[inside], rtol=tol.depth_rel)
+    # Rays pointing away from the plane see nothing: flagged background, +inf, zero normal.
+    away = nd < 0
+    assert not node.hit[away].any()
+    assert np.isposinf(node.depth[away]).all()
+    np.testing.assert_array_equal(node.normal[away], 0.0)
+
+
+def test_truth_frame_orientation_depth_and_round_trip(room, tmp_path, mitsuba_variant):
+    spec, _ = room
+    cam = Camera((0.5, 0.4, -1.0), (0.3, -0.2, 1.0), (0.0, 1.0, 0.0), 70.0, 40, 30)
+    frame = render_truth(spec, cam, variant=mitsuba_variant, cache=Cache(None))
+    dirs = cam.pixel_directions()
+    t, wall = room_depth(cam.eye, dirs)  # t along dirs, whose forward component is 1: planar depth
+    assert frame.hit.all()
+    np.testing.assert_allclose(frame.depth, t, rtol=tol.depth_rel)
+    # Image right = forward x up: the left and right columns see the walls their rays point at.
+    interior = (np.roll(wall, 1, 0) == wall) & (np.roll(wall, -1, 0) == wall) & \
+               (np.roll(wall, 1, 1) == wall) & (np.roll(wall, -1, 1) == wall)
+    np.testing.assert_allclose(frame.color[interior], WALL_RADIANCE[wall[interior]], atol=1e-5)
+    write_frame(tmp_path / "f.exr", frame)
+    back = read_frame(tmp_path / "f.exr")
+    assert isinstance(back, Frame) and back.camera == cam
+    for name in ("color", "depth", "hit", "normal"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(frame, name), err_msg=name)
+    assert back.meta["spp"] == str(spec.render.spp)
+
+
+def test_needed_faces_is_conservative_and_skips_faces(tmp_path, mitsuba_variant):
+    # Two nodes; a path that looks down +Z from near node 0 with a narrow lens.
+    nodes = [(0.0, 0.0, 0.0), (0.5, 0.3, 1.0)]
+    paths = [{"name": "ahead", "frames": 3, "fov": 40.0, "resolution": [32, 24],
+              "keys": [((0.0, 0.0, 0.5), (0.0, 0.1, 3.0)), ((0.3, 0.2, 0.8), (0.5, 0.2, 4.0))]}]
+    spec = load_scene(write_scene(tmp_path, room_xml(), nodes=nodes, paths=paths, face_resolution=16))
+    need = needed_faces(spec, spec.paths[0], variant=mitsuba_variant)
+    assert len(need) == 2 and not all(need[0]), need
+    assert not need[0][FACE_NAMES.index("-Z")]
+    for k in range(2):
+        node = render_node(spec, k, variant=mitsuba_variant, cache=Cache(None))
+        pts = node.points() + node.center
+        for cam in spec.paths[0].cameras():
+            xy, z = cam.project(pts.reshape(-1, 3))
+            seen = (z > 0) & (xy[:, 0] >= 0) & (xy[:, 0] <= cam.width) & (xy[:, 1] >= 0) & (xy[:, 1] <= cam.height)
+            seen_faces = np.unique(np.nonzero(seen.reshape(6, -1))[0])
+            # Conservative: a face with any sample inside the view (occlusion ignored) is kept.
+            assert all(need[k][f] for f in seen_faces), (k, need[k], seen_faces)
+
+
+def test_validation_rejects_bad_node_centres_and_files(tmp_path, mitsuba_variant):
+    outside = load_scene(write_scene(tmp_path / "a", room_xml(), nodes=[(0, 0, 0), (0, 0, 9.0)]))
+    with pytest.raises(UserError, match="node 1 .* outside the scene bounds"):
+        validate_nodes(outside, variant=mitsuba_variant)
+    ball = '<shape type="sphere"><float name="radius" value="0.5"/></shape>'
+    inside = load_scene(write_scene(tmp_path / "b", room_xml() + ball, nodes=[(0.1, 0, 0)]))
+    with pytest.raises(UserError, match="node 0 .* inside an object"):
+        render_node(inside, 0, variant=mitsuba_variant, cache=Cache(None))
+    mesh = '<shape type="obj"><string name="filename" value="meshes/gone.obj"/></shape>'
+    missing = load_scene(write_scene(tmp_path / "c", room_xml() + mesh, nodes=[(0, 0, 0)]))
+    with pytest.raises(UserError, match="gone.obj does not exist"):
+        scene_hash(missing)
+    broken = load_scene(write_scene(tmp_path / "d", room_xml() + '<shape type="nonsense"/>', nodes=[(0, 0, 0)]))
+    with pytest.raises(UserError, match="Mitsuba cannot load the scene"):
+        render_node(broken, 0, variant=mitsuba_variant, cache=Cache(None))
