@@ -26,6 +26,8 @@ class MeshStats:
     """Number of triangles that span a depth discontinuity."""
     seconds: float
     """Wall time the triangulation took."""
+    uncovered: int = 0
+    """Hit samples no kept triangle covers (every triangle around them touches background)."""
 
 
 @dataclass(frozen=True, eq=False)

@@ -14,6 +14,12 @@ class Tolerances:
     """Relative depth difference under which two nodes' samples are the same surface."""
     discontinuity_rel: float = 0.04
     """Relative depth jump between neighbouring samples that marks a silhouette (tear)."""
+    reprojection_baseline_rel: float = 0.1
+    """Reference viewer displacement of triangulation's pixel error unit, as a fraction of the
+    node's median planar depth (see `ibr.triangulate`)."""
+    face_tie_rel: float = 1e-5
+    """Relative gap between a direction's two largest components under which reprojection treats it
+    as on the cube edge and samples the lowest-index face (as triangulation's shared vertices do)."""
     weight_eps: float = 1e-8
     """Sum of blend weights under which a pixel falls back to the nearest sample."""
 

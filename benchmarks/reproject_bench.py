@@ -1,0 +1,171 @@
+"""Reprojection speed: one node's ~30K-triangle mesh drawn along a camera path, readback included.
+
+Compares `ibr.reproject.render` (projective cube-map texturing, two RGBA32F targets, culling)
+with the floor: the same triangles drawn untextured into one RGBA32F target in one pass and read
+back. Writes benchmarks/out/reproject_bench.json and prints a table.
+
+    .venv/bin/python benchmarks/reproject_bench.py [--node FILE.exr] [--frames 200]
+
+Without ``--node`` it uses the synthetic box room with a sphere from the reprojection tests,
+s = 256 per face (the paper's node size), triangulated with ``bottomup`` to ~30K triangles
+(the paper's Stonehenge: 30K triangles for two such nodes).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("LP_NUM_THREADS", str(os.cpu_count() or 2))
+
+import moderngl  # noqa: E402
+import numpy as np  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from ibr.camera import Camera  # noqa: E402
+from ibr.gl import get_context, readback, renderer_name  # noqa: E402
+from ibr.node import read_node  # noqa: E402
+from ibr.reproject import GpuNode, render  # noqa: E402
+from ibr.triangulate import triangulate  # noqa: E402
+
+_FLOOR_VS = """
+#version 330
+uniform mat4 mvp;
+in vec3 in_pos;
+void main() { gl_Position = mvp * vec4(in_pos, 1.0); }
+"""
+_FLOOR_FS = """
+#version 330
+out vec4 color;
+void main() { color = vec4(1.0); }
+"""
+
+
+def path_cameras(n: int, size: int, radius: float) -> list[Camera]:
+    """A smooth loop around the node centre, looking around (every face gets its turn)."""
+    t = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
+    eyes = radius * np.stack([np.cos(t), 0.3 * np.sin(2 * t), np.sin(t)], 1)
+    fwd = np.stack([np.cos(1.5 * t + 1.0), 0.4 * np.sin(t), np.sin(1.5 * t + 1.0)], 1)
+    return [Camera(tuple(e), tuple(f), (0.0, 1.0, 0.0), 75.0, size, size) for e, f in zip(eyes, fwd)]
+
+
+def time_interleaved(fns: dict, cams) -> dict:
+    """Per-frame wall times of each variant, the variants interleaved frame by frame so that load
+    from other processes on a shared machine hits them alike."""
+    for cam in cams[:5]:  # warm-up: shader compilation, framebuffer allocation
+        for fn in fns.values():
+            fn(cam)
+    out = {name: [] for name in fns}
+    for cam in cams:
+        for name, fn in fns.items():
+            t0 = time.perf_counter()
+            fn(cam)
+            out[name].append(time.perf_counter() - t0)
+    return {name: np.asarray(t) for name, t in out.items()}
+
+
+def floor_renderer(ctx: moderngl.Context, mesh, size: int):
+    """The same triangles, untextured, one target, one draw call, one readback per frame."""
+    prog = ctx.program(vertex_shader=_FLOOR_VS, fragment_shader=_FLOOR_FS)
+    vbo = ctx.buffer(np.ascontiguousarray(mesh.vertices, dtype=np.float32).tobytes())
+    ibo = ctx.buffer(np.ascontiguousarray(mesh.triangles, dtype=np.int32).tobytes())
+    vao = ctx.vertex_array(prog, [(vbo, "3f", "in_pos")], ibo, index_element_size=4)
+    target, depth = ctx.renderbuffer((size, size), 4, dtype="f4"), ctx.depth_renderbuffer((size, size))
+    fbo = ctx.framebuffer([target], depth)
+    radius = float(np.max(np.linalg.norm(mesh.vertices, axis=1)))
+
+    def draw(cam: Camera) -> np.ndarray:
+        mvp = cam.projection_matrix(1e-3 * radius, 4.0 * radius) @ cam.view_matrix(mesh.center)
+        prog["mvp"].write(mvp.T.astype(np.float32).tobytes())
+        fbo.use()
+        fbo.clear(depth=1.0)
+        ctx.enable_only(moderngl.DEPTH_TEST)
+        vao.render()
+        return readback(fbo)
+
+    def release() -> None:
+        for obj in (vao, ibo, vbo, prog, fbo, target, depth):
+            obj.release()
+
+    return draw, release
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--node", type=Path, help="node EXR (default: the synthetic room, s = 256)")
+    ap.add_argument("--frames", type=int, default=200)
+    ap.add_argument("--triangles", type=int, default=30000, help="bottomup triangle budget")
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "out" / "reproject_bench.json")
+    args = ap.parse_args()
+
+    if args.node is not None:
+        node = read_node(args.node)
+        source = str(args.node)
+    else:
+        from tests.ibr.test_reproject import room_node
+        node = room_node(256)
+        source = "synthetic room with sphere (tests/ibr/test_reproject.py), s=256"
+    t0 = time.perf_counter()
+    # A bound finer than any budget can meet, so the budget decides the triangle count.
+    mesh = triangulate(node, method="bottomup", max_error=1e-3, max_triangles=args.triangles)
+    tri_seconds = time.perf_counter() - t0
+    ctx = get_context()
+    radius = 0.3 * float(np.median(node.depth[node.hit]))
+    rows = []
+    with GpuNode(ctx, mesh, node) as g:
+        for size in (256, 512):
+            cams = path_cameras(args.frames, size, radius)
+            draw, release = floor_renderer(ctx, mesh, size)
+            try:
+                row = time_interleaved({"render_cull": lambda c: render(g, c, cull=True),
+                                        "render_nocull": lambda c: render(g, c, cull=False),
+                                        "render_fill_gaps": lambda c: render(g, c, fill_gaps=True),
+                                        "floor": draw}, cams)
+            finally:
+                release()
+            row["size"] = size
+            faces = [render(g, c).faces_drawn for c in cams[:50]]
+            row["mean_faces_drawn"] = float(np.mean(faces))
+            rows.append(row)
+
+    result = {
+        "renderer": renderer_name(),
+        "lp_num_threads": os.environ.get("LP_NUM_THREADS"),
+        "load_average_1min": os.getloadavg()[0],  # other processes on the machine skew the times
+        "node": source,
+        "face_size": node.size,
+        "triangles": mesh.num_triangles,
+        "tear_triangles": int(mesh.tear.sum()),
+        "triangulate_max_error_px": mesh.stats.measured_max,
+        "triangulate_seconds": tri_seconds,
+        "frames": args.frames,
+        "results": [],
+    }
+    print(f"renderer: {result['renderer']}; node: {source}; {mesh.num_triangles} triangles "
+          f"({result['tear_triangles']} tears), triangulated in {tri_seconds:.1f} s")
+    print(f"{'size':>5} {'variant':>17} {'mean ms':>8} {'median ms':>9} {'p95 ms':>7} {'fps':>7} {'/floor':>7}")
+    for row in rows:
+        floor = float(np.median(row["floor"]))
+        entry = {"size": row["size"], "mean_faces_drawn": row["mean_faces_drawn"]}
+        for name in ("render_cull", "render_nocull", "render_fill_gaps", "floor"):
+            t = row[name]
+            med = float(np.median(t))
+            entry[name] = {"mean_ms": 1e3 * float(t.mean()), "median_ms": 1e3 * med,
+                           "p95_ms": 1e3 * float(np.percentile(t, 95)), "fps": 1.0 / med,
+                           "vs_floor": med / floor}
+            e = entry[name]
+            print(f"{row['size']:>5} {name:>17} {e['mean_ms']:8.2f} {e['median_ms']:9.2f} {e['p95_ms']:7.2f} "
+                  f"{e['fps']:7.1f} {e['vs_floor']:7.2f}")
+        result["results"].append(entry)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=2))
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()

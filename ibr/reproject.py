@@ -1,0 +1,431 @@
+"""Single-node reprojection: draw one node's triangulated cube map from any camera (paper 4.3, 5, A).
+
+Texturing is projectively exact (the paper's appendix): no 2D texture coordinate is interpolated.
+Each vertex carries its position relative to the node centre, which is also its direction from the
+centre; the rasterizer interpolates it perspective-correctly (exact for planar triangles) and the
+fragment shader picks the cube face by the major axis, projects onto that face in OpenEXR's layout
+(`ibr.cubemap`) and samples the face's layer of a 2D texture array. From the node centre the
+lookup lands on texel centres, so the stored image is reproduced. On a cube edge the lowest-index
+face is sampled (`ibr.tol.Tolerances.face_tie_rel`), the copy the mesh's shared vertices hold.
+
+Per-triangle data costs nothing per vertex: the tear flag is a uniform per draw call (tears are
+drawn in their own ranges) and the static quality |N.V| is computed per fragment from screen-space
+derivatives of the position (the triangle's exact plane). Fetching per-triangle data through
+``gl_PrimitiveID`` cost ~1 ms per 30K-triangle frame on llvmpipe; duplicating vertices, more.
+
+Depth: moderngl only offers a 24-bit fixed-point depth buffer (no float depth, no clip control for
+reversed Z), so the shader writes a logarithmic depth, ``log(z / near) / log(far / near)``, into
+``gl_FragDepth``: its resolution is a constant *relative* step, ``log(far / near) / 2**24``
+(8e-7 for far / near = 1e6), at every distance and scene scale, where the hardware's hyperbolic
+depth loses everything far from the near plane and a linear one everything close to the eye.
+The ``depth`` output is the linear planar view depth in float32, written to a colour target.
+
+Numerics: vertices stay relative to the node centre (float32-safe); the model-view matrix is
+built in float64 from the camera relative to the centre and cast to float32 afterwards, so a
+scene 1e6 from the origin renders like one at the origin.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import moderngl
+import numpy as np
+
+from ibr.camera import Camera
+from ibr.cubemap import RIGHT, UP
+from ibr.cull import visible_faces
+from ibr.gl import readback
+from ibr.mesh import Mesh
+from ibr.node import Node
+from ibr.tol import tol
+
+NEAR_FLOOR = 1e-6
+"""Smallest near / far ratio: geometry nearer the eye than this fraction of far is clipped."""
+
+COVERAGE_NONE, COVERAGE_REAL, COVERAGE_TEAR = 0, 1, 2
+"""Coverage codes: nothing drawn, a real (textured) triangle, a tear triangle (gap fill)."""
+
+_VERTEX_SHADER = """
+#version 430
+uniform mat4 model_view;
+uniform mat4 projection;
+in vec3 in_pos;
+in vec3 in_color;
+out vec3 v_dir;
+out vec3 v_color;
+out float v_depth;
+void main() {
+    vec4 eye = model_view * vec4(in_pos, 1.0);
+    v_dir = in_pos;
+    v_color = in_color;
+    v_depth = -eye.z;
+    gl_Position = projection * eye;
+}
+"""
+
+_FRAGMENT_SHADER = """
+#version 430
+uniform sampler2DArray faces;
+uniform float size;
+uniform bool tear;
+uniform float node_id;
+uniform float inv_near;
+uniform float inv_log_range;
+uniform int n_masks;
+uniform sampler2D masks[3];  // earlier nodes' colour targets: skip what they covered for real
+in vec3 v_dir;
+in vec3 v_color;
+in float v_depth;
+layout(location = 0) out vec4 out_color;  // rgb, coverage
+layout(location = 1) out vec4 out_data;   // planar depth, quality, stretch, node id
+const vec3 RIGHT[6] = vec3[6](%RIGHT%);
+const vec3 UP[6] = vec3[6](%UP%);
+void main() {
+    for (int i = 0; i < n_masks; ++i) {
+        float a = texelFetch(masks[i], ivec2(gl_FragCoord.xy), 0).a;
+        if (a > 0.5 && a < 1.5) discard;
+    }
+    // Derivatives never cross a triangle, and the position is exact on its plane, so this is the
+    // triangle's own normal; |N.V| with V towards this pixel's point is the static quality there.
+    vec3 n = cross(dFdx(v_dir), dFdy(v_dir));
+    float quality = abs(dot(normalize(n), normalize(v_dir)));
+    vec3 a = abs(v_dir);
+    // On (or within float noise of) a cube edge the lowest-index face wins: x, then y, then z,
+    // the face whose copy of a shared border sample the mesh's vertex colours hold too. Both
+    // faces store the same ray there, but a renderer's two copies differ by noise and footprint.
+    float tie = max(a.x, max(a.y, a.z)) * (1.0 - %TIE%);
+    int k;
+    float m;
+    if (a.x >= tie) { k = v_dir.x >= 0.0 ? 0 : 1; m = a.x; }
+    else if (a.y >= tie) { k = v_dir.y >= 0.0 ? 2 : 3; m = a.y; }
+    else { k = v_dir.z >= 0.0 ? 4 : 5; m = a.z; }
+    vec2 uv = vec2(dot(v_dir, RIGHT[k]), -dot(v_dir, UP[k])) / m;
+    vec2 sample_xy = (uv + 1.0) * 0.5 * (size - 1.0);  // continuous (column, row) sample index
+    // Source samples per target pixel (area): below 1 the texture is magnified (stretched).
+    float texels = abs(determinant(mat2(dFdx(sample_xy), dFdy(sample_xy))));
+    vec3 rgb = textureLod(faces, vec3((sample_xy + 0.5) / size, float(k)), 0.0).rgb;
+    out_color = tear ? vec4(v_color, 2.0) : vec4(rgb, 1.0);
+    out_data = vec4(v_depth, quality, min(texels, 1.0), node_id);
+    gl_FragDepth = log(v_depth * inv_near) * inv_log_range;
+}
+"""
+
+
+def _glsl_vec3s(rows: np.ndarray) -> str:
+    return ", ".join(f"vec3({x:.1f}, {y:.1f}, {z:.1f})" for x, y, z in rows)
+
+
+_FRAGMENT_SHADER = (_FRAGMENT_SHADER.replace("%RIGHT%", _glsl_vec3s(RIGHT)).replace("%UP%", _glsl_vec3s(UP))
+                    .replace("%TIE%", repr(float(tol.face_tie_rel))))
+
+_UPLOAD_TOTAL = [0]  # a list so GpuNode can count without a global statement
+
+
+def upload_count() -> int:
+    """How many nodes have been uploaded to the GPU in this process (one per `GpuNode`)."""
+    return _UPLOAD_TOTAL[0]
+
+
+@dataclass(frozen=True, eq=False)
+class NodeView:
+    """One node's mesh drawn from one camera: float images, all H x W, row 0 at the top."""
+
+    color: np.ndarray
+    """Linear RGB, float32 (H, W, 3); 0 where nothing was drawn."""
+    depth: np.ndarray
+    """Planar view depth (distance along the camera's forward axis), float32 (H, W); +inf where nothing."""
+    coverage: np.ndarray
+    """0 nothing drawn, 1 a real triangle, 2 a tear triangle's gap fill; uint8 (H, W)."""
+    quality: np.ndarray
+    """The paper's static quality |N.V| of the drawing triangle, float32 (H, W), 0 where nothing: N its
+    plane's normal, V the direction from the node centre to the pixel's point on it (`Mesh.quality`
+    evaluates the same at the triangle's centroid)."""
+    stretch: np.ndarray
+    """Source samples per target pixel (area, from screen-space derivatives of the sample coordinates),
+    clamped to [0, 1]: 1 = no magnification, 0.25 = each sample spread over 4 pixels; float32 (H, W);
+    0 where nothing was drawn."""
+    node_id: np.ndarray
+    """Which node drew each pixel (`GpuNode.node_id`), int32 (H, W); -1 where nothing."""
+    faces_drawn: int
+    """Number of cube faces whose triangles were sent to the GPU."""
+    triangles_drawn: int
+    """Number of triangles sent to the GPU."""
+    seconds: float
+    """Wall time of `render`, culling, drawing and readback included."""
+
+
+class _Pipeline:
+    """The shader program and the framebuffers (one per output size) shared by all nodes of a context."""
+
+    def __init__(self, ctx: moderngl.Context) -> None:
+        self.ctx = ctx
+        self.program = ctx.program(vertex_shader=_VERTEX_SHADER, fragment_shader=_FRAGMENT_SHADER)
+        self.program["faces"].value = 0
+        self.program["masks"].value = (1, 2, 3)
+        self.framebuffers: dict[tuple[int, int], moderngl.Framebuffer] = {}
+
+    def framebuffer(self, width: int, height: int) -> moderngl.Framebuffer:
+        fbo = self.framebuffers.get((width, height))
+        if fbo is None:
+            size = (width, height)
+            attachments = [self.ctx.renderbuffer(size, 4, dtype="f4") for _ in range(2)]
+            fbo = self.ctx.framebuffer(attachments, self.ctx.depth_renderbuffer(size))
+            self.framebuffers[(width, height)] = fbo
+        return fbo
+
+    def release(self) -> None:
+        for fbo in self.framebuffers.values():
+            for att in (*fbo.color_attachments, fbo.depth_attachment):
+                att.release()
+            fbo.release()
+        self.framebuffers.clear()
+        self.program.release()
+
+
+_CORNERS = np.stack(np.meshgrid([0, 1], [0, 1], [0, 1], indexing="ij"), -1).reshape(8, 3)
+"""Which of (min, max) each of a box's 8 corners takes per axis."""
+
+_PIPELINES: dict[int, _Pipeline] = {}
+
+
+def _pipeline(ctx: moderngl.Context) -> _Pipeline:
+    p = _PIPELINES.get(id(ctx))
+    if p is None or p.ctx is not ctx:
+        p = _PIPELINES[id(ctx)] = _Pipeline(ctx)
+    return p
+
+
+def release_pipeline(ctx: moderngl.Context) -> None:
+    """Release the program and cached framebuffers `render` made for ``ctx`` (made again on next use).
+
+    Release the context's `GpuNode` objects first: their vertex arrays belong to this program.
+    """
+    p = _PIPELINES.pop(id(ctx), None)
+    if p is not None and p.ctx is ctx:
+        p.release()
+
+
+class GpuNode:
+    """One node's mesh and colour cube map, uploaded once and drawn from any number of cameras.
+
+    Parameters
+    ----------
+    ctx : moderngl.Context
+        The context (`ibr.gl.get_context`).
+    mesh : Mesh
+        The node's triangulation (vertices relative to ``mesh.center``).
+    node : Node
+        The node whose colour faces texture the mesh; its centre must be the mesh's.
+    node_id : int
+        Written to `NodeView.node_id` where this node draws.
+
+    Triangles are reordered for drawing: all real triangles grouped by face, then all tear
+    triangles grouped by face, so a view without gap filling skips tears with no shader work.
+    Use as a context manager, or call `release`, to free the GPU objects deterministically.
+    """
+
+    def __init__(self, ctx: moderngl.Context, mesh: Mesh, node: Node, *, node_id: int = 0) -> None:
+        center = np.asarray(mesh.center, dtype=np.float64)
+        if not np.array_equal(center, node.center):
+            raise ValueError(f"mesh centre {center.tolist()} differs from node centre {node.center.tolist()}; "
+                             "triangulate this node, or pass the node the mesh was made from")
+        nt = mesh.num_triangles
+        offsets = np.asarray(mesh.face_offsets, dtype=np.int64)
+        if offsets.shape != (7,) or offsets[0] != 0 or offsets[-1] != nt or np.any(np.diff(offsets) < 0):
+            raise ValueError(f"mesh face_offsets must be 7 non-decreasing numbers from 0 to {nt}, got {offsets}")
+        if int(node_id) < 0 or int(node_id) >= 2 ** 24:
+            raise ValueError(f"node_id must be in [0, 2**24) to survive a float32 target, got {node_id}")
+        self.center = center
+        self.node_id = int(node_id)
+        self.size = node.size
+        self.face_depth_max = np.asarray(mesh.face_depth_max, dtype=np.float64)
+        self.num_triangles = nt
+
+        face_of = np.repeat(np.arange(6), np.diff(offsets))
+        tear = np.asarray(mesh.tear, dtype=bool)
+        order = np.lexsort((face_of, tear))  # real before tear, then by face; stable within a face
+        counts = np.zeros((2, 6), dtype=np.int64)
+        np.add.at(counts, (tear.astype(np.int64), face_of), 1)
+        starts = np.concatenate([[0], np.cumsum(counts.ravel())[:-1]]).reshape(2, 6)
+        self._ranges = np.stack([starts, counts], axis=-1)  # (kind, face, (first, count))
+
+        verts = np.asarray(mesh.vertices, dtype=np.float32)
+        # Per-face boxes of the vertices (float64, centre-relative) give near and far for any eye.
+        self._boxes = np.zeros((6, 2, 3))
+        tri = np.asarray(mesh.triangles, dtype=np.int64)
+        self._has_face = np.diff(offsets) > 0
+        for k in np.flatnonzero(self._has_face):
+            v = verts[tri[offsets[k]:offsets[k + 1]].ravel()].astype(np.float64)
+            self._boxes[k] = v.min(axis=0), v.max(axis=0)
+
+        vertex_data = np.hstack([verts, np.asarray(mesh.colors, dtype=np.float32)])
+        self.ctx = ctx
+        self._pipe = _pipeline(ctx)
+        self._vbo = ctx.buffer(np.ascontiguousarray(vertex_data).tobytes() or b"\0" * 24)
+        self._ibo = ctx.buffer(np.ascontiguousarray(tri[order].astype(np.int32)).tobytes() or b"\0" * 12)
+        self._vao = ctx.vertex_array(self._pipe.program, [(self._vbo, "3f 3f", "in_pos", "in_color")],
+                                     self._ibo, index_element_size=4)
+        s = node.size
+        self._texture = ctx.texture_array((s, s, 6), 3, np.ascontiguousarray(node.color).tobytes(), dtype="f4")
+        self._texture.filter = (moderngl.LINEAR, moderngl.LINEAR)
+        self._texture.repeat_x = False
+        self._texture.repeat_y = False
+        self.bytes_uploaded = self._vbo.size + self._ibo.size + node.color.nbytes
+        self._released = False
+        _UPLOAD_TOTAL[0] += 1
+
+    def near_far(self, camera: Camera) -> tuple[float, float] | None:
+        """Near and far planes for ``camera`` from the mesh bounds; None when all of it is behind the eye.
+
+        Both come from every face's bounds (not just the visible ones), so culling cannot change
+        the depth mapping and the images with and without culling are identical.
+        """
+        if not self._has_face.any():
+            return None
+        eye = np.asarray(camera.eye) - self.center
+        f = camera.basis()[2]
+        boxes = self._boxes[self._has_face]
+        pts = boxes[:, _CORNERS, np.arange(3)]  # (faces, 8, 3) box corners
+        far = float(np.max((pts - eye) @ f))
+        if not far > 0:
+            return None
+        far *= 1.0 + 1e-3  # margin so the farthest vertex is not clipped by float rounding
+        gap = np.maximum(boxes[:, 0] - eye, 0) + np.maximum(eye - boxes[:, 1], 0)
+        tx, ty = camera.tan_half
+        # A point at distance d inside the frustum has view depth >= d * cos(half-diagonal angle).
+        near = 0.5 * float(np.min(np.linalg.norm(gap, axis=1))) / math.sqrt(1.0 + tx * tx + ty * ty)
+        return max(near, NEAR_FLOOR * far), far
+
+    def draw_ranges(self, faces: np.ndarray, *, fill_gaps: bool) -> tuple[list[tuple[int, int, bool]], int]:
+        """(first triangle, count, tear) ranges to draw for the faces flagged in ``faces``, contiguous
+        ones of the same kind merged, and the number of faces that have something to draw."""
+        ranges: list[tuple[int, int, bool]] = []
+        kinds = (0, 1) if fill_gaps else (0,)
+        nonempty = int(np.count_nonzero(faces & (self._ranges[list(kinds), :, 1].sum(axis=0) > 0)))
+        for kind in kinds:
+            for k in np.flatnonzero(faces):
+                first, count = (int(x) for x in self._ranges[kind, k])
+                if count == 0:
+                    continue
+                if ranges and ranges[-1][2] == bool(kind) and ranges[-1][0] + ranges[-1][1] == first:
+                    ranges[-1] = (ranges[-1][0], ranges[-1][1] + count, bool(kind))
+                else:
+                    ranges.append((first, count, bool(kind)))
+        return ranges, nonempty
+
+    def release(self) -> None:
+        """Free the node's GPU buffers and texture (idempotent)."""
+        if self._released:
+            return
+        for obj in (self._vao, self._vbo, self._ibo, self._texture):
+            obj.release()
+        self._released = True
+
+    def __enter__(self) -> "GpuNode":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+
+def shared_near_far(gpu_nodes, camera: Camera) -> tuple[float, float] | None:
+    """Near and far planes that hold every node of ``gpu_nodes`` (for drawing them under one depth map)."""
+    planes = [p for p in (g.near_far(camera) for g in gpu_nodes) if p is not None]
+    if not planes:
+        return None
+    far = max(p[1] for p in planes)
+    return max(min(p[0] for p in planes), NEAR_FLOOR * far), far
+
+
+def draw(gpu_node: GpuNode, camera: Camera, planes: tuple[float, float], *, fill_gaps: bool = False,
+         cull: bool = True, masks=()) -> tuple[int, int]:
+    """Draw ``gpu_node`` into the bound framebuffer (the two float targets of `render`, with depth).
+
+    ``planes`` are the near and far planes (`GpuNode.near_far`, or `shared_near_far` for several
+    nodes). ``masks`` are up to three colour textures of earlier nodes: pixels they covered with
+    real geometry are skipped (the paper's stencil). Returns (faces drawn, triangles drawn).
+    """
+    if gpu_node._released:
+        raise ValueError("this GpuNode was released; upload the node again with GpuNode(ctx, mesh, node)")
+    if len(masks) > 3:
+        raise ValueError(f"at most 3 mask textures, got {len(masks)}")
+    faces = gpu_node._has_face.copy()
+    if cull:
+        faces &= visible_faces(gpu_node.center, gpu_node.face_depth_max, camera)
+    ranges, faces_drawn = gpu_node.draw_ranges(faces, fill_gaps=fill_gaps)
+    if not ranges:
+        return 0, 0
+    near, far = planes
+    pipe = gpu_node._pipe
+    prog = pipe.program
+    mv = camera.view_matrix(gpu_node.center)  # float64, centre-relative, cast once below
+    prog["model_view"].write(mv.T.astype(np.float32).tobytes())
+    prog["projection"].write(camera.projection_matrix(near, far).T.astype(np.float32).tobytes())
+    prog["size"].value = float(gpu_node.size)
+    prog["node_id"].value = float(gpu_node.node_id)
+    prog["inv_near"].value = 1.0 / near
+    prog["inv_log_range"].value = 1.0 / math.log(far / near)
+    prog["n_masks"].value = len(masks)
+    for i, m in enumerate(masks):
+        m.use(1 + i)
+    ctx = gpu_node.ctx
+    ctx.enable_only(moderngl.DEPTH_TEST)
+    ctx.depth_func = "<"
+    gpu_node._texture.use(0)
+    for first, count, tear in ranges:
+        prog["tear"].value = tear
+        gpu_node._vao.render(moderngl.TRIANGLES, vertices=3 * count, first=3 * first)
+    return faces_drawn, int(sum(c for _, c, _ in ranges))
+
+
+def target_textures(ctx: moderngl.Context, size: tuple[int, int]) -> list[moderngl.Texture]:
+    """The two float targets `draw` writes (colour + coverage; depth, quality, stretch, node id)."""
+    return [ctx.texture(size, 4, dtype="f4") for _ in range(2)]
+
+
+def to_view(rgba: np.ndarray, data: np.ndarray, faces_drawn: int, triangles_drawn: int,
+            seconds: float) -> NodeView:
+    """A `NodeView` from the two targets read back top-down."""
+    coverage = rgba[..., 3].astype(np.uint8)
+    empty = coverage == COVERAGE_NONE
+    depth = np.where(empty, np.float32(np.inf), data[..., 0])
+    node_id = np.where(empty, -1, np.rint(data[..., 3])).astype(np.int32)
+    return NodeView(color=np.ascontiguousarray(rgba[..., :3]), depth=depth, coverage=coverage,
+                    quality=np.ascontiguousarray(data[..., 1]), stretch=np.ascontiguousarray(data[..., 2]),
+                    node_id=node_id, faces_drawn=faces_drawn, triangles_drawn=triangles_drawn,
+                    seconds=seconds)
+
+
+def render(gpu_node: GpuNode, camera: Camera, *, fill_gaps: bool = False, cull: bool = True) -> NodeView:
+    """Draw ``gpu_node`` as seen by ``camera``.
+
+    Parameters
+    ----------
+    gpu_node : GpuNode
+        The uploaded node.
+    camera : Camera
+        The view; its resolution sets the output size.
+    fill_gaps : bool
+        Draw tear triangles with their vertex colours interpolated (paper Fig. 14b, coverage 2);
+        False leaves the gaps open.
+    cull : bool
+        Draw only the faces `ibr.cull.visible_faces` keeps (paper section 5); the image is the same.
+
+    Returns
+    -------
+    NodeView
+    """
+    if gpu_node._released:
+        raise ValueError("this GpuNode was released; upload the node again with GpuNode(ctx, mesh, node)")
+    t0 = time.perf_counter()
+    fbo = gpu_node._pipe.framebuffer(camera.width, camera.height)
+    fbo.use()
+    fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+    planes = gpu_node.near_far(camera)
+    faces_drawn, tris = (0, 0) if planes is None else draw(gpu_node, camera, planes, fill_gaps=fill_gaps,
+                                                           cull=cull)
+    rgba = readback(fbo, attachment=0)
+    data = readback(fbo, attachment=1)
+    return to_view(rgba, data, faces_drawn, tris, time.perf_counter() - t0)
