@@ -34,7 +34,7 @@ import moderngl
 import numpy as np
 
 from ibr.camera import Camera
-from ibr.cubemap import RIGHT, UP
+from ibr.cubemap import AXIS, RIGHT, UP
 from ibr.cull import visible_faces
 from ibr.gl import readback
 from ibr.mesh import Mesh
@@ -44,21 +44,63 @@ from ibr.tol import tol
 NEAR_FLOOR = 1e-6
 """Smallest near / far ratio: geometry nearer the eye than this fraction of far is clipped."""
 
-COVERAGE_NONE, COVERAGE_REAL, COVERAGE_TEAR = 0, 1, 2
-"""Coverage codes: nothing drawn, a real (textured) triangle, a tear triangle (gap fill)."""
+COVERAGE_NONE, COVERAGE_REAL, COVERAGE_TEAR, COVERAGE_BACKGROUND = 0, 1, 2, 3
+"""Coverage codes: nothing drawn, a real (textured) triangle, a tear triangle's gap fill, and
+background: the node saw nothing in this direction (geometry at infinity or none at all)."""
+
+# Shared by the mesh and background shaders: OpenEXR's cube layout (ibr.cubemap) and the masks.
+_COMMON_GLSL = """
+uniform sampler2DArray faces;  // rgb = colour, a = 1 where the node holds geometry or no data
+uniform float size;
+uniform int n_masks;
+uniform sampler2D masks[3];    // earlier nodes' colour targets: skip what they covered for real
+uniform float node_id;
+layout(location = 0) out vec4 out_color;  // rgb, coverage
+layout(location = 1) out vec4 out_data;   // planar depth, quality, stretch, node id
+const vec3 RIGHT[6] = vec3[6](%RIGHT%);
+const vec3 UP[6] = vec3[6](%UP%);
+const vec3 AXIS[6] = vec3[6](%AXIS%);
+bool masked() {
+    for (int i = 0; i < n_masks; ++i) {
+        float a = texelFetch(masks[i], ivec2(gl_FragCoord.xy), 0).a;
+        if (a > 0.5 && a < 1.5) return true;
+    }
+    return false;
+}
+// On (or within float noise of) a cube edge the lowest-index face wins: x, then y, then z,
+// the face whose copy of a shared border sample the mesh's vertex colours hold too. Both
+// faces store the same ray there, but a renderer's two copies differ by noise and footprint.
+int cube_face(vec3 d) {
+    vec3 a = abs(d);
+    float tie = max(a.x, max(a.y, a.z)) * (1.0 - %TIE%);
+    if (a.x >= tie) return d.x >= 0.0 ? 0 : 1;
+    if (a.y >= tie) return d.y >= 0.0 ? 2 : 3;
+    return d.z >= 0.0 ? 4 : 5;
+}
+// Continuous (column, row) sample index of direction d on face k.
+vec2 cube_xy(vec3 d, int k) {
+    return (vec2(dot(d, RIGHT[k]), -dot(d, UP[k])) / dot(d, AXIS[k]) + 1.0) * 0.5 * (size - 1.0);
+}
+vec4 cube_lookup(vec2 xy, int k) {
+    return textureLod(faces, vec3((xy + 0.5) / size, float(k)), 0.0);
+}
+"""
 
 _VERTEX_SHADER = """
 #version 430
 uniform mat4 model_view;
 uniform mat4 projection;
+uniform vec3 eye_rel;
 in vec3 in_pos;
 in vec3 in_color;
 out vec3 v_dir;
+out vec3 v_ray;
 out vec3 v_color;
 out float v_depth;
 void main() {
     vec4 eye = model_view * vec4(in_pos, 1.0);
     v_dir = in_pos;
+    v_ray = in_pos - eye_rel;
     v_color = in_color;
     v_depth = -eye.z;
     gl_Position = projection * eye;
@@ -67,48 +109,74 @@ void main() {
 
 _FRAGMENT_SHADER = """
 #version 430
-uniform sampler2DArray faces;
-uniform float size;
+%COMMON%
 uniform bool tear;
-uniform float node_id;
+uniform bool fill;
 uniform float inv_near;
 uniform float inv_log_range;
-uniform int n_masks;
-uniform sampler2D masks[3];  // earlier nodes' colour targets: skip what they covered for real
 in vec3 v_dir;
+in vec3 v_ray;
 in vec3 v_color;
 in float v_depth;
-layout(location = 0) out vec4 out_color;  // rgb, coverage
-layout(location = 1) out vec4 out_data;   // planar depth, quality, stretch, node id
-const vec3 RIGHT[6] = vec3[6](%RIGHT%);
-const vec3 UP[6] = vec3[6](%UP%);
 void main() {
-    for (int i = 0; i < n_masks; ++i) {
-        float a = texelFetch(masks[i], ivec2(gl_FragCoord.xy), 0).a;
-        if (a > 0.5 && a < 1.5) discard;
-    }
+    if (masked()) discard;
     // Derivatives never cross a triangle, and the position is exact on its plane, so this is the
     // triangle's own normal; |N.V| with V towards this pixel's point is the static quality there.
     vec3 n = cross(dFdx(v_dir), dFdy(v_dir));
     float quality = abs(dot(normalize(n), normalize(v_dir)));
-    vec3 a = abs(v_dir);
-    // On (or within float noise of) a cube edge the lowest-index face wins: x, then y, then z,
-    // the face whose copy of a shared border sample the mesh's vertex colours hold too. Both
-    // faces store the same ray there, but a renderer's two copies differ by noise and footprint.
-    float tie = max(a.x, max(a.y, a.z)) * (1.0 - %TIE%);
-    int k;
-    float m;
-    if (a.x >= tie) { k = v_dir.x >= 0.0 ? 0 : 1; m = a.x; }
-    else if (a.y >= tie) { k = v_dir.y >= 0.0 ? 2 : 3; m = a.y; }
-    else { k = v_dir.z >= 0.0 ? 4 : 5; m = a.z; }
-    vec2 uv = vec2(dot(v_dir, RIGHT[k]), -dot(v_dir, UP[k])) / m;
-    vec2 sample_xy = (uv + 1.0) * 0.5 * (size - 1.0);  // continuous (column, row) sample index
+    int k = cube_face(v_dir);
+    vec2 sample_xy = cube_xy(v_dir, k);
     // Source samples per target pixel (area): below 1 the texture is magnified (stretched).
     float texels = abs(determinant(mat2(dFdx(sample_xy), dFdy(sample_xy))));
-    vec3 rgb = textureLod(faces, vec3((sample_xy + 0.5) / size, float(k)), 0.0).rgb;
-    out_color = tear ? vec4(v_color, 2.0) : vec4(rgb, 1.0);
+    // The same lookup for the view ray as if the eye sat at the node centre: a pure rotation.
+    // A tear triangle is a one-sample sliver from the centre; where the view stretches it well
+    // beyond what rotation alone would, it is a visibility gap, elsewhere it is just the band
+    // between two samples (all of it at the centre, so the view there has no gap).
+    float mr = dot(v_ray, AXIS[k]);
+    vec2 ray_xy = cube_xy(v_ray, k);
+    float rot_texels = abs(determinant(mat2(dFdx(ray_xy), dFdy(ray_xy))));
+    bool gap = tear && (mr <= 0.0 || texels < %GAP% * rot_texels);
+    if (gap && !fill) discard;
+    vec3 rgb = cube_lookup(sample_xy, k).rgb;
+    out_color = gap ? vec4(v_color, 2.0) : vec4(rgb, 1.0);
     out_data = vec4(v_depth, quality, min(texels, 1.0), node_id);
     gl_FragDepth = log(v_depth * inv_near) * inv_log_range;
+}
+"""
+
+_FULLSCREEN_VERTEX_SHADER = """
+#version 430
+void main() {
+    vec2 p = vec2((gl_VertexID << 1) & 2, gl_VertexID & 2);
+    gl_Position = vec4(p * 2.0 - 1.0, 0.0, 1.0);
+}
+"""
+
+_BACKGROUND_SHADER = """
+#version 430
+%COMMON%
+uniform vec3 cam_right;
+uniform vec3 cam_up;
+uniform vec3 cam_forward;
+uniform vec2 tan_half;
+uniform vec2 viewport;
+void main() {
+    if (masked()) discard;
+    // Background is at infinity: its direction is the view ray's, whatever the eye's position.
+    vec2 ndc = gl_FragCoord.xy / viewport * 2.0 - 1.0;
+    vec3 d = cam_forward + ndc.x * tan_half.x * cam_right + ndc.y * tan_half.y * cam_up;
+    int k = cube_face(d);
+    vec2 xy = cube_xy(d, k);
+    vec4 t = cube_lookup(xy, k);
+    // Claim the band between a last hit sample and the first sky sample too (the triangulation
+    // drops triangles that touch the sky, so nothing else draws there): a pixel is background
+    // when its one-sample neighbourhood touches the sky.
+    float known = min(min(cube_lookup(xy + vec2(-0.5, -0.5), k).a, cube_lookup(xy + vec2(0.5, -0.5), k).a),
+                      min(cube_lookup(xy + vec2(-0.5, 0.5), k).a, cube_lookup(xy + vec2(0.5, 0.5), k).a));
+    if (known >= 1.0) discard;
+    out_color = vec4(t.rgb, 3.0);
+    out_data = vec4(0.0, 0.0, 1.0, node_id);
+    gl_FragDepth = 1.0;
 }
 """
 
@@ -117,8 +185,10 @@ def _glsl_vec3s(rows: np.ndarray) -> str:
     return ", ".join(f"vec3({x:.1f}, {y:.1f}, {z:.1f})" for x, y, z in rows)
 
 
-_FRAGMENT_SHADER = (_FRAGMENT_SHADER.replace("%RIGHT%", _glsl_vec3s(RIGHT)).replace("%UP%", _glsl_vec3s(UP))
-                    .replace("%TIE%", repr(float(tol.face_tie_rel))))
+_COMMON_GLSL = (_COMMON_GLSL.replace("%RIGHT%", _glsl_vec3s(RIGHT)).replace("%UP%", _glsl_vec3s(UP))
+                .replace("%AXIS%", _glsl_vec3s(AXIS)).replace("%TIE%", repr(float(tol.face_tie_rel))))
+_FRAGMENT_SHADER = _FRAGMENT_SHADER.replace("%COMMON%", _COMMON_GLSL).replace("%GAP%", repr(float(tol.gap_stretch)))
+_BACKGROUND_SHADER = _BACKGROUND_SHADER.replace("%COMMON%", _COMMON_GLSL)
 
 _UPLOAD_TOTAL = [0]  # a list so GpuNode can count without a global statement
 
@@ -162,8 +232,11 @@ class _Pipeline:
     def __init__(self, ctx: moderngl.Context) -> None:
         self.ctx = ctx
         self.program = ctx.program(vertex_shader=_VERTEX_SHADER, fragment_shader=_FRAGMENT_SHADER)
-        self.program["faces"].value = 0
-        self.program["masks"].value = (1, 2, 3)
+        self.background = ctx.program(vertex_shader=_FULLSCREEN_VERTEX_SHADER, fragment_shader=_BACKGROUND_SHADER)
+        for prog in (self.program, self.background):
+            prog["faces"].value = 0
+            prog["masks"].value = (1, 2, 3)
+        self.background_vao = ctx.vertex_array(self.background, [])
         self.framebuffers: dict[tuple[int, int], moderngl.Framebuffer] = {}
 
     def framebuffer(self, width: int, height: int) -> moderngl.Framebuffer:
@@ -181,6 +254,8 @@ class _Pipeline:
                 att.release()
             fbo.release()
         self.framebuffers.clear()
+        self.background_vao.release()
+        self.background.release()
         self.program.release()
 
 
@@ -268,11 +343,16 @@ class GpuNode:
         self._vao = ctx.vertex_array(self._pipe.program, [(self._vbo, "3f 3f", "in_pos", "in_color")],
                                      self._ibo, index_element_size=4)
         s = node.size
-        self._texture = ctx.texture_array((s, s, 6), 3, np.ascontiguousarray(node.color).tobytes(), dtype="f4")
+        # Alpha marks where the node holds geometry, or holds no data (a skipped face): everywhere
+        # else the node saw nothing, and the background pass may claim the pixel.
+        known = node.hit | ~np.asarray(node.faces)[:, None, None]
+        self.has_background = bool((~known).any())
+        rgba = np.concatenate([node.color, known[..., None].astype(np.float32)], axis=-1)
+        self._texture = ctx.texture_array((s, s, 6), 4, np.ascontiguousarray(rgba).tobytes(), dtype="f4")
         self._texture.filter = (moderngl.LINEAR, moderngl.LINEAR)
         self._texture.repeat_x = False
         self._texture.repeat_y = False
-        self.bytes_uploaded = self._vbo.size + self._ibo.size + node.color.nbytes
+        self.bytes_uploaded = self._vbo.size + self._ibo.size + rgba.nbytes
         self._released = False
         _UPLOAD_TOTAL[0] += 1
 
@@ -298,13 +378,15 @@ class GpuNode:
         near = 0.5 * float(np.min(np.linalg.norm(gap, axis=1))) / math.sqrt(1.0 + tx * tx + ty * ty)
         return max(near, NEAR_FLOOR * far), far
 
-    def draw_ranges(self, faces: np.ndarray, *, fill_gaps: bool) -> tuple[list[tuple[int, int, bool]], int]:
+    def draw_ranges(self, faces: np.ndarray) -> tuple[list[tuple[int, int, bool]], int]:
         """(first triangle, count, tear) ranges to draw for the faces flagged in ``faces``, contiguous
-        ones of the same kind merged, and the number of faces that have something to draw."""
+        ones of the same kind merged, and the number of faces that have something to draw.
+
+        Tear triangles are always drawn: only their gap fragments depend on ``fill_gaps``.
+        """
         ranges: list[tuple[int, int, bool]] = []
-        kinds = (0, 1) if fill_gaps else (0,)
-        nonempty = int(np.count_nonzero(faces & (self._ranges[list(kinds), :, 1].sum(axis=0) > 0)))
-        for kind in kinds:
+        nonempty = int(np.count_nonzero(faces & (self._ranges[:, :, 1].sum(axis=0) > 0)))
+        for kind in (0, 1):
             for k in np.flatnonzero(faces):
                 first, count = (int(x) for x in self._ranges[kind, k])
                 if count == 0:
@@ -339,26 +421,45 @@ def shared_near_far(gpu_nodes, camera: Camera) -> tuple[float, float] | None:
     return max(min(p[0] for p in planes), NEAR_FLOOR * far), far
 
 
-def draw(gpu_node: GpuNode, camera: Camera, planes: tuple[float, float], *, fill_gaps: bool = False,
+def draw(gpu_node: GpuNode, camera: Camera, planes: tuple[float, float] | None, *, fill_gaps: bool = False,
          cull: bool = True, masks=()) -> tuple[int, int]:
     """Draw ``gpu_node`` into the bound framebuffer (the two float targets of `render`, with depth).
 
+    First the background (directions where the node saw nothing), then the triangles.
     ``planes`` are the near and far planes (`GpuNode.near_far`, or `shared_near_far` for several
-    nodes). ``masks`` are up to three colour textures of earlier nodes: pixels they covered with
-    real geometry are skipped (the paper's stencil). Returns (faces drawn, triangles drawn).
+    nodes; None when no geometry is in front of the eye). ``masks`` are up to three colour textures
+    of earlier nodes: pixels they covered with real geometry are skipped (the paper's stencil).
+    Returns (faces drawn, triangles drawn).
     """
     if gpu_node._released:
         raise ValueError("this GpuNode was released; upload the node again with GpuNode(ctx, mesh, node)")
     if len(masks) > 3:
         raise ValueError(f"at most 3 mask textures, got {len(masks)}")
+    pipe = gpu_node._pipe
+    ctx = gpu_node.ctx
+    ctx.enable_only(moderngl.DEPTH_TEST)
+    gpu_node._texture.use(0)
+    for i, m in enumerate(masks):
+        m.use(1 + i)
+    if gpu_node.has_background:
+        bg = pipe.background
+        r, u, f = camera.basis()
+        for name, v in (("cam_right", r), ("cam_up", u), ("cam_forward", f)):
+            bg[name].value = tuple(float(x) for x in v)
+        bg["tan_half"].value = camera.tan_half
+        bg["viewport"].value = (float(camera.width), float(camera.height))
+        bg["size"].value = float(gpu_node.size)
+        bg["node_id"].value = float(gpu_node.node_id)
+        bg["n_masks"].value = len(masks)
+        ctx.depth_func = "<="  # at the far plane, so every triangle drawn after it wins
+        pipe.background_vao.render(moderngl.TRIANGLES, vertices=3)
     faces = gpu_node._has_face.copy()
     if cull:
         faces &= visible_faces(gpu_node.center, gpu_node.face_depth_max, camera)
-    ranges, faces_drawn = gpu_node.draw_ranges(faces, fill_gaps=fill_gaps)
+    ranges, faces_drawn = gpu_node.draw_ranges(faces) if planes is not None else ([], 0)
     if not ranges:
         return 0, 0
     near, far = planes
-    pipe = gpu_node._pipe
     prog = pipe.program
     mv = camera.view_matrix(gpu_node.center)  # float64, centre-relative, cast once below
     prog["model_view"].write(mv.T.astype(np.float32).tobytes())
@@ -368,12 +469,9 @@ def draw(gpu_node: GpuNode, camera: Camera, planes: tuple[float, float], *, fill
     prog["inv_near"].value = 1.0 / near
     prog["inv_log_range"].value = 1.0 / math.log(far / near)
     prog["n_masks"].value = len(masks)
-    for i, m in enumerate(masks):
-        m.use(1 + i)
-    ctx = gpu_node.ctx
-    ctx.enable_only(moderngl.DEPTH_TEST)
+    prog["fill"].value = bool(fill_gaps)
+    prog["eye_rel"].value = tuple(float(x) for x in np.asarray(camera.eye) - gpu_node.center)
     ctx.depth_func = "<"
-    gpu_node._texture.use(0)
     for first, count, tear in ranges:
         prog["tear"].value = tear
         gpu_node._vao.render(moderngl.TRIANGLES, vertices=3 * count, first=3 * first)
@@ -390,7 +488,7 @@ def to_view(rgba: np.ndarray, data: np.ndarray, faces_drawn: int, triangles_draw
     """A `NodeView` from the two targets read back top-down."""
     coverage = rgba[..., 3].astype(np.uint8)
     empty = coverage == COVERAGE_NONE
-    depth = np.where(empty, np.float32(np.inf), data[..., 0])
+    depth = np.where(empty | (coverage == COVERAGE_BACKGROUND), np.float32(np.inf), data[..., 0])
     node_id = np.where(empty, -1, np.rint(data[..., 3])).astype(np.int32)
     return NodeView(color=np.ascontiguousarray(rgba[..., :3]), depth=depth, coverage=coverage,
                     quality=np.ascontiguousarray(data[..., 1]), stretch=np.ascontiguousarray(data[..., 2]),
@@ -423,9 +521,7 @@ def render(gpu_node: GpuNode, camera: Camera, *, fill_gaps: bool = False, cull: 
     fbo = gpu_node._pipe.framebuffer(camera.width, camera.height)
     fbo.use()
     fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
-    planes = gpu_node.near_far(camera)
-    faces_drawn, tris = (0, 0) if planes is None else draw(gpu_node, camera, planes, fill_gaps=fill_gaps,
-                                                           cull=cull)
+    faces_drawn, tris = draw(gpu_node, camera, gpu_node.near_far(camera), fill_gaps=fill_gaps, cull=cull)
     rgba = readback(fbo, attachment=0)
     data = readback(fbo, attachment=1)
     return to_view(rgba, data, faces_drawn, tris, time.perf_counter() - t0)

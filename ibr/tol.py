@@ -20,6 +20,9 @@ class Tolerances:
     face_tie_rel: float = 1e-5
     """Relative gap between a direction's two largest components under which reprojection treats it
     as on the cube edge and samples the lowest-index face (as triangulation's shared vertices do)."""
+    gap_stretch: float = 0.5
+    """A tear triangle's fragment is a visibility gap where the view magnifies its source samples
+    by more than 1 / gap_stretch beyond what a pure rotation at the node centre would."""
     weight_eps: float = 1e-8
     """Sum of blend weights under which a pixel falls back to the nearest sample."""
 

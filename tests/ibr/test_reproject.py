@@ -9,7 +9,7 @@ from ibr.camera import Camera
 from ibr.cubemap import AXIS, face_camera, face_directions
 from ibr.mesh import Mesh, MeshStats
 from ibr.node import Node
-from ibr.reproject import COVERAGE_NONE, COVERAGE_REAL, COVERAGE_TEAR, GpuNode, render, upload_count
+from ibr.reproject import COVERAGE_BACKGROUND, COVERAGE_NONE, COVERAGE_REAL, COVERAGE_TEAR, GpuNode, render, upload_count
 from tests.conftest import dump_images
 
 # Room and sphere relative to the node centre (the centre is off the room's middle on purpose).
@@ -406,7 +406,10 @@ def test_rendered_node_is_reproduced_at_its_centre(gl_ctx, mitsuba_variant):
             if not node.hit[k].any():
                 continue
             view = render(g, face_camera(node.center, k, node.size), fill_gaps=True)
-            drawn = view.coverage != COVERAGE_NONE
+            drawn = np.isin(view.coverage, (COVERAGE_REAL, COVERAGE_TEAR))
+            # From the centre, every sky sample is background and nothing is left undrawn.
+            assert np.all(view.coverage[~node.hit[k]] == COVERAGE_BACKGROUND)
+            assert np.all(view.coverage != COVERAGE_NONE)
             # Border samples are rendered once per face, with different noise and footprint; like
             # the mesh's vertices, reprojection shows the lower-index face's copy there.
             inside = np.zeros((node.size, node.size), bool)

@@ -1,0 +1,438 @@
+"""Combining nodes into one view: the paper's four strategies (section 6) and two later ones.
+
+Strategies, by name:
+
+- ``mesh_layering`` (paper 6.1): the nearest node first; each next node only fills what the
+  nodes before it left without real geometry (z-buffered within a node). The next node is drawn
+  with the earlier nodes' coverage as a mask (the paper's stencil, section 7): the output is
+  identical to drawing it everywhere and keeping the first real sample of each pixel.
+- ``binary_merge`` (6.2): per pixel, samples more than ``depth_tol`` (relative) behind the
+  nearest lose; among the rest the highest triangle quality |N.V| wins.
+- ``weighted_blending`` (6.3): as binary merge, but the close samples blend as sum(q p) / sum(q).
+- ``positional_weighted`` (6.4): the qualities are also weighted by t_i, the normalised inverse
+  distance of the observer to node i (t = d2 / (d1 + d2) for two nodes). Normalised per pixel in
+  the merge shader, which the paper's OpenGL could not do. A node with t = 0 (the observer is at
+  another node's centre) only fills gaps, so the view at a node centre is that node's image.
+- ``soft_z``: after MPEG's reference view synthesizer (RVS, Fachada et al. 2018) and TMIV: a soft
+  depth test exp(-((z - z_min) / (sigma z_min))^2) instead of a hard cut, and weights from the
+  triangle's stretch in the target view and its static quality, its depth and the camera's
+  distance to the node, each raised to an exponent.
+- ``smooth_knn``: after the Unstructured Lumigraph (Buehler et al. 2001): the k nearest nodes with
+  weights 1 - d_i / d_k that fall to zero at the k-th nearest, so the active set can change along
+  a path without a pop.
+
+Every strategy takes any number of nodes, up to `MAX_NODES` per view, and returns a `View`: the
+colour, the tear mask (pixels that no node covered with real geometry, before gap fill) and the
+per-pixel contribution of each node. Where every weight is zero, a pixel falls back to an even
+average of its close samples; no division is left undefined, so outputs are never NaN.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import moderngl
+import numpy as np
+
+from ibr.camera import Camera
+from ibr.gl import readback
+from ibr.mesh import Mesh
+from ibr.navigate import WorkingSet, nearest_nodes
+from ibr.node import Node
+from ibr.reproject import COVERAGE_REAL, GpuNode, draw, shared_near_far
+from ibr.tol import tol
+
+STRATEGIES = ("mesh_layering", "binary_merge", "weighted_blending", "positional_weighted", "soft_z",
+              "smooth_knn")
+PAPER_STRATEGIES = STRATEGIES[:4]
+"""The four strategies of the paper's section 6, in its order."""
+SOURCES = {
+    "mesh_layering": "Darsa et al. 1997, section 6.1",
+    "binary_merge": "Darsa et al. 1997, section 6.2",
+    "weighted_blending": "Darsa et al. 1997, section 6.3",
+    "positional_weighted": "Darsa et al. 1997, section 6.4",
+    "soft_z": "MPEG RVS (Fachada et al., ICIP 2018) / TMIV blending weights",
+    "smooth_knn": "Unstructured Lumigraph Rendering (Buehler et al., SIGGRAPH 2001)",
+}
+MAX_NODES = 4
+"""Most nodes one view combines (the merge shader's texture slots)."""
+_CODE = {name: i for i, name in enumerate(STRATEGIES)}
+
+
+@dataclass(frozen=True)
+class MergeOptions:
+    """Parameters of the strategies (the defaults are what the harness measures)."""
+
+    depth_tol: float = tol.merge_depth_rel
+    """Relative depth difference under which two nodes' samples are the same surface."""
+    fill_gaps: bool = True
+    """Fill pixels no node covers with real geometry from tear triangles (paper Fig. 14b)."""
+    nodes_per_view: int = 2
+    """How many of the nearest nodes a view combines (the paper: 2)."""
+    knn_k: int = 3
+    """smooth_knn: weights fall to zero at the k-th nearest node (k - 1 nodes contribute)."""
+    soft_sigma: float = 0.02
+    """soft_z: width of the soft depth test, relative to the nearest depth."""
+    soft_exponents: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    """soft_z: exponents of (stretch x quality, nearest depth / depth, 1 / camera distance)."""
+    restrict_secondary: bool = True
+    """mesh_layering: draw later nodes only where earlier ones left gaps (same image, less work)."""
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.depth_tol < 1:
+            raise ValueError(f"depth_tol must be in [0, 1), got {self.depth_tol}")
+        if not 1 <= self.nodes_per_view <= MAX_NODES:
+            raise ValueError(f"nodes_per_view must be 1..{MAX_NODES}, got {self.nodes_per_view}")
+        if not 2 <= self.knn_k <= MAX_NODES + 1:
+            raise ValueError(f"knn_k must be 2..{MAX_NODES + 1}, got {self.knn_k}")
+        if not self.soft_sigma > 0:
+            raise ValueError(f"soft_sigma must be > 0, got {self.soft_sigma}")
+
+
+@dataclass(frozen=True, eq=False)
+class View:
+    """A synthesized view and what went into it; images are H x W, row 0 at the top."""
+
+    color: np.ndarray
+    """Linear RGB, float32 (H, W, 3), finite everywhere."""
+    tear: np.ndarray
+    """Visibility gaps: no node covered the pixel with real geometry, and none saw the sky in its
+    direction (gap fill, if any, lands here), bool (H, W)."""
+    background: np.ndarray
+    """Pixels no node covered with real geometry but the nearest node saw nothing in that direction
+    (the sky, or an environment at infinity), bool (H, W)."""
+    contributions: np.ndarray
+    """Weight of each node of ``nodes`` per pixel, float32 (H, W, len(nodes)); rows sum to 1 or 0."""
+    nodes: tuple[int, ...]
+    """Indices of the nodes used, in slot order (nearest first)."""
+    faces_drawn: int
+    """Cube faces sent to the GPU, over all nodes."""
+    triangles_drawn: int
+    """Triangles sent to the GPU, over all nodes."""
+    nodes_skipped: int
+    """Nodes of ``nodes`` not drawn at all, because the nodes before them left no gap to fill."""
+    seconds_synthesis: float
+    """Wall time to synthesize on the GPU (finished), without reading back."""
+    seconds_total: float
+    """Wall time including readback."""
+    extra: dict = field(default_factory=dict, repr=False)
+    """Nothing by default; room for debug images (not used between stages)."""
+
+
+def node_weights(centers: np.ndarray, eye, strategy: str, *, knn_k: int = 3,
+                 cam_exponent: float = 1.0) -> np.ndarray:
+    """The view-dependent (per node, not per pixel) weights of a strategy for the given nodes.
+
+    Parameters
+    ----------
+    centers : ndarray, shape (n, 3)
+        Centres of the nodes the view uses, nearest first.
+    eye : array_like, shape (3,)
+        The observer.
+    strategy : str
+        One of `STRATEGIES`.
+    knn_k : int, keyword-only
+        smooth_knn's k: the weight reaches zero at the distance of the k-th nearest node.
+    cam_exponent : float, keyword-only
+        soft_z's exponent on 1 / distance.
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        Non-negative weights; they sum to 1 (positional, smooth_knn, soft_z) or are all 1.
+    """
+    c = np.asarray(centers, dtype=np.float64).reshape(-1, 3)
+    d = np.linalg.norm(c - np.asarray(eye, dtype=np.float64), axis=1)
+    n = len(d)
+    if strategy in ("mesh_layering", "binary_merge", "weighted_blending"):
+        return np.ones(n)
+    scale = max(float(d.max()), 1.0) * 1e-12
+    if strategy == "positional_weighted":
+        at = d <= scale
+        if at.any():  # at a node centre: that node alone (two nodes at one centre share equally)
+            return at / at.sum()
+        w = 1.0 / d
+        return w / w.sum()
+    if strategy == "soft_z":
+        w = 1.0 / np.maximum(d, scale) ** cam_exponent
+        return w / w.sum()
+    if strategy == "smooth_knn":
+        # Weights fall to zero at the k-th nearest node's distance (beyond the last node: twice its
+        # distance), so a node entering or leaving the k-set does so with weight 0.
+        thr = d[knn_k - 1] if n >= knn_k else 2.0 * float(d.max()) + scale
+        w = np.clip(1.0 - d / max(thr, scale), 0.0, None)
+        if w.sum() <= 0:
+            w = (d <= d.min() + scale).astype(np.float64)
+        return w / w.sum()
+    raise ValueError(f"unknown strategy {strategy!r}; choose one of {', '.join(STRATEGIES)}")
+
+
+_MERGE_VS = """
+#version 430
+void main() {
+    vec2 p = vec2((gl_VertexID << 1) & 2, gl_VertexID & 2);
+    gl_Position = vec4(p * 2.0 - 1.0, 0.0, 1.0);
+}
+"""
+
+_MERGE_FS = """
+#version 430
+uniform sampler2D col[4];   // rgb, coverage (0 none, 1 real, 2 gap fill, 3 background)
+uniform sampler2D dat[4];   // planar depth, quality, stretch, node id
+uniform int n;
+uniform int strategy;
+uniform float node_w[4];
+uniform float depth_tol;
+uniform float soft_sigma;
+uniform vec3 soft_exp;
+layout(location = 0) out vec4 out_color;   // rgb, tear flag
+layout(location = 1) out vec4 out_weight;  // weight of each slot
+const float BIG = 3.0e38;
+void main() {
+    ivec2 p = ivec2(gl_FragCoord.xy);
+    vec4 c[4];
+    vec4 d[4];
+    for (int i = 0; i < n; ++i) { c[i] = texelFetch(col[i], p, 0); d[i] = texelFetch(dat[i], p, 0); }
+    // Nodes with zero view weight only fill gaps: find whether any preferred node covers the pixel.
+    bool any_pref = false;
+    bool any_real = false;
+    for (int i = 0; i < n; ++i) {
+        bool real = c[i].a > 0.5 && c[i].a < 1.5;
+        any_real = any_real || real;
+        any_pref = any_pref || (real && node_w[i] > 0.0);
+    }
+    float w[4] = float[4](0.0, 0.0, 0.0, 0.0);
+    // Output flag: 0 real geometry, 1 tear (a visibility gap, filled or black), 2 background.
+    float flag = 0.0;
+    if (!any_real) {
+        // The nearest node that saw the sky in this direction, else the nearest gap fill.
+        int sky = -1;
+        for (int i = n - 1; i >= 0; --i)
+            if (c[i].a > 2.5) sky = i;
+        float zt = BIG;
+        int best = -1;
+        for (int i = 0; i < n; ++i)
+            if (c[i].a > 1.5 && c[i].a < 2.5 && d[i].x < zt) { zt = d[i].x; best = i; }
+        if (sky >= 0) { w[sky] = 1.0; flag = 2.0; }
+        else { flag = 1.0; if (best >= 0) w[best] = 1.0; }
+    } else if (strategy == 0) {
+        // Layering: the first node (nearest first) with real geometry.
+        for (int i = 0; i < n; ++i)
+            if (c[i].a > 0.5 && c[i].a < 1.5) { w[i] = 1.0; break; }
+    } else {
+        bool use[4];
+        float zmin = BIG;
+        for (int i = 0; i < n; ++i) {
+            use[i] = c[i].a > 0.5 && c[i].a < 1.5 && (!any_pref || node_w[i] > 0.0);
+            if (use[i]) zmin = min(zmin, d[i].x);
+        }
+        float lim = zmin * (1.0 + depth_tol);
+        if (strategy == 1) {
+            int best = -1;
+            float qb = -1.0;
+            for (int i = 0; i < n; ++i)
+                if (use[i] && d[i].x <= lim && d[i].y > qb) { qb = d[i].y; best = i; }
+            w[best] = 1.0;
+        } else {
+            float sum = 0.0;
+            for (int i = 0; i < n; ++i) {
+                if (!use[i]) continue;
+                float wi;
+                if (strategy == 4) {
+                    float r = (d[i].x - zmin) / (soft_sigma * zmin);
+                    wi = exp(-r * r) * pow(max(d[i].z * d[i].y, 1e-6), soft_exp.x)
+                       * pow(zmin / d[i].x, soft_exp.y) * node_w[i];
+                } else {
+                    wi = d[i].x <= lim ? d[i].y * (strategy == 2 ? 1.0 : node_w[i]) : 0.0;
+                }
+                w[i] = wi;
+                sum += wi;
+            }
+            if (sum > %EPS%) {
+                for (int i = 0; i < n; ++i) w[i] /= sum;
+            } else {
+                // Every weight vanished (grazing triangles, q = 0): an even average of the close samples.
+                float m = 0.0;
+                for (int i = 0; i < n; ++i) { w[i] = (use[i] && d[i].x <= lim) ? 1.0 : 0.0; m += w[i]; }
+                for (int i = 0; i < n; ++i) w[i] /= m;
+            }
+        }
+    }
+    vec3 rgb = vec3(0.0);
+    for (int i = 0; i < n; ++i) rgb += w[i] * c[i].rgb;
+    out_color = vec4(rgb, flag);
+    out_weight = vec4(w[0], w[1], w[2], w[3]);
+}
+""".replace("%EPS%", repr(tol.weight_eps))
+
+
+_PROBE_FS = """
+#version 430
+uniform int n_masks;
+uniform sampler2D masks[3];
+out vec4 out_color;
+void main() {
+    for (int i = 0; i < n_masks; ++i) {
+        float a = texelFetch(masks[i], ivec2(gl_FragCoord.xy), 0).a;
+        if (a > 0.5 && a < 1.5) discard;
+    }
+    out_color = vec4(0.0);
+}
+"""
+
+
+class _Slots:
+    """Per output size: one float framebuffer per node slot, and the merge output."""
+
+    def __init__(self, ctx: moderngl.Context, size: tuple[int, int]) -> None:
+        self.slots = []
+        for _ in range(MAX_NODES):
+            tex = [ctx.texture(size, 4, dtype="f4") for _ in range(2)]
+            for t in tex:
+                t.filter = (moderngl.NEAREST, moderngl.NEAREST)
+            depth = ctx.depth_renderbuffer(size)
+            self.slots.append((ctx.framebuffer(tex, depth), tex, depth))
+        self.out_tex = [ctx.renderbuffer(size, 4, dtype="f4") for _ in range(2)]
+        self.out = ctx.framebuffer(self.out_tex)
+
+    def release(self) -> None:
+        for fbo, tex, depth in self.slots:
+            fbo.release()
+            depth.release()
+            for t in tex:
+                t.release()
+        self.out.release()
+        for t in self.out_tex:
+            t.release()
+
+
+class Synthesizer:
+    """Synthesizes views of a set of nodes with any strategy (the `ibr` entry point for navigation).
+
+    Parameters
+    ----------
+    ctx : moderngl.Context
+        The context (`ibr.gl.get_context`).
+    nodes, meshes : sequences of Node and Mesh
+        Every node of the scene and its triangulation, index-aligned.
+    options : MergeOptions
+        Strategy parameters.
+
+    Nodes are uploaded through a `WorkingSet`, so a path that keeps the same nodes uploads each
+    once (see ``uploads``). Release with `release` or use as a context manager.
+    """
+
+    def __init__(self, ctx: moderngl.Context, nodes: Sequence[Node], meshes: Sequence[Mesh], *,
+                 options: MergeOptions = MergeOptions()) -> None:
+        self.ctx = ctx
+        self.options = options
+        self.working_set = WorkingSet(ctx, nodes, meshes,
+                                      capacity=max(options.nodes_per_view, options.knn_k, 2))
+        self.program = ctx.program(vertex_shader=_MERGE_VS, fragment_shader=_MERGE_FS)
+        self.program["col"].value = tuple(range(0, 2 * MAX_NODES, 2))
+        self.program["dat"].value = tuple(range(1, 2 * MAX_NODES, 2))
+        self.vao = ctx.vertex_array(self.program, [])
+        self.probe = ctx.program(vertex_shader=_MERGE_VS, fragment_shader=_PROBE_FS)
+        self.probe["masks"].value = (1, 2, 3)
+        self.probe_vao = ctx.vertex_array(self.probe, [])
+        self.query = ctx.query(samples=True)
+        self._slots: dict[tuple[int, int], _Slots] = {}
+
+    @property
+    def uploads(self) -> int:
+        """Node uploads so far."""
+        return self.working_set.uploads
+
+    def select(self, eye, strategy: str) -> np.ndarray:
+        """Indices of the nodes a view from ``eye`` combines with ``strategy``, nearest first."""
+        k = self.options.knn_k - 1 if strategy == "smooth_knn" else self.options.nodes_per_view
+        return nearest_nodes(self.working_set.centers, eye, max(k, 1))
+
+    def render(self, camera: Camera, strategy: str) -> View:
+        """Synthesize the view of ``camera`` with ``strategy``."""
+        if strategy not in _CODE:
+            raise ValueError(f"unknown strategy {strategy!r}; choose one of {', '.join(STRATEGIES)}")
+        t0 = time.perf_counter()
+        opt = self.options
+        order = self.select(camera.eye, strategy)
+        # smooth_knn weights need the k-th node's distance, which is not drawn.
+        ring = nearest_nodes(self.working_set.centers, camera.eye, opt.knn_k)
+        weights = node_weights(self.working_set.centers[ring], camera.eye, strategy, knn_k=opt.knn_k,
+                               cam_exponent=opt.soft_exponents[2])[: len(order)]
+        gpu = self.working_set.acquire(order)
+        size = (camera.width, camera.height)
+        slots = self._slots.get(size)
+        if slots is None:
+            slots = self._slots[size] = _Slots(self.ctx, size)
+        planes = shared_near_far(gpu, camera)
+        faces = tris = skipped = 0
+        layering = strategy == "mesh_layering"
+        for i, g in enumerate(gpu):
+            fbo, tex, _ = slots.slots[i]
+            fbo.use()
+            fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+            # A node that only fills gaps (every later node in layering; a zero-weight node in a
+            # blend) is masked by the earlier nodes that outrank it, and skipped when they left no gap.
+            masks = []
+            if i > 0 and (layering or weights[i] <= 0):
+                masks = [slots.slots[j][1][0] for j in range(i) if layering or weights[j] > 0]
+            if masks and (not opt.restrict_secondary or not self._has_gap(masks)):
+                if opt.restrict_secondary:
+                    skipped += 1
+                    continue
+                masks = []
+            fbo.use()
+            f, t = draw(g, camera, planes, fill_gaps=opt.fill_gaps, masks=masks)
+            faces, tris = faces + f, tris + t
+        self.ctx.disable(moderngl.DEPTH_TEST)
+        slots.out.use()
+        prog = self.program
+        prog["n"].value = len(gpu)
+        prog["strategy"].value = _CODE[strategy]
+        prog["node_w"].value = tuple(float(x) for x in np.pad(weights, (0, MAX_NODES - len(weights))))
+        prog["depth_tol"].value = opt.depth_tol
+        prog["soft_sigma"].value = opt.soft_sigma
+        prog["soft_exp"].value = tuple(opt.soft_exponents)
+        for i in range(len(gpu)):
+            slots.slots[i][1][0].use(2 * i)
+            slots.slots[i][1][1].use(2 * i + 1)
+        self.vao.render(moderngl.TRIANGLES, vertices=3)
+        self.ctx.finish()
+        t1 = time.perf_counter()
+        rgba = readback(slots.out, attachment=0)
+        wts = readback(slots.out, attachment=1)[..., : len(gpu)]
+        t2 = time.perf_counter()
+        flag = np.rint(rgba[..., 3])
+        return View(color=np.ascontiguousarray(rgba[..., :3]), tear=flag == 1, background=flag == 2,
+                    contributions=np.ascontiguousarray(wts), nodes=tuple(int(i) for i in order),
+                    faces_drawn=faces, triangles_drawn=tris, nodes_skipped=skipped,
+                    seconds_synthesis=t1 - t0, seconds_total=t2 - t0)
+
+    def _has_gap(self, masks) -> bool:
+        """Whether any pixel of the bound framebuffer is left uncovered by real geometry of ``masks``."""
+        self.ctx.disable(moderngl.DEPTH_TEST)  # no depth writes: the probe must leave no trace
+        self.probe["n_masks"].value = len(masks)
+        for j, m in enumerate(masks):
+            m.use(1 + j)
+        with self.query:
+            self.probe_vao.render(moderngl.TRIANGLES, vertices=3)
+        return bool(self.query.samples)
+
+    def release(self) -> None:
+        """Free GPU objects (uploaded nodes, framebuffers, the merge program)."""
+        self.working_set.release()
+        for s in self._slots.values():
+            s.release()
+        self._slots.clear()
+        self.vao.release()
+        self.program.release()
+        self.probe_vao.release()
+        self.probe.release()  # moderngl queries have no release; they go with the context
+
+    def __enter__(self) -> "Synthesizer":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.release()
