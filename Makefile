@@ -2,7 +2,7 @@
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
-SYSTEM_PACKAGES := libllvm19 libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri
+SYSTEM_PACKAGES := libllvm19 libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri chromium
 
 .PHONY: setup demo test bench clean
 
