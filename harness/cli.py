@@ -93,9 +93,111 @@ def _add_render(sub) -> None:
     p.set_defaults(func=cmd_render)
 
 
+# ---- run and check -------------------------------------------------------------------------
+
+def _add_evaluation(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--path", default=None, help="camera path (default: the scene's first)")
+    p.add_argument("--strategies", default=None,
+                   help="comma-separated strategies (default: all of them)")
+    p.add_argument("--method", default="bottomup", help="triangulation method: topdown, bottomup or grid")
+    p.add_argument("--max-error", type=float, default=0.5, help="triangulation error bound, pixels (default 0.5)")
+    p.add_argument("--face-resolution", type=int, default=None, help="override the scene's cube face size")
+    p.add_argument("--spp", type=int, default=None, help="override the scene's samples per pixel")
+    p.add_argument("--workers", type=int, default=2, help="scoring processes (default 2; 0 scores in-process)")
+    _add_common(p)
+
+
+def _evaluate(args):
+    """Load, validate and evaluate what ``args`` asks for; returns (spec, path, result)."""
+    from harness.evaluate import RunConfig, evaluate, with_settings
+    from harness.render import validate_nodes
+    from harness.spec import load_scene
+    from harness.variant import resolve_variant
+
+    spec = with_settings(load_scene(args.scene), face_resolution=args.face_resolution, spp=args.spp)
+    path = spec.path(args.path)
+    strategies = tuple(s.strip() for s in args.strategies.split(",") if s.strip()) if args.strategies else None
+    config = RunConfig(**({"strategies": strategies} if strategies is not None else {}), method=args.method,
+                       max_error=args.max_error, workers=args.workers)
+    variant = resolve_variant(args.variant)
+    validate_nodes(spec, variant=variant)
+    return spec, path, evaluate(spec, path, config=config, variant=variant, cache=_cache(args))
+
+
+def _out_dir(args, spec, path) -> Path:
+    out = args.out or REPO_ROOT / "reports" / spec.name / path.name
+    if out.exists() and not out.is_dir():
+        from harness.errors import UserError
+
+        raise UserError(f"output {out} is a file, not a folder; pass another --out")
+    return out
+
+
+def cmd_run(args) -> int:
+    """Score every strategy on a path and write metrics.json, report.html and report.md."""
+    from harness.report import write_report
+    from harness.store import to_document, write_json
+
+    from harness.spec import load_scene
+
+    _out_dir(args, load_scene(args.scene), load_scene(args.scene).path(args.path))  # fail before the work
+    spec, path, result = _evaluate(args)
+    out = _out_dir(args, spec, path)
+    write_json(out / "metrics.json", to_document(result))
+    html, _ = write_report(result, out)
+    best = max(result.strategies, key=lambda s: -1e300 if s.psnr.mean is None else s.psnr.mean)
+    ci = "" if best.psnr.lo is None else f" [{best.psnr.lo:.2f}, {best.psnr.hi:.2f}]"
+    psnr = "undefined" if best.psnr.mean is None else f"{best.psnr.mean:.2f} dB"
+    print(f"{spec.name}/{path.name}: best {best.name}, PSNR {psnr}{ci} over {result.frames} frames "
+          f"(noise floor {result.noise_floor.psnr.mean or float('nan'):.2f} dB); report: {html}")
+    return 0
+
+
+def _add_run(sub) -> None:
+    p = sub.add_parser("run", help="score every strategy against ground truth and write a report")
+    p.add_argument("scene", nargs="?", default="stonehenge", help="built-in scene or scene TOML (default stonehenge)")
+    p.add_argument("--out", type=Path, default=None, help="output folder (default reports/<scene>/<path>/)")
+    _add_evaluation(p)
+    p.set_defaults(func=cmd_run)
+
+
+def cmd_check(args) -> int:
+    """Evaluate and compare with a baseline; exit 1 with a table when anything fell short."""
+    from harness.gate import Tolerances, compare, table
+    from harness.store import read_json, to_document, write_json
+
+    if args.tolerance_db < 0:
+        from harness.errors import UserError
+
+        raise UserError(f"--tolerance-db must be >= 0, got {args.tolerance_db}")
+    baseline = None if args.update_baseline else read_json(args.baseline)
+    spec, path, result = _evaluate(args)
+    doc = to_document(result, per_frame=False)
+    if args.update_baseline:
+        write_json(args.baseline, doc)
+        print(f"baseline {args.baseline} written ({len(doc['strategies'])} strategies, {spec.name}/{path.name})")
+        return 0
+    findings = compare(baseline, doc, Tolerances(psnr_db=args.tolerance_db))
+    failed = [f for f in findings if not f.passed]
+    print(table(findings))
+    print(f"{spec.name}/{path.name}: {len(findings) - len(failed)} of {len(findings)} checks passed "
+          f"against {args.baseline}")
+    return 1 if failed else 0
+
+
+def _add_check(sub) -> None:
+    p = sub.add_parser("check", help="gate: compare a run with a committed baseline")
+    p.add_argument("scene", help="built-in scene or scene TOML")
+    p.add_argument("--baseline", type=Path, required=True, help="baseline JSON (reports/baselines/...)")
+    p.add_argument("--tolerance-db", type=float, default=0.5, help="allowed PSNR drop in dB (default 0.5)")
+    p.add_argument("--update-baseline", action="store_true", help="rewrite the baseline from this run")
+    _add_evaluation(p)
+    p.set_defaults(func=cmd_check)
+
+
 # ---- entry point --------------------------------------------------------------------------
 
-SUBCOMMANDS = (_add_scenes, _add_render)
+SUBCOMMANDS = (_add_scenes, _add_render, _add_run, _add_check)
 """Parser blocks, one per subcommand; add yours here."""
 
 

@@ -9,6 +9,7 @@ planar depth along the camera's axis: ``Z = t * cos(theta) + near_clip``.
 from __future__ import annotations
 
 import hashlib
+import time
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,7 +25,7 @@ from ibr.cubemap import FACE_NAMES, face_camera
 from ibr.cull import visible_faces
 from ibr.node import Node, read_channels, write_exr_atomic
 
-RENDER_FORMAT = 2
+RENDER_FORMAT = 3
 """Version of the render passes; part of every cache key."""
 NEAR_CLIP_REL = 1e-4
 """Near clip distance as a fraction of the scene's bounding-box diagonal."""
@@ -381,11 +382,15 @@ def render_truth(spec: SceneSpec, camera: Camera, *, variant: str, cache: Cache,
     entry = cache.get(key)
     if entry is not None:
         color, depth, hit, normal = _unpack(entry[1])
+        # The time Mitsuba took when the entry was made: a cached frame still knows its cost.
+        seconds = float(entry[0].get("ibr_render_seconds", "nan"))
     else:
+        t0 = time.perf_counter()
         depth, hit, normal = _geometry(loaded, [camera])[0]
         color = _color(loaded, camera, spec, seed)
-        cache.put(key, {"ibr_kind": "truth"}, _pack(color, depth, hit, normal))
-    return Frame(color, depth, hit, normal, camera, _meta(spec, variant, seed))
+        seconds = time.perf_counter() - t0
+        cache.put(key, {"ibr_kind": "truth", "ibr_render_seconds": repr(seconds)}, _pack(color, depth, hit, normal))
+    return Frame(color, depth, hit, normal, camera, dict(_meta(spec, variant, seed), render_seconds=seconds))
 
 
 # ---- face skipping ------------------------------------------------------------------------
