@@ -140,7 +140,9 @@ void main() {
     vec3 rgb = cube_lookup(sample_xy, k).rgb;
     out_color = gap ? vec4(v_color, 2.0) : vec4(rgb, 1.0);
     out_data = vec4(v_depth, quality, min(texels, 1.0), node_id);
-    gl_FragDepth = log(v_depth * inv_near) * inv_log_range;
+    // A gap fill is no surface: it must never hide a real triangle of this node, so it sits just in
+    // front of the background (depth 1) and behind all real geometry (log depth < 1 - 7e-5).
+    gl_FragDepth = gap ? %GAP_DEPTH% : log(v_depth * inv_near) * inv_log_range;
 }
 """
 
@@ -187,7 +189,8 @@ def _glsl_vec3s(rows: np.ndarray) -> str:
 
 _COMMON_GLSL = (_COMMON_GLSL.replace("%RIGHT%", _glsl_vec3s(RIGHT)).replace("%UP%", _glsl_vec3s(UP))
                 .replace("%AXIS%", _glsl_vec3s(AXIS)).replace("%TIE%", repr(float(tol.face_tie_rel))))
-_FRAGMENT_SHADER = _FRAGMENT_SHADER.replace("%COMMON%", _COMMON_GLSL).replace("%GAP%", repr(float(tol.gap_stretch)))
+_FRAGMENT_SHADER = (_FRAGMENT_SHADER.replace("%COMMON%", _COMMON_GLSL).replace("%GAP%", repr(float(tol.gap_stretch)))
+                    .replace("%GAP_DEPTH%", repr(1.0 - 2.0 ** -20)))
 _BACKGROUND_SHADER = _BACKGROUND_SHADER.replace("%COMMON%", _COMMON_GLSL)
 
 _UPLOAD_TOTAL = [0]  # a list so GpuNode can count without a global statement

@@ -1,0 +1,94 @@
+"""The ``run`` and ``check`` subcommands: outputs, the committed baselines gate, bad input, Ctrl-C."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from harness.cli import main
+
+REPO = Path(__file__).resolve().parents[2]
+SMALL = ("--face-resolution", "32", "--spp", "4", "--workers", "0")
+
+
+def run_cli(capsys, *argv):
+    rc = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def test_run_writes_metrics_and_reports(tmp_path, capsys, mitsuba_variant):
+    out = tmp_path / "out"
+    rc, stdout, err = run_cli(capsys, "run", "spheres", "--path", "short", "--out", out, "--cache-dir",
+                              tmp_path / "cache", "--strategies", "mesh_layering,positional_weighted",
+                              "--variant", mitsuba_variant, *SMALL)
+    assert rc == 0, err
+    doc = json.loads((out / "metrics.json").read_text())
+    assert list(doc["strategies"]) == ["mesh_layering", "positional_weighted"]
+    assert doc["variant"] == mitsuba_variant and doc["frames"] == 4
+    assert (out / "report.html").stat().st_size > 10_000 and "report.html" in (out / "report.md").read_text()
+    # The one-line summary: best strategy, its PSNR and interval, where the report is.
+    line = stdout.strip().splitlines()[-1]
+    assert "best" in line and "dB" in line and str(out / "report.html") in line
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]
+
+
+@pytest.mark.parametrize("argv, message", [
+    (("run", "spheres", "--strategies", "mesh_layering,nope"), "unknown strategy"),
+    (("run", "spheres", "--path", "nowhere"), "has no path"),
+    (("run", "spheres", "--max-error", "-1"), "max_error"),
+    (("run", "nosuchscene"), "unknown scene"),
+    (("check", "spheres", "--baseline", "{tmp}/missing.json"), "does not exist"),
+    (("check", "spheres", "--baseline", "{tmp}/bad.json"), "not readable JSON"),
+    (("run", "spheres", "--out", "{tmp}/afile"), "is a file"),
+])
+def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, message):
+    (tmp_path / "bad.json").write_text("[1, 2")
+    (tmp_path / "afile").write_text("x")
+    rc, _, err = run_cli(capsys, *(a.format(tmp=tmp_path) for a in argv), "--cache-dir", tmp_path / "cache")
+    assert rc == 2
+    assert len(err.strip().splitlines()) == 1 and message in err, err
+    assert not (tmp_path / "cache").exists() or not any((tmp_path / "cache").rglob("*.exr"))
+
+
+def test_committed_baseline_gate_passes(tmp_path, capsys, mitsuba_variant):
+    """The CI gate: a change that degrades image quality on this path fails the test suite."""
+    baseline = REPO / "reports" / "baselines" / "stonehenge-short.json"
+    rc, out, err = run_cli(capsys, "check", "stonehenge", "--path", "short", "--baseline", baseline,
+                           "--cache-dir", tmp_path / "cache", "--variant", mitsuba_variant)
+    assert rc == 0, out + err
+
+
+def test_gate_fails_against_a_baseline_better_than_the_run(tmp_path, capsys, mitsuba_variant):
+    base = json.loads((REPO / "reports" / "baselines" / "stonehenge-short.json").read_text())
+    base["strategies"]["binary_merge"]["psnr"] += 2.0
+    (tmp_path / "better.json").write_text(json.dumps(base))
+    rc, out, _ = run_cli(capsys, "check", "stonehenge", "--path", "short", "--baseline", tmp_path / "better.json",
+                         "--cache-dir", tmp_path / "cache", "--variant", mitsuba_variant)
+    assert rc == 1 and "binary_merge" in out and "psnr" in out
+
+
+def test_ctrl_c_leaves_no_half_written_report(tmp_path, mitsuba_variant):
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "harness.cli", "run", "spheres", "--out", str(out), "--cache-dir",
+           str(tmp_path / "cache"), "--variant", mitsuba_variant, "--face-resolution", "32", "--spp", "4"]
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not any((tmp_path / "cache").rglob("*.exr")):
+        time.sleep(0.05)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGINT)
+    proc.communicate(timeout=60)
+    assert proc.returncode == 130
+    for name in ("metrics.json", "report.html", "report.md"):
+        p = out / name
+        if p.exists():  # finished before the signal: then it must be whole
+            assert p.stat().st_size > 0 and (name != "metrics.json" or json.loads(p.read_text()))
+    leftovers = list(out.rglob(".*")) if out.exists() else []
+    assert not leftovers, f"temporary files left behind: {leftovers}"
