@@ -173,9 +173,8 @@ def evaluate(spec: SceneSpec, path: PathSpec, *, config: RunConfig = RunConfig()
                 render_s.append(float(truth.meta.get("render_seconds", float("nan"))))
                 t_disp = metrics.to_display(truth.color)
                 images, reals, views = [], [], []
-                for j, s in enumerate(config.strategies):
+                for s in config.strategies:
                     v = syn.render(cam, s)
-                    timings[i, j] = v.seconds_synthesis * 1e3, v.seconds_total * 1e3
                     images.append(metrics.to_display(v.color))
                     reals.append(~v.tear & ~v.background)
                     views.append(v)
@@ -192,8 +191,14 @@ def evaluate(spec: SceneSpec, path: PathSpec, *, config: RunConfig = RunConfig()
                 else:
                     pending.append(pool.submit(_score, *args))
                     collect(False)
-            uploads = syn.uploads
             collect(True)
+            # Timed apart, once the scoring processes are idle, so they do not steal the cores;
+            # strategies interleave frame by frame so their ratios hold on a noisy machine.
+            for i, cam in enumerate(tqdm(cams, desc="timing", unit="frame", disable=quiet)):
+                for j, s in enumerate(config.strategies):
+                    v = syn.render(cam, s)
+                    timings[i, j] = v.seconds_synthesis * 1e3, v.seconds_total * 1e3
+            uploads = syn.uploads
         # Noise floor: the same frames again with another seed.
         picks = sorted(set(np.linspace(0, n_frames - 1, min(config.noise_frames, n_frames)).round().astype(int)))
         floor = []

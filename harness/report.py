@@ -10,8 +10,6 @@ from __future__ import annotations
 import base64
 import io
 import math
-import os
-import tempfile
 from dataclasses import dataclass, fields
 from pathlib import Path
 
@@ -25,6 +23,7 @@ from matplotlib.ticker import MaxNLocator
 from harness.metrics import Value
 from harness.results import NodeSummary, RunResult, StrategyImages, StrategyResult, Strip
 from harness.stats import Estimate
+from ibr.atomic import write_text_atomic
 
 PAPER_FPS = {
     "mesh_layering": 9.59,
@@ -596,25 +595,6 @@ def render_markdown(result: RunResult) -> str:
     return "\n".join(lines)
 
 
-def _write_atomic(*documents: tuple[Path, str]) -> None:
-    """Write every file to a temporary sibling, then move all into place; on any error remove the temporaries."""
-    temps: list[tuple[Path, Path]] = []
-    try:
-        for path, text in documents:
-            fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-            temps.append((Path(tmp), path))
-            with os.fdopen(fd, "w", encoding="utf-8") as f:
-                f.write(text)
-                f.flush()
-                os.fsync(f.fileno())
-        for tmp, path in temps:
-            os.replace(tmp, path)
-    except BaseException:  # Ctrl-C too: never leave a half-written temporary behind
-        for tmp, _ in temps:
-            tmp.unlink(missing_ok=True)
-        raise
-
-
 def write_report(result: RunResult, out_dir: Path) -> tuple[Path, Path]:
     """Write ``out_dir/report.html`` and ``out_dir/report.md``, atomically.
 
@@ -624,7 +604,7 @@ def write_report(result: RunResult, out_dir: Path) -> tuple[Path, Path]:
         What the run measured.
     out_dir : Path
         Output folder; created if missing. An existing report is replaced only once both new
-        documents are complete.
+        documents are built.
 
     Returns
     -------
@@ -634,6 +614,8 @@ def write_report(result: RunResult, out_dir: Path) -> tuple[Path, Path]:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     html_path, md_path = out_dir / "report.html", out_dir / "report.md"
-    # both documents are built in memory first: a failure while drawing leaves the old report
-    _write_atomic((html_path, render_html(result)), (md_path, render_markdown(result)))
+    # Both documents are built in memory first: a failure while drawing leaves the old report.
+    html, md = render_html(result), render_markdown(result)
+    write_text_atomic(html_path, html)
+    write_text_atomic(md_path, md)
     return html_path, md_path

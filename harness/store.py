@@ -6,14 +6,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from pathlib import Path
 
 from harness.errors import UserError
 from harness.metrics import Value
 from harness.results import RunResult
 from harness.stats import Estimate
+from ibr.atomic import write_text_atomic
 
 FORMAT = 1
 _FRAME_FIELDS = ("psnr", "ssim", "flip", "tear_coverage", "psnr_geometry", "ssim_geometry", "flip_geometry")
@@ -82,17 +81,7 @@ def to_document(result: RunResult, *, per_frame: bool = True) -> dict:
 
 def write_json(path: Path, doc: dict) -> None:
     """Write ``doc`` atomically as strict JSON (NaN and inf are refused, never written)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    text = json.dumps(doc, indent=1, allow_nan=False)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text + "\n")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_text_atomic(path, json.dumps(doc, indent=1, allow_nan=False) + "\n")
 
 
 def read_json(path: Path, what: str = "baseline") -> dict:

@@ -14,13 +14,13 @@ Header: ``ibr_center`` (float64 x3), ``ibr_faces`` (which faces hold data, e.g. 
 """
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import OpenEXR
+
+from ibr.atomic import atomic_path
 
 FORMAT_VERSION = 1
 _REQUIRED = ("R", "G", "B", "Z", "hit", "N.X", "N.Y", "N.Z")
@@ -104,16 +104,8 @@ def mask_invalid_depth(color, depth, hit, normal) -> tuple[np.ndarray, np.ndarra
 
 def write_exr_atomic(path, header: dict, channels: dict) -> None:
     """Write an EXR through a temporary file in the same folder, then rename it into place."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp.exr", dir=path.parent)
-    os.close(fd)
-    try:
-        OpenEXR.File(header, channels).write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp:
+        OpenEXR.File(header, channels).write(str(tmp))
 
 
 def node_channels(node: Node) -> dict:

@@ -182,14 +182,16 @@ def test_interrupt_while_writing_leaves_no_temporary(tmp_path, monkeypatch):
     def interrupted(src, dst):
         raise KeyboardInterrupt  # as if Ctrl-C arrived between writing and moving into place
 
-    monkeypatch.setattr(report.os, "replace", interrupted)
+    import ibr.atomic
+
+    monkeypatch.setattr(ibr.atomic.os, "replace", interrupted)
     monkeypatch.setattr(report, "render_html", lambda result: "new html")
     monkeypatch.setattr(report, "render_markdown", lambda result: "new md")
     with pytest.raises(KeyboardInterrupt):
         report.write_report(_run_result(), tmp_path)
     assert (tmp_path / "report.html").read_text() == "old html"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["report.html"]
-    monkeypatch.setattr(report.os, "replace", real_replace)
+    monkeypatch.setattr(ibr.atomic.os, "replace", real_replace)
     report.write_report(_run_result(), tmp_path)
     assert (tmp_path / "report.html").read_text() == "new html"
 

@@ -1,0 +1,531 @@
+"""Numerical stress cases (``ibr-harness stress``): each returns a verdict and the figure behind it.
+
+The cases probe what an image-based renderer gets wrong numerically: scale and distance from the
+origin (float32 cancellation), an observer at or between node centres, grazing and very near or
+far geometry, background at infinity and none at all, odd image sizes and fields of view, and
+broken node files. Scale and translation use real Mitsuba nodes and ground truth (the spheres
+scene, small); the rest use nodes ray-cast analytically here (`cast`), whose truth is exact.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import platform
+import tempfile
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from harness import metrics
+from harness.metrics import Value
+from ibr.camera import Camera
+from ibr.cubemap import face_directions
+from ibr.merge import STRATEGIES, MergeOptions, Synthesizer
+from ibr.node import Node, read_node, write_node
+from ibr.reproject import COVERAGE_REAL, GpuNode, render
+from ibr.triangulate import triangulate
+
+PSNR_TOL_DB = 0.1
+"""Largest PSNR change (any strategy, any frame) a scale or translation may cause."""
+FLICKER_MAX = 0
+"""Winner flips without a geometric reason allowed along the slow path over a wall."""
+
+
+@dataclass(frozen=True)
+class Case:
+    """One stress case's outcome."""
+
+    name: str
+    """Case name, e.g. ``scale_1e4``."""
+    passed: bool
+    """Whether the case met its criterion."""
+    figure: str
+    """The number behind the verdict, in words (e.g. ``max |dPSNR| 0.03 dB``)."""
+
+
+@dataclass(frozen=True)
+class Sizes:
+    """How large the stress renders are."""
+
+    face: int
+    """Cube face size of every node."""
+    view: int
+    """Output width and height of the synthesized views."""
+    frames: int
+    """Ground-truth frames of the scale and translation cases."""
+    spp: int
+    """Colour samples per pixel of the Mitsuba renders."""
+
+
+QUICK = Sizes(face=32, view=48, frames=2, spp=4)
+FULL = Sizes(face=64, view=64, frames=4, spp=16)
+
+
+# ---- an analytic scene, ray-cast exactly ---------------------------------------------------------
+
+@dataclass(frozen=True)
+class Scene:
+    """Spheres, an optional box room seen from inside and an optional strip of the plane z = 0."""
+
+    spheres: tuple[tuple[tuple[float, float, float], float], ...] = ()
+    """(centre, radius) of each sphere."""
+    room: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
+    """(min corner, max corner) of a closed box around everything, or None (open sky)."""
+    strip: tuple[float, float, float, float] | None = None
+    """(x0, x1, y0, y1) bounds of a rectangle of the plane z = 0, seen from either side, or None."""
+
+
+def pattern(p: np.ndarray) -> np.ndarray:
+    """A smooth procedural texture on world points (..., 3), linear RGB in (0.1, 0.9)."""
+    return (0.5 + 0.4 * np.sin(np.stack([2.1 * p[..., 0] + 1.3 * p[..., 2], 1.7 * p[..., 1] - 0.9 * p[..., 0],
+                                         1.1 * p[..., 2] + 1.9 * p[..., 1] + 0.5], -1))).astype(np.float32)
+
+
+def sky(d: np.ndarray) -> np.ndarray:
+    """Colour of the environment at infinity in direction ``d`` (..., 3), linear RGB."""
+    u = d / np.linalg.norm(d, axis=-1, keepdims=True)
+    return (0.45 + 0.3 * u * np.array([1.0, 0.8, -0.6])).astype(np.float32)
+
+
+def cast(scene: Scene, origin, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Ray parameter t (inf on a miss), hit point and unit normal of rays ``origin + t dirs``."""
+    o = np.asarray(origin, dtype=np.float64)
+    d = np.asarray(dirs, dtype=np.float64)
+    t = np.full(d.shape[:-1], np.inf)
+    n = np.zeros(d.shape)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if scene.room is not None:
+            lo, hi = (np.asarray(x, dtype=np.float64) for x in scene.room)
+            safe = np.where(d == 0, 1.0, d)
+            walls = np.where(d > 0, (hi - o) / safe, np.where(d < 0, (lo - o) / safe, np.inf))
+            axis = np.argmin(walls, axis=-1)
+            tw = np.min(walls, axis=-1)
+            t = tw
+            n = -np.sign(np.take_along_axis(d, axis[..., None], -1)) * np.eye(3)[axis]
+        for c, r in scene.spheres:
+            oc = o - np.asarray(c, dtype=np.float64)
+            a = np.einsum("...i,...i->...", d, d)
+            b = np.einsum("...i,i->...", d, oc)
+            disc = b * b - a * (oc @ oc - r * r)
+            ts = (-b - np.sqrt(np.maximum(disc, 0.0))) / a
+            ts = np.where((disc > 0) & (ts > 0), ts, np.inf)
+            near = ts < t
+            t = np.where(near, ts, t)
+            n = np.where(near[..., None], (o + ts[..., None] * d - np.asarray(c)) / r, n)
+        if scene.strip is not None:
+            x0, x1, y0, y1 = scene.strip
+            tp = np.where(d[..., 2] != 0, -o[2] / d[..., 2], np.inf)
+            p = o + np.where(np.isfinite(tp), tp, 0.0)[..., None] * d
+            inside = (tp > 0) & (p[..., 0] >= x0) & (p[..., 0] <= x1) & (p[..., 1] >= y0) & (p[..., 1] <= y1)
+            near = inside & (tp < t)
+            t = np.where(near, tp, t)
+            n = np.where(near[..., None], np.array([0.0, 0.0, 1.0]) * np.sign(o[2] or 1.0), n)
+        p = o + np.where(np.isfinite(t), t, 0.0)[..., None] * d
+    return t, p, n
+
+
+def cast_node(scene: Scene, center, size: int) -> Node:
+    """The node at ``center`` of ``scene``: exact planar depth, patterned colour, sky where it misses."""
+    d = face_directions(size)  # major component +-1, so the ray parameter is the planar depth
+    t, p, n = cast(scene, center, d)
+    hit = np.isfinite(t)
+    color = np.where(hit[..., None], pattern(p), sky(d))
+    return Node(np.asarray(center, dtype=np.float64), color.astype(np.float32),
+                np.where(hit, t, np.inf).astype(np.float32), hit,
+                np.where(hit[..., None], n, 0.0).astype(np.float32))
+
+
+def cast_view(scene: Scene, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+    """Exact view of ``scene``: linear colour (H, W, 3) and hit mask (H, W)."""
+    d = camera.pixel_directions()
+    t, p, _ = cast(scene, camera.eye, d)
+    hit = np.isfinite(t)
+    return np.where(hit[..., None], pattern(p), sky(d)).astype(np.float32), hit
+
+
+def _finite_view(v) -> bool:
+    """Colour and weights finite, each pixel's weights in [0, 1] summing to 1 (or 0 where nothing drew)."""
+    w = v.contributions
+    s = w.sum(-1)
+    return bool(np.all(np.isfinite(v.color)) and np.all(np.isfinite(w)) and np.all((w >= -1e-6) & (w <= 1 + 1e-6))
+                and np.all((np.abs(s - 1) < 1e-4) | (np.abs(s) < 1e-6)))
+
+
+def _synthesize(nodes, cameras, strategies=STRATEGIES, *, options: MergeOptions = MergeOptions()):
+    """Every strategy's view of every camera: list (cameras) of lists (strategies) of `View`."""
+    from ibr.gl import get_context
+
+    meshes = [triangulate(n) for n in nodes]
+    with Synthesizer(get_context(), nodes, meshes, options=options) as syn:
+        return [[syn.render(c, s) for s in strategies] for c in cameras]
+
+
+# ---- scale and distance from the origin (Mitsuba nodes) ----------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class Rendered:
+    """Mitsuba nodes of the spheres scene and ground truth along a short path."""
+
+    nodes: tuple[Node, ...]
+    """The scene's nodes."""
+    cameras: tuple[Camera, ...]
+    """Frames of the path."""
+    truth: tuple[np.ndarray, ...]
+    """Display-referred ground truth of each frame."""
+
+
+def rendered_spheres(sizes: Sizes, *, variant: str, cache) -> Rendered:
+    """The spheres scene rendered small (``sizes``) through the render cache."""
+    from harness.evaluate import with_settings
+    from harness.render import render_node, render_truth
+    from harness.spec import load_scene
+
+    spec = with_settings(load_scene("spheres"), face_resolution=sizes.face, spp=sizes.spp)
+    path = dataclasses.replace(spec.path("default"), frames=sizes.frames, resolution=(sizes.view, sizes.view))
+    nodes = tuple(render_node(spec, k, variant=variant, cache=cache) for k in range(len(spec.nodes)))
+    cams = tuple(path.cameras())
+    truth = tuple(metrics.to_display(render_truth(spec, c, variant=variant, cache=cache).color) for c in cams)
+    return Rendered(nodes, cams, truth)
+
+
+def _psnrs(nodes, cameras, truth) -> np.ndarray:
+    """PSNR (dB) of every strategy (rows) on every frame (columns) against ``truth``."""
+    views = _synthesize(nodes, cameras)
+    out = np.zeros((len(STRATEGIES), len(cameras)))
+    for i, (per, t) in enumerate(zip(views, truth)):
+        for j, v in enumerate(per):
+            p = metrics.psnr(t, metrics.to_display(v.color), data_range=1.0).value
+            out[j, i] = np.inf if p is None else p
+    return out
+
+
+def _moved(r: Rendered, *, scale: float = 1.0, offset=(0.0, 0.0, 0.0)) -> tuple[list[Node], list[Camera]]:
+    """The nodes and cameras of ``r`` as a renderer of the scene scaled by ``scale`` about the
+    origin, then translated by ``offset``, would give them."""
+    off = np.asarray(offset, dtype=np.float64)
+    nodes = [Node(n.center * scale + off, n.color, n.depth * np.float32(scale), n.hit, n.normal, n.faces, n.meta)
+             for n in r.nodes]
+    cams = [dataclasses.replace(c, eye=tuple(np.asarray(c.eye) * scale + off)) for c in r.cameras]
+    return nodes, cams
+
+
+def invariance_cases(r: Rendered) -> list[Case]:
+    """Scale by 1e-3, 1e3, 1e4 and translate by 1e5, 1e6: every strategy's PSNR within 0.1 dB."""
+    base = _psnrs(r.nodes, r.cameras, r.truth)
+    out = []
+    # Offsets with every component not representable in float32, so rounding anywhere shows.
+    direction = np.array([1.0, -0.7137, 0.4321])
+    for name, kw in (("scale_1e-3", dict(scale=1e-3)), ("scale_1e3", dict(scale=1e3)),
+                     ("scale_1e4", dict(scale=1e4)), ("translate_1e5", dict(offset=1e5 * direction)),
+                     ("translate_1e6", dict(offset=1e6 * direction))):
+        p = _psnrs(*_moved(r, **kw), r.truth)
+        with np.errstate(invalid="ignore"):
+            diff = np.where(np.isinf(base) & np.isinf(p), 0.0, np.abs(p - base))
+        worst = float(np.nanmax(np.where(np.isfinite(diff), diff, np.inf)))
+        j = int(np.unravel_index(np.argmax(np.nan_to_num(diff, nan=np.inf)), diff.shape)[0])
+        out.append(Case(name, worst <= PSNR_TOL_DB,
+                        f"max |dPSNR| {worst:.3f} dB ({STRATEGIES[j]}; base {base.mean():.2f} dB)"))
+    return out
+
+
+# ---- the observer at and between node centres ------------------------------------------------
+
+def observer_cases(r: Rendered, view: int) -> list[Case]:
+    """At a node centre, midway between two nodes, on their line beyond one, two nodes at one centre."""
+    from ibr.gl import get_context
+
+    ctx = get_context()
+    a, b = r.nodes[0], r.nodes[1]
+    look = np.array([-0.3, -1.0, -0.5])
+    cam = lambda eye: Camera(tuple(eye), tuple(look), (0.0, 0.0, -1.0), 70.0, view, view)
+    out = []
+    mesh_a = triangulate(a)
+    with GpuNode(ctx, mesh_a, a) as g:
+        own = render(g, cam(a.center), fill_gaps=True)
+    real = own.coverage == COVERAGE_REAL
+    views = _synthesize([a, b], [cam(a.center)], ["positional_weighted"])[0][0]
+    diff = float(np.abs(views.color[real] - own.color[real]).max()) if real.any() else math.inf
+    out.append(Case("observer_at_centre", bool(real.mean() > 0.2 and diff == 0.0 and _finite_view(views)),
+                    f"positional_weighted vs node's own image: max |diff| {diff:.2e} on {real.mean():.0%} of pixels"))
+    for name, eye in (("observer_midway", 0.5 * (a.center + b.center)),
+                      ("observer_on_line_beyond", a.center + 0.5 * (a.center - b.center))):
+        vs = _synthesize([a, b], [cam(eye)])[0]
+        bad = [s for s, v in zip(STRATEGIES, vs) if not _finite_view(v)]
+        w = vs[STRATEGIES.index("positional_weighted")].contributions
+        out.append(Case(name, not bad, "finite and normalised for all strategies" if not bad else
+                        f"non-finite or unnormalised: {', '.join(bad)}; positional weight range "
+                        f"{float(w.min()):.2f}..{float(w.max()):.2f}"))
+    twin = Node(a.center.copy(), a.color, a.depth, a.hit, a.normal, a.faces, a.meta)
+    vs = _synthesize([a, twin], [cam(a.center + np.array([0.05, -0.1, 0.03]))])[0]
+    bad = [s for s, v in zip(STRATEGIES, vs) if not _finite_view(v)]
+    pos = vs[STRATEGIES.index("positional_weighted")]
+    with GpuNode(ctx, mesh_a, a) as g:
+        alone = render(g, cam(a.center + np.array([0.05, -0.1, 0.03])), fill_gaps=True)
+    real = (alone.coverage == COVERAGE_REAL) & ~pos.tear & ~pos.background
+    # Identical twins blend to the node's own image up to float32 rounding of w * c + w * c.
+    d = float(np.abs(pos.color[real] - alone.color[real]).max()) if real.any() else math.inf
+    out.append(Case("two_nodes_one_centre", not bad and d < 1e-5,
+                    f"positional_weighted vs either node alone: max |diff| {d:.2e}"
+                    + (f"; non-finite: {', '.join(bad)}" if bad else "")))
+    return out
+
+
+# ---- geometry: grazing, very near and very far, flicker ---------------------------------------
+
+def grazing_case(face: int, view: int) -> Case:
+    """Two nodes just above a strip of plane they see almost edge-on (|N.V| < 0.1 on every triangle)."""
+    scene = Scene(strip=(1.0, 20.0, -2.0, 2.0))
+    nodes = [cast_node(scene, (0.0, y, 0.05), face) for y in (-0.3, 0.3)]
+    meshes = [triangulate(n) for n in nodes]
+    q = max((float(np.max(m.quality, initial=0.0)) for m in meshes), default=0.0)
+    ntri = sum(m.num_triangles for m in meshes)
+    cams = [Camera((x, 0.0, 1.5), (3.0, 0.0, -1.5), (0.0, 0.0, 1.0), 60.0, view, view) for x in (0.0, 2.0)]
+    views = [v for per in _synthesize(nodes, cams) for v in per]
+    ok = all(_finite_view(v) for v in views)
+    return Case("grazing_surface", ok and q < 0.1 and ntri > 0,
+                f"{ntri} triangles, max |N.V| {q:.3f}; outputs {'finite' if ok else 'NOT finite'}")
+
+
+def depth_range_case(face: int, view: int) -> Case:
+    """A sphere 1e-3 from the node centre and walls 1e4 away, in one node; eyes near and far."""
+    scene = Scene(spheres=(((1e-3, 0.0, 0.0), 3e-4), ((1.0, 0.4, -0.2), 0.3)),
+                  room=((-1e4, -1e4, -1e4), (1e4, 1e4, 1e4)))
+    nodes = [cast_node(scene, c, face) for c in ((0.0, 0.0, 0.0), (0.0, 2e-3, 0.0))]
+    cams = [Camera(eye, (1.0, 0.1, 0.0), (0.0, 1.0, 0.0), 60.0, view, view)
+            for eye in ((0.0, 0.0, 0.0), (-5e-4, 0.0, 1e-4), (-0.3, 0.1, 0.1), (-50.0, 3.0, 2.0))]
+    views = [v for per in _synthesize(nodes, cams) for v in per]
+    bad = sum(not _finite_view(v) for v in views)
+    near = views[0]
+    seen = float((~near.tear & ~near.background).mean())
+    return Case("depth_range_1e-3_to_1e4", bad == 0 and seen > 0.99,
+                f"{bad} of {len(views)} views non-finite; at the centre {seen:.1%} real geometry")
+
+
+def flicker_case(face: int, view: int, *, frames: int = 8) -> Case:
+    """binary_merge's winner along a path creeping 1e-4 of the node distance per frame over a wall."""
+    from ibr.gl import get_context
+
+    scene = Scene(strip=(-50.0, 50.0, -50.0, 50.0))
+    nodes = [cast_node(scene, c, face) for c in ((-1.0, 0.2, 2.0), (1.2, -0.1, 2.5))]
+    meshes = [triangulate(n) for n in nodes]
+    step = 1e-4 * 2.0
+    cams = [Camera((0.1 + i * step, -1.0, 1.8), (0.0, 1.0, -1.0), (0.0, 0.0, 1.0), 60.0, view, view)
+            for i in range(frames)]
+    ctx = get_context()
+    with Synthesizer(ctx, nodes, meshes) as syn:
+        win, order, both = [], [], []
+        for c in cams:
+            v = syn.render(c, "binary_merge")
+            singles = [render(g, c) for g in syn.working_set.acquire(list(v.nodes))]
+            real = [s.coverage == COVERAGE_REAL for s in singles]
+            both.append(real[0] & real[1])
+            # The node ids back in scene order, so argmax compares like with like across frames.
+            w = v.contributions[..., np.argsort(v.nodes)]
+            win.append(np.argmax(w, axis=-1))
+            q = [s.quality for s in singles]
+            order.append(np.where(np.asarray(v.nodes)[0] == 0, q[0] > q[1], q[1] > q[0]))
+    flips = geometric = 0
+    for i in range(1, frames):
+        m = both[i] & both[i - 1]
+        changed = m & (win[i] != win[i - 1])
+        reason = order[i] != order[i - 1]
+        geometric += int(np.count_nonzero(changed & reason))
+        flips += int(np.count_nonzero(changed & ~reason))
+    return Case("binary_merge_flicker", flips <= FLICKER_MAX,
+                f"{flips} flips without a geometric reason ({geometric} where the quality order swapped) "
+                f"over {frames - 1} steps of {step:g}")
+
+
+# ---- background at infinity, and none ----------------------------------------------------------
+
+def background_cases(face: int, view: int) -> list[Case]:
+    """Open sky around two spheres (background flagged, sky colours right); a closed room (none)."""
+    out = []
+    scene = Scene(spheres=(((0.0, 0.0, -3.0), 1.0), ((1.2, 0.5, -4.5), 0.6)))
+    nodes = [cast_node(scene, c, face) for c in ((0.0, 0.0, 0.0), (0.6, 0.2, 0.3))]
+    cam = Camera((0.2, 0.1, 0.1), (0.1, 0.0, -1.0), (0.0, 1.0, 0.0), 70.0, view, view)
+    want, hit = cast_view(scene, cam)
+    vs = _synthesize(nodes, [cam])[0]
+    errs, flagged, wrong = [], [], []
+    for v in vs:
+        bg = v.background
+        errs.append(float(np.abs(v.color[bg] - want[bg]).max()) if bg.any() else math.inf)
+        flagged.append(float(bg[~hit].mean()))
+        wrong.append(float(bg[hit].mean()))
+    ok = all(_finite_view(v) for v in vs)
+    # Linear filtering of the smooth sky at `face` samples per 90 degrees: well under 1%.
+    out.append(Case("background_at_infinity", ok and max(errs) < 0.01 and min(flagged) > 0.95 and max(wrong) < 0.02,
+                    f"sky pixels flagged {min(flagged):.1%}, geometry flagged {max(wrong):.2%}, "
+                    f"max sky colour error {max(errs):.4f}"))
+    room = Scene(spheres=(((0.5, -0.3, 0.4), 0.35),), room=((-1.5, -1.0, -1.2), (1.3, 1.1, 1.4)))
+    nodes = [cast_node(room, c, face) for c in ((0.0, 0.0, 0.0), (-0.4, 0.3, -0.2))]
+    cam = Camera((-0.2, 0.15, -0.1), (0.6, -0.2, 0.5), (0.0, 1.0, 0.0), 90.0, view, view)
+    want, _ = cast_view(room, cam)
+    vs = _synthesize(nodes, [cam])[0]
+    bg = max(int(v.background.sum()) for v in vs)
+    ok = all(_finite_view(v) for v in vs)
+    p = min(metrics.psnr(metrics.to_display(want), metrics.to_display(v.color), data_range=1.0).value or math.inf
+            for v in vs)
+    out.append(Case("enclosed_room_no_background", ok and bg == 0 and p > 25.0,
+                    f"{bg} pixels flagged background; worst PSNR vs analytic truth {p:.1f} dB"))
+    return out
+
+
+# ---- sizes and fields of view ------------------------------------------------------------------
+
+def _metric_values(ref: np.ndarray, img: np.ndarray) -> list[Value]:
+    return [metrics.psnr(ref, img, data_range=1.0), metrics.ssim(ref, img, data_range=1.0), metrics.flip(ref, img)[0]]
+
+
+def _defined(values: list[Value]) -> bool:
+    """Every value finite, or None with a reason."""
+    return all((v.value is None and v.reason) or (v.value is not None and math.isfinite(v.value)) for v in values)
+
+
+def size_cases(face: int) -> list[Case]:
+    """1x1 and 3x5 faces (rejected), a 7x3 output, fields of view of 170 and 1 degrees."""
+    out = []
+    scene = Scene(spheres=(((0.5, -0.3, 0.4), 0.35),), room=((-1.5, -1.0, -1.2), (1.3, 1.1, 1.4)))
+    for name, make in (("face_1x1", lambda: triangulate(cast_node(scene, (0.0, 0.0, 0.0), 1))),
+                       ("face_3x5", lambda: Node(np.zeros(3), np.zeros((6, 3, 5, 3)), np.ones((6, 3, 5)),
+                                                 np.ones((6, 3, 5), bool), np.zeros((6, 3, 5, 3))))):
+        try:
+            make()
+            out.append(Case(name, False, "accepted; it must be rejected with a ValueError"))
+        except ValueError as e:
+            out.append(Case(name, True, f"rejected: {e}"))
+    nodes = [cast_node(scene, c, face) for c in ((0.0, 0.0, 0.0), (-0.4, 0.3, -0.2))]
+    for name, fov, w, h in (("output_7x3", 60.0, 7, 3), ("fov_170", 170.0, 64, 48), ("fov_1", 1.0, 32, 32)):
+        cam = Camera((-0.1, 0.05, 0.0), (0.6, -0.2, 0.5), (0.0, 1.0, 0.0), fov, w, h)
+        want, _ = cast_view(scene, cam)
+        vs = _synthesize(nodes, [cam])[0]
+        vals = [x for v in vs for x in _metric_values(metrics.to_display(want), metrics.to_display(v.color))]
+        ok = all(_finite_view(v) for v in vs) and _defined(vals)
+        psnr = [x.value for x in vals[::3] if x.value is not None]
+        undefined = sorted({x.reason for x in vals if x.value is None})
+        out.append(Case(name, ok, f"finite={ok}; PSNR {min(psnr):.1f}..{max(psnr):.1f} dB"
+                        + (f"; undefined: {'; '.join(undefined)}" if undefined else "")))
+    return out
+
+
+# ---- degenerate input files ----------------------------------------------------------------------
+
+def corruptions(node: Node) -> dict:
+    """Named ways to break a node file: name -> function(valid path, out path) that writes it."""
+    import OpenEXR
+
+    from ibr.node import node_channels
+
+    def channels(edit):
+        def write(src: Path, dst: Path) -> None:
+            ch = node_channels(node)
+            edit(ch)
+            header = {"compression": OpenEXR.ZIP_COMPRESSION, "envmap": OpenEXR.ENVMAP_CUBE,
+                      "ibr_center": node.center, "ibr_format": 1, "ibr_faces": "111111"}
+            OpenEXR.File(header, ch).write(str(dst))
+        return write
+
+    def depth(value):
+        def edit(ch):
+            z = ch["Z"]
+            hit = ch["hit"] > 0.5
+            idx = np.argwhere(hit)[:: max(1, int(hit.sum()) // 7)]
+            z[tuple(idx.T)] = value
+        return channels(edit)
+
+    s = node.size
+
+    def rows(n):
+        return channels(lambda ch: ch.update({k: np.ascontiguousarray(v[:n]) for k, v in ch.items()}))
+
+    def raw(fn):
+        def write(src: Path, dst: Path) -> None:
+            dst.write_bytes(fn(src.read_bytes()))
+        return write
+
+    return {"depth_nan": depth(np.nan), "depth_inf": depth(np.inf), "depth_zero": depth(0.0),
+            "depth_negative": depth(-1.0), "faces_of_different_sizes": rows(5 * s + s // 2),
+            "missing_face": rows(5 * s), "missing_z": channels(lambda ch: ch.pop("Z")),
+            "truncated": raw(lambda b: b[: len(b) // 2]),
+            "random_bytes": raw(lambda b: np.random.default_rng(7).bytes(len(b)))}
+
+
+def degenerate_cases(face: int, view: int) -> list[Case]:
+    """Each broken file is rejected with a ValueError, or masked with a warning when asked, and the
+    masked node synthesizes finite views whose metrics are never NaN."""
+    scene = Scene(spheres=(((0.5, -0.3, 0.4), 0.35),), room=((-1.5, -1.0, -1.2), (1.3, 1.1, 1.4)))
+    node = cast_node(scene, (0.0, 0.0, 0.0), face)
+    cam = Camera((0.1, 0.05, -0.1), (0.6, -0.2, 0.5), (0.0, 1.0, 0.0), 80.0, view, view)
+    want = metrics.to_display(cast_view(scene, cam)[0])
+    out = []
+    with tempfile.TemporaryDirectory() as tmp:
+        good = Path(tmp) / "good.exr"
+        write_node(good, node)
+        for name, write in corruptions(node).items():
+            bad = Path(tmp) / f"{name}.exr"
+            write(good, bad)
+            try:
+                read_node(bad)
+                out.append(Case(f"input_{name}", False, "read without complaint"))
+                continue
+            except ValueError as e:
+                message = " ".join(str(e).split())
+            figure = f"rejected: {message}"
+            passed = len(message) > 20
+            if name.startswith("depth_"):
+                with warnings.catch_warnings(record=True) as caught:
+                    warnings.simplefilter("always")
+                    masked = read_node(bad, mask_invalid=True)
+                vs = _synthesize([masked], [cam])[0]
+                vals = [x for v in vs for x in _metric_values(want, metrics.to_display(v.color))]
+                fine = all(_finite_view(v) for v in vs) and _defined(vals) and bool(caught)
+                passed = passed and fine
+                figure += f"; masked ({caught[0].message if caught else 'NO warning'}), views " \
+                          f"{'finite' if fine else 'NOT finite'}"
+            out.append(Case(f"input_{name}", passed, figure))
+    return out
+
+
+# ---- the suite -----------------------------------------------------------------------------------
+
+def run_all(*, quick: bool, variant: str, cache) -> list[Case]:
+    """Every stress case at the ``QUICK`` or ``FULL`` sizes."""
+    sizes = QUICK if quick else FULL
+    r = rendered_spheres(sizes, variant=variant, cache=cache)
+    cases = invariance_cases(r)
+    cases += observer_cases(r, sizes.view)
+    cases += [grazing_case(sizes.face, sizes.view), depth_range_case(sizes.face, sizes.view),
+              flicker_case(sizes.face, sizes.view)]
+    cases += background_cases(sizes.face, sizes.view)
+    cases += size_cases(sizes.face)
+    cases += degenerate_cases(sizes.face, sizes.view)
+    return cases
+
+
+def document(cases: list[Case], *, variant: str, quick: bool) -> dict:
+    """stress.json: the cases plus where they ran."""
+    from ibr.gl import renderer_name
+
+    return {"format": 1, "quick": quick, "variant": variant, "gl_renderer": renderer_name(),
+            "machine": f"{platform.node()} {platform.machine()} {platform.system()} {platform.release()}",
+            "python": platform.python_version(), "passed": all(c.passed for c in cases),
+            "cases": [dataclasses.asdict(c) for c in cases]}
+
+
+def table(cases: list[Case]) -> str:
+    """A plain-text table of the cases, one per line."""
+    w = max(len(c.name) for c in cases)
+    return "\n".join(f"{c.name:<{w}}  {'pass' if c.passed else 'FAIL'}  {c.figure}" for c in cases)
+
+
+def markdown(doc: dict) -> str:
+    """stress.md: the cases as a Markdown table."""
+    esc = lambda s: str(s).replace("|", "\\|")
+    lines = [f"# Stress cases ({'quick' if doc['quick'] else 'full'})", "",
+             f"Variant {doc['variant']}, GL renderer {doc['gl_renderer']}, {doc['machine']}.", "",
+             "| case | verdict | figure |", "|---|---|---|"]
+    lines += [f"| {c['name']} | {'pass' if c['passed'] else '**FAIL**'} | {esc(c['figure'])} |" for c in doc["cases"]]
+    n = sum(c["passed"] for c in doc["cases"])
+    return "\n".join(lines + ["", f"{n} of {len(doc['cases'])} cases passed.", ""])
