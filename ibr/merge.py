@@ -3,9 +3,10 @@
 Strategies, by name:
 
 - ``mesh_layering`` (paper 6.1): the nearest node first; each next node only fills what the
-  nodes before it left without real geometry (z-buffered within a node). The next node is drawn
-  with the earlier nodes' coverage as a mask (the paper's stencil, section 7): the output is
-  identical to drawing it everywhere and keeping the first real sample of each pixel.
+  nodes before it left without real geometry (z-buffered within a node). An occlusion query on
+  the earlier nodes' coverage (the paper's stencil, section 7) skips the next node when they left
+  no gap; otherwise it is drawn everywhere and the merge keeps the first real sample of each pixel
+  (masking its fragments instead cost more than it saved on llvmpipe).
 - ``binary_merge`` (6.2): per pixel, samples more than ``depth_tol`` (relative) behind the
   nearest lose; among the rest the highest triangle quality |N.V| wins.
 - ``weighted_blending`` (6.3): as binary merge, but the close samples blend as sum(q p) / sum(q).
@@ -78,15 +79,17 @@ class MergeOptions:
     soft_exponents: tuple[float, float, float] = (1.0, 1.0, 1.0)
     """soft_z: exponents of (stretch x quality, nearest depth / depth, 1 / camera distance)."""
     restrict_secondary: bool = True
-    """mesh_layering: draw later nodes only where earlier ones left gaps (same image, less work)."""
+    """Skip a gap-filling node (later nodes in layering, zero-weight ones in blends) when the nodes
+    before it left no gap (same image, less work)."""
 
     def __post_init__(self) -> None:
         if not 0 <= self.depth_tol < 1:
             raise ValueError(f"depth_tol must be in [0, 1), got {self.depth_tol}")
         if not 1 <= self.nodes_per_view <= MAX_NODES:
             raise ValueError(f"nodes_per_view must be 1..{MAX_NODES}, got {self.nodes_per_view}")
-        if not 2 <= self.knn_k <= MAX_NODES + 1:
-            raise ValueError(f"knn_k must be 2..{MAX_NODES + 1}, got {self.knn_k}")
+        # k = 2 leaves one contributing node, whose weight is always 1: it would pop.
+        if not 3 <= self.knn_k <= MAX_NODES + 1:
+            raise ValueError(f"knn_k must be 3..{MAX_NODES + 1}, got {self.knn_k}")
         if not self.soft_sigma > 0:
             raise ValueError(f"soft_sigma must be > 0, got {self.soft_sigma}")
 
@@ -181,8 +184,10 @@ _MERGE_FS = """
 #version 430
 uniform sampler2D col[4];   // rgb, coverage (0 none, 1 real, 2 gap fill, 3 background)
 uniform sampler2D dat[4];   // planar depth, quality, stretch, node id
-uniform int n;
-uniform int strategy;
+// Compile-time constants (one program per node count and strategy): llvmpipe then unrolls the
+// loops and keeps the per-slot arrays in registers, where uniforms made it index memory.
+const int n = %N%;
+const int strategy = %STRATEGY%;
 uniform float node_w[4];
 uniform float depth_tol;
 uniform float soft_sigma;
@@ -283,6 +288,12 @@ void main() {
 """
 
 
+def _set_array(uniform, values) -> None:
+    """Write the leading ``values`` a uniform array kept (moderngl wants a scalar for length 1)."""
+    kept = list(values)[: uniform.array_length]
+    uniform.value = kept[0] if len(kept) == 1 else tuple(kept)
+
+
 class _Slots:
     """Per output size: one float framebuffer per node slot, and the merge output."""
 
@@ -329,11 +340,8 @@ class Synthesizer:
         self.ctx = ctx
         self.options = options
         self.working_set = WorkingSet(ctx, nodes, meshes,
-                                      capacity=max(options.nodes_per_view, options.knn_k, 2))
-        self.program = ctx.program(vertex_shader=_MERGE_VS, fragment_shader=_MERGE_FS)
-        self.program["col"].value = tuple(range(0, 2 * MAX_NODES, 2))
-        self.program["dat"].value = tuple(range(1, 2 * MAX_NODES, 2))
-        self.vao = ctx.vertex_array(self.program, [])
+                                      capacity=max(options.nodes_per_view, options.knn_k - 1))
+        self._merge: dict[tuple[int, int], tuple[moderngl.Program, moderngl.VertexArray]] = {}
         self.probe = ctx.program(vertex_shader=_MERGE_VS, fragment_shader=_PROBE_FS)
         self.probe["masks"].value = (1, 2, 3)
         self.probe_vao = ctx.vertex_array(self.probe, [])
@@ -374,31 +382,31 @@ class Synthesizer:
             fbo.use()
             fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
             # A node that only fills gaps (every later node in layering; a zero-weight node in a
-            # blend) is masked by the earlier nodes that outrank it, and skipped when they left no gap.
-            masks = []
-            if i > 0 and (layering or weights[i] <= 0):
+            # blend) is skipped when the earlier nodes that outrank it left no gap.
+            if opt.restrict_secondary and i > 0 and (layering or weights[i] <= 0):
                 masks = [slots.slots[j][1][0] for j in range(i) if layering or weights[j] > 0]
-            if masks and (not opt.restrict_secondary or not self._has_gap(masks)):
-                if opt.restrict_secondary:
+                if masks and not self._has_gap(masks):
                     skipped += 1
                     continue
-                masks = []
-            fbo.use()
-            f, t = draw(g, camera, planes, fill_gaps=opt.fill_gaps, masks=masks)
+                fbo.use()
+            # Drawn unmasked: the merge ignores what masks would hide, and on llvmpipe a masked
+            # draw cost more than a full one (benchmarks/merge_bench.py).
+            f, t = draw(g, camera, planes, fill_gaps=opt.fill_gaps)
             faces, tris = faces + f, tris + t
         self.ctx.disable(moderngl.DEPTH_TEST)
         slots.out.use()
-        prog = self.program
-        prog["n"].value = len(gpu)
-        prog["strategy"].value = _CODE[strategy]
-        prog["node_w"].value = tuple(float(x) for x in np.pad(weights, (0, MAX_NODES - len(weights))))
-        prog["depth_tol"].value = opt.depth_tol
-        prog["soft_sigma"].value = opt.soft_sigma
-        prog["soft_exp"].value = tuple(opt.soft_exponents)
+        prog, vao = self._merge_program(len(gpu), _CODE[strategy])
+        # The compiler drops the uniforms (and trailing array slots) a strategy does not read.
+        if "node_w" in prog:
+            _set_array(prog["node_w"], [float(x) for x in weights])
+        for name, value in (("depth_tol", opt.depth_tol), ("soft_sigma", opt.soft_sigma),
+                            ("soft_exp", tuple(opt.soft_exponents))):
+            if name in prog:
+                prog[name].value = value
         for i in range(len(gpu)):
             slots.slots[i][1][0].use(2 * i)
             slots.slots[i][1][1].use(2 * i + 1)
-        self.vao.render(moderngl.TRIANGLES, vertices=3)
+        vao.render(moderngl.TRIANGLES, vertices=3)
         self.ctx.finish()
         t1 = time.perf_counter()
         rgba = readback(slots.out, attachment=0)
@@ -409,6 +417,18 @@ class Synthesizer:
                     contributions=np.ascontiguousarray(wts), nodes=tuple(int(i) for i in order),
                     faces_drawn=faces, triangles_drawn=tris, nodes_skipped=skipped,
                     seconds_synthesis=t1 - t0, seconds_total=t2 - t0)
+
+    def _merge_program(self, n: int, code: int) -> tuple[moderngl.Program, moderngl.VertexArray]:
+        """The merge program for ``n`` nodes and strategy number ``code`` (compiled on first use)."""
+        entry = self._merge.get((n, code))
+        if entry is None:
+            src = _MERGE_FS.replace("%N%", str(n)).replace("%STRATEGY%", str(code))
+            prog = self.ctx.program(vertex_shader=_MERGE_VS, fragment_shader=src)
+            for name, first in (("col", 0), ("dat", 1)):
+                if name in prog:
+                    _set_array(prog[name], range(first, 2 * MAX_NODES, 2))
+            entry = self._merge[(n, code)] = (prog, self.ctx.vertex_array(prog, []))
+        return entry
 
     def _has_gap(self, masks) -> bool:
         """Whether any pixel of the bound framebuffer is left uncovered by real geometry of ``masks``."""
@@ -426,8 +446,10 @@ class Synthesizer:
         for s in self._slots.values():
             s.release()
         self._slots.clear()
-        self.vao.release()
-        self.program.release()
+        for prog, vao in self._merge.values():
+            vao.release()
+            prog.release()
+        self._merge.clear()
         self.probe_vao.release()
         self.probe.release()  # moderngl queries have no release; they go with the context
 

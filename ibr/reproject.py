@@ -150,18 +150,48 @@ _FULLSCREEN_VERTEX_SHADER = """
 #version 430
 void main() {
     vec2 p = vec2((gl_VertexID << 1) & 2, gl_VertexID & 2);
-    gl_Position = vec4(p * 2.0 - 1.0, 0.0, 1.0);
+    gl_Position = vec4(p * 2.0 - 1.0, 1.0, 1.0);  // depth 1: the far end, behind every triangle
 }
 """
 
 _BACKGROUND_SHADER = """
 #version 430
+// Drawn after the triangles: the depth test runs first and skips every pixel they covered.
+layout(early_fragment_tests) in;
 %COMMON%
 uniform vec3 cam_right;
 uniform vec3 cam_up;
 uniform vec3 cam_forward;
 uniform vec2 tan_half;
 uniform vec2 viewport;
+// Bilinear filter over the sky samples only: next to a silhouette the plain filter would tint the
+// sky with the geometry's colour (found by ibr-harness stress, background_at_infinity). Where the
+// nearest four samples hold no sky, the sky samples of the 3x3 neighbourhood the band test saw.
+vec3 sky_lookup(vec2 xy, int k) {
+    ivec2 b = ivec2(floor(xy));
+    vec2 f = xy - vec2(b);
+    int last = int(size) - 1;
+    vec3 sum = vec3(0.0);
+    float wsum = 0.0;
+    for (int j = 0; j < 2; ++j)
+        for (int i = 0; i < 2; ++i) {
+            vec4 t = texelFetch(faces, ivec3(clamp(b + ivec2(i, j), ivec2(0), ivec2(last)), k), 0);
+            float w = (i == 1 ? f.x : 1.0 - f.x) * (j == 1 ? f.y : 1.0 - f.y) * (1.0 - t.a);
+            sum += w * t.rgb;
+            wsum += w;
+        }
+    if (wsum > 1e-6) return sum / wsum;
+    ivec2 r = ivec2(floor(xy + 0.5));
+    sum = vec3(0.0);
+    wsum = 0.0;
+    for (int j = -1; j <= 1; ++j)
+        for (int i = -1; i <= 1; ++i) {
+            vec4 t = texelFetch(faces, ivec3(clamp(r + ivec2(i, j), ivec2(0), ivec2(last)), k), 0);
+            sum += (1.0 - t.a) * t.rgb;
+            wsum += 1.0 - t.a;
+        }
+    return sum / max(wsum, 1e-6);
+}
 void main() {
     if (masked()) discard;
     // Background is at infinity: its direction is the view ray's, whatever the eye's position.
@@ -169,16 +199,14 @@ void main() {
     vec3 d = cam_forward + ndc.x * tan_half.x * cam_right + ndc.y * tan_half.y * cam_up;
     int k = cube_face(d);
     vec2 xy = cube_xy(d, k);
-    vec4 t = cube_lookup(xy, k);
     // Claim the band between a last hit sample and the first sky sample too (the triangulation
     // drops triangles that touch the sky, so nothing else draws there): a pixel is background
     // when its one-sample neighbourhood touches the sky.
     float known = min(min(cube_lookup(xy + vec2(-0.5, -0.5), k).a, cube_lookup(xy + vec2(0.5, -0.5), k).a),
                       min(cube_lookup(xy + vec2(-0.5, 0.5), k).a, cube_lookup(xy + vec2(0.5, 0.5), k).a));
     if (known >= 1.0) discard;
-    out_color = vec4(t.rgb, 3.0);
+    out_color = vec4(sky_lookup(xy, k), 3.0);
     out_data = vec4(0.0, 0.0, 1.0, node_id);
-    gl_FragDepth = 1.0;
 }
 """
 
@@ -360,7 +388,7 @@ class GpuNode:
         _UPLOAD_TOTAL[0] += 1
 
     def near_far(self, camera: Camera) -> tuple[float, float] | None:
-        """Near and far planes for ``camera`` from the mesh bounds; None when all of it is behind the eye.
+        """Near and far planes for ``camera`` from the mesh bounds; None when none of it can be in view.
 
         Both come from every face's bounds (not just the visible ones), so culling cannot change
         the depth mapping and the images with and without culling are identical.
@@ -379,7 +407,10 @@ class GpuNode:
         tx, ty = camera.tan_half
         # A point at distance d inside the frustum has view depth >= d * cos(half-diagonal angle).
         near = 0.5 * float(np.min(np.linalg.norm(gap, axis=1))) / math.sqrt(1.0 + tx * tx + ty * ty)
-        return max(near, NEAR_FLOOR * far), far
+        near = max(near, NEAR_FLOOR * far)
+        # Every point in the frustum lies deeper than 2 * near: with far below that, the mesh is
+        # all beside the frustum (found by tests/ibr/test_degenerate_input.py: near > far raised).
+        return (near, far) if near < far else None
 
     def draw_ranges(self, faces: np.ndarray) -> tuple[list[tuple[int, int, bool]], int]:
         """(first triangle, count, tear) ranges to draw for the faces flagged in ``faces``, contiguous
@@ -428,7 +459,8 @@ def draw(gpu_node: GpuNode, camera: Camera, planes: tuple[float, float] | None, 
          cull: bool = True, masks=()) -> tuple[int, int]:
     """Draw ``gpu_node`` into the bound framebuffer (the two float targets of `render`, with depth).
 
-    First the background (directions where the node saw nothing), then the triangles.
+    First the triangles, then the background (directions where the node saw nothing) where they
+    left the depth buffer clear.
     ``planes`` are the near and far planes (`GpuNode.near_far`, or `shared_near_far` for several
     nodes; None when no geometry is in front of the eye). ``masks`` are up to three colour textures
     of earlier nodes: pixels they covered with real geometry are skipped (the paper's stencil).
@@ -444,6 +476,12 @@ def draw(gpu_node: GpuNode, camera: Camera, planes: tuple[float, float] | None, 
     gpu_node._texture.use(0)
     for i, m in enumerate(masks):
         m.use(1 + i)
+    faces = gpu_node._has_face.copy()
+    if cull:
+        faces &= visible_faces(gpu_node.center, gpu_node.face_depth_max, camera)
+    ranges, faces_drawn = gpu_node.draw_ranges(faces) if planes is not None else ([], 0)
+    if ranges:
+        _draw_triangles(gpu_node, camera, planes, ranges, fill_gaps=fill_gaps, n_masks=len(masks))
     if gpu_node.has_background:
         bg = pipe.background
         r, u, f = camera.basis()
@@ -454,15 +492,18 @@ def draw(gpu_node: GpuNode, camera: Camera, planes: tuple[float, float] | None, 
         bg["size"].value = float(gpu_node.size)
         bg["node_id"].value = float(gpu_node.node_id)
         bg["n_masks"].value = len(masks)
-        ctx.depth_func = "<="  # at the far plane, so every triangle drawn after it wins
+        # After the triangles, at depth 1 with a <= test: only where no triangle was kept (a
+        # background fragment costs five texture lookups; early depth tests skip it elsewhere).
+        ctx.depth_func = "<="
         pipe.background_vao.render(moderngl.TRIANGLES, vertices=3)
-    faces = gpu_node._has_face.copy()
-    if cull:
-        faces &= visible_faces(gpu_node.center, gpu_node.face_depth_max, camera)
-    ranges, faces_drawn = gpu_node.draw_ranges(faces) if planes is not None else ([], 0)
-    if not ranges:
-        return 0, 0
+    return (faces_drawn, int(sum(c for _, c, _ in ranges))) if ranges else (0, 0)
+
+
+def _draw_triangles(gpu_node: GpuNode, camera: Camera, planes: tuple[float, float], ranges, *,
+                    fill_gaps: bool, n_masks: int) -> None:
+    """The triangle part of `draw`: uniforms, then one call per (first, count, tear) range."""
     near, far = planes
+    pipe, ctx = gpu_node._pipe, gpu_node.ctx
     prog = pipe.program
     mv = camera.view_matrix(gpu_node.center)  # float64, centre-relative, cast once below
     prog["model_view"].write(mv.T.astype(np.float32).tobytes())
@@ -471,14 +512,13 @@ def draw(gpu_node: GpuNode, camera: Camera, planes: tuple[float, float] | None, 
     prog["node_id"].value = float(gpu_node.node_id)
     prog["inv_near"].value = 1.0 / near
     prog["inv_log_range"].value = 1.0 / math.log(far / near)
-    prog["n_masks"].value = len(masks)
+    prog["n_masks"].value = n_masks
     prog["fill"].value = bool(fill_gaps)
     prog["eye_rel"].value = tuple(float(x) for x in np.asarray(camera.eye) - gpu_node.center)
     ctx.depth_func = "<"
     for first, count, tear in ranges:
         prog["tear"].value = tear
         gpu_node._vao.render(moderngl.TRIANGLES, vertices=3 * count, first=3 * first)
-    return faces_drawn, int(sum(c for _, c, _ in ranges))
 
 
 def target_textures(ctx: moderngl.Context, size: tuple[int, int]) -> list[moderngl.Texture]:

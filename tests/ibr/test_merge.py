@@ -1,0 +1,273 @@
+"""Merging nodes into one view (paper section 6), on real Mitsuba nodes and analytic ones."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from ibr.camera import Camera
+from ibr.cubemap import face_directions
+from ibr.merge import PAPER_STRATEGIES, STRATEGIES, MergeOptions, Synthesizer, node_weights
+from ibr.mesh import Mesh, MeshStats
+from ibr.node import Node
+from ibr.reproject import COVERAGE_REAL, GpuNode, render
+from ibr.triangulate import triangulate
+from tests.conftest import dump_images
+
+FACE = 40  # face size of the rendered nodes: small, yet the spheres span many samples
+VIEW = 64  # output size of the synthesized views
+
+
+def _small(name: str):
+    from harness.spec import load_scene
+
+    spec = load_scene(name)
+    return dataclasses.replace(spec, render=dataclasses.replace(spec.render, face_resolution=FACE, spp=4))
+
+
+def _resized(cam: Camera) -> Camera:
+    return dataclasses.replace(cam, width=VIEW, height=VIEW)
+
+
+@pytest.fixture(scope="module")
+def spheres(mitsuba_variant):
+    """The spheres scene's top and side nodes (paper Figure 3), rendered once, and their meshes."""
+    from harness.cache import Cache
+    from harness.render import render_node
+
+    spec = _small("spheres")
+    nodes = [render_node(spec, k, variant=mitsuba_variant, cache=Cache(None)) for k in range(len(spec.nodes))]
+    meshes = [triangulate(n, method="bottomup", max_error=0.5) for n in nodes]
+    return spec, nodes, meshes
+
+
+@pytest.fixture(scope="module")
+def torus(mitsuba_variant):
+    from harness.cache import Cache
+    from harness.render import render_node
+
+    spec = _small("torus")
+    nodes = [render_node(spec, k, variant=mitsuba_variant, cache=Cache(None)) for k in range(len(spec.nodes))]
+    meshes = [triangulate(n, method="bottomup", max_error=0.5) for n in nodes]
+    return spec, nodes, meshes
+
+
+def _real(view) -> np.ndarray:
+    """Pixels where the view shows real geometry (neither a tear nor the background)."""
+    return ~view.tear & ~view.background
+
+
+def test_node_centre_is_that_nodes_own_image(gl_ctx, spheres):
+    spec, nodes, meshes = spheres
+    with Synthesizer(gl_ctx, nodes, meshes) as synth:
+        for k in range(len(nodes)):
+            cam = Camera(tuple(nodes[k].center), (-0.3, -1.0, -0.5) if k == 0 else (-0.1, -0.2, -1.0),
+                         (0.0, 1.0, 0.0) if k else (0.0, 0.0, -1.0), 70.0, VIEW, VIEW)
+            with GpuNode(gl_ctx, meshes[k], nodes[k], node_id=k) as g:
+                alone = render(g, cam, fill_gaps=True)
+            real = alone.coverage == COVERAGE_REAL
+            assert real.mean() > 0.3  # the test looks at the spheres, not at the sky
+            view = synth.render(cam, "positional_weighted")
+            assert view.nodes[0] == k
+            if not np.array_equal(view.color[real], alone.color[real]):
+                dump_images(f"merge_centre_{k}", view=view.color, alone=alone.color,
+                            diff=np.abs(view.color - alone.color).sum(-1))
+            np.testing.assert_array_equal(view.color[real], alone.color[real])
+            np.testing.assert_array_equal(view.contributions[real][:, 0], 1.0)  # t = 1: this node alone
+            for strategy in STRATEGIES:
+                v = synth.render(cam, strategy)
+                assert not v.tear.any(), f"{strategy}: {int(v.tear.sum())} tear pixels at node {k}'s centre"
+
+
+def _coverage(view, truth_hit: np.ndarray) -> float:
+    return float(_real(view)[truth_hit].mean())
+
+
+def test_two_nodes_cover_what_each_misses(gl_ctx, mitsuba_variant, spheres):
+    from harness.cache import Cache
+    from harness.render import render_truth
+
+    spec, nodes, meshes = spheres
+    path = spec.path("default")
+    one = MergeOptions(nodes_per_view=1)
+    singles = [Synthesizer(gl_ctx, [n], [m], options=one) for n, m in zip(nodes, meshes)]
+    try:
+        with Synthesizer(gl_ctx, nodes, meshes) as both:
+            gains = []
+            for frame in (0, path.frames // 2, path.frames - 1):
+                cam = _resized(path.camera(frame))
+                hit = render_truth(spec, cam, variant=mitsuba_variant, cache=Cache(None)).hit
+                single = [_coverage(s.render(cam, "mesh_layering"), hit) for s in singles]
+                single_real = [_real(s.render(cam, "mesh_layering")) for s in singles]
+                for strategy in STRATEGIES:
+                    view = both.render(cam, strategy)
+                    real = _real(view)
+                    # Pixel by pixel: whatever one node covers, the pair covers.
+                    assert np.all(real[single_real[0] | single_real[1]]), (strategy, frame)
+                    assert _coverage(view, hit) >= max(single), (strategy, frame)
+                gains.append(_coverage(both.render(cam, "binary_merge"), hit) - max(single))
+            # Midway between the top and the side node each sees what the other misses (Figure 3).
+            assert gains[1] > 0.01, gains
+    finally:
+        for s in singles:
+            s.release()
+
+
+@pytest.mark.parametrize("scene", ["spheres", "torus"])
+def test_blends_are_finite_everywhere(gl_ctx, request, scene):
+    spec, nodes, meshes = request.getfixturevalue(scene)
+    path = spec.path("default")
+    with Synthesizer(gl_ctx, nodes, meshes) as synth:
+        frames = sorted({0, path.frames // 3, path.frames // 2, path.frames - 1})
+        cams = [_resized(path.camera(f)) for f in frames]
+        a, b = nodes[0].center, nodes[1].center
+        # Exactly midway between the nodes (t = 1/2, a distance tie in the node order).
+        cams.append(Camera(tuple((a + b) / 2), tuple(b - a + (0.0, -1.0, 0.0)), (0.0, 1.0, 0.0), 60.0, VIEW, VIEW))
+        for cam in cams:
+            for strategy in STRATEGIES:
+                v = synth.render(cam, strategy)
+                assert np.all(np.isfinite(v.color)), strategy
+                assert np.all(np.isfinite(v.contributions)), strategy
+                sums = v.contributions.sum(-1)
+                # float32 weights normalised in the shader: a few ulps off 1.
+                assert np.all((np.abs(sums - 1) < 1e-5) | (sums == 0)), strategy
+                assert np.all(v.contributions >= 0), strategy
+
+
+# ---- analytic nodes ---------------------------------------------------------------------------
+
+S = 32  # face size of the analytic nodes
+RED, GREEN = np.array([0.8, 0.1, 0.1], np.float32), np.array([0.1, 0.7, 0.2], np.float32)
+
+
+def plane_node(center, rgb) -> Node:
+    """A node of the plane z = 0 (normal +z) in one flat colour, ray-cast exactly; sky elsewhere."""
+    c = np.asarray(center, dtype=np.float64)
+    d = face_directions(S)  # major component +-1, so the ray parameter is the planar depth
+    with np.errstate(divide="ignore"):
+        t = np.where(d[..., 2] < 0, -c[2] / d[..., 2], np.inf)
+    hit = np.isfinite(t)
+    normal = np.where(hit[..., None], np.array([0.0, 0.0, 1.0], np.float32), 0.0)
+    color = np.broadcast_to(rgb, (6, S, S, 3)).copy()
+    return Node(c, color, t.astype(np.float32), hit, normal.astype(np.float32))
+
+
+@pytest.fixture(scope="module")
+def plane_pair():
+    """Node 0 sees the plane head-on from above, node 1 at a grazing angle from the side."""
+    nodes = [plane_node((0.0, 0.0, 3.0), RED), plane_node((4.0, 0.0, 0.8), GREEN)]
+    return nodes, [triangulate(n, method="grid") for n in nodes]
+
+
+def test_binary_merge_picks_the_higher_quality_node(gl_ctx, plane_pair):
+    nodes, meshes = plane_pair
+    cam = Camera((1.5, 0.0, 2.2), (-1.5, 0.0, -2.2), (0.0, 1.0, 0.0), 50.0, VIEW, VIEW)
+    alone = []
+    for k in range(2):
+        with GpuNode(gl_ctx, meshes[k], nodes[k], node_id=k) as g:
+            alone.append(render(g, cam))
+    both = (alone[0].coverage == COVERAGE_REAL) & (alone[1].coverage == COVERAGE_REAL)
+    assert both.mean() > 0.5
+    qa, qb = alone[0].quality[both], alone[1].quality[both]
+    assert qa.min() > 0.7 and qb.max() < 0.35  # head-on versus grazing, as set up
+    with Synthesizer(gl_ctx, nodes, meshes) as synth:
+        binary = synth.render(cam, "binary_merge")
+        assert binary.nodes == (0, 1)  # node 0 is the nearer
+        # Flat textures sampled with linear filtering: a few float32 ulps.
+        np.testing.assert_allclose(binary.color[both], np.broadcast_to(RED, (int(both.sum()), 3)), atol=1e-6)
+
+        blend = synth.render(cam, "weighted_blending")
+        share = qa / (qa + qb)
+        # The merge shader and render() evaluate the same quality; both in float32.
+        np.testing.assert_allclose(blend.contributions[both][:, 0], share, atol=1e-5)
+        np.testing.assert_allclose(blend.color[both], share[:, None] * RED + (1 - share[:, None]) * GREEN, atol=1e-5)
+
+        pos = synth.render(cam, "positional_weighted")
+        t = node_weights(np.array([n.center for n in nodes]), cam.eye, "positional_weighted")
+        np.testing.assert_allclose(t.sum(), 1.0)
+        assert 0.5 < t[0] < 1.0  # nearer node 0 gets the larger t
+        expect = t[0] * qa / (t[0] * qa + t[1] * qb)
+        np.testing.assert_allclose(pos.contributions[both][:, 0], expect, atol=1e-5)
+        assert np.all(pos.contributions[both][:, 0] > share)  # t moves the blend towards node 0
+
+
+def _edge_on_mesh(node: Node, quad: np.ndarray) -> Mesh:
+    """Two triangles of the plane z = 0 through the node centre: quality |N.V| = 0 everywhere."""
+    verts = (quad - node.center).astype(np.float32)
+    tris = np.array([[0, 1, 2], [0, 2, 3]], np.int32)
+    offsets = np.array([0, 2, 2, 2, 2, 2, 2])  # all in the +X face's pyramid
+    depth_max = np.zeros(6)
+    depth_max[0] = float(verts[:, 0].max())
+    return Mesh(center=node.center, vertices=verts, colors=node.color[0, :4, 0], triangles=tris,
+                face_offsets=offsets, tear=np.zeros(2, bool), quality=np.zeros(2, np.float32),
+                face_depth_max=depth_max,
+                stats=MeshStats("hand", 0.0, "px", 0.0, 0.0, 2, 0, 0.0))
+
+
+def test_zero_quality_everywhere_gives_defined_output(gl_ctx):
+    def flat(center, rgb):
+        ones = np.ones((6, S, S), np.float32)
+        return Node(np.asarray(center, float), np.broadcast_to(rgb, (6, S, S, 3)).copy(), ones, ones > 0,
+                    np.zeros((6, S, S, 3), np.float32))
+
+    nodes = [flat((-1.0, 0.0, 0.0), RED), flat((0.0, 0.2, 0.0), GREEN)]
+    quad = np.array([[1.0, -0.5, 0.0], [2.0, -0.5, 0.0], [2.0, 0.5, 0.0], [1.0, 0.5, 0.0]])
+    meshes = [_edge_on_mesh(n, quad) for n in nodes]
+    cam = Camera((1.5, 0.0, 2.0), (0.0, 0.0, -1.0), (0.0, 1.0, 0.0), 50.0, VIEW, VIEW)
+    with Synthesizer(gl_ctx, nodes, meshes) as synth:
+        for strategy in STRATEGIES:
+            v = synth.render(cam, strategy)
+            on = _real(v)
+            assert on.mean() > 0.2, strategy
+            assert np.all(np.isfinite(v.color)) and np.all(np.isfinite(v.contributions)), strategy
+            np.testing.assert_allclose(v.contributions[on].sum(-1), 1.0, atol=1e-5, err_msg=strategy)
+            # A convex mix of the two flat colours, whatever the split.
+            lo, hi = np.minimum(RED, GREEN), np.maximum(RED, GREEN)
+            assert np.all((v.color[on] >= lo - 1e-6) & (v.color[on] <= hi + 1e-6)), strategy
+            if strategy in ("weighted_blending", "positional_weighted", "smooth_knn"):
+                # Their weights are multiples of q = 0: the even average of the close samples.
+                np.testing.assert_allclose(v.contributions[on], 0.5, atol=1e-6, err_msg=strategy)
+
+
+# ---- layering's restriction of the secondary node ---------------------------------------------
+
+def test_restricting_the_secondary_node_changes_nothing(gl_ctx, spheres, torus):
+    for spec, nodes, meshes in (spheres, torus):
+        path = spec.path("default")
+        with Synthesizer(gl_ctx, nodes, meshes, options=MergeOptions(restrict_secondary=True)) as on, \
+                Synthesizer(gl_ctx, nodes, meshes, options=MergeOptions(restrict_secondary=False)) as off:
+            for frame in sorted({0, path.frames // 4, path.frames // 2, path.frames - 1}):
+                cam = _resized(path.camera(frame))
+                a, b = on.render(cam, "mesh_layering"), off.render(cam, "mesh_layering")
+                if not np.array_equal(a.color, b.color):
+                    dump_images(f"merge_restrict_{spec.name}_{frame}", on=a.color, off=b.color,
+                                diff=np.abs(a.color - b.color).sum(-1))
+                np.testing.assert_array_equal(a.color, b.color)
+                np.testing.assert_array_equal(a.tear, b.tear)
+                np.testing.assert_array_equal(a.background, b.background)
+                np.testing.assert_array_equal(a.contributions, b.contributions)
+                assert b.nodes_skipped == 0
+
+
+def test_a_first_node_without_gaps_skips_the_second(gl_ctx, spheres):
+    spec, nodes, meshes = spheres
+    # From the top node's centre its own image has no gap: the side node has nothing to add.
+    cam = Camera(tuple(nodes[0].center), (0.0, -1.0, -0.2), (0.0, 0.0, -1.0), 60.0, VIEW, VIEW)
+    with Synthesizer(gl_ctx, nodes, meshes) as synth:
+        v = synth.render(cam, "mesh_layering")
+        assert v.nodes == (0, 1) and v.nodes_skipped == 1
+        assert not v.tear.any()
+        np.testing.assert_array_equal(v.contributions[..., 1], 0.0)
+        # A frame between the nodes has gaps in the first node, so the second is drawn.
+        mid = synth.render(_resized(spec.path("default").camera(spec.path("default").frames // 2)),
+                           "mesh_layering")
+        assert mid.nodes_skipped == 0 and mid.contributions[..., 1].any()
+
+
+def test_options_are_validated():
+    with pytest.raises(ValueError, match="nodes_per_view"):
+        MergeOptions(nodes_per_view=0)
+    with pytest.raises(ValueError, match="depth_tol"):
+        MergeOptions(depth_tol=1.5)
+    assert set(PAPER_STRATEGIES) <= set(STRATEGIES)
