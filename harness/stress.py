@@ -101,8 +101,7 @@ def cast(scene: Scene, origin, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray
             safe = np.where(d == 0, 1.0, d)
             walls = np.where(d > 0, (hi - o) / safe, np.where(d < 0, (lo - o) / safe, np.inf))
             axis = np.argmin(walls, axis=-1)
-            tw = np.min(walls, axis=-1)
-            t = tw
+            t = np.min(walls, axis=-1)
             n = -np.sign(np.take_along_axis(d, axis[..., None], -1)) * np.eye(3)[axis]
         for c, r in scene.spheres:
             oc = o - np.asarray(c, dtype=np.float64)
@@ -190,15 +189,18 @@ def rendered_spheres(sizes: Sizes, *, variant: str, cache) -> Rendered:
     return Rendered(nodes, cams, truth)
 
 
-def _psnrs(nodes, cameras, truth) -> np.ndarray:
-    """PSNR (dB) of every strategy (rows) on every frame (columns) against ``truth``."""
+def _psnrs(nodes, cameras, truth) -> tuple[np.ndarray, np.ndarray]:
+    """PSNR (dB) of every strategy (rows) on every frame (columns) against ``truth``, and the
+    synthesized display images (strategies, frames, H, W, 3)."""
     views = _synthesize(nodes, cameras)
     out = np.zeros((len(STRATEGIES), len(cameras)))
+    images = np.zeros((len(STRATEGIES), len(cameras)) + truth[0].shape)
     for i, (per, t) in enumerate(zip(views, truth)):
         for j, v in enumerate(per):
-            p = metrics.psnr(t, metrics.to_display(v.color), data_range=1.0).value
+            images[j, i] = metrics.to_display(v.color)
+            p = metrics.psnr(t, images[j, i], data_range=1.0).value
             out[j, i] = np.inf if p is None else p
-    return out
+    return out, images
 
 
 def _moved(r: Rendered, *, scale: float = 1.0, offset=(0.0, 0.0, 0.0)) -> tuple[list[Node], list[Camera]]:
@@ -213,20 +215,21 @@ def _moved(r: Rendered, *, scale: float = 1.0, offset=(0.0, 0.0, 0.0)) -> tuple[
 
 def invariance_cases(r: Rendered) -> list[Case]:
     """Scale by 1e-3, 1e3, 1e4 and translate by 1e5, 1e6: every strategy's PSNR within 0.1 dB."""
-    base = _psnrs(r.nodes, r.cameras, r.truth)
+    base, base_images = _psnrs(r.nodes, r.cameras, r.truth)
     out = []
     # Offsets with every component not representable in float32, so rounding anywhere shows.
     direction = np.array([1.0, -0.7137, 0.4321])
     for name, kw in (("scale_1e-3", dict(scale=1e-3)), ("scale_1e3", dict(scale=1e3)),
                      ("scale_1e4", dict(scale=1e4)), ("translate_1e5", dict(offset=1e5 * direction)),
                      ("translate_1e6", dict(offset=1e6 * direction))):
-        p = _psnrs(*_moved(r, **kw), r.truth)
+        p, images = _psnrs(*_moved(r, **kw), r.truth)
         with np.errstate(invalid="ignore"):
             diff = np.where(np.isinf(base) & np.isinf(p), 0.0, np.abs(p - base))
         worst = float(np.nanmax(np.where(np.isfinite(diff), diff, np.inf)))
         j = int(np.unravel_index(np.argmax(np.nan_to_num(diff, nan=np.inf)), diff.shape)[0])
         out.append(Case(name, worst <= PSNR_TOL_DB,
-                        f"max |dPSNR| {worst:.3f} dB ({STRATEGIES[j]}; base {base.mean():.2f} dB)"))
+                        f"max |dPSNR| {worst:.4f} dB ({STRATEGIES[j]}; base {base.mean():.2f} dB; "
+                        f"max |d pixel| {float(np.abs(images - base_images).max()):.1e})"))
     return out
 
 
@@ -276,7 +279,8 @@ def observer_cases(r: Rendered, view: int) -> list[Case]:
 
 def grazing_case(face: int, view: int) -> Case:
     """Two nodes just above a strip of plane they see almost edge-on (|N.V| < 0.1 on every triangle)."""
-    scene = Scene(strip=(1.0, 20.0, -2.0, 2.0))
+    # From 0.05 above the plane the strip x in [0.5, 20] lies within 6 degrees of the horizon.
+    scene = Scene(strip=(0.5, 20.0, -1.0, 1.0))
     nodes = [cast_node(scene, (0.0, y, 0.05), face) for y in (-0.3, 0.3)]
     meshes = [triangulate(n) for n in nodes]
     q = max((float(np.max(m.quality, initial=0.0)) for m in meshes), default=0.0)
@@ -348,17 +352,24 @@ def background_cases(face: int, view: int) -> list[Case]:
     cam = Camera((0.2, 0.1, 0.1), (0.1, 0.0, -1.0), (0.0, 1.0, 0.0), 70.0, view, view)
     want, hit = cast_view(scene, cam)
     vs = _synthesize(nodes, [cam])[0]
+    # Within one node sample of a silhouette the view cannot know which side it is on (the
+    # triangulation leaves the band between the last hit and the first sky sample to the sky).
+    from scipy import ndimage
+
+    band_px = math.ceil(math.degrees(2 * math.atan(1.0 / (face - 1))) / (cam.fov / view)) + 1
+    edge = hit ^ ndimage.binary_erosion(hit, border_value=1) | ~hit ^ ndimage.binary_erosion(~hit, border_value=1)
+    clear = ~ndimage.binary_dilation(edge, iterations=band_px)
     errs, flagged, wrong = [], [], []
     for v in vs:
-        bg = v.background
+        bg = v.background & clear
         errs.append(float(np.abs(v.color[bg] - want[bg]).max()) if bg.any() else math.inf)
-        flagged.append(float(bg[~hit].mean()))
-        wrong.append(float(bg[hit].mean()))
+        flagged.append(float(v.background[~hit & clear].mean()))
+        wrong.append(float(v.background[hit & clear].mean()))
     ok = all(_finite_view(v) for v in vs)
     # Linear filtering of the smooth sky at `face` samples per 90 degrees: well under 1%.
     out.append(Case("background_at_infinity", ok and max(errs) < 0.01 and min(flagged) > 0.95 and max(wrong) < 0.02,
                     f"sky pixels flagged {min(flagged):.1%}, geometry flagged {max(wrong):.2%}, "
-                    f"max sky colour error {max(errs):.4f}"))
+                    f"max sky colour error {max(errs):.4f} ({band_px}-pixel silhouette band left out)"))
     room = Scene(spheres=(((0.5, -0.3, 0.4), 0.35),), room=((-1.5, -1.0, -1.2), (1.3, 1.1, 1.4)))
     nodes = [cast_node(room, c, face) for c in ((0.0, 0.0, 0.0), (-0.4, 0.3, -0.2))]
     cam = Camera((-0.2, 0.15, -0.1), (0.6, -0.2, 0.5), (0.0, 1.0, 0.0), 90.0, view, view)

@@ -173,4 +173,8 @@ def read_node(path, *, mask_invalid: bool = False) -> Node:
     color = np.nan_to_num(color, nan=0.0, posinf=0.0, neginf=0.0) if mask_invalid else color
     meta = {k[4:]: v for k, v in header.items() if k.startswith("ibr_") and k not in
             ("ibr_center", "ibr_faces", "ibr_format")}
-    return Node(np.asarray(header["ibr_center"], dtype=np.float64), color, depth, hit, normal, faces, meta)
+    try:
+        return Node(np.asarray(header["ibr_center"], dtype=np.float64), color, depth, hit, normal, faces, meta)
+    except ValueError as e:  # name the file, and the reader's own way to mask bad depth
+        hint = "" if mask_invalid else " (or read it with read_node(path, mask_invalid=True))"
+        raise ValueError(f"{path}: {e}{hint}") from None

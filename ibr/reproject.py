@@ -118,6 +118,7 @@ in vec3 v_dir;
 in vec3 v_ray;
 in vec3 v_color;
 in float v_depth;
+const float LOD_BIAS = %LOD_BIAS%;
 void main() {
     if (masked()) discard;
     // Derivatives never cross a triangle, and the position is exact on its plane, so this is the
@@ -126,18 +127,28 @@ void main() {
     float quality = abs(dot(normalize(n), normalize(v_dir)));
     int k = cube_face(v_dir);
     vec2 sample_xy = cube_xy(v_dir, k);
+    // Where the 2x2 quad straddles a cube edge its fragments use different faces, whose sample
+    // coordinates jump: no derivative of them means anything there.
+    bool seam = dFdx(float(k)) != 0.0 || dFdy(float(k)) != 0.0;
+    vec2 gx = seam ? vec2(1.0, 0.0) : dFdx(sample_xy);
+    vec2 gy = seam ? vec2(0.0, 1.0) : dFdy(sample_xy);
     // Source samples per target pixel (area): below 1 the texture is magnified (stretched).
-    float texels = abs(determinant(mat2(dFdx(sample_xy), dFdy(sample_xy))));
+    float texels = abs(determinant(mat2(gx, gy)));
     // The same lookup for the view ray as if the eye sat at the node centre: a pure rotation.
     // A tear triangle is a one-sample sliver from the centre; where the view stretches it well
     // beyond what rotation alone would, it is a visibility gap, elsewhere it is just the band
     // between two samples (all of it at the centre, so the view there has no gap).
     float mr = dot(v_ray, AXIS[k]);
     vec2 ray_xy = cube_xy(v_ray, k);
-    float rot_texels = abs(determinant(mat2(dFdx(ray_xy), dFdy(ray_xy))));
+    float rot_texels = seam ? 1.0 : abs(determinant(mat2(dFdx(ray_xy), dFdy(ray_xy))));
     bool gap = tear && (mr <= 0.0 || texels < %GAP% * rot_texels);
     if (gap && !fill) discard;
-    vec3 rgb = cube_lookup(sample_xy, k).rgb;
+    // A view that shrinks the node (pixels wider than a sample) averages the samples under each
+    // pixel through the mipmaps, as the ground truth's box filter does. The level is computed
+    // here, not by the sampler, so that a view at the node's own resolution (the exactness case)
+    // reads the base level only.
+    float lod = max(log2(max(max(length(gx), length(gy)), 1e-30)) + LOD_BIAS, 0.0);
+    vec3 rgb = textureLod(faces, vec3((sample_xy + 0.5) / size, float(k)), lod).rgb;
     out_color = gap ? vec4(v_color, 2.0) : vec4(rgb, 1.0);
     out_data = vec4(v_depth, quality, min(texels, 1.0), node_id);
     // A gap fill is no surface: it must never hide a real triangle of this node, so it sits just in
@@ -218,7 +229,8 @@ def _glsl_vec3s(rows: np.ndarray) -> str:
 _COMMON_GLSL = (_COMMON_GLSL.replace("%RIGHT%", _glsl_vec3s(RIGHT)).replace("%UP%", _glsl_vec3s(UP))
                 .replace("%AXIS%", _glsl_vec3s(AXIS)).replace("%TIE%", repr(float(tol.face_tie_rel))))
 _FRAGMENT_SHADER = (_FRAGMENT_SHADER.replace("%COMMON%", _COMMON_GLSL).replace("%GAP%", repr(float(tol.gap_stretch)))
-                    .replace("%GAP_DEPTH%", repr(1.0 - 2.0 ** -20)))
+                    .replace("%GAP_DEPTH%", repr(1.0 - 2.0 ** -20))
+                    .replace("%LOD_BIAS%", repr(float(tol.mip_lod_bias))))
 _BACKGROUND_SHADER = _BACKGROUND_SHADER.replace("%COMMON%", _COMMON_GLSL)
 
 _UPLOAD_TOTAL = [0]  # a list so GpuNode can count without a global statement
@@ -380,7 +392,8 @@ class GpuNode:
         self.has_background = bool((~known).any())
         rgba = np.concatenate([node.color, known[..., None].astype(np.float32)], axis=-1)
         self._texture = ctx.texture_array((s, s, 6), 4, np.ascontiguousarray(rgba).tobytes(), dtype="f4")
-        self._texture.filter = (moderngl.LINEAR, moderngl.LINEAR)
+        self._texture.build_mipmaps()
+        self._texture.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
         self._texture.repeat_x = False
         self._texture.repeat_y = False
         self.bytes_uploaded = self._vbo.size + self._ibo.size + rgba.nbytes

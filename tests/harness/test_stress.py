@@ -1,0 +1,116 @@
+"""``ibr-harness stress``: the quick suite through the command line, and the pieces it stands on."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from harness import stress
+from harness.cli import main
+from harness.stress import Case, Scene, cast, cast_node, cast_view
+from ibr.camera import Camera
+
+CASES = ["scale_1e-3", "scale_1e3", "scale_1e4", "translate_1e5", "translate_1e6", "observer_at_centre",
+         "observer_midway", "observer_on_line_beyond", "two_nodes_one_centre", "grazing_surface",
+         "depth_range_1e-3_to_1e4", "binary_merge_flicker", "background_at_infinity",
+         "enclosed_room_no_background", "face_1x1", "face_3x5", "output_7x3", "fov_170", "fov_1",
+         "input_depth_nan", "input_depth_inf", "input_depth_zero", "input_depth_negative",
+         "input_faces_of_different_sizes", "input_missing_face", "input_missing_z", "input_truncated",
+         "input_random_bytes"]
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory, gl_ctx, mitsuba_variant):
+    """One ``stress --quick`` run (a few seconds): exit status, printed table and output folder."""
+    out = tmp_path_factory.mktemp("stress")
+    import contextlib
+    import io
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = main(["stress", "--quick", "--out", str(out), "--cache-dir", str(out / "cache"),
+                   "--variant", mitsuba_variant])
+    return rc, buf.getvalue(), out
+
+
+def test_quick_suite_passes_every_case_and_writes_its_report(quick_run):
+    rc, printed, out = quick_run
+    doc = json.loads((out / "stress.json").read_text())
+    failed = [c for c in doc["cases"] if not c["passed"]]
+    assert not failed, failed
+    assert rc == 0
+    assert [c["name"] for c in doc["cases"]] == CASES
+    assert all(c["figure"] for c in doc["cases"])
+    assert doc["quick"] is True and doc["passed"] is True
+    assert doc["variant"] and doc["gl_renderer"] and doc["machine"]
+    md = (out / "stress.md").read_text()
+    assert all(f"| {name} | pass |" in md for name in CASES)
+    assert f"{len(CASES)} of {len(CASES)} stress cases passed" in printed
+    assert not list(out.glob(".stress.json.*"))  # written atomically: no temporary left behind
+
+
+def test_scale_and_translation_figures_are_within_a_tenth_of_a_db(quick_run):
+    doc = json.loads(quick_run[2].joinpath("stress.json").read_text())
+    for c in doc["cases"]:
+        if c["name"].startswith(("scale_", "translate_")):
+            db = float(c["figure"].split("|dPSNR|")[1].split("dB")[0])
+            assert db <= stress.PSNR_TOL_DB, c
+
+
+def test_moved_nodes_are_what_casting_the_moved_scene_gives():
+    """The scale and translation cases move node data; that must equal rendering the moved scene."""
+    scene = Scene(spheres=(((0.5, -0.3, 0.4), 0.35),), room=((-1.5, -1.0, -1.2), (1.3, 1.1, 1.4)))
+    s, off = 1e3, np.array([1e5, -7.1e4, 4.3e4])
+    moved = Scene(spheres=((tuple(np.array((0.5, -0.3, 0.4)) * s + off), 0.35 * s),),
+                  room=(tuple(np.array((-1.5, -1.0, -1.2)) * s + off), tuple(np.array((1.3, 1.1, 1.4)) * s + off)))
+    a = cast_node(scene, (0.1, 0.2, -0.1), 16)
+    r = stress.Rendered((a,), (Camera((0.0, 0.1, 0.0), (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), 60.0, 8, 8),), ())
+    (got,), (cam,) = stress._moved(r, scale=s, offset=off)
+    want = cast_node(moved, np.array((0.1, 0.2, -0.1)) * s + off, 16)
+    np.testing.assert_allclose(got.center, want.center, rtol=1e-15)
+    np.testing.assert_array_equal(got.hit, want.hit)
+    # float32 depth: the moved scene's depth is s times the original's up to one rounding each.
+    np.testing.assert_allclose(got.depth[got.hit], want.depth[want.hit], rtol=3e-7)
+    np.testing.assert_allclose(cam.eye, np.array((0.0, 0.1, 0.0)) * s + off, rtol=1e-15)
+
+
+def test_cast_gives_exact_planar_depth_and_sky():
+    """The analytic caster behind most cases: walls at known distances, spheres along their axis."""
+    room = Scene(room=((-1.0, -2.0, -3.0), (4.0, 5.0, 6.0)))
+    n = cast_node(room, (0.0, 0.0, 0.0), 9)
+    # Face centres look straight down the axes: planar depth is the distance to each wall.
+    np.testing.assert_allclose(n.depth[:, 4, 4], [4.0, 1.0, 5.0, 2.0, 6.0, 3.0], rtol=1e-7)
+    assert n.hit.all()
+    t, p, normal = cast(Scene(spheres=(((0.0, 0.0, -5.0), 1.0),)), (0.0, 0.0, 0.0),
+                        np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]))
+    np.testing.assert_allclose(t[0], 4.0)
+    np.testing.assert_allclose(normal[0], [0.0, 0.0, 1.0])
+    assert np.isinf(t[1])
+    color, hit = cast_view(Scene(), Camera((0.0, 0.0, 0.0), (0.0, 0.0, -1.0), (0.0, 1.0, 0.0), 40.0, 5, 4))
+    assert not hit.any()
+    np.testing.assert_allclose(color[2, 2], stress.sky(np.array([0.0, 0.0, -1.0])), atol=0.05)
+
+
+def test_reports_show_failures():
+    cases = [Case("a_case", True, "fine"), Case("b", False, "x | y")]
+    t = stress.table(cases)
+    assert "a_case  pass  fine" in t and "FAIL" in t.splitlines()[1]
+    md = stress.markdown({"quick": True, "variant": "v", "gl_renderer": "g", "machine": "m",
+                          "cases": [c.__dict__ for c in cases]})
+    assert "| b | **FAIL** | x \\| y |" in md and "1 of 2 cases passed" in md
+
+
+def test_out_must_be_a_folder(tmp_path, capsys):
+    f = tmp_path / "file"
+    f.write_text("x")
+    assert main(["stress", "--quick", "--out", str(f)]) == 2
+    assert "is a file, not a folder" in capsys.readouterr().err
+
+
+def test_sky_next_to_a_node_silhouette_is_not_tinted(gl_ctx):
+    """At face 64 the parallax band once showed sphere colour as sky (0.28 off); now the sky only."""
+    case = stress.background_cases(64, 64)[0]
+    assert case.passed, case.figure
+    err = float(case.figure.split("max sky colour error ")[1].split()[0])
+    assert err < 0.01, case.figure
