@@ -90,37 +90,77 @@ _VERTEX_SHADER = """
 #version 430
 uniform mat4 model_view;
 uniform mat4 projection;
-uniform vec3 eye_rel;
 in vec3 in_pos;
 in vec3 in_color;
-out vec3 v_dir;
-out vec3 v_ray;
-out vec3 v_color;
-out float v_depth;
+out vec3 %P%dir;
+out vec3 %P%color;
+out float %P%depth;
 void main() {
     vec4 eye = model_view * vec4(in_pos, 1.0);
-    v_dir = in_pos;
-    v_ray = in_pos - eye_rel;
-    v_color = in_color;
-    v_depth = -eye.z;
+    %P%dir = in_pos;
+    %P%color = in_color;
+    %P%depth = -eye.z;
     gl_Position = projection * eye;
+}
+"""
+
+# Tear triangles only: is this one a visibility gap? From the node centre a tear triangle is a
+# one-sample sliver between two surfaces; where the view's projection of it is much larger than a
+# pure rotation's (the eye moved to the node centre), the eye sees through it into what the node
+# never saw. Elsewhere it is only the band between two samples (all of it, at the centre).
+_TEAR_GEOMETRY_SHADER = """
+#version 430
+layout(triangles) in;
+layout(triangle_strip, max_vertices = 3) out;
+uniform mat4 projection;
+uniform mat4 rotation;
+in vec3 vs_dir[];
+in vec3 vs_color[];
+in float vs_depth[];
+out vec3 v_dir;
+out vec3 v_color;
+out float v_depth;
+flat out int g_gap;
+float area(vec4 a, vec4 b, vec4 c) {
+    vec2 pa = a.xy / a.w, pb = b.xy / b.w, pc = c.xy / c.w;
+    return abs((pb.x - pa.x) * (pc.y - pa.y) - (pc.x - pa.x) * (pb.y - pa.y));
+}
+void main() {
+    vec4 r[3];
+    bool behind = false;
+    for (int i = 0; i < 3; ++i) {
+        r[i] = projection * (rotation * vec4(vs_dir[i], 1.0));
+        behind = behind || r[i].w <= 0.0 || gl_in[i].gl_Position.w <= 0.0;
+    }
+    float seen = area(gl_in[0].gl_Position, gl_in[1].gl_Position, gl_in[2].gl_Position);
+    int gap = (behind || seen * %GAP% > area(r[0], r[1], r[2])) ? 1 : 0;
+    for (int i = 0; i < 3; ++i) {
+        gl_Position = gl_in[i].gl_Position;
+        v_dir = vs_dir[i];
+        v_color = vs_color[i];
+        v_depth = vs_depth[i];
+        g_gap = gap;
+        EmitVertex();
+    }
+    EndPrimitive();
 }
 """
 
 _FRAGMENT_SHADER = """
 #version 430
 %COMMON%
-uniform bool tear;
 uniform bool fill;
 uniform float inv_near;
 uniform float inv_log_range;
 in vec3 v_dir;
-in vec3 v_ray;
 in vec3 v_color;
 in float v_depth;
+%GAP_IN%
 const float LOD_BIAS = %LOD_BIAS%;
 void main() {
     if (masked()) discard;
+    bool gap = %GAP_FLAG%;
+    if (gap && !fill) discard;
     // Derivatives never cross a triangle, and the position is exact on its plane, so this is the
     // triangle's own normal; |N.V| with V towards this pixel's point is the static quality there.
     vec3 n = cross(dFdx(v_dir), dFdy(v_dir));
@@ -134,15 +174,6 @@ void main() {
     vec2 gy = seam ? vec2(0.0, 1.0) : dFdy(sample_xy);
     // Source samples per target pixel (area): below 1 the texture is magnified (stretched).
     float texels = abs(determinant(mat2(gx, gy)));
-    // The same lookup for the view ray as if the eye sat at the node centre: a pure rotation.
-    // A tear triangle is a one-sample sliver from the centre; where the view stretches it well
-    // beyond what rotation alone would, it is a visibility gap, elsewhere it is just the band
-    // between two samples (all of it at the centre, so the view there has no gap).
-    float mr = dot(v_ray, AXIS[k]);
-    vec2 ray_xy = cube_xy(v_ray, k);
-    float rot_texels = seam ? 1.0 : abs(determinant(mat2(dFdx(ray_xy), dFdy(ray_xy))));
-    bool gap = tear && (mr <= 0.0 || texels < %GAP% * rot_texels);
-    if (gap && !fill) discard;
     // A view that shrinks the node (pixels wider than a sample) averages the samples under each
     // pixel through the mipmaps, as the ground truth's box filter does. The level is computed
     // here, not by the sampler, so that a view at the node's own resolution (the exactness case)
@@ -228,9 +259,15 @@ def _glsl_vec3s(rows: np.ndarray) -> str:
 
 _COMMON_GLSL = (_COMMON_GLSL.replace("%RIGHT%", _glsl_vec3s(RIGHT)).replace("%UP%", _glsl_vec3s(UP))
                 .replace("%AXIS%", _glsl_vec3s(AXIS)).replace("%TIE%", repr(float(tol.face_tie_rel))))
-_FRAGMENT_SHADER = (_FRAGMENT_SHADER.replace("%COMMON%", _COMMON_GLSL).replace("%GAP%", repr(float(tol.gap_stretch)))
+_FRAGMENT_SHADER = (_FRAGMENT_SHADER.replace("%COMMON%", _COMMON_GLSL)
                     .replace("%GAP_DEPTH%", repr(1.0 - 2.0 ** -20))
                     .replace("%LOD_BIAS%", repr(float(tol.mip_lod_bias))))
+_TEAR_GEOMETRY_SHADER = _TEAR_GEOMETRY_SHADER.replace("%GAP%", repr(float(tol.gap_stretch)))
+_REAL_SHADERS = dict(vertex_shader=_VERTEX_SHADER.replace("%P%", "v_"),
+                     fragment_shader=_FRAGMENT_SHADER.replace("%GAP_IN%", "").replace("%GAP_FLAG%", "false"))
+_TEAR_SHADERS = dict(vertex_shader=_VERTEX_SHADER.replace("%P%", "vs_"), geometry_shader=_TEAR_GEOMETRY_SHADER,
+                     fragment_shader=_FRAGMENT_SHADER.replace("%GAP_IN%", "flat in int g_gap;")
+                     .replace("%GAP_FLAG%", "g_gap != 0"))
 _BACKGROUND_SHADER = _BACKGROUND_SHADER.replace("%COMMON%", _COMMON_GLSL)
 
 _UPLOAD_TOTAL = [0]  # a list so GpuNode can count without a global statement
@@ -274,9 +311,10 @@ class _Pipeline:
 
     def __init__(self, ctx: moderngl.Context) -> None:
         self.ctx = ctx
-        self.program = ctx.program(vertex_shader=_VERTEX_SHADER, fragment_shader=_FRAGMENT_SHADER)
+        self.program = ctx.program(**_REAL_SHADERS)
+        self.tear_program = ctx.program(**_TEAR_SHADERS)
         self.background = ctx.program(vertex_shader=_FULLSCREEN_VERTEX_SHADER, fragment_shader=_BACKGROUND_SHADER)
-        for prog in (self.program, self.background):
+        for prog in (self.program, self.tear_program, self.background):
             prog["faces"].value = 0
             prog["masks"].value = (1, 2, 3)
         self.background_vao = ctx.vertex_array(self.background, [])
@@ -300,6 +338,7 @@ class _Pipeline:
         self.background_vao.release()
         self.background.release()
         self.program.release()
+        self.tear_program.release()
 
 
 _CORNERS = np.stack(np.meshgrid([0, 1], [0, 1], [0, 1], indexing="ij"), -1).reshape(8, 3)
@@ -383,8 +422,11 @@ class GpuNode:
         self._pipe = _pipeline(ctx)
         self._vbo = ctx.buffer(np.ascontiguousarray(vertex_data).tobytes() or b"\0" * 24)
         self._ibo = ctx.buffer(np.ascontiguousarray(tri[order].astype(np.int32)).tobytes() or b"\0" * 12)
-        self._vao = ctx.vertex_array(self._pipe.program, [(self._vbo, "3f 3f", "in_pos", "in_color")],
-                                     self._ibo, index_element_size=4)
+        # Real triangles never show vertex colours (the compiler drops them): skip those bytes.
+        self._vao = ctx.vertex_array(self._pipe.program, [(self._vbo, "3f 12x", "in_pos")], self._ibo,
+                                     index_element_size=4)
+        self._vao_tear = ctx.vertex_array(self._pipe.tear_program, [(self._vbo, "3f 3f", "in_pos", "in_color")],
+                                          self._ibo, index_element_size=4)
         s = node.size
         # Alpha marks where the node holds geometry, or holds no data (a skipped face): everywhere
         # else the node saw nothing, and the background pass may claim the pixel.
@@ -448,7 +490,7 @@ class GpuNode:
         """Free the node's GPU buffers and texture (idempotent)."""
         if self._released:
             return
-        for obj in (self._vao, self._vbo, self._ibo, self._texture):
+        for obj in (self._vao, self._vao_tear, self._vbo, self._ibo, self._texture):
             obj.release()
         self._released = True
 
@@ -517,21 +559,25 @@ def _draw_triangles(gpu_node: GpuNode, camera: Camera, planes: tuple[float, floa
     """The triangle part of `draw`: uniforms, then one call per (first, count, tear) range."""
     near, far = planes
     pipe, ctx = gpu_node._pipe, gpu_node.ctx
-    prog = pipe.program
     mv = camera.view_matrix(gpu_node.center)  # float64, centre-relative, cast once below
-    prog["model_view"].write(mv.T.astype(np.float32).tobytes())
-    prog["projection"].write(camera.projection_matrix(near, far).T.astype(np.float32).tobytes())
-    prog["size"].value = float(gpu_node.size)
-    prog["node_id"].value = float(gpu_node.node_id)
-    prog["inv_near"].value = 1.0 / near
-    prog["inv_log_range"].value = 1.0 / math.log(far / near)
-    prog["n_masks"].value = n_masks
-    prog["fill"].value = bool(fill_gaps)
-    prog["eye_rel"].value = tuple(float(x) for x in np.asarray(camera.eye) - gpu_node.center)
+    rot = mv.copy()
+    rot[:3, 3] = 0.0  # the same view with the eye moved to the node centre
+    proj = camera.projection_matrix(near, far)
+    for prog in (pipe.program, pipe.tear_program):
+        prog["model_view"].write(mv.T.astype(np.float32).tobytes())
+        prog["projection"].write(proj.T.astype(np.float32).tobytes())
+        prog["size"].value = float(gpu_node.size)
+        prog["node_id"].value = float(gpu_node.node_id)
+        prog["inv_near"].value = 1.0 / near
+        prog["inv_log_range"].value = 1.0 / math.log(far / near)
+        prog["n_masks"].value = n_masks
+        if "fill" in prog:  # the real-triangle program has no gaps, and the compiler drops it there
+            prog["fill"].value = bool(fill_gaps)
+    pipe.tear_program["rotation"].write(rot.T.astype(np.float32).tobytes())
     ctx.depth_func = "<"
     for first, count, tear in ranges:
-        prog["tear"].value = tear
-        gpu_node._vao.render(moderngl.TRIANGLES, vertices=3 * count, first=3 * first)
+        (gpu_node._vao_tear if tear else gpu_node._vao).render(moderngl.TRIANGLES, vertices=3 * count,
+                                                               first=3 * first)
 
 
 def target_textures(ctx: moderngl.Context, size: tuple[int, int]) -> list[moderngl.Texture]:
