@@ -105,15 +105,15 @@ void main() {
 """
 
 # Tear triangles only: is this one a visibility gap? From the node centre a tear triangle is a
-# one-sample sliver between two surfaces; where the view's projection of it is much larger than a
-# pure rotation's (the eye moved to the node centre), the eye sees through it into what the node
-# never saw. Elsewhere it is only the band between two samples (all of it, at the centre).
+# one-sample sliver between two surfaces; where the eye sees it under a much larger solid angle than
+# the node centre does, the eye looks through it into what the node never saw. Elsewhere it is only
+# the band between two samples (all of it, at the centre). Solid angles, unlike projected areas,
+# do not depend on where the view looks.
 _TEAR_GEOMETRY_SHADER = """
 #version 430
 layout(triangles) in;
 layout(triangle_strip, max_vertices = 3) out;
-uniform mat4 projection;
-uniform mat4 rotation;
+uniform vec3 eye_rel;
 in vec3 vs_dir[];
 in vec3 vs_color[];
 in float vs_depth[];
@@ -121,19 +121,16 @@ out vec3 v_dir;
 out vec3 v_color;
 out float v_depth;
 flat out int g_gap;
-float area(vec4 a, vec4 b, vec4 c) {
-    vec2 pa = a.xy / a.w, pb = b.xy / b.w, pc = c.xy / c.w;
-    return abs((pb.x - pa.x) * (pc.y - pa.y) - (pc.x - pa.x) * (pb.y - pa.y));
+// Van Oosterom and Strackee (1983): the solid angle of triangle abc seen from the origin.
+float solid_angle(vec3 a, vec3 b, vec3 c) {
+    float la = length(a), lb = length(b), lc = length(c);
+    float den = la * lb * lc + dot(a, b) * lc + dot(a, c) * lb + dot(b, c) * la;
+    return 2.0 * atan(abs(dot(a, cross(b, c))), den);
 }
 void main() {
-    vec4 r[3];
-    bool behind = false;
-    for (int i = 0; i < 3; ++i) {
-        r[i] = projection * (rotation * vec4(vs_dir[i], 1.0));
-        behind = behind || r[i].w <= 0.0 || gl_in[i].gl_Position.w <= 0.0;
-    }
-    float seen = area(gl_in[0].gl_Position, gl_in[1].gl_Position, gl_in[2].gl_Position);
-    int gap = (behind || seen * %GAP% > area(r[0], r[1], r[2])) ? 1 : 0;
+    float from_node = solid_angle(vs_dir[0], vs_dir[1], vs_dir[2]);
+    float from_eye = solid_angle(vs_dir[0] - eye_rel, vs_dir[1] - eye_rel, vs_dir[2] - eye_rel);
+    int gap = from_eye * %GAP% > from_node ? 1 : 0;
     for (int i = 0; i < 3; ++i) {
         gl_Position = gl_in[i].gl_Position;
         v_dir = vs_dir[i];
@@ -560,8 +557,6 @@ def _draw_triangles(gpu_node: GpuNode, camera: Camera, planes: tuple[float, floa
     near, far = planes
     pipe, ctx = gpu_node._pipe, gpu_node.ctx
     mv = camera.view_matrix(gpu_node.center)  # float64, centre-relative, cast once below
-    rot = mv.copy()
-    rot[:3, 3] = 0.0  # the same view with the eye moved to the node centre
     proj = camera.projection_matrix(near, far)
     for prog in (pipe.program, pipe.tear_program):
         prog["model_view"].write(mv.T.astype(np.float32).tobytes())
@@ -573,7 +568,7 @@ def _draw_triangles(gpu_node: GpuNode, camera: Camera, planes: tuple[float, floa
         prog["n_masks"].value = n_masks
         if "fill" in prog:  # the real-triangle program has no gaps, and the compiler drops it there
             prog["fill"].value = bool(fill_gaps)
-    pipe.tear_program["rotation"].write(rot.T.astype(np.float32).tobytes())
+    pipe.tear_program["eye_rel"].value = tuple(float(x) for x in np.asarray(camera.eye) - gpu_node.center)
     ctx.depth_func = "<"
     for first, count, tear in ranges:
         (gpu_node._vao_tear if tear else gpu_node._vao).render(moderngl.TRIANGLES, vertices=3 * count,
