@@ -14,7 +14,6 @@ bench.html (every figure a base64 PNG data URI).
 """
 from __future__ import annotations
 
-import dataclasses
 import datetime
 import math
 import os
@@ -31,15 +30,18 @@ import jinja2
 import numpy as np
 from matplotlib import colormaps
 from matplotlib.figure import Figure
+from matplotlib.ticker import FuncFormatter
+from tqdm import tqdm
 
 import harness
 from harness import metrics
 from harness.cache import Cache
 from harness.errors import UserError
 from harness.evaluate import with_settings
-from harness.report import PAPER_FPS, _fig_uri, _write_atomic
-from harness.spec import SceneSpec, load_scene
+from harness.report import PAPER_FPS, _fig_uri
+from harness.spec import load_scene
 from harness.store import write_json
+from ibr.atomic import write_text_atomic
 from ibr.merge import PAPER_STRATEGIES, STRATEGIES, MergeOptions, Synthesizer
 from ibr.triangulate import triangulate
 
@@ -85,6 +87,8 @@ class BenchPlan:
     """Override of the scene's samples per pixel (None: the scene's, at which its noise floor is measured)."""
     run_args: tuple[str, ...]
     """Extra arguments of the end-to-end ``ibr-harness run`` (none: the default run)."""
+    paper_note: str
+    """Why ``paper`` is the triangulation it is."""
 
 
 def full_plan() -> BenchPlan:
@@ -95,14 +99,16 @@ def full_plan() -> BenchPlan:
              Triangulation(256, "bottomup", 0.1), Triangulation(256, "bottomup", 0.5),
              Triangulation(256, "bottomup", 2.0), Triangulation(256, "grid", 0.5),
              Triangulation(128, "bottomup", 0.5), Triangulation(512, "bottomup", 0.5))
-    return BenchPlan("paper", 10, paper, sweep, None, ())
+    return BenchPlan("paper", 10, paper, sweep, None, (),
+                     "the bound that gives ~30K triangles for stonehenge's two nodes (the paper's size)")
 
 
 def quick_plan() -> BenchPlan:
     """A smoke test (well under a minute): the ``short`` path at tiny sizes."""
     return BenchPlan("short", 2, Triangulation(64, "bottomup", 0.5),
                      (Triangulation(64, "topdown", 0.5), Triangulation(32, "bottomup", 0.5)), 4,
-                     ("--path", "short", "--face-resolution", "32", "--spp", "4", "--workers", "0"))
+                     ("--path", "short", "--face-resolution", "32", "--spp", "4", "--workers", "0"),
+                     "quick mode: small sizes, not the paper's")
 
 
 @dataclass(frozen=True)
@@ -186,8 +192,7 @@ def _end_to_end(scene: str, plan: BenchPlan, variant: str) -> dict:
             "note": "cold: empty render cache in a temporary folder (Dr.Jit's own kernel cache stays warm)"}
 
 
-def run_bench(scene: str = "stonehenge", *, quick: bool = False, variant: str, cache: Cache,
-              end_to_end: bool = True) -> dict:
+def run_bench(scene: str = "stonehenge", *, quick: bool = False, variant: str, cache: Cache) -> dict:
     """Measure everything bench.json holds; returns the document.
 
     Parameters
@@ -200,12 +205,11 @@ def run_bench(scene: str = "stonehenge", *, quick: bool = False, variant: str, c
         Mitsuba variant (`harness.variant.resolve_variant`).
     cache : Cache
         Render cache for the nodes (ground truth is always rendered afresh: its time is measured).
-    end_to_end : bool
-        Also time ``ibr-harness run`` cold and warm as subprocesses.
     """
     from harness.render import needed_faces, render_node, render_truth, validate_nodes
     from ibr.gl import get_context, renderer_name
 
+    load_start = os.getloadavg()[0]  # other processes on the machine: read the timings in its light
     plan = quick_plan() if quick else full_plan()
     base = with_settings(load_scene(scene), spp=plan.spp)
     path = base.path(plan.path)
@@ -239,17 +243,17 @@ def run_bench(scene: str = "stonehenge", *, quick: bool = False, variant: str, c
         render_truth(base, cams[0], variant=variant, cache=Cache(None))
         for c in configs:
             syns[c.tri, c.nodes].render(cams[0], c.strategy)
-        ms = np.zeros((len(picks), len(configs)))
+        ms = np.zeros((len(picks), len(configs), 2))
         scores = np.zeros((len(picks), len(configs), 3))
         render_ms = []
-        for i, f in enumerate(picks):
+        for i, f in enumerate(tqdm(picks, desc=f"bench {base.name}/{path.name}", unit="frame", disable=None)):
             t0 = time.perf_counter()
             truth = render_truth(base, cams[f], variant=variant, cache=Cache(None))
             render_ms.append((time.perf_counter() - t0) * 1e3)
             t_disp = metrics.to_display(truth.color)
             for j, c in enumerate(configs):
                 v = syns[c.tri, c.nodes].render(cams[f], c.strategy)
-                ms[i, j] = v.seconds_total * 1e3
+                ms[i, j] = v.seconds_total * 1e3, v.seconds_synthesis * 1e3
                 img = metrics.to_display(v.color)
                 # Scored in-process between syntheses, so no scoring competes with a timed synthesis.
                 scores[i, j] = [x.value if x.value is not None else np.nan for x in (
@@ -258,10 +262,10 @@ def run_bench(scene: str = "stonehenge", *, quick: bool = False, variant: str, c
         memory["sweep"] = _peak_rss()
         # The paper's table: its four strategies over every frame, interleaved frame by frame.
         paper_syn = syns[plan.paper, 2]
-        fps_s = {s: 0.0 for s in PAPER_STRATEGIES}
-        for cam in cams:
+        fps_s: dict[str, list[float]] = {s: [] for s in PAPER_STRATEGIES}
+        for cam in tqdm(cams, desc="fps table", unit="frame", disable=None):
             for s in PAPER_STRATEGIES:
-                fps_s[s] += paper_syn.render(cam, s).seconds_total
+                fps_s[s].append(paper_syn.render(cam, s).seconds_total)
         memory["fps_table"] = _peak_rss()
     finally:
         for syn in syns.values():
@@ -277,60 +281,58 @@ def run_bench(scene: str = "stonehenge", *, quick: bool = False, variant: str, c
             "triangles": int(sum(m.num_triangles for m in ms_)),
             "measured_max_px": float(max(m.stats.measured_max for m in ms_)),
             "psnr": _mean(scores[:, j, 0]), "ssim": _mean(scores[:, j, 1]), "flip": _mean(scores[:, j, 2]),
-            "ms_per_frame": float(ms[:, j].mean()), "ms_median": float(np.median(ms[:, j])),
+            "ms_per_frame": float(np.median(ms[:, j, 0])), "ms_mean": float(ms[:, j, 0].mean()),
+            "ms_synthesis_only": float(np.median(ms[:, j, 1])),
             "preprocess_s": tri_s[c.tri],
             # What the GPU holds: vertex position + colour (24 B), 3 int32 indices (12 B), RGBA f32 texels.
             "triangle_bytes": int(sum(24 * len(m.vertices) + 12 * m.num_triangles for m in ms_)),
             "texture_bytes": int(sum(16 * int(sum(n.faces)) * n.size ** 2 for n in ns)),
         })
-    for key, quality in (("pareto", "psnr"), ("pareto_ssim", "ssim")):
+    # One front per error measure; FLIP is an error (lower is better), so its negative is the quality.
+    for key, metric, sign in (("pareto", "psnr", 1.0), ("pareto_ssim", "ssim", 1.0), ("pareto_flip", "flip", -1.0)):
         flags = pareto_front([p["ms_per_frame"] for p in points],
-                             [np.nan if p[quality] is None else p[quality] for p in points])
+                             [np.nan if p[metric] is None else sign * p[metric] for p in points])
         for p, fl in zip(points, flags):
             p[key] = bool(fl)
-    flags = pareto_front([p["ms_per_frame"] for p in points],
-                         [np.nan if p["flip"] is None else -p["flip"] for p in points])
-    for p, fl in zip(points, flags):
-        p["pareto_flip"] = bool(fl)
 
     paper_points = {p["strategy"]: p for p in points[:len(STRATEGIES)]}
-    render_mean = float(np.mean(render_ms))
+    render_median = float(np.median(render_ms))
     slowest = max(paper_points.values(), key=lambda p: p["ms_per_frame"])
-    fps = {s: len(cams) / t for s, t in fps_s.items()}
+    fps = {s: len(t) / sum(t) for s, t in fps_s.items()}
     headline = {
-        "synthesis_vs_render": render_mean / slowest["ms_per_frame"],
+        "synthesis_vs_render": render_median / slowest["ms_per_frame"],
         "synthesis_vs_render_strategy": slowest["strategy"],
-        "render_ms_per_frame": render_mean, "synthesis_ms_per_frame": slowest["ms_per_frame"],
-        "fps": fps, "paper_fps": dict(PAPER_FPS),
+        "render_ms_per_frame": render_median, "synthesis_ms_per_frame": slowest["ms_per_frame"],
+        "fps": fps, "fps_of_median_frame": {s: 1.0 / float(np.median(t)) for s, t in fps_s.items()},
+        "paper_fps": dict(PAPER_FPS),
         "paper_triangles": paper_points["mesh_layering"]["triangles"],
         "paper_triangulation": {"method": plan.paper.method, "max_error_px": plan.paper.max_error,
                                 "face_resolution": plan.paper.face_resolution,
-                                "why": "the bound that gives ~30K triangles for two nodes (the paper's size)"},
+                                "why": plan.paper_note},
     }
-    e2e = _end_to_end(scene, plan, variant) if end_to_end else None
-    if e2e is not None:
-        headline["warm_run_s"], headline["cold_run_s"] = e2e["warm_run_s"], e2e["cold_run_s"]
-    else:
-        headline["warm_run_s"] = headline["cold_run_s"] = None
-    met = {k: (None if headline[k] is None else
-               (headline[k] >= v if k == "synthesis_vs_render" else headline[k] <= v)) for k, v in TARGETS.items()}
+    e2e = _end_to_end(scene, plan, variant)
+    headline["warm_run_s"], headline["cold_run_s"] = e2e["warm_run_s"], e2e["cold_run_s"]
+    met = {k: bool(headline[k] >= v if k == "synthesis_vs_render" else headline[k] <= v) for k, v in TARGETS.items()}
     memory["end"] = _peak_rss()
     return {
         "format": BENCH_FORMAT, "benchmark": "bench", "quick": quick, "scene": base.name,
         "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "package_version": harness.__version__,
         "machine": {"cores": os.cpu_count(), "gl_renderer": renderer_name(), "variant": variant, "cpu": _cpu_name(),
-                    "lp_num_threads": os.environ.get("LP_NUM_THREADS"), "python": platform.python_version()},
+                    "lp_num_threads": os.environ.get("LP_NUM_THREADS"), "python": platform.python_version(),
+                    "load_average_start": load_start, "load_average_end": os.getloadavg()[0]},
         "headline": headline, "targets": TARGETS, "targets_met": met,
         "frames": {"path": path.name, "path_frames": len(cams), "step": plan.frame_step, "sweep_frames": picks,
                    "resolution": list(path.resolution),
                    "note": f"the sweep scores every {plan.frame_step}th frame of the path; the fps table "
                            "times every frame"},
         "render": {"spp": base.render.spp, "integrator": base.render.integrator,
-                   "ms_per_frame": render_mean, "ms_per_frame_each": render_ms,
+                   "ms_per_frame": render_median, "ms_per_frame_each": render_ms,
                    "note": "Mitsuba colour at the scene's spp (where its noise floor is measured) plus the "
                            "1-spp geometry pass, rendered afresh for each sweep frame between the syntheses"},
-        "synthesis_vs_render": {s: render_mean / p["ms_per_frame"] for s, p in paper_points.items()},
+        "synthesis_vs_render": {s: render_median / p["ms_per_frame"] for s, p in paper_points.items()},
+        "timing_note": "ms_per_frame and render ms are medians over the sweep frames (synthesis + readback), "
+                       "robust to other processes on a shared machine; fps is frames over total time, as the paper's",
         "memory_peak_rss_bytes": memory,
         "end_to_end": e2e,
         "points": points,
@@ -340,6 +342,7 @@ def run_bench(scene: str = "stonehenge", *, quick: bool = False, variant: str, c
 # ---- figures and HTML ---------------------------------------------------------------------
 
 _MARKERS = {128: "s", 256: "o", 512: "D"}
+_PLAIN = FuncFormatter(lambda x, _: f"{x:g}")
 
 
 def pareto_figure(points: list[dict]) -> str:
@@ -365,6 +368,9 @@ def pareto_figure(points: list[dict]) -> str:
                 ax.annotate(f"{p['label']}, {p['nodes']}n", (x, y), textcoords="offset points", xytext=(5, 3),
                             fontsize=7)
         ax.set_xscale("log")
+        for axis in (ax.xaxis.set_major_formatter, ax.xaxis.set_minor_formatter):
+            axis(_PLAIN)
+        ax.tick_params(axis="x", which="minor", labelsize=7)
         ax.set_xlabel("ms per synthesized frame (log) \u2190 faster")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3, which="both")
@@ -402,20 +408,17 @@ def time_figure(doc: dict) -> str:
     pts = {p["strategy"]: p["ms_per_frame"] for p in doc["points"][:len(STRATEGIES)]}
     vals = [doc["render"]["ms_per_frame"]] + [pts[s] for s in names[1:]]
     left.barh(names, vals, color=["#b33b3b"] + ["#3b6db3"] * (len(names) - 1))
-    left.set_xscale("log")
-    left.set_xlabel("ms per frame (log)")
+    for y, x in enumerate(vals):
+        left.annotate(f"{x:.1f}", (x, y), xytext=(3, 0), textcoords="offset points", va="center", fontsize=8)
+    left.set_xlabel("ms per frame (median)")
     left.invert_yaxis()
     left.grid(alpha=0.3, axis="x", which="both")
     h = doc["headline"]
-    if h["cold_run_s"] is not None:
-        right.bar(["cold", "warm"], [h["cold_run_s"], h["warm_run_s"]], color="#3b6db3")
-        for i, k in enumerate(("cold_run_s", "warm_run_s")):
-            right.hlines(TARGETS[k], i - 0.4, i + 0.4, color="#b33b3b", ls="--", lw=1.2)
-            right.annotate(f"{h[k]:.1f} s", (i, h[k]), ha="center", va="bottom", fontsize=8)
-        right.set_yscale("log")
-        right.set_ylabel("ibr-harness run, s (log; red: target)")
-    else:
-        right.set_axis_off()
+    right.bar(["cold", "warm"], [h["cold_run_s"], h["warm_run_s"]], color="#3b6db3")
+    for i, k in enumerate(("cold_run_s", "warm_run_s")):
+        right.hlines(TARGETS[k], i - 0.4, i + 0.4, color="#b33b3b", ls="--", lw=1.2)
+        right.annotate(f"{h[k]:.1f} s", (i, h[k]), ha="center", va="bottom", fontsize=8)
+    right.set_ylabel("ibr-harness run, s (red: target)")
     return _fig_uri(fig)
 
 
@@ -439,7 +442,8 @@ img { max-width: 100%; }
 <body>
 <h1>{{ d.scene }}: run time against error{% if d.quick %} (quick){% endif %}</h1>
 <p>{{ d.machine.cpu }}, {{ d.machine.cores }} cores; OpenGL {{ d.machine.gl_renderer }}; Mitsuba
-{{ d.machine.variant }}; {{ d.created }}. {{ d.frames.note }} ({{ d.frames.sweep_frames|length }} of
+{{ d.machine.variant }}; load average {{ num(d.machine.load_average_start, 1) }} at the start,
+{{ num(d.machine.load_average_end, 1) }} at the end; {{ d.created }}. {{ d.timing_note }}. {{ d.frames.note }} ({{ d.frames.sweep_frames|length }} of
 {{ d.frames.path_frames }} frames of path <code>{{ d.frames.path }}</code>, {{ d.frames.resolution|join("x") }}).</p>
 <h2>Headline</h2>
 <table>
@@ -454,7 +458,7 @@ table, highlighted (PSNR front).</p>
 <img src="{{ pareto }}" alt="Pareto plot">
 <table>
 <tr><th class="l">triangulation</th><th>nodes</th><th class="l">strategy</th><th>triangles</th><th>PSNR</th>
-<th>SSIM</th><th>FLIP</th><th>ms / frame</th><th>preprocess s</th><th>triangle MB</th><th>texture MB</th></tr>
+<th>SSIM</th><th>FLIP</th><th>ms / frame (median)</th><th>preprocess s</th><th>triangle MB</th><th>texture MB</th></tr>
 {% for p in d.points %}
 <tr{% if p.pareto %} class="front"{% endif %}><td class="l">{{ p.label }}</td><td>{{ p.nodes }}</td>
 <td class="l">{{ p.strategy }}</td><td>{{ p.triangles }}</td><td>{{ num(p.psnr, 2) }}</td><td>{{ num(p.ssim, 4) }}</td>
@@ -474,7 +478,7 @@ faces), every frame of the path.</p>
 </table>
 <h2>Synthesis against rendering; end to end</h2>
 <p>Mitsuba at {{ d.render.spp }} spp: {{ num(d.render.ms_per_frame, 1) }} ms per frame. {{ d.render.note }}.
-{% if d.end_to_end %}End to end: <code>{{ d.end_to_end.command }}</code>; {{ d.end_to_end.note }}.{% endif %}</p>
+End to end: <code>{{ d.end_to_end.command }}</code>; {{ d.end_to_end.note }}.</p>
 <img src="{{ times }}" alt="render and run times">
 <p>Peak RSS (MB) after each phase:
 {% for k, v in d.memory_peak_rss_bytes.items() %}{{ k }} {{ num(v / 1e6, 0) }}{% if not loop.last %}, {% endif %}{% endfor %}.</p>
@@ -490,7 +494,7 @@ def _num(x, digits: int) -> str:
 def render_bench_html(doc: dict) -> str:
     """The self-contained bench.html of a bench.json document."""
     h, met = doc["headline"], doc["targets_met"]
-    yes = lambda k: "\u2014" if met[k] is None else ("yes" if met[k] else "NO")
+    yes = lambda k: "yes" if met[k] else "NO"
     headline = [
         (f"synthesis vs render ({h['synthesis_vs_render_strategy']}, slowest)", f"{h['synthesis_vs_render']:.1f}x",
          f">= {TARGETS['synthesis_vs_render']:g}x", yes("synthesis_vs_render")),
@@ -510,5 +514,5 @@ def write_bench(doc: dict, out_dir: Path) -> tuple[Path, Path]:
     out_dir.mkdir(parents=True, exist_ok=True)
     html = render_bench_html(doc)  # drawn before anything is written: a failure leaves the old files
     write_json(out_dir / "bench.json", doc)
-    _write_atomic((out_dir / "bench.html", html))
+    write_text_atomic(out_dir / "bench.html", html)
     return out_dir / "bench.json", out_dir / "bench.html"

@@ -195,9 +195,75 @@ def _add_check(sub) -> None:
     p.set_defaults(func=cmd_check)
 
 
+# ---- bench --------------------------------------------------------------------------------
+
+def cmd_bench(args) -> int:
+    """Time every configuration against its error and write bench.json and bench.html."""
+    from harness.bench import run_bench, write_bench
+    from harness.spec import load_scene
+    from harness.variant import resolve_variant
+
+    spec = load_scene(args.scene)
+    out = args.out or REPO_ROOT / "reports" / spec.name / "bench"
+    if out.exists() and not out.is_dir():
+        from harness.errors import UserError
+
+        raise UserError(f"output {out} is a file, not a folder; pass another --out")
+    doc = run_bench(args.scene, quick=args.quick, variant=resolve_variant(args.variant), cache=_cache(args))
+    _, html = write_bench(doc, out)
+    h = doc["headline"]
+    fps = ", ".join(f"{s} {v:.1f} (paper {h['paper_fps'][s]})" for s, v in h["fps"].items())
+    print(f"{spec.name} bench: synthesis {h['synthesis_vs_render']:.1f}x faster than rendering; fps {fps}; "
+          f"run cold {h['cold_run_s']:.1f} s, warm {h['warm_run_s']:.1f} s; "
+          f"{sum(p['pareto'] for p in doc['points'])} of {len(doc['points'])} points on the front; report: {html}")
+    return 0
+
+
+def _add_bench(sub) -> None:
+    p = sub.add_parser("bench", help="run time against error, synthesis against rendering, the paper's fps")
+    p.add_argument("scene", nargs="?", default="stonehenge", help="built-in scene or scene TOML (default stonehenge)")
+    p.add_argument("--out", type=Path, default=None, help="output folder (default reports/<scene>/bench/)")
+    p.add_argument("--quick", action="store_true", help="tiny path and sizes: a smoke test, not a measurement")
+    _add_common(p)
+    p.set_defaults(func=cmd_bench)
+
+
+# ---- stress --------------------------------------------------------------------------------
+
+def cmd_stress(args) -> int:
+    """Run the numerical stress cases; write stress.json and stress.md; exit 1 if any case fails."""
+    from harness import stress
+    from harness.store import write_json
+    from harness.variant import resolve_variant
+
+    out = args.out or REPO_ROOT / "reports" / "stress"
+    if out.exists() and not out.is_dir():
+        from harness.errors import UserError
+
+        raise UserError(f"output {out} is a file, not a folder; pass another --out")
+    variant = resolve_variant(args.variant)
+    cases = stress.run_all(quick=args.quick, variant=variant, cache=_cache(args))
+    doc = stress.document(cases, variant=variant, quick=args.quick)
+    write_json(out / "stress.json", doc)
+    (out / "stress.md").write_text(stress.markdown(doc))
+    print(stress.table(cases))
+    failed = [c.name for c in cases if not c.passed]
+    print(f"{len(cases) - len(failed)} of {len(cases)} stress cases passed"
+          + (f"; failed: {', '.join(failed)}" if failed else "") + f"; report: {out / 'stress.md'}")
+    return 1 if failed else 0
+
+
+def _add_stress(sub) -> None:
+    p = sub.add_parser("stress", help="numerical stress cases (scale, distance, degenerate input, ...)")
+    p.add_argument("--out", type=Path, default=None, help="output folder (default reports/stress/)")
+    p.add_argument("--quick", action="store_true", help="the reduced sizes the test suite runs")
+    _add_common(p)
+    p.set_defaults(func=cmd_stress)
+
+
 # ---- entry point --------------------------------------------------------------------------
 
-SUBCOMMANDS = (_add_scenes, _add_render, _add_run, _add_check)
+SUBCOMMANDS = (_add_scenes, _add_render, _add_run, _add_check, _add_bench, _add_stress)
 """Parser blocks, one per subcommand; add yours here."""
 
 

@@ -54,6 +54,8 @@ class RunConfig:
     """Frames rendered a second time (another seed) for the noise floor."""
     workers: int = 2
     """Processes scoring frames while the GPU synthesizes the next ones (0: score in-process)."""
+    timed_frames: int = 50
+    """Frames (evenly spaced) timed again on an idle machine; the others' times are NaN."""
 
     def __post_init__(self) -> None:
         bad = [s for s in self.strategies if s not in STRATEGIES]
@@ -65,8 +67,8 @@ class RunConfig:
             raise UserError(f"unknown triangulation method {self.method!r}; choose one of {', '.join(METHODS)}")
         if not self.max_error > 0:
             raise UserError(f"max_error must be > 0 pixels, got {self.max_error}")
-        if self.noise_frames < 1 or self.workers < 0:
-            raise UserError("noise_frames must be >= 1 and workers >= 0")
+        if self.noise_frames < 1 or self.workers < 0 or self.timed_frames < 1:
+            raise UserError("noise_frames and timed_frames must be >= 1 and workers >= 0")
 
 
 def _score(truth: np.ndarray, hit: np.ndarray, images: list[np.ndarray], reals: list[np.ndarray],
@@ -75,9 +77,9 @@ def _score(truth: np.ndarray, hit: np.ndarray, images: list[np.ndarray], reals: 
     out = []
     for img, real in zip(images, reals):
         fl, fmap = metrics.flip(truth, img)
-        out.append((metrics.psnr(truth, img, data_range=1.0), metrics.ssim(truth, img, data_range=1.0), fl,
-                    metrics.psnr(truth, img, data_range=1.0, mask=hit),
-                    metrics.ssim(truth, img, data_range=1.0, mask=hit),
+        whole, geometry = metrics.ssim_means(truth, img, data_range=1.0, masks=(None, hit))
+        out.append((metrics.psnr(truth, img, data_range=1.0), whole, fl,
+                    metrics.psnr(truth, img, data_range=1.0, mask=hit), geometry,
                     Value(float(fmap[hit].mean())) if hit.any() else Value(None, "ground truth sees no geometry"),
                     metrics.tear_coverage(real, hit), fmap.astype(np.float32) if want_maps else None))
     return out
@@ -156,7 +158,7 @@ def evaluate(spec: SceneSpec, path: PathSpec, *, config: RunConfig = RunConfig()
     pool = ProcessPoolExecutor(config.workers, mp_context=mp_context("spawn")) if config.workers else None
     pending: deque = deque()
     scored: list[list[tuple]] = []
-    timings = np.zeros((n_frames, len(config.strategies), 2))
+    timings = np.full((n_frames, len(config.strategies), 2), np.nan)
     single = np.zeros((len(nodes), n_frames), dtype=object)
     render_s: list[float] = []
     kept: dict[int, tuple] = {}
@@ -194,7 +196,9 @@ def evaluate(spec: SceneSpec, path: PathSpec, *, config: RunConfig = RunConfig()
             collect(True)
             # Timed apart, once the scoring processes are idle, so they do not steal the cores;
             # strategies interleave frame by frame so their ratios hold on a noisy machine.
-            for i, cam in enumerate(tqdm(cams, desc="timing", unit="frame", disable=quiet)):
+            stride = -(-n_frames // config.timed_frames)
+            for i in tqdm(range(0, n_frames, stride), desc="timing", unit="frame", disable=quiet):
+                cam = cams[i]
                 for j, s in enumerate(config.strategies):
                     v = syn.render(cam, s)
                     timings[i, j] = v.seconds_synthesis * 1e3, v.seconds_total * 1e3

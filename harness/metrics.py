@@ -90,21 +90,30 @@ def ssim(ref: np.ndarray, test: np.ndarray, *, data_range: float, mask=None) -> 
     With ``mask``, the mean is over mask pixels whose whole window lies in the mask (the mask is
     eroded by the window), so pixels outside the mask do not leak into the score.
     """
-    m = _check_pair(ref, test, mask)
+    return ssim_means(ref, test, data_range=data_range, masks=(mask,))[0]
+
+
+def ssim_means(ref: np.ndarray, test: np.ndarray, *, data_range: float, masks) -> list[Value]:
+    """`ssim` for several masks (None: the whole image) from one SSIM map."""
+    for m in masks:
+        _check_pair(ref, test, m)
     if min(ref.shape[:2]) < SSIM_WIN:
-        return Value(None, f"image smaller than the {SSIM_WIN}-pixel SSIM window")
+        return [Value(None, f"image smaller than the {SSIM_WIN}-pixel SSIM window")] * len(masks)
     kw = dict(data_range=data_range, gaussian_weights=True, sigma=SSIM_SIGMA, use_sample_covariance=False)
     if ref.ndim == 3:
         kw["channel_axis"] = -1
     mean, smap = structural_similarity(np.asarray(ref, dtype=np.float64), np.asarray(test, dtype=np.float64),
                                        full=True, **kw)
-    if m is None:
-        return Value(float(mean))
-    inner = ndimage.binary_erosion(m, structure=np.ones((SSIM_WIN, SSIM_WIN)), border_value=0)
-    if not inner.any():
-        return Value(None, "mask too thin for the SSIM window")
     smap = smap.mean(axis=-1) if smap.ndim == 3 else smap
-    return Value(float(np.mean(smap[inner], dtype=np.float64)))
+    out = []
+    for m in masks:
+        if m is None:
+            out.append(Value(float(mean)))
+            continue
+        inner = ndimage.binary_erosion(np.asarray(m, bool), structure=np.ones((SSIM_WIN, SSIM_WIN)), border_value=0)
+        out.append(Value(float(np.mean(smap[inner], dtype=np.float64))) if inner.any()
+                   else Value(None, "mask too thin for the SSIM window"))
+    return out
 
 
 def flip(ref: np.ndarray, test: np.ndarray, *, mask=None) -> tuple[Value, np.ndarray]:

@@ -382,7 +382,8 @@ def _frame_table(s: StrategyResult) -> tuple[tuple[Cell, ...], ...]:
         return Cell(_num(x.value, digits, scale=scale), x.reason or "")
     return tuple((Cell(str(i)), v(f.psnr, 2), v(f.ssim, 4), v(f.flip, 4), v(f.tear_coverage, 2, 100.0),
                   v(f.psnr_geometry, 2), v(f.ssim_geometry, 4), v(f.flip_geometry, 4),
-                  Cell(f"{f.ms_total:.2f}"), Cell(f"{f.ms_synthesis:.2f}"))
+                  Cell(_num(f.ms_total, 2), "" if math.isfinite(f.ms_total) else "not in the timed subset"),
+                  Cell(_num(f.ms_synthesis, 2), "" if math.isfinite(f.ms_synthesis) else "not in the timed subset"))
                  for i, f in enumerate(s.frames))
 
 

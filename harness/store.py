@@ -68,6 +68,8 @@ def to_document(result: RunResult, *, per_frame: bool = True) -> dict:
                 for key in _FRAME_FIELDS:
                     _put_value(fd, key, getattr(f, key))
                 fd["ms_synthesis"], fd["ms_total"] = _num(f.ms_synthesis), _num(f.ms_total)
+                if fd["ms_total"] is None:
+                    fd["ms_reason"] = "not in the timed subset of frames"
                 frames.append(fd)
             d["per_frame"] = frames
         doc["strategies"][s.name] = d

@@ -212,16 +212,13 @@ void main() {
     // Output flag: 0 real geometry, 1 tear (a visibility gap, filled or black), 2 background.
     float flag = 0.0;
     if (!any_real) {
-        // The nearest node that saw the sky in this direction, else the nearest gap fill.
-        int sky = -1;
-        for (int i = n - 1; i >= 0; --i)
-            if (c[i].a > 2.5) sky = i;
-        float zt = BIG;
-        int best = -1;
-        for (int i = 0; i < n; ++i)
-            if (c[i].a > 1.5 && c[i].a < 2.5 && d[i].x < zt) { zt = d[i].x; best = i; }
-        if (sky >= 0) { w[sky] = 1.0; flag = 2.0; }
-        else { flag = 1.0; if (best >= 0) w[best] = 1.0; }
+        // No real geometry: the nearest node's own word for the pixel, a gap fill (it lies between
+        // two surfaces that node saw) or its sky; the sky of a farther node is seen along the
+        // direction from there, not from this eye, so it does not outrank a nearer node's gap.
+        flag = 1.0;
+        for (int i = 0; i < n; ++i) {
+            if (c[i].a > 1.5) { w[i] = 1.0; flag = c[i].a > 2.5 ? 2.0 : 1.0; break; }
+        }
     } else if (strategy == 0) {
         // Layering: the first node (nearest first) with real geometry.
         for (int i = 0; i < n; ++i)
