@@ -136,11 +136,11 @@ def _out_dir(args, spec, path) -> Path:
 def cmd_run(args) -> int:
     """Score every strategy on a path and write metrics.json, report.html and report.md."""
     from harness.report import write_report
+    from harness.spec import load_scene
     from harness.store import to_document, write_json
 
-    from harness.spec import load_scene
-
-    _out_dir(args, load_scene(args.scene), load_scene(args.scene).path(args.path))  # fail before the work
+    named = load_scene(args.scene)
+    _out_dir(args, named, named.path(args.path))  # a bad --out fails before the work, not after
     spec, path, result = _evaluate(args)
     out = _out_dir(args, spec, path)
     write_json(out / "metrics.json", to_document(result))
