@@ -59,7 +59,8 @@ def test_psnr_rises_as_the_error_bound_tightens(gl_ctx, mitsuba_variant, cache, 
 def _hidden_from_node(node, truth):
     """Truth pixels whose surface point the node cannot see: its own sample in that direction is nearer."""
     cam = truth.camera
-    pts = np.asarray(cam.eye) + truth.depth[..., None].astype(np.float64) * cam.pixel_directions()
+    depth = np.where(truth.hit, truth.depth, 1.0).astype(np.float64)  # background is masked out below
+    pts = np.asarray(cam.eye) + depth[..., None] * cam.pixel_directions()
     rel = pts - node.center
     face, r, c = direction_to_face(rel)
     s = node.size
