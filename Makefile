@@ -9,7 +9,7 @@ SYSTEM_PACKAGES := libllvm19 libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri chromiu
 setup: $(STAMP)
 
 # Re-run only when the project's dependencies change; apt-get only for what is missing.
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml Makefile
 	@missing=""; for p in $(SYSTEM_PACKAGES); do \
 	  dpkg-query -W -f='$${Status}' $$p 2>/dev/null | grep -q "install ok installed" || missing="$$missing $$p"; \
 	done; \
