@@ -29,7 +29,7 @@ test: setup
 	$(PY) -m pytest -q
 
 bench: setup
-	$(PY) benchmarks/render_bench.py
+	$(VENV)/bin/ibr-harness bench
 
 clean:
 	rm -rf $(VENV) .cache reports/stonehenge reports/spheres reports/torus reports/checker
