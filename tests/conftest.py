@@ -21,7 +21,7 @@ def gl_ctx():
     try:
         return get_context()
     except RuntimeError as e:
-        pytest.skip(f"no headless OpenGL context (install libegl1 libgl1-mesa-dri): {e}")
+        pytest.skip(reason=f"no headless OpenGL context (install libegl1 libgl1-mesa-dri): {e}")
 
 
 @pytest.fixture(scope="session")

@@ -57,10 +57,7 @@ def psnr(a: np.ndarray, b: np.ndarray) -> float:
 def _triangulate(node: Node, method: str) -> Mesh:
     from ibr.triangulate import triangulate
 
-    try:
-        return triangulate(node, method=method, max_error=0.5)
-    except NotImplementedError:
-        pytest.skip(f"triangulation method {method!r} has not landed yet")
+    return triangulate(node, method=method, max_error=0.5)
 
 
 @pytest.fixture(scope="module")
