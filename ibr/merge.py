@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Sequence
 
 import moderngl
@@ -120,8 +120,6 @@ class View:
     """Wall time to synthesize on the GPU (finished), without reading back."""
     seconds_total: float
     """Wall time including readback."""
-    extra: dict = field(default_factory=dict, repr=False)
-    """Nothing by default; room for debug images (not used between stages)."""
 
 
 def node_weights(centers: np.ndarray, eye, strategy: str, *, knn_k: int = 3,

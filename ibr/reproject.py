@@ -352,10 +352,7 @@ def _pipeline(ctx: moderngl.Context) -> _Pipeline:
 
 
 def release_pipeline(ctx: moderngl.Context) -> None:
-    """Release the program and cached framebuffers `render` made for ``ctx`` (made again on next use).
-
-    Release the context's `GpuNode` objects first: their vertex arrays belong to this program.
-    """
+    """Release the programs and cached framebuffers `render` made for ``ctx`` (made again on next use)."""
     p = _PIPELINES.pop(id(ctx), None)
     if p is not None and p.ctx is ctx:
         p.release()
@@ -573,11 +570,6 @@ def _draw_triangles(gpu_node: GpuNode, camera: Camera, planes: tuple[float, floa
     for first, count, tear in ranges:
         (gpu_node._vao_tear if tear else gpu_node._vao).render(moderngl.TRIANGLES, vertices=3 * count,
                                                                first=3 * first)
-
-
-def target_textures(ctx: moderngl.Context, size: tuple[int, int]) -> list[moderngl.Texture]:
-    """The two float targets `draw` writes (colour + coverage; depth, quality, stretch, node id)."""
-    return [ctx.texture(size, 4, dtype="f4") for _ in range(2)]
 
 
 def to_view(rgba: np.ndarray, data: np.ndarray, faces_drawn: int, triangles_drawn: int,

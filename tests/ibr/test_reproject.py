@@ -448,3 +448,15 @@ def test_geometry_behind_the_eye_gives_an_empty_view(gl_ctx):
         view = render(g, cam, cull=False)
     assert view.faces_drawn == 0 and view.triangles_drawn == 0
     assert np.all(view.coverage == COVERAGE_NONE) and np.all(np.isinf(view.depth)) and np.all(view.node_id == -1)
+
+
+def test_released_pipeline_is_rebuilt_on_next_use(gl_ctx, room):
+    from ibr.reproject import release_pipeline
+
+    node, mesh = room
+    cam = face_camera(node.center, 4, node.size)
+    with GpuNode(gl_ctx, mesh, node) as g:
+        before = render(g, cam).color
+    release_pipeline(gl_ctx)  # frees the shared programs and framebuffers deterministically
+    with GpuNode(gl_ctx, mesh, node) as g:
+        np.testing.assert_array_equal(render(g, cam).color, before)
