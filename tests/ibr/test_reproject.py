@@ -11,6 +11,7 @@ from ibr.mesh import Mesh, MeshStats
 from ibr.node import Node
 from ibr.reproject import COVERAGE_BACKGROUND, COVERAGE_NONE, COVERAGE_REAL, COVERAGE_TEAR, GpuNode, render, upload_count
 from tests.conftest import dump_images
+from tests.ibr import synthetic
 
 # Room and sphere relative to the node centre (the centre is off the room's middle on purpose).
 # A near-cube keeps walls from being seen at grazing angles, where neighbouring samples jump in
@@ -19,34 +20,10 @@ ROOM_LO, ROOM_HI = np.array([-2.2, -2.3, -2.6]), np.array([2.8, 2.7, 2.4])
 SPHERE_C, SPHERE_R = np.array([0.9, -0.3, 1.0]), 0.45
 
 
-def _pattern(p: np.ndarray) -> np.ndarray:
-    """A smooth procedural texture on world points (relative to the centre): resolvable by the samples."""
-    return (0.5 + 0.4 * np.sin(np.stack([2.1 * p[..., 0] + 1.3 * p[..., 2], 1.7 * p[..., 1] - 0.9 * p[..., 0],
-                                         1.1 * p[..., 2] + 1.9 * p[..., 1] + 0.5], -1))).astype(np.float32)
-
-
 def room_node(s: int, center=(0.0, 0.0, 0.0), *, sphere: bool = True) -> Node:
-    """A closed box room with a sphere inside, ray-cast analytically at every cube sample."""
-    d = face_directions(s)  # major component +-1, so the ray parameter is the planar depth
-    safe = np.where(d == 0, 1.0, d)
-    t_walls = np.where(d > 0, ROOM_HI / safe, np.where(d < 0, ROOM_LO / safe, np.inf))
-    wall_axis = np.argmin(t_walls, axis=-1)
-    t_box = np.min(t_walls, axis=-1)
-    normal = -np.sign(np.take_along_axis(d, wall_axis[..., None], -1)) * np.eye(3)[wall_axis]
-    depth = t_box
-    if sphere:
-        b = np.einsum("...i,i->...", d, SPHERE_C)
-        a = np.einsum("...i,...i->...", d, d)
-        disc = b * b - a * (SPHERE_C @ SPHERE_C - SPHERE_R ** 2)
-        t_s = (b - np.sqrt(np.maximum(disc, 0))) / a
-        t_s = np.where((disc > 0) & (t_s > 0), t_s, np.inf)
-        on_sphere = t_s < depth
-        depth = np.where(on_sphere, t_s, depth)
-        p = d * depth[..., None]
-        normal = np.where(on_sphere[..., None], (p - SPHERE_C) / SPHERE_R, normal)
-    p = d * depth[..., None]
-    return Node(np.asarray(center, dtype=np.float64), _pattern(p), depth.astype(np.float32),
-                np.ones(depth.shape, bool), normal.astype(np.float32))
+    """The near-cubic room with (by default) its sphere, smoothly textured."""
+    return synthetic.room_node(s, lo=ROOM_LO, hi=ROOM_HI, center=center,
+                               sphere=(SPHERE_C, SPHERE_R) if sphere else None, pattern=synthetic.smooth_pattern)
 
 
 def psnr(a: np.ndarray, b: np.ndarray) -> float:

@@ -8,6 +8,7 @@ from ibr.cubemap import AXIS, face_directions
 from ibr.node import Node
 from ibr.tol import tol
 from ibr.triangulate import METHODS, reprojection_scale, triangulate
+from tests.ibr import synthetic
 
 ROOM_LO = np.array([-3.0, -1.5, -4.0])
 ROOM_HI = np.array([5.0, 2.5, 3.0])
@@ -15,36 +16,8 @@ ROOM_HI = np.array([5.0, 2.5, 3.0])
 
 
 def room_node(size: int, *, center=(0.0, 0.0, 0.0), sphere: tuple | None = None) -> Node:
-    """A node inside an axis-aligned box room, optionally with a sphere (centre offset, radius).
-
-    Depth, normals and hit masks are exact ray intersections computed in float64.
-    """
-    d = face_directions(size)  # major-axis component +-1: the ray parameter is planar depth
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t_lo = ROOM_LO / d
-        t_hi = ROOM_HI / d
-    t_wall = np.where(d > 0, t_hi, np.where(d < 0, t_lo, np.inf))
-    axis = np.argmin(t_wall, axis=-1)
-    t = np.take_along_axis(t_wall, axis[..., None], axis=-1)[..., 0]
-    normal = np.zeros(d.shape)
-    sgn = np.take_along_axis(np.sign(d), axis[..., None], axis=-1)[..., 0]
-    np.put_along_axis(normal, axis[..., None], -sgn[..., None], axis=-1)
-    hit = np.ones(t.shape, dtype=bool)
-    if sphere is not None:
-        sc, rad = np.asarray(sphere[0], dtype=np.float64), float(sphere[1])
-        a = np.einsum("...i,...i", d, d)
-        b = -2.0 * np.einsum("...i,i", d, sc)
-        cq = sc @ sc - rad * rad
-        disc = b * b - 4 * a * cq
-        ts = (-b - np.sqrt(np.maximum(disc, 0))) / (2 * a)
-        on = (disc > 0) & (ts > 0) & (ts < t)
-        t = np.where(on, ts, t)
-        p = d * ts[..., None] - sc
-        normal = np.where(on[..., None], p / rad, normal)
-    pts = d * t[..., None]
-    check = (np.floor(pts * 2.0).sum(axis=-1) % 2)[..., None]
-    color = 0.2 + 0.6 * check * np.array([1.0, 0.8, 0.6]) + 0.1 * np.abs(normal)
-    return Node(np.asarray(center, dtype=np.float64), color, t, hit, normal)
+    """The off-centre box room, optionally with a sphere (centre offset, radius)."""
+    return synthetic.room_node(size, lo=ROOM_LO, hi=ROOM_HI, center=center, sphere=sphere)
 
 
 def inside_sphere_node(size: int, *, offset=(1.0, 0.5, -0.3), radius: float = 4.0) -> Node:
