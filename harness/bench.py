@@ -38,7 +38,7 @@ from harness import metrics
 from harness.cache import Cache
 from harness.errors import UserError
 from harness.evaluate import with_settings
-from harness.report import PAPER_FPS, _fig_uri
+from harness.report import PAPER_FPS, figure_uri
 from harness.spec import load_scene
 from harness.store import write_json
 from ibr.atomic import write_text_atomic
@@ -378,7 +378,7 @@ def pareto_figure(points: list[dict]) -> str:
     handles += [axes[0].scatter([], [], marker=m, color="0.4", label=f"{r} px faces") for r, m in _MARKERS.items()]
     handles.append(axes[0].scatter([], [], facecolors="none", edgecolors="0.4", label="1 node (hollow)"))
     fig.legend(handles=handles, loc="outside upper center", ncols=5, fontsize=8, frameon=False)
-    return _fig_uri(fig)
+    return figure_uri(fig)
 
 
 def fps_figure(headline: dict) -> str:
@@ -397,7 +397,7 @@ def fps_figure(headline: dict) -> str:
     ax.set_ylabel("frames per second (log)")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3, axis="y", which="both")
-    return _fig_uri(fig)
+    return figure_uri(fig)
 
 
 def time_figure(doc: dict) -> str:
@@ -419,7 +419,7 @@ def time_figure(doc: dict) -> str:
         right.hlines(TARGETS[k], i - 0.4, i + 0.4, color="#b33b3b", ls="--", lw=1.2)
         right.annotate(f"{h[k]:.1f} s", (i, h[k]), ha="center", va="bottom", fontsize=8)
     right.set_ylabel("ibr-harness run, s (red: target)")
-    return _fig_uri(fig)
+    return figure_uri(fig)
 
 
 _ENV = jinja2.Environment(autoescape=True, undefined=jinja2.StrictUndefined, trim_blocks=True, lstrip_blocks=True)

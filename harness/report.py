@@ -251,7 +251,7 @@ def _png_uri(rgb: np.ndarray) -> str:
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
 
 
-def _fig_uri(fig: Figure) -> str:
+def figure_uri(fig: Figure) -> str:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
@@ -333,7 +333,7 @@ def curves_figure(result: RunResult) -> str:
     if result.single_node_nodes:
         alone = [(h, lab) for h, lab in zip(*tears.get_legend_handles_labels()) if lab.endswith(" alone")]
         tears.legend(*zip(*alone), fontsize=8, loc="best")
-    return _fig_uri(fig)
+    return figure_uri(fig)
 
 
 def node_figure(node: NodeSummary) -> str:
@@ -350,7 +350,7 @@ def node_figure(node: NodeSummary) -> str:
         ax.set_xticks([])
         ax.set_yticks([])
     fig.colorbar(im, ax=right, shrink=0.9, label="|N\u00b7V|")
-    return _fig_uri(fig)
+    return figure_uri(fig)
 
 
 def tradeoff_figure(result: RunResult) -> str:
@@ -374,7 +374,7 @@ def tradeoff_figure(result: RunResult) -> str:
     ax.set_ylabel("mean PSNR (dB) \u2191")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    return _fig_uri(fig)
+    return figure_uri(fig)
 
 
 def _frame_table(s: StrategyResult) -> tuple[tuple[Cell, ...], ...]:
