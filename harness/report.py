@@ -252,6 +252,7 @@ def _png_uri(rgb: np.ndarray) -> str:
 
 
 def figure_uri(fig: Figure) -> str:
+    """A matplotlib figure as a PNG data URI (for self-contained HTML)."""
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
