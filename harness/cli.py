@@ -103,7 +103,7 @@ def _add_evaluation(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-error", type=float, default=0.5, help="triangulation error bound, pixels (default 0.5)")
     p.add_argument("--face-resolution", type=int, default=None, help="override the scene's cube face size")
     p.add_argument("--spp", type=int, default=None, help="override the scene's samples per pixel")
-    p.add_argument("--workers", type=int, default=2, help="scoring processes (default 2; 0 scores in-process)")
+    p.add_argument("--workers", type=int, default=1, help="scoring processes (default 1; 0 scores in-process)")
     _add_common(p)
 
 

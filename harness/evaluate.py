@@ -52,8 +52,10 @@ class RunConfig:
     """Merge parameters."""
     noise_frames: int = 12
     """Frames rendered a second time (another seed) for the noise floor."""
-    workers: int = 2
-    """Processes scoring frames while the GPU synthesizes the next ones (0: score in-process)."""
+    workers: int = 1
+    """Processes scoring frames while the GPU synthesizes the next ones (0: score in-process). One
+    is fastest on 2 cores, where llvmpipe and FLIP each use both: warm stonehenge/paper took 121 s
+    with 1, 132 s with 2."""
     timed_frames: int = 50
     """Frames (evenly spaced) timed again on an idle machine; the others' times are NaN."""
 
