@@ -114,7 +114,7 @@ def unfold(faces: np.ndarray) -> np.ndarray:
     return out
 
 
-def _node_summary(ctx, k: int, node: Node, mesh, syn: Synthesizer) -> NodeSummary:
+def _node_summary(k: int, node: Node, mesh, syn: Synthesizer) -> NodeSummary:
     """Triangle quality seen from the node centre, face by face (paper Figure 11)."""
     (g,) = syn.working_set.acquire([k])
     quality = np.full((6, node.size, node.size), np.nan)
@@ -171,7 +171,7 @@ def evaluate(spec: SceneSpec, path: PathSpec, *, config: RunConfig = RunConfig()
 
     try:
         with Synthesizer(ctx, nodes, meshes, options=config.options) as syn:
-            node_summaries = tuple(_node_summary(ctx, k, n, m, syn) for k, (n, m) in enumerate(zip(nodes, meshes)))
+            node_summaries = tuple(_node_summary(k, n, m, syn) for k, (n, m) in enumerate(zip(nodes, meshes)))
             for i, cam in enumerate(tqdm(cams, desc=f"{spec.name}/{path.name}", unit="frame", disable=quiet)):
                 truth = render_truth(spec, cam, variant=variant, cache=cache)
                 render_s.append(float(truth.meta.get("render_seconds", float("nan"))))

@@ -30,27 +30,25 @@ def _resized(cam: Camera) -> Camera:
     return dataclasses.replace(cam, width=VIEW, height=VIEW)
 
 
-@pytest.fixture(scope="module")
-def spheres(mitsuba_variant):
-    """The spheres scene's top and side nodes (paper Figure 3), rendered once, and their meshes."""
+def _rendered(name: str, variant: str):
+    """A built-in scene's nodes at test size, rendered once per module, and their meshes."""
     from harness.cache import Cache
     from harness.render import render_node
 
-    spec = _small("spheres")
-    nodes = [render_node(spec, k, variant=mitsuba_variant, cache=Cache(None)) for k in range(len(spec.nodes))]
-    meshes = [triangulate(n, method="bottomup", max_error=0.5) for n in nodes]
-    return spec, nodes, meshes
+    spec = _small(name)
+    nodes = [render_node(spec, k, variant=variant, cache=Cache(None)) for k in range(len(spec.nodes))]
+    return spec, nodes, [triangulate(n, method="bottomup", max_error=0.5) for n in nodes]
+
+
+@pytest.fixture(scope="module")
+def spheres(mitsuba_variant):
+    """The spheres scene's top and side nodes (paper Figure 3)."""
+    return _rendered("spheres", mitsuba_variant)
 
 
 @pytest.fixture(scope="module")
 def torus(mitsuba_variant):
-    from harness.cache import Cache
-    from harness.render import render_node
-
-    spec = _small("torus")
-    nodes = [render_node(spec, k, variant=mitsuba_variant, cache=Cache(None)) for k in range(len(spec.nodes))]
-    meshes = [triangulate(n, method="bottomup", max_error=0.5) for n in nodes]
-    return spec, nodes, meshes
+    return _rendered("torus", mitsuba_variant)
 
 
 def _real(view) -> np.ndarray:
