@@ -57,18 +57,11 @@ def load_nodes(node_dir: Path, *, scene: str):
     return spec, [render_node(spec, k, faces=f, variant=variant, cache=Cache.default()) for k, f in enumerate(faces)]
 
 
-def run(frames: int | None, node_dir: Path, method: str, max_error: float, max_triangles: int | None) -> dict:
-    spec, nodes = load_nodes(node_dir, scene="stonehenge")
-    t0 = time.perf_counter()
-    meshes = [triangulate(n, method=method, max_error=max_error, max_triangles=max_triangles) for n in nodes]
-    tri_seconds = time.perf_counter() - t0
-    cams = spec.path("paper").cameras()
-    if frames is not None:
-        cams = cams[:frames]
-    ctx = get_context()
-    main = Synthesizer(ctx, nodes, meshes, options=MergeOptions(restrict_secondary=True))
-    full = Synthesizer(ctx, nodes, meshes, options=MergeOptions(restrict_secondary=False))
-    runs = [(s, main, s) for s in STRATEGIES] + [(UNRESTRICTED, full, "mesh_layering")]
+def measure(runs, cams) -> tuple[dict, dict, dict, dict]:
+    """Per run name: frame times with readback, frame times without, nodes skipped, triangles drawn.
+
+    The runs, (name, synthesizer, strategy), are interleaved frame by frame.
+    """
     for cam in cams[:5]:  # warm-up: shader compilation, framebuffer allocation, first uploads
         for _, synth, strategy in runs:
             synth.render(cam, strategy)
@@ -83,14 +76,14 @@ def run(frames: int | None, node_dir: Path, method: str, max_error: float, max_t
             synth_only[name].append(v.seconds_synthesis)
             skipped[name] += v.nodes_skipped
             tris[name] += v.triangles_drawn
-    uploads = main.uploads
-    main.release()
-    full.release()
+    return total, synth_only, skipped, tris
 
-    n = len(cams)
+
+def strategy_rows(total: dict, synth_only: dict, skipped: dict, tris: dict, n: int) -> dict:
+    """The table row of each run from `measure`'s numbers over ``n`` frames, with the paper's."""
     base = np.asarray(total["mesh_layering"])
     rows = {}
-    for name, _, _ in runs:
+    for name in total:
         t, s = np.asarray(total[name]), np.asarray(synth_only[name])
         rows[name] = {
             "fps": n / float(t.sum()),
@@ -105,7 +98,28 @@ def run(frames: int | None, node_dir: Path, method: str, max_error: float, max_t
             "nodes_skipped": skipped[name],
             "triangles_per_frame": tris[name] / n,
         }
-    restricted, unrestricted = rows["mesh_layering"], rows[UNRESTRICTED]
+    return rows
+
+
+def run(frames: int | None, node_dir: Path, method: str, max_error: float, max_triangles: int | None) -> dict:
+    spec, nodes = load_nodes(node_dir, scene="stonehenge")
+    t0 = time.perf_counter()
+    meshes = [triangulate(n, method=method, max_error=max_error, max_triangles=max_triangles) for n in nodes]
+    tri_seconds = time.perf_counter() - t0
+    cams = spec.path("paper").cameras()
+    if frames is not None:
+        cams = cams[:frames]
+    ctx = get_context()
+    main = Synthesizer(ctx, nodes, meshes, options=MergeOptions(restrict_secondary=True))
+    full = Synthesizer(ctx, nodes, meshes, options=MergeOptions(restrict_secondary=False))
+    runs = [(s, main, s) for s in STRATEGIES] + [(UNRESTRICTED, full, "mesh_layering")]
+    total, synth_only, skipped, tris = measure(runs, cams)
+    uploads = main.uploads
+    main.release()
+    full.release()
+
+    n = len(cams)
+    rows = strategy_rows(total, synth_only, skipped, tris, n)
     return {
         "benchmark": "merge",
         "scene": "stonehenge",
@@ -124,7 +138,7 @@ def run(frames: int | None, node_dir: Path, method: str, max_error: float, max_t
         "strategies": rows,
         "restrict_secondary": {
             "ms_saved_per_frame": 1e3 * (sum(total[UNRESTRICTED]) - sum(total["mesh_layering"])) / n,
-            "speedup": unrestricted["ratio_to_mesh_layering"],
+            "speedup": rows[UNRESTRICTED]["ratio_to_mesh_layering"],
             "nodes_skipped": skipped["mesh_layering"],
         },
         "targets": {"fps": TARGET_FPS, "ratio_to_mesh_layering": TARGET_RATIO,

@@ -95,31 +95,22 @@ def floor_renderer(ctx: moderngl.Context, mesh, size: int):
     return draw, release
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--node", type=Path, help="node EXR (default: the synthetic room, s = 256)")
-    ap.add_argument("--frames", type=int, default=200)
-    ap.add_argument("--triangles", type=int, default=30000, help="bottomup triangle budget")
-    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "out" / "reproject_bench.json")
-    args = ap.parse_args()
+def load_node(path: Path | None):
+    """The node at ``path``, else the synthetic room; and a description of it."""
+    if path is not None:
+        return read_node(path), str(path)
+    from tests.ibr.test_reproject import room_node
+    return room_node(256), "synthetic room with sphere (tests/ibr/test_reproject.py), s=256"
 
-    if args.node is not None:
-        node = read_node(args.node)
-        source = str(args.node)
-    else:
-        from tests.ibr.test_reproject import room_node
-        node = room_node(256)
-        source = "synthetic room with sphere (tests/ibr/test_reproject.py), s=256"
-    t0 = time.perf_counter()
-    # A bound finer than any budget can meet, so the budget decides the triangle count.
-    mesh = triangulate(node, method="bottomup", max_error=1e-3, max_triangles=args.triangles)
-    tri_seconds = time.perf_counter() - t0
+
+def time_sizes(node, mesh, frames: int) -> list[dict]:
+    """Per output size: `time_interleaved`'s times of each variant, and the mean faces drawn."""
     ctx = get_context()
     radius = 0.3 * float(np.median(node.depth[node.hit]))
     rows = []
     with GpuNode(ctx, mesh, node) as g:
         for size in (256, 512):
-            cams = path_cameras(args.frames, size, radius)
+            cams = path_cameras(frames, size, radius)
             draw, release = floor_renderer(ctx, mesh, size)
             try:
                 row = time_interleaved({"render_cull": lambda c: render(g, c, cull=True),
@@ -132,6 +123,23 @@ def main() -> None:
             faces = [render(g, c).faces_drawn for c in cams[:50]]
             row["mean_faces_drawn"] = float(np.mean(faces))
             rows.append(row)
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--node", type=Path, help="node EXR (default: the synthetic room, s = 256)")
+    ap.add_argument("--frames", type=int, default=200)
+    ap.add_argument("--triangles", type=int, default=30000, help="bottomup triangle budget")
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "out" / "reproject_bench.json")
+    args = ap.parse_args()
+
+    node, source = load_node(args.node)
+    t0 = time.perf_counter()
+    # A bound finer than any budget can meet, so the budget decides the triangle count.
+    mesh = triangulate(node, method="bottomup", max_error=1e-3, max_triangles=args.triangles)
+    tri_seconds = time.perf_counter() - t0
+    rows = time_sizes(node, mesh, args.frames)
 
     result = {
         "renderer": renderer_name(),

@@ -9,11 +9,13 @@ machine):
 - the paper's four strategies over every frame of the path at the paper's sizes, for its fps table;
 - then, as subprocesses, ``ibr-harness run`` cold (a fresh empty cache) and warm (the same again).
 
-`run_bench` returns the bench.json document; `write_bench` writes it and a self-contained
-bench.html (every figure a base64 PNG data URI).
+`run_bench` returns a `BenchResult` and `document` its bench.json; `harness.bench_report` draws
+the figures and writes bench.json and bench.html.
 """
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import datetime
 import math
 import os
@@ -25,24 +27,21 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
 
-import jinja2
 import numpy as np
-from matplotlib import colormaps
-from matplotlib.figure import Figure
-from matplotlib.ticker import FuncFormatter
 from tqdm import tqdm
 
 import harness
 from harness import metrics
 from harness.cache import Cache
 from harness.errors import UserError
-from harness.evaluate import with_settings
-from harness.report import PAPER_FPS, figure_uri
-from harness.spec import load_scene
-from harness.store import write_json
-from ibr.atomic import write_text_atomic
+from harness.spec import with_settings
+from harness.report import PAPER_FPS
+from harness.spec import SceneSpec, load_scene
 from ibr.merge import PAPER_STRATEGIES, STRATEGIES, MergeOptions, Synthesizer
+from ibr.mesh import Mesh
+from ibr.node import Node
 from ibr.triangulate import triangulate
 
 TARGETS = {"synthesis_vs_render": 100.0, "warm_run_s": 60.0, "cold_run_s": 900.0}
@@ -175,7 +174,235 @@ def _mean(values) -> float | None:
     return float(np.mean(x)) if x else None
 
 
-def _end_to_end(scene: str, plan: BenchPlan, variant: str) -> dict:
+# ---- results -------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class BenchPoint:
+    """One configuration of the sweep: its sizes, its mean error and its time."""
+
+    face_resolution: int
+    """Cube face size of the nodes."""
+    method: str
+    """Triangulation method."""
+    max_error_px: float | None
+    """Error bound of the triangulation, reprojection pixels (None for ``grid``)."""
+    label: str
+    """Short name of the triangulation (`Triangulation.label`)."""
+    nodes: int
+    """Nodes per view."""
+    strategy: str
+    """Merge strategy."""
+    triangles: int
+    """Triangles of all nodes."""
+    measured_max_px: float
+    """Largest reprojection error the triangulation measured, pixels."""
+    psnr: float | None
+    """Mean PSNR over the sweep frames, dB (None: undefined on every frame)."""
+    ssim: float | None
+    """Mean SSIM over the sweep frames."""
+    flip: float | None
+    """Mean FLIP over the sweep frames (lower is better)."""
+    ms_per_frame: float
+    """Median ms per frame, synthesis + readback."""
+    ms_mean: float
+    """Mean ms per frame, synthesis + readback."""
+    ms_synthesis_only: float
+    """Median ms per frame of the synthesis alone."""
+    preprocess_s: float
+    """Seconds to triangulate every node."""
+    triangle_bytes: int
+    """GPU bytes of the meshes: vertex position + colour (24 B), 3 int32 indices (12 B)."""
+    texture_bytes: int
+    """GPU bytes of the cube maps, RGBA float32 texels."""
+    pareto: bool
+    """On the front of ms per frame against PSNR."""
+    pareto_ssim: bool
+    """On the front of ms per frame against SSIM."""
+    pareto_flip: bool
+    """On the front of ms per frame against FLIP."""
+
+
+@dataclass(frozen=True)
+class Headline:
+    """The numbers bench exists for, against `TARGETS` and the paper."""
+
+    synthesis_vs_render: float
+    """Mitsuba's median ms per frame over the slowest paper-configuration strategy's."""
+    synthesis_vs_render_strategy: str
+    """That slowest strategy."""
+    render_ms_per_frame: float
+    """Mitsuba's median ms per frame."""
+    synthesis_ms_per_frame: float
+    """The slowest strategy's median ms per frame."""
+    fps: dict[str, float]
+    """Frames over total time per paper strategy, every frame of the path (as the paper counts)."""
+    fps_of_median_frame: dict[str, float]
+    """1 / median frame time per paper strategy."""
+    paper_fps: dict[str, float]
+    """The paper's fps (`harness.report.PAPER_FPS`)."""
+    paper_triangles: int
+    """Triangles of the paper configuration's nodes."""
+    paper_triangulation: Triangulation
+    """The paper configuration's triangulation."""
+    warm_run_s: float
+    """Wall time of ``ibr-harness run`` with a warm cache, s."""
+    cold_run_s: float
+    """Wall time of ``ibr-harness run`` with an empty cache, s."""
+
+    @property
+    def targets_met(self) -> dict[str, bool]:
+        """Each of `TARGETS`: whether it is met."""
+        return {k: bool(getattr(self, k) >= v if k == "synthesis_vs_render" else getattr(self, k) <= v)
+                for k, v in TARGETS.items()}
+
+
+@dataclass(frozen=True)
+class Machine:
+    """Where the bench ran."""
+
+    cores: int | None
+    """CPU cores (`os.cpu_count`)."""
+    gl_renderer: str
+    """OpenGL renderer string."""
+    variant: str
+    """Mitsuba variant."""
+    cpu: str
+    """CPU model name."""
+    lp_num_threads: str | None
+    """``LP_NUM_THREADS`` (llvmpipe's threads), if set."""
+    python: str
+    """Python version."""
+    load_average_start: float
+    """1-minute load average before measuring: other processes, in whose light the timings are read."""
+    load_average_end: float
+    """1-minute load average after measuring."""
+
+
+@dataclass(frozen=True)
+class Frames:
+    """Which frames of the path were measured."""
+
+    path: str
+    """Path name."""
+    path_frames: int
+    """Frames of the path (all of them enter the fps table)."""
+    step: int
+    """Every ``step``-th frame enters the sweep."""
+    sweep_frames: tuple[int, ...]
+    """The frames of the sweep."""
+    resolution: tuple[int, int]
+    """Output width and height."""
+
+    @property
+    def note(self) -> str:
+        """Which frames the sweep and the fps table use, in words."""
+        return f"the sweep scores every {self.step}th frame of the path; the fps table times every frame"
+
+
+@dataclass(frozen=True)
+class RenderTiming:
+    """Mitsuba's ground-truth render time per frame."""
+
+    spp: int
+    """Colour samples per pixel."""
+    integrator: str
+    """Mitsuba integrator."""
+    ms_per_frame: float
+    """Median ms per frame over the sweep frames."""
+    ms_per_frame_each: tuple[float, ...]
+    """ms of each sweep frame."""
+
+    note: ClassVar[str] = ("Mitsuba colour at the scene's spp (where its noise floor is measured) plus the 1-spp "
+                           "geometry pass, rendered afresh for each sweep frame between the syntheses")
+
+
+@dataclass(frozen=True)
+class EndToEnd:
+    """Wall time of ``ibr-harness run`` as a subprocess."""
+
+    command: str
+    """The command line."""
+    cold_run_s: float
+    """With a fresh empty render cache, s."""
+    warm_run_s: float
+    """The same again, the cache filled, s."""
+
+    note: ClassVar[str] = "cold: empty render cache in a temporary folder (Dr.Jit's own kernel cache stays warm)"
+
+
+@dataclass(frozen=True)
+class BenchResult:
+    """Everything one bench run measured (`document` gives its bench.json)."""
+
+    scene: str
+    """Scene name."""
+    quick: bool
+    """Whether this is `quick_plan`'s smoke test."""
+    created: str
+    """When it finished, ISO 8601 UTC."""
+    package_version: str
+    """Version of ``harness``."""
+    plan: BenchPlan
+    """What was measured."""
+    machine: Machine
+    """Where."""
+    frames: Frames
+    """On which frames."""
+    render: RenderTiming
+    """Mitsuba's time per frame."""
+    end_to_end: EndToEnd
+    """``ibr-harness run`` cold and warm."""
+    memory_peak_rss_bytes: dict[str, int]
+    """Peak RSS of this process after each phase, bytes."""
+    headline: Headline
+    """The headline numbers."""
+    points: tuple[BenchPoint, ...]
+    """One per configuration; the paper configuration's strategies first, in `STRATEGIES` order."""
+
+    timing_note: ClassVar[str] = (
+        "ms_per_frame and render ms are medians over the sweep frames (synthesis + readback), robust to other "
+        "processes on a shared machine; fps is frames over total time, as the paper's")
+
+    @property
+    def paper_points(self) -> tuple[BenchPoint, ...]:
+        """The paper configuration, one point per strategy."""
+        return self.points[:len(STRATEGIES)]
+
+    @property
+    def synthesis_vs_render(self) -> dict[str, float]:
+        """Mitsuba's ms per frame over each paper-configuration strategy's."""
+        return {p.strategy: self.render.ms_per_frame / p.ms_per_frame for p in self.paper_points}
+
+
+def _with_note(x) -> dict:
+    """``x``'s fields and its ``note``, which bench.json keeps beside the numbers it explains."""
+    return {**dataclasses.asdict(x), "note": x.note}
+
+
+def document(result: BenchResult) -> dict:
+    """The bench.json document of ``result``."""
+    h, t = result.headline, result.plan.paper
+    headline = dataclasses.asdict(h)
+    headline["paper_triangulation"] = {"method": t.method, "max_error_px": t.max_error,
+                                       "face_resolution": t.face_resolution, "why": result.plan.paper_note}
+    frames = _with_note(result.frames)
+    frames["sweep_frames"], frames["resolution"] = list(frames["sweep_frames"]), list(frames["resolution"])
+    render = _with_note(result.render)
+    render["ms_per_frame_each"] = list(render["ms_per_frame_each"])
+    return {
+        "format": BENCH_FORMAT, "benchmark": "bench", "quick": result.quick, "scene": result.scene,
+        "created": result.created, "package_version": result.package_version,
+        "machine": dataclasses.asdict(result.machine), "headline": headline, "targets": TARGETS,
+        "targets_met": h.targets_met, "frames": frames, "render": render,
+        "synthesis_vs_render": result.synthesis_vs_render, "timing_note": result.timing_note,
+        "memory_peak_rss_bytes": result.memory_peak_rss_bytes, "end_to_end": _with_note(result.end_to_end),
+        "points": [dataclasses.asdict(p) for p in result.points],
+    }
+
+
+# ---- measurement ---------------------------------------------------------------------------
+
+def _end_to_end(scene: str, plan: BenchPlan, variant: str) -> EndToEnd:
     """Wall time of ``ibr-harness run`` as a subprocess, cold (fresh empty cache) then warm."""
     with tempfile.TemporaryDirectory(prefix="ibr-bench-") as tmp:
         argv = [sys.executable, "-m", "harness.cli", "run", scene, "--cache-dir", str(Path(tmp) / "cache"),
@@ -188,12 +415,146 @@ def _end_to_end(scene: str, plan: BenchPlan, variant: str) -> dict:
             if r.returncode != 0:
                 tail = (r.stderr.strip().splitlines() or ["(no output)"])[-1]
                 raise UserError(f"the end-to-end run failed ({label}, exit {r.returncode}): {tail}")
-    return {"command": " ".join(["ibr-harness", *argv[3:]]), "cold_run_s": times["cold"], "warm_run_s": times["warm"],
-            "note": "cold: empty render cache in a temporary folder (Dr.Jit's own kernel cache stays warm)"}
+    return EndToEnd(command=" ".join(["ibr-harness", *argv[3:]]), cold_run_s=times["cold"], warm_run_s=times["warm"])
 
 
-def run_bench(scene: str = "stonehenge", *, quick: bool = False, variant: str, cache: Cache) -> dict:
-    """Measure everything bench.json holds; returns the document.
+def _render_nodes(base: SceneSpec, path, tris, *, variant: str, cache: Cache) -> dict[int, list[Node]]:
+    """The scene's nodes at every face resolution of ``tris``, through the render cache."""
+    from harness.render import needed_faces, render_node
+
+    nodes = {}
+    for res in sorted({t.face_resolution for t in tris}):
+        spec = with_settings(base, face_resolution=res)
+        faces = needed_faces(spec, path, variant=variant)
+        nodes[res] = [render_node(spec, k, faces=f, variant=variant, cache=cache) for k, f in enumerate(faces)]
+    return nodes
+
+
+def _triangulate_all(tris, nodes: dict[int, list[Node]]) -> tuple[dict[Triangulation, list[Mesh]],
+                                                                 dict[Triangulation, float]]:
+    """Every node under every triangulation, and the seconds each triangulation took for all nodes."""
+    meshes, seconds = {}, {}
+    for t in tris:
+        t0 = time.perf_counter()
+        meshes[t] = [triangulate(n, method=t.method, max_error=t.max_error) for n in nodes[t.face_resolution]]
+        seconds[t] = time.perf_counter() - t0
+    return meshes, seconds
+
+
+@contextlib.contextmanager
+def _synthesizers(configs: list[_Config], nodes, meshes):
+    """One `Synthesizer` per (triangulation, nodes per view) of ``configs``; released on exit."""
+    from ibr.gl import get_context
+
+    ctx = get_context()
+    syns: dict[tuple[Triangulation, int], Synthesizer] = {}
+    try:
+        for c in configs:
+            if (c.tri, c.nodes) not in syns:
+                syns[c.tri, c.nodes] = Synthesizer(ctx, nodes[c.tri.face_resolution], meshes[c.tri],
+                                                   options=MergeOptions(nodes_per_view=c.nodes))
+        yield syns
+    finally:
+        for syn in syns.values():
+            syn.release()
+
+
+@dataclass(frozen=True, eq=False)
+class _Sweep:
+    """What the sweep measured, per sweep frame."""
+
+    ms: np.ndarray
+    """(frames, configs, 2): ms total and ms synthesis alone."""
+    scores: np.ndarray
+    """(frames, configs, 3): PSNR, SSIM, FLIP (NaN where undefined)."""
+    render_ms: tuple[float, ...]
+    """Mitsuba's ms of each frame."""
+
+
+def _sweep(base: SceneSpec, path, cams, picks, configs: list[_Config], syns, *, variant: str) -> _Sweep:
+    """Every configuration on the ``picks`` frames of ``cams``, each frame's truth rendered afresh in between."""
+    from harness.render import render_truth
+
+    # Warm-up, untimed: shader compilation, framebuffers, first uploads, Mitsuba's kernels.
+    render_truth(base, cams[0], variant=variant, cache=Cache(None))
+    for c in configs:
+        syns[c.tri, c.nodes].render(cams[0], c.strategy)
+    ms = np.zeros((len(picks), len(configs), 2))
+    scores = np.zeros((len(picks), len(configs), 3))
+    render_ms = []
+    for i, f in enumerate(tqdm(picks, desc=f"bench {base.name}/{path.name}", unit="frame", disable=None)):
+        t0 = time.perf_counter()
+        truth = render_truth(base, cams[f], variant=variant, cache=Cache(None))
+        render_ms.append((time.perf_counter() - t0) * 1e3)
+        t_disp = metrics.to_display(truth.color)
+        for j, c in enumerate(configs):
+            v = syns[c.tri, c.nodes].render(cams[f], c.strategy)
+            ms[i, j] = v.seconds_total * 1e3, v.seconds_synthesis * 1e3
+            img = metrics.to_display(v.color)
+            # Scored in-process between syntheses, so no scoring competes with a timed synthesis.
+            scores[i, j] = [x.value if x.value is not None else np.nan for x in (
+                metrics.psnr(t_disp, img, data_range=1.0), metrics.ssim(t_disp, img, data_range=1.0),
+                metrics.flip(t_disp, img)[0])]
+    return _Sweep(ms=ms, scores=scores, render_ms=tuple(render_ms))
+
+
+def _fps_table(syn: Synthesizer, cams) -> dict[str, list[float]]:
+    """Seconds per frame of the paper's four strategies over every frame, interleaved frame by frame."""
+    seconds: dict[str, list[float]] = {s: [] for s in PAPER_STRATEGIES}
+    for cam in tqdm(cams, desc="fps table", unit="frame", disable=None):
+        for s in PAPER_STRATEGIES:
+            seconds[s].append(syn.render(cam, s).seconds_total)
+    return seconds
+
+
+def _points(configs: list[_Config], nodes, meshes, tri_s, sweep: _Sweep) -> tuple[BenchPoint, ...]:
+    """One `BenchPoint` per configuration, with its Pareto flags."""
+    ms_median = np.median(sweep.ms[:, :, 0], axis=0)
+    means = [[_mean(sweep.scores[:, j, k]) for k in range(3)] for j in range(len(configs))]
+    # One front per error measure; FLIP is an error (lower is better), so its negative is the quality.
+    fronts = [pareto_front(ms_median, [np.nan if m[k] is None else sign * m[k] for m in means])
+              for k, sign in ((0, 1.0), (1, 1.0), (2, -1.0))]
+    points = []
+    for j, c in enumerate(configs):
+        ns, ms_ = nodes[c.tri.face_resolution], meshes[c.tri]
+        points.append(BenchPoint(
+            face_resolution=c.tri.face_resolution, method=c.tri.method,
+            max_error_px=None if c.tri.method == "grid" else c.tri.max_error, label=c.tri.label, nodes=c.nodes,
+            strategy=c.strategy, triangles=int(sum(m.num_triangles for m in ms_)),
+            measured_max_px=float(max(m.stats.measured_max for m in ms_)),
+            psnr=means[j][0], ssim=means[j][1], flip=means[j][2],
+            ms_per_frame=float(ms_median[j]), ms_mean=float(sweep.ms[:, j, 0].mean()),
+            ms_synthesis_only=float(np.median(sweep.ms[:, j, 1])), preprocess_s=tri_s[c.tri],
+            triangle_bytes=int(sum(24 * len(m.vertices) + 12 * m.num_triangles for m in ms_)),
+            texture_bytes=int(sum(16 * int(sum(n.faces)) * n.size ** 2 for n in ns)),
+            pareto=bool(fronts[0][j]), pareto_ssim=bool(fronts[1][j]), pareto_flip=bool(fronts[2][j])))
+    return tuple(points)
+
+
+def _headline(plan: BenchPlan, points, render_ms: float, fps_s: dict[str, list[float]], e2e: EndToEnd) -> Headline:
+    """The headline: the slowest paper strategy against Mitsuba (a bound every strategy meets), the fps."""
+    paper_points = {p.strategy: p for p in points[:len(STRATEGIES)]}
+    slowest = max(paper_points.values(), key=lambda p: p.ms_per_frame)
+    return Headline(
+        synthesis_vs_render=render_ms / slowest.ms_per_frame, synthesis_vs_render_strategy=slowest.strategy,
+        render_ms_per_frame=render_ms, synthesis_ms_per_frame=slowest.ms_per_frame,
+        fps={s: len(t) / sum(t) for s, t in fps_s.items()},
+        fps_of_median_frame={s: 1.0 / float(np.median(t)) for s, t in fps_s.items()},
+        paper_fps=dict(PAPER_FPS), paper_triangles=paper_points["mesh_layering"].triangles,
+        paper_triangulation=plan.paper, warm_run_s=e2e.warm_run_s, cold_run_s=e2e.cold_run_s)
+
+
+def _machine(variant: str, load_start: float) -> Machine:
+    """This machine, now (the load average at the end is read here)."""
+    from ibr.gl import renderer_name
+
+    return Machine(cores=os.cpu_count(), gl_renderer=renderer_name(), variant=variant, cpu=_cpu_name(),
+                   lp_num_threads=os.environ.get("LP_NUM_THREADS"), python=platform.python_version(),
+                   load_average_start=load_start, load_average_end=os.getloadavg()[0])
+
+
+def run_bench(scene: str = "stonehenge", *, quick: bool = False, variant: str, cache: Cache) -> BenchResult:
+    """Measure everything bench.json holds.
 
     Parameters
     ----------
@@ -205,9 +566,13 @@ def run_bench(scene: str = "stonehenge", *, quick: bool = False, variant: str, c
         Mitsuba variant (`harness.variant.resolve_variant`).
     cache : Cache
         Render cache for the nodes (ground truth is always rendered afresh: its time is measured).
+
+    Returns
+    -------
+    BenchResult
+        `document` turns it into bench.json, `harness.bench_report.write_bench` writes it.
     """
-    from harness.render import needed_faces, render_node, render_truth, validate_nodes
-    from ibr.gl import get_context, renderer_name
+    from harness.render import validate_nodes
 
     load_start = os.getloadavg()[0]  # other processes on the machine: read the timings in its light
     plan = quick_plan() if quick else full_plan()
@@ -215,304 +580,30 @@ def run_bench(scene: str = "stonehenge", *, quick: bool = False, variant: str, c
     path = base.path(plan.path)
     validate_nodes(base, variant=variant)
     cams = path.cameras()
-    picks = list(range(0, len(cams), plan.frame_step))
-    ctx = get_context()
+    picks = tuple(range(0, len(cams), plan.frame_step))
     memory = {"start": _peak_rss()}
-
     tris = (plan.paper,) + plan.sweep
-    nodes, meshes, tri_s = {}, {}, {}
-    for res in sorted({t.face_resolution for t in tris}):
-        spec = with_settings(base, face_resolution=res)
-        faces = needed_faces(spec, path, variant=variant)
-        nodes[res] = [render_node(spec, k, faces=f, variant=variant, cache=cache) for k, f in enumerate(faces)]
+    nodes = _render_nodes(base, path, tris, variant=variant, cache=cache)
     memory["nodes"] = _peak_rss()
-    for t in tris:
-        t0 = time.perf_counter()
-        meshes[t] = [triangulate(n, method=t.method, max_error=t.max_error) for n in nodes[t.face_resolution]]
-        tri_s[t] = time.perf_counter() - t0
+    meshes, tri_s = _triangulate_all(tris, nodes)
     memory["triangulation"] = _peak_rss()
-
     configs = _configs(plan)
-    syns: dict[tuple[Triangulation, int], Synthesizer] = {}
-    try:
-        for c in configs:
-            if (c.tri, c.nodes) not in syns:
-                syns[c.tri, c.nodes] = Synthesizer(ctx, nodes[c.tri.face_resolution], meshes[c.tri],
-                                                   options=MergeOptions(nodes_per_view=c.nodes))
-        # Warm-up, untimed: shader compilation, framebuffers, first uploads, Mitsuba's kernels.
-        render_truth(base, cams[0], variant=variant, cache=Cache(None))
-        for c in configs:
-            syns[c.tri, c.nodes].render(cams[0], c.strategy)
-        ms = np.zeros((len(picks), len(configs), 2))
-        scores = np.zeros((len(picks), len(configs), 3))
-        render_ms = []
-        for i, f in enumerate(tqdm(picks, desc=f"bench {base.name}/{path.name}", unit="frame", disable=None)):
-            t0 = time.perf_counter()
-            truth = render_truth(base, cams[f], variant=variant, cache=Cache(None))
-            render_ms.append((time.perf_counter() - t0) * 1e3)
-            t_disp = metrics.to_display(truth.color)
-            for j, c in enumerate(configs):
-                v = syns[c.tri, c.nodes].render(cams[f], c.strategy)
-                ms[i, j] = v.seconds_total * 1e3, v.seconds_synthesis * 1e3
-                img = metrics.to_display(v.color)
-                # Scored in-process between syntheses, so no scoring competes with a timed synthesis.
-                scores[i, j] = [x.value if x.value is not None else np.nan for x in (
-                    metrics.psnr(t_disp, img, data_range=1.0), metrics.ssim(t_disp, img, data_range=1.0),
-                    metrics.flip(t_disp, img)[0])]
+    with _synthesizers(configs, nodes, meshes) as syns:
+        sweep = _sweep(base, path, cams, picks, configs, syns, variant=variant)
         memory["sweep"] = _peak_rss()
-        # The paper's table: its four strategies over every frame, interleaved frame by frame.
-        paper_syn = syns[plan.paper, 2]
-        fps_s: dict[str, list[float]] = {s: [] for s in PAPER_STRATEGIES}
-        for cam in tqdm(cams, desc="fps table", unit="frame", disable=None):
-            for s in PAPER_STRATEGIES:
-                fps_s[s].append(paper_syn.render(cam, s).seconds_total)
+        fps_s = _fps_table(syns[plan.paper, 2], cams)
         memory["fps_table"] = _peak_rss()
-    finally:
-        for syn in syns.values():
-            syn.release()
-
-    points = []
-    for j, c in enumerate(configs):
-        ns, ms_ = nodes[c.tri.face_resolution], meshes[c.tri]
-        points.append({
-            "face_resolution": c.tri.face_resolution, "method": c.tri.method,
-            "max_error_px": None if c.tri.method == "grid" else c.tri.max_error,
-            "label": c.tri.label, "nodes": c.nodes, "strategy": c.strategy,
-            "triangles": int(sum(m.num_triangles for m in ms_)),
-            "measured_max_px": float(max(m.stats.measured_max for m in ms_)),
-            "psnr": _mean(scores[:, j, 0]), "ssim": _mean(scores[:, j, 1]), "flip": _mean(scores[:, j, 2]),
-            "ms_per_frame": float(np.median(ms[:, j, 0])), "ms_mean": float(ms[:, j, 0].mean()),
-            "ms_synthesis_only": float(np.median(ms[:, j, 1])),
-            "preprocess_s": tri_s[c.tri],
-            # What the GPU holds: vertex position + colour (24 B), 3 int32 indices (12 B), RGBA f32 texels.
-            "triangle_bytes": int(sum(24 * len(m.vertices) + 12 * m.num_triangles for m in ms_)),
-            "texture_bytes": int(sum(16 * int(sum(n.faces)) * n.size ** 2 for n in ns)),
-        })
-    # One front per error measure; FLIP is an error (lower is better), so its negative is the quality.
-    for key, metric, sign in (("pareto", "psnr", 1.0), ("pareto_ssim", "ssim", 1.0), ("pareto_flip", "flip", -1.0)):
-        flags = pareto_front([p["ms_per_frame"] for p in points],
-                             [np.nan if p[metric] is None else sign * p[metric] for p in points])
-        for p, fl in zip(points, flags):
-            p[key] = bool(fl)
-
-    paper_points = {p["strategy"]: p for p in points[:len(STRATEGIES)]}
-    render_median = float(np.median(render_ms))
-    slowest = max(paper_points.values(), key=lambda p: p["ms_per_frame"])
-    fps = {s: len(t) / sum(t) for s, t in fps_s.items()}
-    headline = {
-        "synthesis_vs_render": render_median / slowest["ms_per_frame"],
-        "synthesis_vs_render_strategy": slowest["strategy"],
-        "render_ms_per_frame": render_median, "synthesis_ms_per_frame": slowest["ms_per_frame"],
-        "fps": fps, "fps_of_median_frame": {s: 1.0 / float(np.median(t)) for s, t in fps_s.items()},
-        "paper_fps": dict(PAPER_FPS),
-        "paper_triangles": paper_points["mesh_layering"]["triangles"],
-        "paper_triangulation": {"method": plan.paper.method, "max_error_px": plan.paper.max_error,
-                                "face_resolution": plan.paper.face_resolution,
-                                "why": plan.paper_note},
-    }
+    points = _points(configs, nodes, meshes, tri_s, sweep)
+    render_ms = float(np.median(sweep.render_ms))
     e2e = _end_to_end(scene, plan, variant)
-    headline["warm_run_s"], headline["cold_run_s"] = e2e["warm_run_s"], e2e["cold_run_s"]
-    met = {k: bool(headline[k] >= v if k == "synthesis_vs_render" else headline[k] <= v) for k, v in TARGETS.items()}
     memory["end"] = _peak_rss()
-    return {
-        "format": BENCH_FORMAT, "benchmark": "bench", "quick": quick, "scene": base.name,
-        "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        "package_version": harness.__version__,
-        "machine": {"cores": os.cpu_count(), "gl_renderer": renderer_name(), "variant": variant, "cpu": _cpu_name(),
-                    "lp_num_threads": os.environ.get("LP_NUM_THREADS"), "python": platform.python_version(),
-                    "load_average_start": load_start, "load_average_end": os.getloadavg()[0]},
-        "headline": headline, "targets": TARGETS, "targets_met": met,
-        "frames": {"path": path.name, "path_frames": len(cams), "step": plan.frame_step, "sweep_frames": picks,
-                   "resolution": list(path.resolution),
-                   "note": f"the sweep scores every {plan.frame_step}th frame of the path; the fps table "
-                           "times every frame"},
-        "render": {"spp": base.render.spp, "integrator": base.render.integrator,
-                   "ms_per_frame": render_median, "ms_per_frame_each": render_ms,
-                   "note": "Mitsuba colour at the scene's spp (where its noise floor is measured) plus the "
-                           "1-spp geometry pass, rendered afresh for each sweep frame between the syntheses"},
-        "synthesis_vs_render": {s: render_median / p["ms_per_frame"] for s, p in paper_points.items()},
-        "timing_note": "ms_per_frame and render ms are medians over the sweep frames (synthesis + readback), "
-                       "robust to other processes on a shared machine; fps is frames over total time, as the paper's",
-        "memory_peak_rss_bytes": memory,
-        "end_to_end": e2e,
-        "points": points,
-    }
-
-
-# ---- figures and HTML ---------------------------------------------------------------------
-
-_MARKERS = {128: "s", 256: "o", 512: "D"}
-_PLAIN = FuncFormatter(lambda x, _: f"{x:g}")
-
-
-def pareto_figure(points: list[dict]) -> str:
-    """ms per frame against mean PSNR, SSIM and FLIP, one point per configuration, fronts joined."""
-    fig = Figure(figsize=(15, 5), layout="constrained")
-    axes = fig.subplots(1, 3)
-    colours = colormaps["tab10"].colors
-    for ax, (metric, flag, label) in zip(axes, (("psnr", "pareto", "mean PSNR (dB) \u2191"),
-                                               ("ssim", "pareto_ssim", "mean SSIM \u2191"),
-                                               ("flip", "pareto_flip", "mean FLIP \u2193"))):
-        for p in points:
-            if p[metric] is None:
-                continue
-            c = colours[STRATEGIES.index(p["strategy"]) % 10]
-            ax.scatter(p["ms_per_frame"], p[metric], marker=_MARKERS.get(p["face_resolution"], "^"),
-                       s=60 if p[flag] else 28, facecolors=c if p["nodes"] == 2 else "none", edgecolors=c,
-                       linewidths=1.5 if p[flag] else 0.8, zorder=3)
-        front = sorted((p["ms_per_frame"], p[metric], p) for p in points if p[flag])
-        if front:
-            ax.step([f[0] for f in front], [f[1] for f in front], where="post", color="0.3", lw=1.2, ls="--",
-                    zorder=2)
-            for x, y, p in front:
-                ax.annotate(f"{p['label']}, {p['nodes']}n", (x, y), textcoords="offset points", xytext=(5, 3),
-                            fontsize=7)
-        ax.set_xscale("log")
-        for axis in (ax.xaxis.set_major_formatter, ax.xaxis.set_minor_formatter):
-            axis(_PLAIN)
-        ax.tick_params(axis="x", which="minor", labelsize=7)
-        ax.set_xlabel("ms per synthesized frame (log) \u2190 faster")
-        ax.set_ylabel(label)
-        ax.grid(alpha=0.3, which="both")
-    handles = [axes[0].scatter([], [], color=colours[i % 10], label=s) for i, s in enumerate(STRATEGIES)]
-    handles += [axes[0].scatter([], [], marker=m, color="0.4", label=f"{r} px faces") for r, m in _MARKERS.items()]
-    handles.append(axes[0].scatter([], [], facecolors="none", edgecolors="0.4", label="1 node (hollow)"))
-    fig.legend(handles=handles, loc="outside upper center", ncols=5, fontsize=8, frameon=False)
-    return figure_uri(fig)
-
-
-def fps_figure(headline: dict) -> str:
-    """Our fps next to the paper's, per paper strategy (log scale)."""
-    fig = Figure(figsize=(7, 3.8), layout="constrained")
-    ax = fig.subplots()
-    x = np.arange(len(PAPER_STRATEGIES))
-    ours = [headline["fps"][s] for s in PAPER_STRATEGIES]
-    paper = [headline["paper_fps"][s] for s in PAPER_STRATEGIES]
-    ax.bar(x - 0.2, paper, 0.4, label="paper (SGI Infinite Reality, 1997)", color="0.6")
-    ax.bar(x + 0.2, ours, 0.4, label="ours (this machine)", color="#3b6db3")
-    for xi, y in zip(x + 0.2, ours):
-        ax.annotate(f"{y:.1f}", (xi, y), ha="center", va="bottom", fontsize=8)
-    ax.set_xticks(x, PAPER_STRATEGIES, fontsize=8)
-    ax.set_yscale("log")
-    ax.set_ylabel("frames per second (log)")
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3, axis="y", which="both")
-    return figure_uri(fig)
-
-
-def time_figure(doc: dict) -> str:
-    """Mitsuba's ms per frame against each strategy's, and the end-to-end run times against targets."""
-    fig = Figure(figsize=(11, 3.8), layout="constrained")
-    left, right = fig.subplots(1, 2)
-    names = ["Mitsuba render"] + list(doc["synthesis_vs_render"])
-    pts = {p["strategy"]: p["ms_per_frame"] for p in doc["points"][:len(STRATEGIES)]}
-    vals = [doc["render"]["ms_per_frame"]] + [pts[s] for s in names[1:]]
-    left.barh(names, vals, color=["#b33b3b"] + ["#3b6db3"] * (len(names) - 1))
-    for y, x in enumerate(vals):
-        left.annotate(f"{x:.1f}", (x, y), xytext=(3, 0), textcoords="offset points", va="center", fontsize=8)
-    left.set_xlabel("ms per frame (median)")
-    left.invert_yaxis()
-    left.grid(alpha=0.3, axis="x", which="both")
-    h = doc["headline"]
-    right.bar(["cold", "warm"], [h["cold_run_s"], h["warm_run_s"]], color="#3b6db3")
-    for i, k in enumerate(("cold_run_s", "warm_run_s")):
-        right.hlines(TARGETS[k], i - 0.4, i + 0.4, color="#b33b3b", ls="--", lw=1.2)
-        right.annotate(f"{h[k]:.1f} s", (i, h[k]), ha="center", va="bottom", fontsize=8)
-    right.set_ylabel("ibr-harness run, s (red: target)")
-    return figure_uri(fig)
-
-
-_ENV = jinja2.Environment(autoescape=True, undefined=jinja2.StrictUndefined, trim_blocks=True, lstrip_blocks=True)
-_HTML = _ENV.from_string("""<!DOCTYPE html>
-<html lang="en">
-<head>
-<meta charset="utf-8">
-<title>{{ d.scene }} — ibr-harness bench</title>
-<style>
-body { font: 15px/1.5 system-ui, "DejaVu Sans", sans-serif; color: #222; margin: 0 auto; max-width: 1320px;
-       padding: 1.2em 1.6em 4em; }
-h2 { font-size: 1.25em; margin-top: 2em; border-bottom: 2px solid #e4e4e0; }
-table { border-collapse: collapse; font-variant-numeric: tabular-nums; }
-th, td { padding: 0.25em 0.6em; border-bottom: 1px solid #e4e4e0; text-align: right; }
-th { background: #f1f1ee; } td.l { text-align: left; font-family: monospace; }
-tr.front td { background: #eef3fa; font-weight: 600; }
-img { max-width: 100%; }
-</style>
-</head>
-<body>
-<h1>{{ d.scene }}: run time against error{% if d.quick %} (quick){% endif %}</h1>
-<p>{{ d.machine.cpu }}, {{ d.machine.cores }} cores; OpenGL {{ d.machine.gl_renderer }}; Mitsuba
-{{ d.machine.variant }}; load average {{ num(d.machine.load_average_start, 1) }} at the start,
-{{ num(d.machine.load_average_end, 1) }} at the end; {{ d.created }}. {{ d.timing_note }}. {{ d.frames.note }} ({{ d.frames.sweep_frames|length }} of
-{{ d.frames.path_frames }} frames of path <code>{{ d.frames.path }}</code>, {{ d.frames.resolution|join("x") }}).</p>
-<h2>Headline</h2>
-<table>
-<tr><th class="l">measure</th><th>ours</th><th>target</th><th>met</th></tr>
-{% for name, value, target, met in headline %}
-<tr><td class="l">{{ name }}</td><td>{{ value }}</td><td>{{ target }}</td><td>{{ met }}</td></tr>
-{% endfor %}
-</table>
-<h2>Run time against error</h2>
-<p>One point per configuration; the Pareto front (nothing both faster and better) is joined and, in the
-table, highlighted (PSNR front).</p>
-<img src="{{ pareto }}" alt="Pareto plot">
-<table>
-<tr><th class="l">triangulation</th><th>nodes</th><th class="l">strategy</th><th>triangles</th><th>PSNR</th>
-<th>SSIM</th><th>FLIP</th><th>ms / frame (median)</th><th>preprocess s</th><th>triangle MB</th><th>texture MB</th></tr>
-{% for p in d.points %}
-<tr{% if p.pareto %} class="front"{% endif %}><td class="l">{{ p.label }}</td><td>{{ p.nodes }}</td>
-<td class="l">{{ p.strategy }}</td><td>{{ p.triangles }}</td><td>{{ num(p.psnr, 2) }}</td><td>{{ num(p.ssim, 4) }}</td>
-<td>{{ num(p.flip, 4) }}</td><td>{{ num(p.ms_per_frame, 2) }}</td><td>{{ num(p.preprocess_s, 2) }}</td>
-<td>{{ num(p.triangle_bytes / 1e6, 2) }}</td><td>{{ num(p.texture_bytes / 1e6, 1) }}</td></tr>
-{% endfor %}
-</table>
-<h2>The paper's table</h2>
-<p>{{ d.headline.paper_triangles }} triangles ({{ d.headline.paper_triangulation.method }}
-{{ d.headline.paper_triangulation.max_error_px }} px, {{ d.headline.paper_triangulation.face_resolution }} px
-faces), every frame of the path.</p>
-<img src="{{ fps }}" alt="fps against the paper">
-<table><tr><th class="l">strategy</th><th>paper fps</th><th>our fps</th><th>ours / paper</th></tr>
-{% for s, paper, ours in fps_rows %}
-<tr><td class="l">{{ s }}</td><td>{{ num(paper, 2) }}</td><td>{{ num(ours, 1) }}</td><td>{{ num(ours / paper, 1) }}</td></tr>
-{% endfor %}
-</table>
-<h2>Synthesis against rendering; end to end</h2>
-<p>Mitsuba at {{ d.render.spp }} spp: {{ num(d.render.ms_per_frame, 1) }} ms per frame. {{ d.render.note }}.
-End to end: <code>{{ d.end_to_end.command }}</code>; {{ d.end_to_end.note }}.</p>
-<img src="{{ times }}" alt="render and run times">
-<p>Peak RSS (MB) after each phase:
-{% for k, v in d.memory_peak_rss_bytes.items() %}{{ k }} {{ num(v / 1e6, 0) }}{% if not loop.last %}, {% endif %}{% endfor %}.</p>
-</body>
-</html>
-""")
-
-
-def _num(x, digits: int) -> str:
-    return "\u2014" if x is None or not math.isfinite(x) else f"{x:.{digits}f}"
-
-
-def render_bench_html(doc: dict) -> str:
-    """The self-contained bench.html of a bench.json document."""
-    h, met = doc["headline"], doc["targets_met"]
-    yes = lambda k: "yes" if met[k] else "NO"
-    headline = [
-        (f"synthesis vs render ({h['synthesis_vs_render_strategy']}, slowest)", f"{h['synthesis_vs_render']:.1f}x",
-         f">= {TARGETS['synthesis_vs_render']:g}x", yes("synthesis_vs_render")),
-        ("warm ibr-harness run", _num(h["warm_run_s"], 1) + " s", f"< {TARGETS['warm_run_s']:g} s", yes("warm_run_s")),
-        ("cold ibr-harness run", _num(h["cold_run_s"], 1) + " s", f"< {TARGETS['cold_run_s']:g} s", yes("cold_run_s")),
-    ] + [(f"fps {s}", f"{h['fps'][s]:.1f}", f"paper {h['paper_fps'][s]}", "") for s in PAPER_STRATEGIES]
-    fps_rows = [(s, h["paper_fps"][s], h["fps"][s]) for s in PAPER_STRATEGIES]
-    return _HTML.render(d=doc, headline=headline, fps_rows=fps_rows, num=_num, pareto=pareto_figure(doc["points"]),
-                        fps=fps_figure(h), times=time_figure(doc))
-
-
-def write_bench(doc: dict, out_dir: Path) -> tuple[Path, Path]:
-    """Write ``out_dir/bench.json`` and ``out_dir/bench.html`` (each atomically); returns both paths."""
-    out_dir = Path(out_dir)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise UserError(f"output {out_dir} is a file, not a folder; pass another --out")
-    out_dir.mkdir(parents=True, exist_ok=True)
-    html = render_bench_html(doc)  # drawn before anything is written: a failure leaves the old files
-    write_json(out_dir / "bench.json", doc)
-    write_text_atomic(out_dir / "bench.html", html)
-    return out_dir / "bench.json", out_dir / "bench.html"
+    return BenchResult(
+        scene=base.name, quick=quick,
+        created=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        package_version=harness.__version__, plan=plan, machine=_machine(variant, load_start),
+        frames=Frames(path=path.name, path_frames=len(cams), step=plan.frame_step, sweep_frames=picks,
+                      resolution=tuple(path.resolution)),
+        render=RenderTiming(spp=base.render.spp, integrator=base.render.integrator, ms_per_frame=render_ms,
+                            ms_per_frame_each=sweep.render_ms),
+        end_to_end=e2e, memory_peak_rss_bytes=memory, headline=_headline(plan, points, render_ms, fps_s, e2e),
+        points=points)

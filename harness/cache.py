@@ -3,14 +3,23 @@
 The key is a sha256 over everything that changes the pixels (see `cache_key`). Entries are
 written through a temporary file and renamed into place, so a killed run leaves either a whole
 entry or a temporary file; temporary files are never read and are swept when a cache is opened.
+
+Every read is checked against what the caller expects (`Expect`): the ``ibr_cache_key`` header
+must equal the key, the ``ibr_kind`` and other identifying header values must match, every
+channel must be present with the expected shape, and the caller's value check must pass. An
+entry that fails (or cannot be read at all) gives one `CacheWarning` naming its path and the
+problem and counts as a miss; the caller re-renders it and its ``put`` overwrites the entry.
+The cache only compares header values, never acts on them.
 """
 from __future__ import annotations
 
 import hashlib
 import os
 import time
+import warnings
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Callable
 
 from ibr.node import read_channels, write_exr_atomic
 
@@ -24,6 +33,10 @@ STALE_TEMP_S = 600.0
 """Age after which a temporary file belongs to a dead writer (a write takes milliseconds)."""
 
 
+class CacheWarning(UserWarning):
+    """A cache entry failed its check on read; it is re-rendered and overwritten."""
+
+
 @dataclass(frozen=True)
 class CacheStats:
     """How many entries were found and how many had to be rendered."""
@@ -32,6 +45,44 @@ class CacheStats:
     """Entries read from the cache."""
     misses: int = 0
     """Entries rendered (and stored, if the cache is enabled)."""
+
+
+@dataclass(frozen=True)
+class Expect:
+    """What an entry must hold to be used; anything else is a miss."""
+
+    kind: str
+    """The entry's ``ibr_kind`` header value (``node-face``, ``truth``)."""
+    shape: tuple[int, int]
+    """(height, width) of every channel."""
+    channels: tuple[str, ...]
+    """Channels that must be present."""
+    labels: tuple[tuple[str, str], ...] = ()
+    """Further identifying header (name, value) pairs that must match exactly, e.g. the face."""
+    check: Callable[[dict], str | None] | None = None
+    """Checks the channel values: returns what is wrong with them (a phrase), or None if usable."""
+
+    def header(self) -> dict:
+        """The identifying header values an entry written for this expectation carries."""
+        return {"ibr_kind": self.kind, **dict(self.labels)}
+
+    def problem(self, key: str, header: dict, channels: dict) -> str | None:
+        """What makes the entry unusable as ``key``'s, or None if it is what was expected."""
+        if header.get("ibr_cache_key") != key:
+            return "it was stored under another key (a copied or misplaced file)"
+        for name, value in self.header().items():
+            if header.get(name) != value:
+                # any type may be stored there: keep the warning to one short line
+                shown = " ".join(repr(header.get(name)).split())[:40]
+                return f"header {name} is {shown}, expected {value!r}"
+        missing = [c for c in self.channels if c not in channels]
+        if missing:
+            return f"missing channel(s) {', '.join(missing)}"
+        wrong = sorted({channels[c].shape for c in self.channels} - {self.shape})
+        if wrong:
+            h, w = self.shape
+            return f"channels of {' and '.join(f'{s[-1]}x{s[0]}' for s in wrong)} pixels, expected {w}x{h}"
+        return self.check(channels) if self.check is not None else None
 
 
 def cache_key(**parts) -> str:
@@ -64,16 +115,26 @@ class Cache:
             raise ValueError("a disabled cache has no entry paths; open it with a folder")
         return self.root / key[:2] / f"{key}.exr"
 
-    def get(self, key: str) -> tuple[dict, dict] | None:
-        """Header and channels of the entry, or None (counted as a miss) if absent or unreadable."""
+    def get(self, key: str, *, expect: Expect) -> tuple[dict, dict] | None:
+        """Header and channels of the entry, or None (counted as a miss).
+
+        None when the entry is absent, and, with one `CacheWarning` naming the file and the
+        problem, when it is unreadable or fails ``expect``: the caller re-renders it and its
+        `put` overwrites the entry.
+        """
         if self.root is not None and self.path(key).is_file():
+            path = self.path(key)
             try:
-                entry = read_channels(self.path(key))
-            except ValueError:
-                entry = None  # a damaged entry is re-rendered and overwritten
-            if entry is not None:
+                header, channels = read_channels(path)
+            except ValueError:  # read_channels' error for a damaged or truncated file
+                problem = "not a readable OpenEXR file"
+            else:
+                problem = expect.problem(key, header, channels)
+            if problem is None:
                 self.stats = replace(self.stats, hits=self.stats.hits + 1)
-                return entry
+                return header, channels
+            warnings.warn(f"cache entry {path} ({expect.kind}) is unusable: {problem}; re-rendering it",
+                          CacheWarning, stacklevel=2)
         self.stats = replace(self.stats, misses=self.stats.misses + 1)
         return None
 

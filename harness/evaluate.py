@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
+import itertools
+import math
 import subprocess
 from collections import deque
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Future
 from dataclasses import dataclass
-from multiprocessing import get_context as mp_context
 from pathlib import Path
 
 import numpy as np
@@ -25,14 +26,19 @@ from harness import metrics
 from harness.cache import Cache
 from harness.errors import UserError
 from harness.metrics import Value
+from harness.render import Frame, needed_faces, render_node, render_truth, scene_hash
 from harness.results import (FrameScore, NodeSummary, NoiseFloor, Provenance, RunResult, StrategyImages,
                              StrategyResult, Strip)
 from harness.spec import PathSpec, SceneSpec
-from harness.stats import mean_ci, paired
-from ibr.cubemap import face_camera
-from ibr.merge import SOURCES, STRATEGIES, MergeOptions, Synthesizer
+from harness.stats import Comparison, Estimate, mean_ci, paired
+from harness.workers import tied_pool
+from ibr.camera import Camera
+from ibr.cubemap import face_camera, unfold
+from ibr.gl import get_context, renderer_name
+from ibr.merge import SOURCES, STRATEGIES, MergeOptions, Synthesizer, View
+from ibr.mesh import Mesh
 from ibr.node import Node
-from ibr.reproject import COVERAGE_REAL, render
+from ibr.reproject import COVERAGE_REAL
 from ibr.triangulate import METHODS, triangulate
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -73,25 +79,142 @@ class RunConfig:
             raise UserError("noise_frames and timed_frames must be >= 1 and workers >= 0")
 
 
-def _score(truth: np.ndarray, hit: np.ndarray, images: list[np.ndarray], reals: list[np.ndarray],
-           want_maps: bool) -> list[tuple]:
-    """Scores of each synthesized display image against the truth display image (a worker's job)."""
-    out = []
-    for img, real in zip(images, reals):
-        fl, fmap = metrics.flip(truth, img)
-        whole, geometry = metrics.ssim_means(truth, img, data_range=1.0, masks=(None, hit))
-        out.append((metrics.psnr(truth, img, data_range=1.0), whole, fl,
-                    metrics.psnr(truth, img, data_range=1.0, mask=hit), geometry,
-                    Value(float(fmap[hit].mean())) if hit.any() else Value(None, "ground truth sees no geometry"),
-                    metrics.tear_coverage(real, hit), fmap.astype(np.float32) if want_maps else None))
-    return out
+@dataclass(frozen=True)
+class _Run:
+    """What one `evaluate` call works on, handed to each of its phases."""
+
+    spec: SceneSpec
+    """The scene."""
+    path: PathSpec
+    """The path through it."""
+    config: RunConfig
+    """Strategies, triangulation and merge settings."""
+    variant: str
+    """Mitsuba variant."""
+    cache: Cache
+    """Render cache."""
+    quiet: bool | None
+    """tqdm's ``disable``: None hides the progress bars only off a terminal."""
+
+    def bar(self, items, desc: str, unit: str) -> tqdm:
+        """``items`` with this run's progress bar."""
+        return tqdm(items, desc=desc, unit=unit, disable=self.quiet)
+
+    def truth(self, camera: Camera, seed: int | None = None) -> Frame:
+        """The ground-truth frame of ``camera`` (``seed`` None: the scene's own)."""
+        return render_truth(self.spec, camera, variant=self.variant, cache=self.cache, seed=seed)
 
 
-def _pair_metrics(a: np.ndarray, b: np.ndarray) -> tuple[Value, Value, Value]:
-    return (metrics.psnr(a, b, data_range=1.0), metrics.ssim(a, b, data_range=1.0), metrics.flip(a, b)[0])
+@dataclass(frozen=True)
+class ScoreJob:
+    """One frame's display images, sent to a scoring worker."""
+
+    truth: np.ndarray
+    """Ground truth, sRGB display values (H, W, 3)."""
+    hit: np.ndarray
+    """Where ground truth sees geometry, bool (H, W)."""
+    images: tuple[np.ndarray, ...]
+    """Each strategy's synthesis, sRGB display values (H, W, 3), in strategy order."""
+    reals: tuple[np.ndarray, ...]
+    """Each strategy's real-geometry mask (neither tear nor background), bool (H, W)."""
+    want_maps: bool
+    """Whether to keep the FLIP error maps (only the picture strips' frames need them)."""
+
+
+@dataclass(frozen=True)
+class Scored:
+    """One strategy on one frame: its scores, and its FLIP error map where a picture strip needs it."""
+
+    score: FrameScore
+    """The scores against ground truth; the times are NaN until `_time_frames` measures them."""
+    error: np.ndarray | None
+    """FLIP error map, float32 (H, W); None unless the job wanted maps."""
+
+
+@dataclass(frozen=True)
+class FrameSynthesis:
+    """One frame synthesized by every strategy and by each node alone."""
+
+    job: ScoreJob
+    """Its display images, to score."""
+    views: tuple[View, ...]
+    """Each strategy's merged view, in strategy order."""
+    single_node_tears: tuple[Value, ...]
+    """Each node's tear coverage when it alone draws the frame, in node order."""
+    render_ms: float
+    """Mitsuba's time to render the frame's ground truth, milliseconds (NaN if not recorded)."""
+
+
+@dataclass(frozen=True)
+class Synthesis:
+    """The synthesize-and-score phase over a whole path."""
+
+    scored: tuple[tuple[Scored, ...], ...]
+    """Per frame (outer), per strategy (inner)."""
+    single_node_tears: tuple[tuple[Value, ...], ...]
+    """Per node (outer), per frame (inner): that node's tear coverage alone."""
+    render_ms: tuple[float, ...]
+    """Mitsuba's time per ground-truth frame, milliseconds, in frame order."""
+    strips: tuple[Strip, ...]
+    """Picture strips for the first, middle and last frames."""
+
+
+def _score_image(truth: np.ndarray, hit: np.ndarray, image: np.ndarray, real: np.ndarray,
+                 want_map: bool) -> Scored:
+    """One synthesized display image against the truth display image."""
+    fl, fmap = metrics.flip(truth, image)
+    whole, geometry = metrics.ssim_means(truth, image, data_range=1.0, masks=(None, hit))
+    flip_geometry = Value(float(fmap[hit].mean())) if hit.any() else Value(None, "ground truth sees no geometry")
+    score = FrameScore(psnr=metrics.psnr(truth, image, data_range=1.0), ssim=whole, flip=fl,
+                       psnr_geometry=metrics.psnr(truth, image, data_range=1.0, mask=hit), ssim_geometry=geometry,
+                       flip_geometry=flip_geometry, tear_coverage=metrics.tear_coverage(real, hit),
+                       ms_synthesis=math.nan, ms_total=math.nan)
+    return Scored(score=score, error=fmap.astype(np.float32) if want_map else None)
+
+
+def _score(job: ScoreJob) -> tuple[Scored, ...]:
+    """Each strategy's scores on one frame, in strategy order (a worker's job)."""
+    return tuple(_score_image(job.truth, job.hit, image, real, job.want_maps)
+                 for image, real in zip(job.images, job.reals))
+
+
+class _Scorer:
+    """Scores frames in submission order: in-process, or in tied worker processes while the GPU goes on."""
+
+    def __init__(self, workers: int) -> None:
+        self._workers = workers
+        self._pool = tied_pool(workers) if workers else None
+        self._pending: deque[Future] = deque()
+        self._scored: list[tuple[Scored, ...]] = []
+
+    def __enter__(self) -> "_Scorer":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(cancel_futures=True)
+
+    def submit(self, job: ScoreJob) -> None:
+        """Score ``job`` now, or queue it for the workers."""
+        if self._pool is None:
+            self._scored.append(_score(job))
+            return
+        self._pending.append(self._pool.submit(_score, job))
+        self._collect(block=False)
+
+    def finish(self) -> tuple[tuple[Scored, ...], ...]:
+        """Every submitted frame's scores, in frame order, once all are done."""
+        self._collect(block=True)
+        return tuple(self._scored)
+
+    def _collect(self, *, block: bool) -> None:
+        # The GPU may run at most two frames per worker ahead, so queued images do not pile up in memory.
+        while self._pending and (block or self._pending[0].done() or len(self._pending) > 2 * self._workers):
+            self._scored.append(self._pending.popleft().result())
 
 
 def _git_commit() -> str | None:
+    """The checkout's HEAD commit; None outside a git checkout."""
     try:
         r = subprocess.run(["git", "-C", str(REPO_ROOT), "rev-parse", "HEAD"], capture_output=True, text=True,
                            timeout=5)
@@ -100,32 +223,134 @@ def _git_commit() -> str | None:
     return r.stdout.strip() or None if r.returncode == 0 else None
 
 
-# The unfolded cube (paper Fig. 6): +Y above -Z, then +X +Z -X -Z, then -Y below -Z; every face
-# keeps its own orientation, so neighbouring tiles meet along the cube edge they share.
-_CROSS = {2: (0, 3), 0: (1, 0), 4: (1, 1), 1: (1, 2), 5: (1, 3), 3: (2, 3)}
-
-
-def unfold(faces: np.ndarray) -> np.ndarray:
-    """Six face images (6, s, s, ...) laid out as a cross (3s, 4s, ...), NaN outside the faces."""
-    s = faces.shape[1]
-    out = np.full((3 * s, 4 * s) + faces.shape[3:], np.nan, dtype=np.float64)
-    for k, (r, c) in _CROSS.items():
-        out[r * s:(r + 1) * s, c * s:(c + 1) * s] = faces[k]
-    return out
-
-
-def _node_summary(k: int, node: Node, mesh, syn: Synthesizer) -> NodeSummary:
+def _node_summary(k: int, node: Node, mesh: Mesh, syn: Synthesizer) -> NodeSummary:
     """Triangle quality seen from the node centre, face by face (paper Figure 11)."""
-    (g,) = syn.working_set.acquire([k])
     quality = np.full((6, node.size, node.size), np.nan)
     for f in range(6):
         if node.faces[f]:
-            v = render(g, face_camera(node.center, f, node.size))
+            v = syn.render_node(k, face_camera(node.center, f, node.size))
             quality[f] = np.where(v.coverage == COVERAGE_REAL, v.quality, np.nan)
     color = np.stack([metrics.to_display(node.color[f]) for f in range(6)])
     st = mesh.stats
-    return NodeSummary(k, tuple(float(x) for x in node.center), st.triangles, st.tear_triangles,
-                       float(st.measured_max), float(st.seconds), unfold(quality), np.nan_to_num(unfold(color)))
+    return NodeSummary(index=k, center=tuple(float(x) for x in node.center), triangles=st.triangles,
+                       tear_triangles=st.tear_triangles, error_px_max=float(st.measured_max),
+                       seconds=float(st.seconds), quality_image=unfold(quality),
+                       color_image=np.nan_to_num(unfold(color)))
+
+
+def _nodes_and_meshes(run: _Run) -> tuple[list[Node], list[Mesh]]:
+    """Each node rendered (only the faces the path can see) or taken from the cache, triangulated once."""
+    faces = needed_faces(run.spec, run.path, variant=run.variant)
+    nodes = [render_node(run.spec, k, faces=f, variant=run.variant, cache=run.cache)
+             for k, f in enumerate(run.bar(faces, "nodes", "node"))]
+    return nodes, [triangulate(n, method=run.config.method, max_error=run.config.max_error) for n in nodes]
+
+
+def _synthesize_frame(run: _Run, syn: Synthesizer, camera: Camera, n_nodes: int, want_maps: bool) -> FrameSynthesis:
+    """``camera``'s ground truth, its synthesis by every strategy, and each node's tears alone."""
+    truth = run.truth(camera)
+    views = tuple(syn.render(camera, s) for s in run.config.strategies)
+    singles = tuple(metrics.tear_coverage(syn.render_node(k, camera).coverage == COVERAGE_REAL, truth.hit)
+                    for k in range(n_nodes))
+    job = ScoreJob(truth=metrics.to_display(truth.color), hit=truth.hit,
+                   images=tuple(metrics.to_display(v.color) for v in views),
+                   reals=tuple(~v.tear & ~v.background for v in views), want_maps=want_maps)
+    return FrameSynthesis(job=job, views=views, single_node_tears=singles,
+                          render_ms=float(truth.meta.get("render_seconds", float("nan"))) * 1e3)
+
+
+def _strip(frame: int, synthesis: FrameSynthesis, scored: tuple[Scored, ...], strategies: tuple[str, ...]) -> Strip:
+    """The picture strip of ``frame``."""
+    images = zip(strategies, synthesis.job.images, scored, synthesis.views)
+    return Strip(frame=frame, truth=synthesis.job.truth, strategies=tuple(
+        StrategyImages(name=s, image=image, error=sc.error, tear=v.tear, contributions=v.contributions, nodes=v.nodes)
+        for s, image, sc, v in images))
+
+
+def _synthesize_and_score(run: _Run, syn: Synthesizer, cams: list[Camera], n_nodes: int) -> Synthesis:
+    """Every frame synthesized on the GPU and scored against its ground truth, in frame order."""
+    strip_frames = sorted({0, len(cams) // 2, len(cams) - 1})
+    kept: dict[int, FrameSynthesis] = {}
+    singles, render_ms = [], []
+    with _Scorer(run.config.workers) as scorer:
+        for i, cam in enumerate(run.bar(cams, f"{run.spec.name}/{run.path.name}", "frame")):
+            frame = _synthesize_frame(run, syn, cam, n_nodes, want_maps=i in strip_frames)
+            scorer.submit(frame.job)
+            singles.append(frame.single_node_tears)
+            render_ms.append(frame.render_ms)
+            if i in strip_frames:
+                kept[i] = frame
+        scored = scorer.finish()
+    return Synthesis(scored=scored, single_node_tears=tuple(zip(*singles)), render_ms=tuple(render_ms),
+                     strips=tuple(_strip(i, kept[i], scored[i], run.config.strategies) for i in strip_frames))
+
+
+def _time_frames(run: _Run, syn: Synthesizer, cams: list[Camera]) -> np.ndarray:
+    """Synthesis and total milliseconds, (frames, strategies, 2): NaN off the evenly spaced timed frames."""
+    # Timed apart, once the scoring processes are done, so they do not steal the cores;
+    # strategies interleave frame by frame so their ratios hold on a noisy machine.
+    strategies = run.config.strategies
+    ms = np.full((len(cams), len(strategies), 2), np.nan)
+    stride = -(-len(cams) // run.config.timed_frames)
+    for i in run.bar(range(0, len(cams), stride), "timing", "frame"):
+        for j, s in enumerate(strategies):
+            v = syn.render(cams[i], s)
+            ms[i, j] = v.seconds_synthesis * 1e3, v.seconds_total * 1e3
+    return ms
+
+
+def _noise_floor(run: _Run, cams: list[Camera]) -> NoiseFloor:
+    """Ground truth against a second render with another seed, on evenly spaced frames."""
+    n = len(cams)
+    picks = sorted(set(np.linspace(0, n - 1, min(run.config.noise_frames, n)).round().astype(int)))
+    psnr, ssim, flip = [], [], []
+    for i in run.bar(picks, "noise floor", "frame"):
+        a = metrics.to_display(run.truth(cams[i]).color)
+        b = metrics.to_display(run.truth(cams[i], seed=run.spec.render.seed + 1).color)
+        psnr.append(metrics.psnr(a, b, data_range=1.0).value)
+        ssim.append(metrics.ssim(a, b, data_range=1.0).value)
+        flip.append(metrics.flip(a, b)[0].value)
+    return NoiseFloor(psnr=mean_ci(psnr), ssim=mean_ci(ssim), flip=mean_ci(flip), frames=tuple(int(i) for i in picks))
+
+
+def _strategy_result(name: str, frames: tuple[FrameScore, ...]) -> StrategyResult:
+    """``name``'s frames and their means with 95% intervals."""
+    def ci(attr: str) -> Estimate:
+        return mean_ci([getattr(f, attr).value for f in frames])
+
+    return StrategyResult(name=name, source=SOURCES[name], frames=frames, psnr=ci("psnr"), ssim=ci("ssim"),
+                          flip=ci("flip"), tear_coverage=ci("tear_coverage"),
+                          ms_per_frame=mean_ci([f.ms_total for f in frames]),
+                          ms_synthesis=mean_ci([f.ms_synthesis for f in frames]))
+
+
+def _strategy_results(strategies: tuple[str, ...], scored: tuple[tuple[Scored, ...], ...],
+                      ms: np.ndarray) -> tuple[StrategyResult, ...]:
+    """Each strategy's result from the per-frame scores and the timings of `_time_frames`."""
+    results = []
+    for j, s in enumerate(strategies):
+        frames = tuple(dataclasses.replace(frame[j].score, ms_synthesis=float(t[j, 0]), ms_total=float(t[j, 1]))
+                       for frame, t in zip(scored, ms))
+        results.append(_strategy_result(s, frames))
+    return tuple(results)
+
+
+def _comparisons(results: tuple[StrategyResult, ...]) -> tuple[Comparison, ...]:
+    """Paired PSNR differences between every two strategies, in report order."""
+    def psnr(r: StrategyResult) -> list:
+        return [f.psnr.value for f in r.frames]
+
+    return tuple(paired(a.name, psnr(a), b.name, psnr(b)) for a, b in itertools.combinations(results, 2))
+
+
+def _provenance(run: _Run) -> Provenance:
+    """Settings and versions of ``run``, stamped now."""
+    r, c = run.spec.render, run.config
+    return Provenance(scene_hash=scene_hash(run.spec), variant=run.variant, gl_renderer=renderer_name(), spp=r.spp,
+                      face_resolution=r.face_resolution, resolution=run.path.resolution,
+                      triangulation=f"{c.method} {c.max_error:g} px", package_version=harness.__version__,
+                      git_commit=_git_commit(),
+                      created=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"))
 
 
 def evaluate(spec: SceneSpec, path: PathSpec, *, config: RunConfig = RunConfig(), variant: str,
@@ -145,108 +370,19 @@ def evaluate(spec: SceneSpec, path: PathSpec, *, config: RunConfig = RunConfig()
     progress : bool or None
         Progress bars (None: only on a terminal).
     """
-    from harness.render import needed_faces, render_node, render_truth, scene_hash
-    from ibr.gl import get_context, renderer_name
-
-    quiet = None if progress is None else not progress
-    faces = needed_faces(spec, path, variant=variant)
-    nodes = [render_node(spec, k, faces=f, variant=variant, cache=cache)
-             for k, f in enumerate(tqdm(faces, desc="nodes", unit="node", disable=quiet))]
-    meshes = [triangulate(n, method=config.method, max_error=config.max_error) for n in nodes]
+    run = _Run(spec=spec, path=path, config=config, variant=variant, cache=cache,
+               quiet=None if progress is None else not progress)
+    nodes, meshes = _nodes_and_meshes(run)
     cams = path.cameras()
-    n_frames = len(cams)
-    strip_frames = sorted({0, n_frames // 2, n_frames - 1})
-    ctx = get_context()
-    pool = ProcessPoolExecutor(config.workers, mp_context=mp_context("spawn")) if config.workers else None
-    pending: deque = deque()
-    scored: list[list[tuple]] = []
-    timings = np.full((n_frames, len(config.strategies), 2), np.nan)
-    single = np.zeros((len(nodes), n_frames), dtype=object)
-    render_s: list[float] = []
-    kept: dict[int, tuple] = {}
-
-    def collect(block: bool) -> None:
-        while pending and (block or pending[0].done() or len(pending) > 2 * max(config.workers, 1)):
-            scored.append(pending.popleft().result())
-
-    try:
-        with Synthesizer(ctx, nodes, meshes, options=config.options) as syn:
-            node_summaries = tuple(_node_summary(k, n, m, syn) for k, (n, m) in enumerate(zip(nodes, meshes)))
-            for i, cam in enumerate(tqdm(cams, desc=f"{spec.name}/{path.name}", unit="frame", disable=quiet)):
-                truth = render_truth(spec, cam, variant=variant, cache=cache)
-                render_s.append(float(truth.meta.get("render_seconds", float("nan"))))
-                t_disp = metrics.to_display(truth.color)
-                images, reals, views = [], [], []
-                for s in config.strategies:
-                    v = syn.render(cam, s)
-                    images.append(metrics.to_display(v.color))
-                    reals.append(~v.tear & ~v.background)
-                    views.append(v)
-                for k in range(len(nodes)):
-                    (g,) = syn.working_set.acquire([k])
-                    nv = render(g, cam)
-                    single[k, i] = metrics.tear_coverage(nv.coverage == COVERAGE_REAL, truth.hit)
-                want = i in strip_frames
-                if want:
-                    kept[i] = (t_disp, images, views)
-                args = (t_disp, truth.hit, images, reals, want)
-                if pool is None:
-                    scored.append(_score(*args))
-                else:
-                    pending.append(pool.submit(_score, *args))
-                    collect(False)
-            collect(True)
-            # Timed apart, once the scoring processes are idle, so they do not steal the cores;
-            # strategies interleave frame by frame so their ratios hold on a noisy machine.
-            stride = -(-n_frames // config.timed_frames)
-            for i in tqdm(range(0, n_frames, stride), desc="timing", unit="frame", disable=quiet):
-                cam = cams[i]
-                for j, s in enumerate(config.strategies):
-                    v = syn.render(cam, s)
-                    timings[i, j] = v.seconds_synthesis * 1e3, v.seconds_total * 1e3
-            uploads = syn.uploads
-        # Noise floor: the same frames again with another seed.
-        picks = sorted(set(np.linspace(0, n_frames - 1, min(config.noise_frames, n_frames)).round().astype(int)))
-        floor = []
-        for i in tqdm(picks, desc="noise floor", unit="frame", disable=quiet):
-            a = render_truth(spec, cams[i], variant=variant, cache=cache)
-            b = render_truth(spec, cams[i], variant=variant, cache=cache, seed=spec.render.seed + 1)
-            floor.append(_pair_metrics(metrics.to_display(a.color), metrics.to_display(b.color)))
-    finally:
-        if pool is not None:
-            pool.shutdown(cancel_futures=True)
-
-    results = []
-    for j, s in enumerate(config.strategies):
-        frames = tuple(FrameScore(*scored[i][j][:7], ms_synthesis=float(timings[i, j, 0]),
-                                  ms_total=float(timings[i, j, 1])) for i in range(n_frames))
-        col = lambda attr: [getattr(f, attr).value for f in frames]
-        results.append(StrategyResult(s, SOURCES[s], frames, mean_ci(col("psnr")), mean_ci(col("ssim")),
-                                      mean_ci(col("flip")), mean_ci(col("tear_coverage")),
-                                      mean_ci([f.ms_total for f in frames]), mean_ci([f.ms_synthesis for f in frames])))
-    comparisons = tuple(paired(a.name, [f.psnr.value for f in a.frames], b.name, [f.psnr.value for f in b.frames])
-                        for x, a in enumerate(results) for b in results[x + 1:])
-    strips = []
-    for i in strip_frames:
-        t_disp, images, views = kept[i]
-        strips.append(Strip(i, t_disp, tuple(
-            StrategyImages(s, images[j], scored[i][j][7], views[j].tear, views[j].contributions, views[j].nodes)
-            for j, s in enumerate(config.strategies))))
-    r = spec.render
-    prov = Provenance(scene_hash(spec), variant, renderer_name(), r.spp, r.face_resolution, path.resolution,
-                      f"{config.method} {config.max_error:g} px", harness.__version__, _git_commit(),
-                      datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"))
-    noise = NoiseFloor(*(mean_ci([f[m].value for f in floor]) for m in range(3)), tuple(int(i) for i in picks))
-    return RunResult(spec.name, path.name, n_frames, prov, tuple(results), comparisons, noise,
-                     tuple(tuple(single[k]) for k in range(len(nodes))), tuple(range(len(nodes))),
-                     mean_ci([x * 1e3 for x in render_s]), tuple(strips), node_summaries, uploads)
-
-
-def with_settings(spec: SceneSpec, *, face_resolution: int | None = None, spp: int | None = None) -> SceneSpec:
-    """The spec with its render settings overridden (None keeps the scene's own)."""
-    r = spec.render
-    for name, v in (("face resolution", face_resolution), ("spp", spp)):
-        if v is not None and v < 1:
-            raise UserError(f"{name} must be a positive integer, got {v}")
-    return dataclasses.replace(spec, render=dataclasses.replace(
-        r, face_resolution=face_resolution or r.face_resolution, spp=spp or r.spp))
+    with Synthesizer(get_context(), nodes, meshes, options=config.options) as syn:
+        summaries = tuple(_node_summary(k, n, m, syn) for k, (n, m) in enumerate(zip(nodes, meshes)))
+        synthesis = _synthesize_and_score(run, syn, cams, len(nodes))
+        ms = _time_frames(run, syn, cams)
+        uploads = syn.uploads
+    noise = _noise_floor(run, cams)
+    results = _strategy_results(config.strategies, synthesis.scored, ms)
+    return RunResult(scene=spec.name, path=path.name, frames=len(cams), provenance=_provenance(run),
+                     strategies=results, comparisons=_comparisons(results), noise_floor=noise,
+                     single_node_tears=synthesis.single_node_tears, single_node_nodes=tuple(range(len(nodes))),
+                     render_ms_per_frame=mean_ci(list(synthesis.render_ms)), strips=synthesis.strips,
+                     nodes=summaries, uploads=uploads)

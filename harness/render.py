@@ -1,6 +1,7 @@
 """Reference renders with Mitsuba: node cube maps and ground-truth frames, through the cache.
 
-Every image is two passes. Colour: ``spp`` samples per pixel, box filter, the spec's integrator.
+Every image is two passes. Colour: ``spp`` samples per pixel, box filter, the spec's integrator;
+``spp`` is always the count ``ldsampler`` takes (`effective_spp`), in cache keys and metadata alike.
 Geometry: one sample at each pixel centre (``stratified``, ``jitter = false``, box filter) with the
 ``aov`` integrator, so depth and normals are those of the exact sample ray, never averaged across
 a silhouette. Mitsuba's depth AOV is ``si.t`` measured from the near-clip point; it is turned into
@@ -9,16 +10,18 @@ planar depth along the camera's axis: ``Z = t * cos(theta) + near_clip``.
 from __future__ import annotations
 
 import hashlib
+import math
 import time
-import xml.etree.ElementTree as ET
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
-from harness.cache import Cache, cache_key
+from harness.cache import Cache, Expect, cache_key
 from harness.errors import UserError
+from harness.scenefile import (SceneFiles, content_hash, load_error_summary, scene_files,
+                               warn_float32_precision)
 from harness.spec import PathSpec, SceneSpec
 from ibr.camera import Camera
 from ibr.cubemap import FACE_NAMES, face_camera
@@ -27,6 +30,8 @@ from ibr.node import Node, read_channels, write_exr_atomic
 
 RENDER_FORMAT = 3
 """Version of the render passes; part of every cache key."""
+CHANNELS = ("R", "G", "B", "Z", "hit", "N.X", "N.Y", "N.Z")
+"""The channels of every cache entry and frame file."""
 NEAR_CLIP_REL = 1e-4
 """Near clip distance as a fraction of the scene's bounding-box diagonal."""
 _INSIDE_DIRS = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]]
@@ -58,10 +63,50 @@ def _pack(color, depth, hit, normal) -> dict:
             "N.Y": c(normal[..., 1]), "N.Z": c(normal[..., 2])}
 
 
-def _unpack(ch: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _arrays(ch: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Colour, depth, hit (as stored: 0 or 1) and normal of a channel dict."""
     color = np.stack([ch["R"], ch["G"], ch["B"]], axis=-1)
     normal = np.stack([ch["N.X"], ch["N.Y"], ch["N.Z"]], axis=-1)
-    return color, ch["Z"], ch["hit"] > 0.5, normal
+    return color, ch["Z"], ch["hit"], normal
+
+
+def _unpack(ch: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    color, depth, hit, normal = _arrays(ch)
+    return color, depth, hit > 0.5, normal
+
+
+def _defect(color, depth, hit, normal) -> str | None:
+    """What makes an image's arrays unusable (a phrase), or None: a cache entry and a fresh render pass
+    the same checks, so nothing is stored that a read would reject."""
+    hit = np.asarray(hit, dtype=np.float32)
+    with np.errstate(invalid="ignore"):
+        checks = (("colour", ~np.isfinite(color).all(axis=-1), "NaN or inf"),
+                  ("hit", (hit != 0) & (hit != 1), "neither 0 nor 1"),
+                  ("depth", (hit == 1) & ~(np.isfinite(depth) & (depth > 0)), "NaN, inf or <= 0 where hit"),
+                  ("depth", (hit == 0) & ~np.isposinf(depth), "not +inf where nothing is hit"),
+                  ("normal", ~np.isfinite(normal).all(axis=-1), "NaN or inf"))
+    for name, bad, what in checks:
+        if bad.any():
+            return f"{name} is {what} at {int(bad.sum())} of {bad.size} pixels"
+    return None
+
+
+def _entry_defect(ch: dict) -> str | None:
+    return _defect(*_arrays(ch))
+
+
+def _expect(kind: str, shape: tuple[int, int], face: int | None = None) -> Expect:
+    """What a cache entry of ``kind`` must hold: all channels at ``shape``, usable values, its face."""
+    labels = () if face is None else (("ibr_face", FACE_NAMES[face]),)
+    return Expect(kind, shape, CHANNELS, labels, _entry_defect)
+
+
+def _require_usable(spec: SceneSpec, what: str, color, depth, hit, normal) -> None:
+    """UserError unless a fresh render passes `_defect`: a bad render is never stored or used."""
+    problem = _defect(color, depth, hit, normal)
+    if problem is not None:
+        raise UserError(f"{spec.mitsuba}: Mitsuba rendered {what} unusable ({problem}); check the scene's "
+                        "emitters and materials (and shapes, for depth or normals) for NaN/inf values")
 
 
 def write_frame(path, frame: Frame) -> None:
@@ -80,8 +125,7 @@ def write_frame(path, frame: Frame) -> None:
 def read_frame(path) -> Frame:
     """Read a frame written by `write_frame`."""
     header, ch = read_channels(path)
-    missing = [k for k in ("R", "G", "B", "Z", "hit", "N.X", "N.Y", "N.Z", "ibr_eye") if k not in ch and
-               k not in header]
+    missing = [k for k in (*CHANNELS, "ibr_eye") if k not in ch and k not in header]
     if missing:
         raise ValueError(f"{path}: not a ground-truth frame (missing {', '.join(missing)}); re-render it")
     h, w = ch["Z"].shape
@@ -95,42 +139,28 @@ def read_frame(path) -> Frame:
 # ---- the scene ----------------------------------------------------------------------------
 
 def referenced_files(xml: Path) -> list[Path]:
-    """Files a Mitsuba XML refers to (``<string name="filename">``, ``<include filename>``)."""
-    try:
-        root = ET.parse(xml).getroot()
-    except ET.ParseError as e:
-        raise UserError(f"{xml}: malformed XML ({e}); fix the scene file") from None
-    out = []
-    for el in root.iter():
-        name = el.get("value") if el.tag == "string" and el.get("name") == "filename" else \
-            el.get("filename") if el.tag == "include" else None
-        if name is not None:
-            out.append((xml.parent / name).resolve())
-    return out
+    """Files a Mitsuba XML loads besides itself: includes (recursively), then the files plugins name.
+
+    See `harness.scenefile` for how Mitsuba finds them and for ``$parameter`` substitution.
+    """
+    files = scene_files(xml)
+    return [*files.includes, *files.data]
 
 
-def scene_hash(spec: SceneSpec) -> str:
-    """sha256 of the scene's XML text and of every file it references."""
+def _scene_files(spec: SceneSpec) -> SceneFiles:
     xml = Path(spec.mitsuba)
     if not xml.is_file():
         raise UserError(f"Mitsuba scene {xml} does not exist; fix [scene] mitsuba in {spec.source}")
-    files = referenced_files(xml)
-    for p in files:
-        if not p.is_file():
-            raise UserError(f"{xml}: referenced file {p} does not exist; add it or fix the filename")
-    # Every cache key needs the hash: re-read large mesh files only when one of them changed.
-    signature = tuple((str(p), p.stat().st_mtime_ns, p.stat().st_size) for p in [xml, *files])
-    if signature not in _HASHES:
-        h = hashlib.sha256(xml.read_bytes())
-        for p in files:
-            h.update(f"\n{p.name}\n".encode())
-            h.update(p.read_bytes())
-        _HASHES[signature] = h.hexdigest()
-    return _HASHES[signature]
+    return scene_files(xml)
 
 
-_HASHES: dict[tuple, str] = {}
-"""Content hashes by the (path, mtime, size) of the XML and the files it references."""
+def scene_hash(spec: SceneSpec) -> str:
+    """sha256 of everything Mitsuba loads for the scene: the XML, its includes, every file they name.
+
+    Each file is hashed with its name relative to the scene's folder; a file is re-read only when its
+    mtime or size changed (`harness.scenefile.content_hash`).
+    """
+    return content_hash(_scene_files(spec))
 
 
 @dataclass(frozen=True)
@@ -149,8 +179,10 @@ class _Loaded:
 
 _SCENES: dict[tuple[str, str], _Loaded] = {}
 """Loaded scenes by (content hash, variant): each scene is parsed once per process."""
-_VALIDATED: set[tuple[str, str, tuple]] = set()
-"""(content hash, variant, node centres) already checked by `validate_nodes`."""
+_VALIDATED: set[tuple] = set()
+"""(content hash, variant, node centres or path) already checked by `validate_nodes` / `validate_path`."""
+MAX_PATH_EYES = 1000
+"""Frames of a longer path whose eyes `validate_path` checks (evenly spaced), besides its key eyes."""
 
 
 def _use_variant(variant: str):
@@ -163,17 +195,20 @@ def _use_variant(variant: str):
 
 def _load(spec: SceneSpec, variant: str) -> _Loaded:
     mi = _use_variant(variant)
-    key = (scene_hash(spec), variant)
+    files = _scene_files(spec)
+    key = (content_hash(files), variant)
     if key not in _SCENES:
         try:
             scene = mi.load_file(str(spec.mitsuba))
         except Exception as e:  # Mitsuba raises RuntimeError for parse errors, plain Exception elsewhere
-            msg = " ".join(str(e).split())
-            raise UserError(f"{spec.mitsuba}: Mitsuba cannot load the scene ({msg}); fix the XML") from None
+            # Mitsuba's text may quote the referenced files (a PLY header): pass on a sanitized summary.
+            raise UserError(f"{spec.mitsuba}: Mitsuba cannot load the scene ({load_error_summary(e, files)}); "
+                            "fix the XML or the file it names") from None
         box = scene.bbox()
         if not box.valid():
             raise UserError(f"{spec.mitsuba}: the scene has no geometry; add shapes")
         lo, hi = np.array(box.min, dtype=np.float64).ravel(), np.array(box.max, dtype=np.float64).ravel()
+        warn_float32_precision(Path(spec.mitsuba), lo, hi)
         diag = float(np.linalg.norm(hi - lo))
         _SCENES[key] = _Loaded(scene, lo, hi, NEAR_CLIP_REL * diag)
     return _SCENES[key]
@@ -185,45 +220,90 @@ def scene_bounds(spec: SceneSpec, *, variant: str) -> tuple[np.ndarray, np.ndarr
     return s.lo.copy(), s.hi.copy()
 
 
-def _cast(loaded: _Loaded, origin: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Hit flags (n,) and geometric normals (n, 3) of rays from ``origin``."""
+def _cast(loaded: _Loaded, origins: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Hit flags (n,) and geometric normals (n, 3) of the rays ``origins[i] + t dirs[i]`` (both (n, 3))."""
     import mitsuba as mi
 
     n = len(dirs)
     if mi.variant().startswith("scalar"):
         hits, normals = np.zeros(n, bool), np.zeros((n, 3))
-        for i, d in enumerate(dirs):
-            si = loaded.scene.ray_intersect(mi.Ray3f(mi.Point3f(*origin), mi.Vector3f(*d)))
+        for i, (o, d) in enumerate(zip(origins, dirs)):
+            si = loaded.scene.ray_intersect(mi.Ray3f(mi.Point3f(*o), mi.Vector3f(*d)))
             hits[i], normals[i] = bool(si.is_valid()), np.array(si.n)
         return hits, normals
-    o = mi.Point3f(*[np.full(n, x, dtype=np.float32) for x in origin])
-    si = loaded.scene.ray_intersect(mi.Ray3f(o, mi.Vector3f(*[np.ascontiguousarray(dirs[:, i], dtype=np.float32)
-                                                              for i in range(3)])))
+    col = lambda a, i: np.ascontiguousarray(a[:, i], dtype=np.float32)
+    si = loaded.scene.ray_intersect(mi.Ray3f(mi.Point3f(*[col(origins, i) for i in range(3)]),
+                                             mi.Vector3f(*[col(dirs, i) for i in range(3)])))
     return np.array(si.is_valid()).reshape(n), np.array(si.n).reshape(3, n).T
+
+
+def _back_faces(loaded: _Loaded, points: np.ndarray) -> np.ndarray:
+    """Per point (n, 3), how many of the `_INSIDE_DIRS` rays cast from it hit a back face (n,).
+
+    Inside a closed mesh every ray does (ray . normal > 0); outside, open geometry (a single-sided
+    wall seen from behind) may turn a few rays, not most: more than half means inside an object.
+    """
+    dirs = _INSIDE_DIRS / np.linalg.norm(_INSIDE_DIRS, axis=1, keepdims=True)
+    n, m = len(points), len(dirs)
+    rays = np.tile(dirs, (n, 1))
+    hits, normals = _cast(loaded, np.repeat(np.asarray(points, dtype=np.float64), m, axis=0), rays)
+    return (hits & (np.einsum("ij,ij->i", rays, normals) > 0)).reshape(n, m).sum(axis=1)
 
 
 def validate_nodes(spec: SceneSpec, *, variant: str) -> None:
     """UserError unless every node centre lies inside the scene bounds and outside all objects.
 
-    A centre counts as inside an object when most of the rays cast from it hit a back face
-    (ray . normal > 0): inside a closed mesh every ray does, while outside, open geometry
-    (a single-sided wall seen from behind) may turn a few rays, not most.
+    A centre counts as inside an object when most rays cast from it hit a back face (`_back_faces`).
     """
     loaded = _load(spec, variant)
     key = (scene_hash(spec), variant, spec.nodes)
     if key in _VALIDATED:
         return
-    for k, c in enumerate(spec.nodes):
-        c = np.asarray(c, dtype=np.float64)
+    centres = np.asarray(spec.nodes, dtype=np.float64).reshape(-1, 3)
+    for k, c in enumerate(centres):
         if np.any(c < loaded.lo) or np.any(c > loaded.hi):
             raise UserError(f"{spec.source}: node {k} centre {tuple(c)} is outside the scene bounds "
                             f"{tuple(np.round(loaded.lo, 6))}..{tuple(np.round(loaded.hi, 6))}; move it inside")
-        dirs = _INSIDE_DIRS / np.linalg.norm(_INSIDE_DIRS, axis=1, keepdims=True)
-        hits, normals = _cast(loaded, c, dirs)
-        back = hits & (np.einsum("ij,ij->i", dirs, normals) > 0)
-        if back.sum() > len(dirs) / 2:
-            raise UserError(f"{spec.source}: node {k} centre {tuple(c)} is inside an object "
-                            f"({int(back.sum())} of {len(dirs)} rays hit a back face); move it into free space")
+    back = _back_faces(loaded, centres)
+    for k in np.nonzero(back > len(_INSIDE_DIRS) / 2)[0]:
+        raise UserError(f"{spec.source}: node {k} centre {tuple(centres[k])} is inside an object "
+                        f"({int(back[k])} of {len(_INSIDE_DIRS)} rays hit a back face); move it into free space")
+    _VALIDATED.add(key)
+
+
+def _path_frames(path: PathSpec) -> np.ndarray:
+    """The frames whose eyes `validate_path` checks: all, or `MAX_PATH_EYES` evenly spaced ones."""
+    if path.frames <= MAX_PATH_EYES:
+        return np.arange(path.frames)
+    return np.unique(np.rint(np.linspace(0, path.frames - 1, MAX_PATH_EYES)).astype(int))
+
+
+def validate_path(spec: SceneSpec, path: PathSpec, *, variant: str) -> None:
+    """UserError if the eye of a frame (or a key) of ``path`` lies inside an object.
+
+    The test is `validate_nodes`' back-face test. Eyes outside the scene's bounding box are fine:
+    a camera may look at the scene from outside. Paths longer than `MAX_PATH_EYES` frames are
+    checked at that many evenly spaced frames plus their keys.
+    """
+    loaded = _load(spec, variant)
+    key = (scene_hash(spec), variant, path)
+    if key in _VALIDATED:
+        return
+    frames = _path_frames(path)
+    eyes = np.array([path.camera(int(i)).eye for i in frames] + [k.eye for k in path.keys], dtype=np.float64)
+    back = _back_faces(loaded, eyes)
+    bad = np.nonzero(back > len(_INSIDE_DIRS) / 2)[0]
+    if bad.size:
+        j = int(bad[0])
+        eye = tuple(round(float(v), 6) for v in eyes[j])
+        if j < len(frames):
+            x = frames[j] / max(path.frames - 1, 1) * (len(path.keys) - 1)
+            a, b = math.floor(x), math.ceil(x)
+            what, keys = f"frame {int(frames[j])} eye {eye}", f"key {a}" if a == b else f"keys {a} and {b}"
+        else:
+            what, keys = f"key {j - len(frames)} eye {eye}", f"key {j - len(frames)}"
+        raise UserError(f"{spec.source}: path {path.name!r} {what} is inside an object ({int(back[j])} of "
+                        f"{len(_INSIDE_DIRS)} rays hit a back face); move {keys} so the camera stays in free space")
     _VALIDATED.add(key)
 
 
@@ -247,6 +327,38 @@ def _interrupted(e: BaseException | None) -> bool:
     return False
 
 
+def _color_sampler(spp: int) -> dict:
+    # low-discrepancy: ~20 dB less noise than independent
+    return {"type": "ldsampler", "sample_count": spp}
+
+
+def effective_spp(spp: int, *, variant: str) -> int:
+    """The samples per pixel Mitsuba's colour pass takes when asked for ``spp``.
+
+    ``ldsampler`` rounds the count up (to a power of 4: 1..4 -> 4, 5..16 -> 16, 17..64 -> 64), so
+    requests that round alike render identical images. The sampler itself is asked, not a copy of
+    its rule, so a Mitsuba that rounds otherwise is still followed.
+    """
+    key = (int(spp), variant)
+    if key not in _SPP:
+        mi = _use_variant(variant)
+        _SPP[key] = int(mi.load_dict(_color_sampler(int(spp))).sample_count())
+    return _SPP[key]
+
+
+_SPP: dict[tuple[int, str], int] = {}
+"""Effective sample counts by (requested count, variant): Mitsuba logs a warning each time it rounds."""
+
+
+def effective_settings(spec: SceneSpec, *, variant: str) -> SceneSpec:
+    """``spec`` with ``render.spp`` replaced by the count actually rendered (`effective_spp`).
+
+    Every render function applies it itself; callers apply it too so what they record (metrics,
+    baselines) is the rendered count, not the requested one.
+    """
+    return replace(spec, render=replace(spec.render, spp=effective_spp(spec.render.spp, variant=variant)))
+
+
 def _render(loaded: _Loaded, cameras: list[Camera], integrator: dict, *, spp: int, seed: int,
             geometry: bool) -> list[np.ndarray]:
     """One Mitsuba render of ``cameras`` (equal sizes) through a batch sensor; one array per camera."""
@@ -255,8 +367,7 @@ def _render(loaded: _Loaded, cameras: list[Camera], integrator: dict, *, spp: in
     w, h = cameras[0].width, cameras[0].height
     centre = (loaded.lo + loaded.hi) / 2.0
     diag = float(np.linalg.norm(loaded.hi - loaded.lo))
-    sampler = {"type": "stratified", "sample_count": 1, "jitter": False} if geometry else \
-        {"type": "ldsampler", "sample_count": spp}  # low-discrepancy: ~20 dB less noise than independent
+    sampler = {"type": "stratified", "sample_count": 1, "jitter": False} if geometry else _color_sampler(spp)
     film = lambda n: {"type": "hdrfilm", "width": n * w, "height": h, "rfilter": {"type": "box"},
                       "pixel_format": "rgb"}
     subs = {}
@@ -337,12 +448,17 @@ def render_node(spec: SceneSpec, k: int, *, faces=None, variant: str, cache: Cac
         Where faces are looked up and stored (``Cache(None)`` to always render).
     progress : callable, optional
         Called with 1 after each face is ready.
+
+    Faces come from the cache when their entry passes its check (`harness.cache.Expect`); the
+    others are rendered, and stored only if every one of them is usable: a render holding NaN or
+    inf raises UserError and stores nothing.
     """
     if not 0 <= k < len(spec.nodes):
         raise UserError(f"scene {spec.name!r} has nodes 0..{len(spec.nodes) - 1}, asked for {k}")
     faces = (True,) * 6 if faces is None else tuple(bool(f) for f in faces)
     if len(faces) != 6:
         raise UserError(f"faces must list 6 flags (+X, -X, +Y, -Y, +Z, -Z), got {faces!r}")
+    spec = effective_settings(spec, variant=variant)
     loaded = _load(spec, variant)
     validate_nodes(spec, variant=variant)
     s, center = spec.render.face_resolution, np.asarray(spec.nodes[k], dtype=np.float64)
@@ -350,47 +466,77 @@ def render_node(spec: SceneSpec, k: int, *, faces=None, variant: str, cache: Cac
     hit, normal = np.zeros((6, s, s), bool), np.zeros((6, s, s, 3), np.float32)
     cams = {f: face_camera(center, f, s) for f in range(6) if faces[f]}
     keys = {f: _key(spec, cam, "node-face", variant, spec.render.seed) for f, cam in cams.items()}
+    expects = {f: _expect("node-face", (s, s), f) for f in cams}
     missing = []
     for f in cams:
-        entry = cache.get(keys[f])
+        entry = cache.get(keys[f], expect=expects[f])
         if entry is None:
             missing.append(f)
             continue
         color[f], depth[f], hit[f], normal[f] = _unpack(entry[1])
         if progress:
             progress(1)
-    if missing:
-        # Always all six faces in one batch: Mitsuba's floats depend (in the last bit) on the
-        # batch's make-up, and a face's entry must not depend on which faces were missing.
-        geo = _geometry(loaded, [face_camera(center, f, s) for f in range(6)])
-        for f in missing:
-            z, h, n = geo[f]
-            c = _color(loaded, cams[f], spec, _sub_seed(spec.render.seed, tuple(center), f))
-            cache.put(keys[f], {"ibr_kind": "node-face", "ibr_face": FACE_NAMES[f]}, _pack(c, z, h, n))
-            color[f], depth[f], hit[f], normal[f] = c, z, h, n
-            if progress:
-                progress(1)
+    # Stored only once every missing face passed its check: a failed render leaves no entries.
+    for f, (c, z, h, n) in _fresh_faces(loaded, spec, k, missing, progress).items():
+        cache.put(keys[f], expects[f].header(), _pack(c, z, h, n))
+        color[f], depth[f], hit[f], normal[f] = c, z, h, n
     meta = dict(_meta(spec, variant, spec.render.seed), face_size=s)
     return Node(center, color, depth, hit, normal, faces, meta)
 
 
+def _fresh_faces(loaded: _Loaded, spec: SceneSpec, k: int, missing: list[int],
+                 progress: Callable[[int], None] | None) -> dict[int, tuple]:
+    """Colour, depth, hit and normal of node ``k``'s ``missing`` faces; UserError if one is unusable."""
+    if not missing:
+        return {}
+    s, center = spec.render.face_resolution, np.asarray(spec.nodes[k], dtype=np.float64)
+    # Always all six faces in one batch: Mitsuba's floats depend (in the last bit) on the
+    # batch's make-up, and a face's entry must not depend on which faces were missing.
+    geo = _geometry(loaded, [face_camera(center, f, s) for f in range(6)])
+    out = {}
+    for f in missing:
+        c = _color(loaded, face_camera(center, f, s), spec, _sub_seed(spec.render.seed, tuple(center), f))
+        out[f] = (c, *geo[f])
+        _require_usable(spec, f"node {k} face {FACE_NAMES[f]}", *out[f])
+        if progress:
+            progress(1)
+    return out
+
+
 def render_truth(spec: SceneSpec, camera: Camera, *, variant: str, cache: Cache, seed: int | None = None) -> Frame:
-    """Ground truth for one camera: colour at the spec's spp plus the exact geometry pass."""
+    """Ground truth for one camera: colour at the spec's (effective) spp plus the exact geometry pass.
+
+    Checked like a node face: a cached entry that fails its check is re-rendered, and a fresh
+    render holding NaN or inf raises UserError and is not stored.
+    """
     seed = spec.render.seed if seed is None else int(seed)
+    spec = effective_settings(spec, variant=variant)
     loaded = _load(spec, variant)
     key = _key(spec, camera, "truth", variant, seed)
-    entry = cache.get(key)
+    expect = _expect("truth", (camera.height, camera.width))
+    entry = cache.get(key, expect=expect)
     if entry is not None:
         color, depth, hit, normal = _unpack(entry[1])
         # The time Mitsuba took when the entry was made: a cached frame still knows its cost.
-        seconds = float(entry[0].get("ibr_render_seconds", "nan"))
+        seconds = _stored_seconds(entry[0])
     else:
         t0 = time.perf_counter()
         depth, hit, normal = _geometry(loaded, [camera])[0]
         color = _color(loaded, camera, spec, seed)
         seconds = time.perf_counter() - t0
-        cache.put(key, {"ibr_kind": "truth", "ibr_render_seconds": repr(seconds)}, _pack(color, depth, hit, normal))
+        eye = tuple(round(float(v), 6) for v in camera.eye)
+        _require_usable(spec, f"the truth frame from eye {eye}", color, depth, hit, normal)
+        cache.put(key, {**expect.header(), "ibr_render_seconds": repr(seconds)}, _pack(color, depth, hit, normal))
     return Frame(color, depth, hit, normal, camera, dict(_meta(spec, variant, seed), render_seconds=seconds))
+
+
+def _stored_seconds(header: dict) -> float:
+    """The render time an entry records; NaN when it records none or garbage (never trusted further)."""
+    try:
+        seconds = float(header.get("ibr_render_seconds", "nan"))
+    except (TypeError, ValueError):
+        return float("nan")
+    return seconds if math.isfinite(seconds) and seconds >= 0 else float("nan")
 
 
 # ---- face skipping ------------------------------------------------------------------------

@@ -7,19 +7,18 @@ first and is moved into place with `os.replace`, so an interrupted run leaves th
 """
 from __future__ import annotations
 
-import base64
 import io
 import math
 from dataclasses import dataclass, fields
 from pathlib import Path
 
-import jinja2
 import matplotlib.image
 import numpy as np
 from matplotlib import colormaps
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
+from harness.html import DASH, ENV, figure_uri, num, png_data_uri
 from harness.metrics import Value
 from harness.results import NodeSummary, RunResult, StrategyImages, StrategyResult, Strip
 from harness.stats import Estimate
@@ -38,8 +37,6 @@ NODE_COLOURS = np.array([[1.0, 0.15, 0.1], [0.15, 1.0, 0.1], [0.2, 0.35, 1.0], [
 NODE_COLOUR_NAMES = ("red", "green", "blue", "yellow")
 """Names of `NODE_COLOURS`, for captions."""
 
-DASH = "\u2014"
-"""What an undefined number shows as."""
 PIXELATED_MAX_WIDTH = 160
 """Images up to this width are enlarged (at least twice, to about this width), pixelated."""
 
@@ -101,7 +98,7 @@ class StripView:
 
 
 @dataclass(frozen=True)
-class NodeView:
+class NodePanel:
     """One node's Figure-11 panel and its numbers."""
 
     summary: NodeSummary
@@ -111,10 +108,6 @@ class NodeView:
 
 
 # ---- formatting ---------------------------------------------------------------------------
-
-def _num(x: float | None, digits: int, *, scale: float = 1.0) -> str:
-    return DASH if x is None or not math.isfinite(x) else f"{x * scale:.{digits}f}"
-
 
 def _reasons(values) -> str:
     return "; ".join(sorted({v.reason for v in values if v.value is None and v.reason}))
@@ -126,13 +119,13 @@ def _estimate_cell(e: Estimate, digits: int, frame_values=(), *, scale: float = 
     why = _reasons(frame_values)
     if e.mean is None:
         return Cell(DASH, f"undefined on every frame: {why}" if why else "no frame defined")
-    ci = "" if e.lo is None else f"[{_num(e.lo, digits, scale=scale)}, {_num(e.hi, digits, scale=scale)}]"
+    ci = "" if e.lo is None else f"[{num(e.lo, digits, scale=scale)}, {num(e.hi, digits, scale=scale)}]"
     title = f"mean of {e.n} frame(s)"
     if why:
         title += f"; the others are undefined: {why}"
     if e.lo is None:
         title += "; no interval with fewer than two frames"
-    return Cell(_num(e.mean, digits, scale=scale) + unit, title, ci)
+    return Cell(num(e.mean, digits, scale=scale) + unit, title, ci)
 
 
 def _fps(e: Estimate) -> Cell:
@@ -248,14 +241,7 @@ def _png_uri(rgb: np.ndarray) -> str:
     a = np.clip(np.nan_to_num(np.asarray(rgb, dtype=np.float64)), 0.0, 1.0)
     buf = io.BytesIO()
     matplotlib.image.imsave(buf, a, format="png")
-    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
-
-
-def figure_uri(fig: Figure) -> str:
-    """A matplotlib figure as a PNG data URI (for self-contained HTML)."""
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
-    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
+    return png_data_uri(buf.getvalue())
 
 
 def _picture(rgb: np.ndarray, caption: str) -> Picture:
@@ -380,11 +366,11 @@ def tradeoff_figure(result: RunResult) -> str:
 
 def _frame_table(s: StrategyResult) -> tuple[tuple[Cell, ...], ...]:
     def v(x: Value, digits: int, scale: float = 1.0) -> Cell:
-        return Cell(_num(x.value, digits, scale=scale), x.reason or "")
+        return Cell(num(x.value, digits, scale=scale), x.reason or "")
     return tuple((Cell(str(i)), v(f.psnr, 2), v(f.ssim, 4), v(f.flip, 4), v(f.tear_coverage, 2, 100.0),
                   v(f.psnr_geometry, 2), v(f.ssim_geometry, 4), v(f.flip_geometry, 4),
-                  Cell(_num(f.ms_total, 2), "" if math.isfinite(f.ms_total) else "not in the timed subset"),
-                  Cell(_num(f.ms_synthesis, 2), "" if math.isfinite(f.ms_synthesis) else "not in the timed subset"))
+                  Cell(num(f.ms_total, 2), "" if math.isfinite(f.ms_total) else "not in the timed subset"),
+                  Cell(num(f.ms_synthesis, 2), "" if math.isfinite(f.ms_synthesis) else "not in the timed subset"))
                  for i, f in enumerate(s.frames))
 
 
@@ -396,24 +382,10 @@ def provenance_items(result: RunResult) -> tuple[tuple[str, str], ...]:
 
 # ---- documents ----------------------------------------------------------------------------
 
-_ENV = jinja2.Environment(autoescape=True, undefined=jinja2.StrictUndefined, trim_blocks=True,
-                          lstrip_blocks=True)
-
-_HTML = _ENV.from_string("""<!DOCTYPE html>
-<html lang="en">
-<head>
-<meta charset="utf-8">
-<title>{{ r.scene }} / {{ r.path }} — ibr-harness report</title>
-<style>
-body { font: 15px/1.5 system-ui, -apple-system, "Segoe UI", "DejaVu Sans", sans-serif; color: #222;
-       margin: 0 auto; max-width: 1320px; padding: 1.2em 1.6em 4em; background: #fcfcfb; }
-h1 { font-size: 1.7em; margin: 0.2em 0 0.1em; }
-h2 { font-size: 1.25em; margin-top: 2em; border-bottom: 2px solid #e4e4e0; padding-bottom: 0.2em; }
-h3 { font-size: 1.05em; margin: 1.2em 0 0.4em; }
+_HTML = ENV.from_string("""{% extends "page.html" %}
+{% block title %}{{ r.scene }} / {{ r.path }} — ibr-harness report{% endblock %}
+{% block style %}
 p.summary { font-size: 1.08em; background: #eef3fa; border-left: 4px solid #3b6db3; padding: 0.6em 0.9em; }
-table { border-collapse: collapse; margin: 0.6em 0; font-variant-numeric: tabular-nums; }
-th, td { padding: 0.28em 0.65em; border-bottom: 1px solid #e4e4e0; text-align: right; vertical-align: top; }
-th { background: #f1f1ee; font-weight: 600; }
 td.name, th.name { text-align: left; }
 td.name { font-family: ui-monospace, "DejaVu Sans Mono", monospace; font-size: 0.92em; }
 td.src { text-align: left; color: #666; font-size: 0.85em; max-width: 18em; }
@@ -429,9 +401,8 @@ div.strip-row { display: flex; flex-wrap: wrap; align-items: flex-start; gap: 0.
 div.strip-row h4 { width: 13em; overflow-wrap: anywhere; flex: none; margin: 0.4em 0; font: 0.9em ui-monospace, monospace; }
 details { margin: 0.6em 0; }
 .muted { color: #666; }
-</style>
-</head>
-<body>
+{% endblock %}
+{% block body %}
 <h1>{{ r.scene }} <span class="muted">/</span> {{ r.path }}</h1>
 <p class="muted">{{ r.frames }} frames, {{ r.strategies|length }} strategies,
 {{ r.provenance.resolution[0] }}&times;{{ r.provenance.resolution[1] }} px, faces {{ r.provenance.face_resolution }} px,
@@ -525,8 +496,7 @@ Monte Carlo noise of the reference, not differences between strategies.</p>
 <tr><th class="name">uploads</th><td class="name">{{ r.uploads }}</td></tr>
 </table>
 <p class="muted">uploads: node uploads to the GPU along the path (a path that keeps its nodes uploads each once).</p>
-</body>
-</html>
+{% endblock %}
 """)
 
 
@@ -548,7 +518,7 @@ def _speedups(result: RunResult) -> tuple[tuple[str, str, str], ...]:
     for s in result.strategies:
         ms = s.ms_per_frame.mean
         x = DASH if r is None or not ms else f"{r / ms:.1f}\u00d7"
-        out.append((s.name, _num(ms, 2), x))
+        out.append((s.name, num(ms, 2), x))
     return tuple(out)
 
 
@@ -560,10 +530,10 @@ def render_html(result: RunResult) -> str:
         curves=curves_figure(result),
         frame_tables=tuple((s.name, _frame_table(s)) for s in result.strategies),
         strips=tuple(strip_view(s) for s in result.strips),
-        nodes=tuple(NodeView(n, node_figure(n)) for n in result.nodes),
+        nodes=tuple(NodePanel(n, node_figure(n)) for n in result.nodes),
         floor=_FloorText(_ci_text(nf.psnr, 2, " dB"), _ci_text(nf.ssim, 4), _ci_text(nf.flip, 4)),
         floor_frames=_frames(nf.frames), tradeoff=tradeoff_figure(result), ratio=_ratio_text(result),
-        speedups=_speedups(result), render_ms=_num(result.render_ms_per_frame.mean, 1),
+        speedups=_speedups(result), render_ms=num(result.render_ms_per_frame.mean, 1),
         provenance=provenance_items(result),
     )
 

@@ -208,7 +208,7 @@ def _spheres() -> Builtin:
     default = PathSpec("default", 12, 60.0, (128, 128), (at(top), at(side)))
     short = PathSpec("short", 4, 60.0, (64, 64), (at(top), at(mid)))
     return Builtin("spheres", "spheres seen from a top node and a side node (paper Figures 3, 9, 14)",
-                   shapes, lights, (top, side), (default, short), RenderSettings(128, 32))
+                   shapes, lights, (top, side), (default, short), RenderSettings(128, 64))
 
 
 # ------------------------------------------------------------------------------------------- torus
@@ -257,7 +257,7 @@ def _torus() -> Builtin:
                        (_key(n0, look), _key(n1, look), _key(n1, _dir(30.0, -2.0))))
     short = PathSpec("short", 4, 60.0, (64, 64), (_key(n0, look), _key((-0.6, 1.65, 5.3), look)))
     return Builtin("torus", "a rainbow torus and a sphere (paper Figures 15-20)", shapes, lights, (n0, n1),
-                   (default, short), RenderSettings(128, 32), (("torus.ply", _torus_ply(major, minor)),))
+                   (default, short), RenderSettings(128, 64), (("torus.ply", _torus_ply(major, minor)),))
 
 
 # ----------------------------------------------------------------------------------------- checker
@@ -276,7 +276,7 @@ def _checker() -> Builtin:
     default = PathSpec("default", 8, 60.0, (128, 128), (_key(node, look), _key((0.3, 1.2, 3.8), look)))
     short = PathSpec("short", 3, 60.0, (64, 64), (_key(node, look), _key((0.1, 1.05, 3.45), look)))
     return Builtin("checker", "an obliquely seen checkerboard square (paper Figure 10, texture perspective)",
-                   shapes, lights, (node,), (default, short), RenderSettings(128, 32))
+                   shapes, lights, (node,), (default, short), RenderSettings(128, 64))
 
 
 BUILTINS = (_stonehenge, _spheres, _torus, _checker)

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from harness.errors import UserError
 from harness.metrics import Value
-from harness.results import RunResult
+from harness.results import FrameScore, RunResult, StrategyResult
 from harness.stats import Estimate
 from ibr.atomic import write_text_atomic
 
@@ -36,6 +36,32 @@ def _put_estimate(d: dict, key: str, e: Estimate, *, ci: bool = True) -> None:
         d[f"{key}_ci95"] = [_num(e.lo), _num(e.hi)]
 
 
+def _frame_doc(f: FrameScore) -> dict:
+    """One frame's entry of a strategy's ``per_frame`` list."""
+    d: dict = {}
+    for key in _FRAME_FIELDS:
+        _put_value(d, key, getattr(f, key))
+    d["ms_synthesis"], d["ms_total"] = _num(f.ms_synthesis), _num(f.ms_total)
+    if d["ms_total"] is None:
+        d["ms_reason"] = "not in the timed subset of frames"
+    return d
+
+
+def _strategy_doc(s: StrategyResult, render_ms: float | None, *, per_frame: bool) -> dict:
+    """A strategy's entry of ``strategies`` (``render_ms``: Mitsuba's mean time per frame, for the ratio)."""
+    d: dict = {"source": s.source}
+    for key in ("psnr", "ssim", "flip", "tear_coverage"):
+        _put_estimate(d, key, getattr(s, key))
+    _put_estimate(d, "ms_per_frame", s.ms_per_frame, ci=False)
+    _put_estimate(d, "ms_synthesis", s.ms_synthesis, ci=False)
+    ms = s.ms_per_frame.mean
+    d["fps"] = _num(1e3 / ms) if ms else None
+    d["render_over_synthesis"] = _num(render_ms / ms) if ms and render_ms is not None else None
+    if per_frame:
+        d["per_frame"] = [_frame_doc(f) for f in s.frames]
+    return d
+
+
 def to_document(result: RunResult, *, per_frame: bool = True) -> dict:
     """The metrics.json document of ``result`` (``per_frame=False``: a baseline)."""
     p = result.provenance
@@ -51,28 +77,7 @@ def to_document(result: RunResult, *, per_frame: bool = True) -> dict:
     doc["noise_floor"] = nf
     render_ms = result.render_ms_per_frame.mean
     doc["render_ms_per_frame"] = _num(render_ms)
-    doc["strategies"] = {}
-    for s in result.strategies:
-        d: dict = {"source": s.source}
-        for key in ("psnr", "ssim", "flip", "tear_coverage"):
-            _put_estimate(d, key, getattr(s, key))
-        _put_estimate(d, "ms_per_frame", s.ms_per_frame, ci=False)
-        _put_estimate(d, "ms_synthesis", s.ms_synthesis, ci=False)
-        ms = s.ms_per_frame.mean
-        d["fps"] = _num(1e3 / ms) if ms else None
-        d["render_over_synthesis"] = _num(render_ms / ms) if ms and render_ms is not None else None
-        if per_frame:
-            frames = []
-            for f in s.frames:
-                fd: dict = {}
-                for key in _FRAME_FIELDS:
-                    _put_value(fd, key, getattr(f, key))
-                fd["ms_synthesis"], fd["ms_total"] = _num(f.ms_synthesis), _num(f.ms_total)
-                if fd["ms_total"] is None:
-                    fd["ms_reason"] = "not in the timed subset of frames"
-                frames.append(fd)
-            d["per_frame"] = frames
-        doc["strategies"][s.name] = d
+    doc["strategies"] = {s.name: _strategy_doc(s, render_ms, per_frame=per_frame) for s in result.strategies}
     doc["comparisons"] = [{"a": c.a, "b": c.b, "psnr_diff": _num(c.diff.mean),
                            "psnr_diff_ci95": [_num(c.diff.lo), _num(c.diff.hi)], "verdict": c.verdict}
                           for c in result.comparisons]
@@ -93,7 +98,7 @@ def read_json(path: Path, what: str = "baseline") -> dict:
         doc = json.loads(path.read_text())
     except FileNotFoundError:
         raise UserError(f"{what} {path} does not exist; create it with --update-baseline") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as e:  # nesting too deep
         raise UserError(f"{what} {path} is not readable JSON ({e}); fix it or rewrite it with --update-baseline") \
             from None
     if not isinstance(doc, dict) or not isinstance(doc.get("strategies"), dict):

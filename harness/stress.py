@@ -8,6 +8,7 @@ scene, small); the rest use nodes ray-cast analytically here (`cast`), whose tru
 """
 from __future__ import annotations
 
+import abc
 import dataclasses
 import math
 import platform
@@ -34,15 +35,235 @@ FLICKER_MAX = 0
 
 
 @dataclass(frozen=True)
-class Case:
-    """One stress case's outcome."""
+class Case(abc.ABC):
+    """One stress case's outcome; each kind of case holds the numbers behind its verdict."""
 
     name: str
     """Case name, e.g. ``scale_1e4``."""
     passed: bool
     """Whether the case met its criterion."""
-    figure: str
-    """The number behind the verdict, in words (e.g. ``max |dPSNR| 0.03 dB``)."""
+
+    @property
+    @abc.abstractmethod
+    def figure(self) -> str:
+        """The numbers behind the verdict, in words (e.g. ``max |dPSNR| 0.03 dB``)."""
+
+
+@dataclass(frozen=True)
+class InvarianceCase(Case):
+    """A scale or translation of the scene against the unmoved one."""
+
+    dpsnr_db: float
+    """Largest |PSNR change| over strategies and frames, dB."""
+    strategy: str
+    """The strategy with that change."""
+    base_psnr_db: float
+    """Mean PSNR of the unmoved scene over strategies and frames, dB."""
+    max_pixel_diff: float
+    """Largest change of any display pixel."""
+
+    @property
+    def figure(self) -> str:
+        """The PSNR change, where it was largest, and the pixel change."""
+        return (f"max |dPSNR| {self.dpsnr_db:.4f} dB ({self.strategy}; base {self.base_psnr_db:.2f} dB; "
+                f"max |d pixel| {self.max_pixel_diff:.1e})")
+
+
+@dataclass(frozen=True)
+class AtCentreCase(Case):
+    """The observer at a node centre against that node's own image."""
+
+    max_diff: float
+    """Largest |colour difference| on the node's real pixels (inf where it has none)."""
+    real_fraction: float
+    """Share of the pixels where the node shows real geometry."""
+
+    @property
+    def figure(self) -> str:
+        """The difference and where it was measured."""
+        return (f"positional_weighted vs node's own image: max |diff| {self.max_diff:.2e} "
+                f"on {self.real_fraction:.0%} of pixels")
+
+
+@dataclass(frozen=True)
+class NormalisedCase(Case):
+    """An observer on the line through two node centres: every strategy finite and normalised."""
+
+    non_finite: tuple[str, ...]
+    """Strategies whose view is non-finite or whose weights are not normalised."""
+    weight_min: float
+    """Smallest positional_weighted contribution."""
+    weight_max: float
+    """Largest positional_weighted contribution."""
+
+    @property
+    def figure(self) -> str:
+        """Which strategies failed, with the weight range; or that none did."""
+        if not self.non_finite:
+            return "finite and normalised for all strategies"
+        return (f"non-finite or unnormalised: {', '.join(self.non_finite)}; positional weight range "
+                f"{self.weight_min:.2f}..{self.weight_max:.2f}")
+
+
+@dataclass(frozen=True)
+class TwinCase(Case):
+    """Two identical nodes at one centre against either node alone."""
+
+    max_diff: float
+    """Largest |colour difference| of positional_weighted on real pixels (inf where there are none)."""
+    non_finite: tuple[str, ...]
+    """Strategies whose view is non-finite or unnormalised."""
+
+    @property
+    def figure(self) -> str:
+        """The difference, and the failing strategies if any."""
+        return (f"positional_weighted vs either node alone: max |diff| {self.max_diff:.2e}"
+                + (f"; non-finite: {', '.join(self.non_finite)}" if self.non_finite else ""))
+
+
+@dataclass(frozen=True)
+class GrazingCase(Case):
+    """Nodes that see their surface almost edge-on."""
+
+    triangles: int
+    """Triangles of both nodes."""
+    max_nv: float
+    """Largest |N.V| of any triangle."""
+    finite: bool
+    """Whether every view is finite and normalised."""
+
+    @property
+    def figure(self) -> str:
+        """Triangles, the largest |N.V| and whether the views are finite."""
+        return f"{self.triangles} triangles, max |N.V| {self.max_nv:.3f}; outputs {'finite' if self.finite else 'NOT finite'}"
+
+
+@dataclass(frozen=True)
+class DepthRangeCase(Case):
+    """Geometry from very near to very far in one node."""
+
+    non_finite_views: int
+    """Views that are non-finite or unnormalised."""
+    views: int
+    """Views synthesized."""
+    real_fraction: float
+    """Share of real geometry in the view from the node centre."""
+
+    @property
+    def figure(self) -> str:
+        """Failed views and the real geometry seen from the centre."""
+        return (f"{self.non_finite_views} of {self.views} views non-finite; "
+                f"at the centre {self.real_fraction:.1%} real geometry")
+
+
+@dataclass(frozen=True)
+class FlickerCase(Case):
+    """binary_merge's winner along a slow path."""
+
+    flips: int
+    """Pixels whose winner changed between frames while the quality order did not."""
+    geometric: int
+    """Pixels whose winner changed because the quality order swapped."""
+    steps: int
+    """Frame-to-frame steps of the path."""
+    step: float
+    """Length of one step, scene units."""
+
+    @property
+    def figure(self) -> str:
+        """Flips with and without a geometric reason, and the path."""
+        return (f"{self.flips} flips without a geometric reason ({self.geometric} where the quality order swapped) "
+                f"over {self.steps} steps of {self.step:g}")
+
+
+@dataclass(frozen=True)
+class SkyCase(Case):
+    """Open sky around geometry: background flagged where the node saw nothing, in the sky's colour."""
+
+    sky_flagged: float
+    """Smallest share (over strategies) of sky pixels flagged background."""
+    geometry_flagged: float
+    """Largest share (over strategies) of geometry pixels flagged background."""
+    max_sky_error: float
+    """Largest |colour error| on pixels flagged background."""
+    band_px: int
+    """Width of the band around silhouettes left out, pixels."""
+
+    @property
+    def figure(self) -> str:
+        """Flagged shares and the sky colour error."""
+        return (f"sky pixels flagged {self.sky_flagged:.1%}, geometry flagged {self.geometry_flagged:.2%}, "
+                f"max sky colour error {self.max_sky_error:.4f} ({self.band_px}-pixel silhouette band left out)")
+
+
+@dataclass(frozen=True)
+class RoomCase(Case):
+    """A closed room: no background anywhere."""
+
+    background_pixels: int
+    """Most pixels any strategy flagged background."""
+    worst_psnr_db: float
+    """Lowest PSNR of any strategy against the analytic truth, dB."""
+
+    @property
+    def figure(self) -> str:
+        """Background pixels and the worst PSNR."""
+        return f"{self.background_pixels} pixels flagged background; worst PSNR vs analytic truth {self.worst_psnr_db:.1f} dB"
+
+
+@dataclass(frozen=True)
+class ViewSizeCase(Case):
+    """An odd output size or field of view."""
+
+    defined: bool
+    """Whether every view is finite and every metric finite or undefined with a reason."""
+    psnr_min: float
+    """Lowest defined PSNR over strategies, dB."""
+    psnr_max: float
+    """Highest defined PSNR over strategies, dB."""
+    undefined: tuple[str, ...]
+    """Why metrics are undefined, each reason once."""
+
+    @property
+    def figure(self) -> str:
+        """Whether the views are defined, the PSNR range and undefined metrics."""
+        return (f"finite={self.defined}; PSNR {self.psnr_min:.1f}..{self.psnr_max:.1f} dB"
+                + (f"; undefined: {'; '.join(self.undefined)}" if self.undefined else ""))
+
+
+@dataclass(frozen=True)
+class RejectCase(Case):
+    """Input that must be rejected with a ValueError."""
+
+    message: str | None
+    """The ValueError's message; None where the input was accepted."""
+
+    @property
+    def figure(self) -> str:
+        """The rejection, or that there was none."""
+        return "accepted; it must be rejected with a ValueError" if self.message is None else f"rejected: {self.message}"
+
+
+@dataclass(frozen=True)
+class InputCase(Case):
+    """A broken node file: rejected, and for bad depth masked with a warning when asked."""
+
+    message: str | None
+    """The ValueError's message; None where the file was read without complaint."""
+    warning: str | None
+    """The warning of the masked read; None where it gave none or the file is not masked."""
+    masked_finite: bool | None
+    """Whether the masked node's views and metrics are defined; None where the file is not masked."""
+
+    @property
+    def figure(self) -> str:
+        """The rejection and, for masked files, the warning and the views."""
+        if self.message is None:
+            return "read without complaint"
+        if self.masked_finite is None:
+            return f"rejected: {self.message}"
+        return (f"rejected: {self.message}; masked ({'NO warning' if self.warning is None else self.warning}), views "
+                f"{'finite' if self.masked_finite else 'NOT finite'}")
 
 
 @dataclass(frozen=True)
@@ -177,7 +398,7 @@ class Rendered:
 
 def rendered_spheres(sizes: Sizes, *, variant: str, cache) -> Rendered:
     """The spheres scene rendered small (``sizes``) through the render cache."""
-    from harness.evaluate import with_settings
+    from harness.spec import with_settings
     from harness.render import render_node, render_truth
     from harness.spec import load_scene
 
@@ -227,9 +448,9 @@ def invariance_cases(r: Rendered) -> list[Case]:
             diff = np.where(np.isinf(base) & np.isinf(p), 0.0, np.abs(p - base))
         worst = float(np.nanmax(np.where(np.isfinite(diff), diff, np.inf)))
         j = int(np.unravel_index(np.argmax(np.nan_to_num(diff, nan=np.inf)), diff.shape)[0])
-        out.append(Case(name, worst <= PSNR_TOL_DB,
-                        f"max |dPSNR| {worst:.4f} dB ({STRATEGIES[j]}; base {base.mean():.2f} dB; "
-                        f"max |d pixel| {float(np.abs(images - base_images).max()):.1e})"))
+        out.append(InvarianceCase(name=name, passed=worst <= PSNR_TOL_DB, dpsnr_db=worst, strategy=STRATEGIES[j],
+                                  base_psnr_db=float(base.mean()),
+                                  max_pixel_diff=float(np.abs(images - base_images).max())))
     return out
 
 
@@ -250,16 +471,16 @@ def observer_cases(r: Rendered, view: int) -> list[Case]:
     real = own.coverage == COVERAGE_REAL
     views = _synthesize([a, b], [cam(a.center)], ["positional_weighted"])[0][0]
     diff = float(np.abs(views.color[real] - own.color[real]).max()) if real.any() else math.inf
-    out.append(Case("observer_at_centre", bool(real.mean() > 0.2 and diff == 0.0 and _finite_view(views)),
-                    f"positional_weighted vs node's own image: max |diff| {diff:.2e} on {real.mean():.0%} of pixels"))
+    out.append(AtCentreCase(name="observer_at_centre",
+                            passed=bool(real.mean() > 0.2 and diff == 0.0 and _finite_view(views)),
+                            max_diff=diff, real_fraction=float(real.mean())))
     for name, eye in (("observer_midway", 0.5 * (a.center + b.center)),
                       ("observer_on_line_beyond", a.center + 0.5 * (a.center - b.center))):
         vs = _synthesize([a, b], [cam(eye)])[0]
         bad = [s for s, v in zip(STRATEGIES, vs) if not _finite_view(v)]
         w = vs[STRATEGIES.index("positional_weighted")].contributions
-        out.append(Case(name, not bad, "finite and normalised for all strategies" if not bad else
-                        f"non-finite or unnormalised: {', '.join(bad)}; positional weight range "
-                        f"{float(w.min()):.2f}..{float(w.max()):.2f}"))
+        out.append(NormalisedCase(name=name, passed=not bad, non_finite=tuple(bad), weight_min=float(w.min()),
+                                  weight_max=float(w.max())))
     twin = Node(a.center.copy(), a.color, a.depth, a.hit, a.normal, a.faces, a.meta)
     vs = _synthesize([a, twin], [cam(a.center + np.array([0.05, -0.1, 0.03]))])[0]
     bad = [s for s, v in zip(STRATEGIES, vs) if not _finite_view(v)]
@@ -269,9 +490,7 @@ def observer_cases(r: Rendered, view: int) -> list[Case]:
     real = (alone.coverage == COVERAGE_REAL) & ~pos.tear & ~pos.background
     # Identical twins blend to the node's own image up to float32 rounding of w * c + w * c.
     d = float(np.abs(pos.color[real] - alone.color[real]).max()) if real.any() else math.inf
-    out.append(Case("two_nodes_one_centre", not bad and d < 1e-5,
-                    f"positional_weighted vs either node alone: max |diff| {d:.2e}"
-                    + (f"; non-finite: {', '.join(bad)}" if bad else "")))
+    out.append(TwinCase(name="two_nodes_one_centre", passed=not bad and d < 1e-5, max_diff=d, non_finite=tuple(bad)))
     return out
 
 
@@ -288,8 +507,7 @@ def grazing_case(face: int, view: int) -> Case:
     cams = [Camera((x, 0.0, 1.5), (3.0, 0.0, -1.5), (0.0, 0.0, 1.0), 60.0, view, view) for x in (0.0, 2.0)]
     views = [v for per in _synthesize(nodes, cams) for v in per]
     ok = all(_finite_view(v) for v in views)
-    return Case("grazing_surface", ok and q < 0.1 and ntri > 0,
-                f"{ntri} triangles, max |N.V| {q:.3f}; outputs {'finite' if ok else 'NOT finite'}")
+    return GrazingCase(name="grazing_surface", passed=ok and q < 0.1 and ntri > 0, triangles=ntri, max_nv=q, finite=ok)
 
 
 def depth_range_case(face: int, view: int) -> Case:
@@ -303,8 +521,8 @@ def depth_range_case(face: int, view: int) -> Case:
     bad = sum(not _finite_view(v) for v in views)
     near = views[0]
     seen = float((~near.tear & ~near.background).mean())
-    return Case("depth_range_1e-3_to_1e4", bad == 0 and seen > 0.99,
-                f"{bad} of {len(views)} views non-finite; at the centre {seen:.1%} real geometry")
+    return DepthRangeCase(name="depth_range_1e-3_to_1e4", passed=bad == 0 and seen > 0.99, non_finite_views=bad,
+                          views=len(views), real_fraction=seen)
 
 
 def flicker_case(face: int, view: int, *, frames: int = 8) -> Case:
@@ -322,7 +540,7 @@ def flicker_case(face: int, view: int, *, frames: int = 8) -> Case:
         win, order, both = [], [], []
         for c in cams:
             v = syn.render(c, "binary_merge")
-            singles = [render(g, c) for g in syn.working_set.acquire(list(v.nodes))]
+            singles = [syn.render_node(k, c) for k in v.nodes]
             real = [s.coverage == COVERAGE_REAL for s in singles]
             both.append(real[0] & real[1])
             # The node ids back in scene order, so argmax compares like with like across frames.
@@ -337,9 +555,8 @@ def flicker_case(face: int, view: int, *, frames: int = 8) -> Case:
         reason = order[i] != order[i - 1]
         geometric += int(np.count_nonzero(changed & reason))
         flips += int(np.count_nonzero(changed & ~reason))
-    return Case("binary_merge_flicker", flips <= FLICKER_MAX,
-                f"{flips} flips without a geometric reason ({geometric} where the quality order swapped) "
-                f"over {frames - 1} steps of {step:g}")
+    return FlickerCase(name="binary_merge_flicker", passed=flips <= FLICKER_MAX, flips=flips, geometric=geometric,
+                       steps=frames - 1, step=step)
 
 
 # ---- background at infinity, and none ----------------------------------------------------------
@@ -367,9 +584,9 @@ def background_cases(face: int, view: int) -> list[Case]:
         wrong.append(float(v.background[hit & clear].mean()))
     ok = all(_finite_view(v) for v in vs)
     # Linear filtering of the smooth sky at `face` samples per 90 degrees: well under 1%.
-    out.append(Case("background_at_infinity", ok and max(errs) < 0.01 and min(flagged) > 0.95 and max(wrong) < 0.02,
-                    f"sky pixels flagged {min(flagged):.1%}, geometry flagged {max(wrong):.2%}, "
-                    f"max sky colour error {max(errs):.4f} ({band_px}-pixel silhouette band left out)"))
+    out.append(SkyCase(name="background_at_infinity",
+                       passed=ok and max(errs) < 0.01 and min(flagged) > 0.95 and max(wrong) < 0.02,
+                       sky_flagged=min(flagged), geometry_flagged=max(wrong), max_sky_error=max(errs), band_px=band_px))
     room = Scene(spheres=(((0.5, -0.3, 0.4), 0.35),), room=((-1.5, -1.0, -1.2), (1.3, 1.1, 1.4)))
     nodes = [cast_node(room, c, face) for c in ((0.0, 0.0, 0.0), (-0.4, 0.3, -0.2))]
     cam = Camera((-0.2, 0.15, -0.1), (0.6, -0.2, 0.5), (0.0, 1.0, 0.0), 90.0, view, view)
@@ -379,8 +596,8 @@ def background_cases(face: int, view: int) -> list[Case]:
     ok = all(_finite_view(v) for v in vs)
     p = min(metrics.psnr(metrics.to_display(want), metrics.to_display(v.color), data_range=1.0).value or math.inf
             for v in vs)
-    out.append(Case("enclosed_room_no_background", ok and bg == 0 and p > 25.0,
-                    f"{bg} pixels flagged background; worst PSNR vs analytic truth {p:.1f} dB"))
+    out.append(RoomCase(name="enclosed_room_no_background", passed=ok and bg == 0 and p > 25.0, background_pixels=bg,
+                        worst_psnr_db=p))
     return out
 
 
@@ -404,9 +621,9 @@ def size_cases(face: int) -> list[Case]:
                                                  np.ones((6, 3, 5), bool), np.zeros((6, 3, 5, 3))))):
         try:
             make()
-            out.append(Case(name, False, "accepted; it must be rejected with a ValueError"))
+            out.append(RejectCase(name=name, passed=False, message=None))
         except ValueError as e:
-            out.append(Case(name, True, f"rejected: {e}"))
+            out.append(RejectCase(name=name, passed=True, message=str(e)))
     nodes = [cast_node(scene, c, face) for c in ((0.0, 0.0, 0.0), (-0.4, 0.3, -0.2))]
     for name, fov, w, h in (("output_7x3", 60.0, 7, 3), ("fov_170", 170.0, 64, 48), ("fov_1", 1.0, 32, 32)):
         cam = Camera((-0.1, 0.05, 0.0), (0.6, -0.2, 0.5), (0.0, 1.0, 0.0), fov, w, h)
@@ -416,8 +633,8 @@ def size_cases(face: int) -> list[Case]:
         ok = all(_finite_view(v) for v in vs) and _defined(vals)
         psnr = [x.value for x in vals[::3] if x.value is not None]
         undefined = sorted({x.reason for x in vals if x.value is None})
-        out.append(Case(name, ok, f"finite={ok}; PSNR {min(psnr):.1f}..{max(psnr):.1f} dB"
-                        + (f"; undefined: {'; '.join(undefined)}" if undefined else "")))
+        out.append(ViewSizeCase(name=name, passed=ok, defined=ok, psnr_min=min(psnr), psnr_max=max(psnr),
+                                undefined=tuple(undefined)))
     return out
 
 
@@ -463,6 +680,18 @@ def corruptions(node: Node) -> dict:
             "random_bytes": raw(lambda b: np.random.default_rng(7).bytes(len(b)))}
 
 
+def _masked_read(path: Path, cam: Camera, want: np.ndarray) -> tuple[str | None, bool]:
+    """Read a broken node with ``mask_invalid``: its warning (None: none given), and whether that
+    warning came and the masked node's views and metrics against ``want`` are all defined."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        masked = read_node(path, mask_invalid=True)
+    vs = _synthesize([masked], [cam])[0]
+    vals = [x for v in vs for x in _metric_values(want, metrics.to_display(v.color))]
+    fine = all(_finite_view(v) for v in vs) and _defined(vals) and bool(caught)
+    return (str(caught[0].message) if caught else None), fine
+
+
 def degenerate_cases(face: int, view: int) -> list[Case]:
     """Each broken file is rejected with a ValueError, or masked with a warning when asked, and the
     masked node synthesizes finite views whose metrics are never NaN."""
@@ -479,23 +708,16 @@ def degenerate_cases(face: int, view: int) -> list[Case]:
             write(good, bad)
             try:
                 read_node(bad)
-                out.append(Case(f"input_{name}", False, "read without complaint"))
+                out.append(InputCase(name=f"input_{name}", passed=False, message=None, warning=None,
+                                     masked_finite=None))
                 continue
             except ValueError as e:
                 message = " ".join(str(e).split())
-            figure = f"rejected: {message}"
-            passed = len(message) > 20
+            warning = fine = None
             if name.startswith("depth_"):
-                with warnings.catch_warnings(record=True) as caught:
-                    warnings.simplefilter("always")
-                    masked = read_node(bad, mask_invalid=True)
-                vs = _synthesize([masked], [cam])[0]
-                vals = [x for v in vs for x in _metric_values(want, metrics.to_display(v.color))]
-                fine = all(_finite_view(v) for v in vs) and _defined(vals) and bool(caught)
-                passed = passed and fine
-                figure += f"; masked ({caught[0].message if caught else 'NO warning'}), views " \
-                          f"{'finite' if fine else 'NOT finite'}"
-            out.append(Case(f"input_{name}", passed, figure))
+                warning, fine = _masked_read(bad, cam, want)
+            out.append(InputCase(name=f"input_{name}", passed=len(message) > 20 and fine is not False, message=message,
+                                 warning=warning, masked_finite=fine))
     return out
 
 
@@ -522,7 +744,12 @@ def document(cases: list[Case], *, variant: str, quick: bool) -> dict:
     return {"format": 1, "quick": quick, "variant": variant, "gl_renderer": renderer_name(),
             "machine": f"{platform.node()} {platform.machine()} {platform.system()} {platform.release()}",
             "python": platform.python_version(), "passed": all(c.passed for c in cases),
-            "cases": [dataclasses.asdict(c) for c in cases]}
+            "cases": [case_document(c) for c in cases]}
+
+
+def case_document(case: Case) -> dict:
+    """A case as stress.json holds it: name, verdict and the figure in words."""
+    return {"name": case.name, "passed": case.passed, "figure": case.figure}
 
 
 def table(cases: list[Case]) -> str:

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ibr.errors import InputError
 from ibr.tol import tol
 
 Vec3 = tuple[float, float, float]
@@ -14,7 +15,7 @@ Vec3 = tuple[float, float, float]
 def _unit(v: np.ndarray, what: str) -> np.ndarray:
     n = float(np.linalg.norm(v))
     if not math.isfinite(n) or n < tol.unit:
-        raise ValueError(f"{what} must be a finite non-zero vector, got {tuple(v)}; give a direction")
+        raise InputError(f"{what} must be a finite non-zero vector, got {tuple(v)}; give a direction")
     return v / n
 
 
@@ -39,18 +40,18 @@ class Camera:
         for name in ("eye", "forward", "up"):
             v = np.asarray(getattr(self, name), dtype=np.float64)
             if v.shape != (3,) or not np.all(np.isfinite(v)):
-                raise ValueError(f"camera {name} must be 3 finite numbers, got {getattr(self, name)!r}")
+                raise InputError(f"camera {name} must be 3 finite numbers, got {getattr(self, name)!r}")
             object.__setattr__(self, name, tuple(float(x) for x in v))
         if not (0.0 < float(self.fov) < 180.0):
-            raise ValueError(f"camera fov must be in (0, 180) degrees, got {self.fov}")
+            raise InputError(f"camera fov must be in (0, 180) degrees, got {self.fov}")
         if int(self.width) < 1 or int(self.height) < 1:
-            raise ValueError(f"camera resolution must be positive, got {self.width}x{self.height}")
+            raise InputError(f"camera resolution must be positive, got {self.width}x{self.height}")
         object.__setattr__(self, "fov", float(self.fov))
         object.__setattr__(self, "width", int(self.width))
         object.__setattr__(self, "height", int(self.height))
         f = _unit(np.asarray(self.forward), "camera forward")
         if np.linalg.norm(np.cross(f, np.asarray(self.up))) < 1e-9 * max(1.0, np.linalg.norm(self.up)):
-            raise ValueError(f"camera up {self.up} is parallel to forward {self.forward}; pick another up")
+            raise InputError(f"camera up {self.up} is parallel to forward {self.forward}; pick another up")
 
     @classmethod
     def look_at(cls, eye, target, up=(0.0, 1.0, 0.0), *, fov: float = 60.0,
@@ -104,7 +105,7 @@ class Camera:
     def projection_matrix(self, near: float, far: float) -> np.ndarray:
         """OpenGL perspective 4x4 (float64) for this camera's field of view."""
         if not (0.0 < near < far) or not math.isfinite(far):
-            raise ValueError(f"need 0 < near < far < inf, got near={near}, far={far}")
+            raise InputError(f"need 0 < near < far < inf, got near={near}, far={far}")
         tx, ty = self.tan_half
         p = np.zeros((4, 4))
         p[0, 0], p[1, 1] = 1.0 / tx, 1.0 / ty

@@ -1,4 +1,4 @@
-"""OpenEXR's cube-map layout: face order, orientation and edge-to-edge sampling.
+"""OpenEXR's cube-map layout: face order, orientation and edge-to-edge sampling; the unfolded cross.
 
 Faces are stacked +X, -X, +Y, -Y, +Z, -Z. In a face of size s, column c and row r (row 0 at
 the top) look along the direction below, with u = 2c/(s-1) - 1 and v = 2r/(s-1) - 1:
@@ -65,3 +65,17 @@ def face_camera(center, face: int, size: int) -> Camera:
     """The perspective camera that renders face ``face`` of a cube map of ``size`` at ``center``."""
     c = np.asarray(center, dtype=np.float64)
     return Camera(tuple(c), tuple(AXIS[face]), tuple(UP[face]), face_fov(size), size, size)
+
+
+# The unfolded cube (paper Fig. 6): +Y above -Z, then +X +Z -X -Z, then -Y below -Z; every face
+# keeps its own orientation, so neighbouring tiles meet along the cube edge they share.
+_CROSS = {2: (0, 3), 0: (1, 0), 4: (1, 1), 1: (1, 2), 5: (1, 3), 3: (2, 3)}
+
+
+def unfold(faces: np.ndarray) -> np.ndarray:
+    """Six face images (6, s, s, ...) laid out as a cross (3s, 4s, ...), NaN outside the faces."""
+    s = faces.shape[1]
+    out = np.full((3 * s, 4 * s) + faces.shape[3:], np.nan, dtype=np.float64)
+    for k, (r, c) in _CROSS.items():
+        out[r * s:(r + 1) * s, c * s:(c + 1) * s] = faces[k]
+    return out

@@ -14,6 +14,7 @@ import numpy as np
 
 from ibr.camera import Camera
 from ibr.cubemap import AXIS, RIGHT, UP
+from ibr.tol import tol
 
 _SIGNS = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], dtype=np.float64)
 
@@ -69,7 +70,7 @@ def visible_faces(center, face_depth_max, camera: Camera) -> np.ndarray:
     d = np.where(present & ~infinite, depth_max, 1.0)  # stand-ins: those faces are decided at the end
     # Weak separation (touching allowed): when the eye sits at the centre the two solids share
     # the apex, a contact of zero area that no triangle can rasterize into.
-    margin = (1e-12 * (math.sqrt(eye @ eye) + d))[:, None]                       # (6, 1)
+    margin = (tol.cull_margin_rel * (math.sqrt(eye @ eye) + d))[:, None]          # (6, 1)
     corners = d[:, None, None] * _CORNERS - eye                                  # (6, 4, 3), eye-relative
     # A frustum plane with the whole pyramid (apex and corners) on its outer side separates them.
     sep = np.any((planes @ -eye <= margin) & np.all(corners @ planes.T <= margin[:, :, None], axis=1), axis=1)

@@ -29,7 +29,6 @@ average of its close samples; no division is left undefined, so outputs are neve
 """
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 from typing import Sequence
@@ -38,15 +37,14 @@ import moderngl
 import numpy as np
 
 from ibr.camera import Camera
+from ibr.errors import InputError
 from ibr.gl import readback
 from ibr.mesh import Mesh
-from ibr.navigate import WorkingSet, nearest_nodes
+from ibr.navigate import STRATEGIES, WorkingSet, nearest_nodes, node_weights
 from ibr.node import Node
-from ibr.reproject import COVERAGE_REAL, GpuNode, draw, shared_near_far
+from ibr.reproject import COVERAGE_GLSL, FULLSCREEN_VERTEX_SHADER, GpuNode, NodeView, draw, render, shared_near_far
 from ibr.tol import tol
 
-STRATEGIES = ("mesh_layering", "binary_merge", "weighted_blending", "positional_weighted", "soft_z",
-              "smooth_knn")
 PAPER_STRATEGIES = STRATEGIES[:4]
 """The four strategies of the paper's section 6, in its order."""
 SOURCES = {
@@ -60,6 +58,8 @@ SOURCES = {
 MAX_NODES = 4
 """Most nodes one view combines (the merge shader's texture slots)."""
 _CODE = {name: i for i, name in enumerate(STRATEGIES)}
+_FLAG_REAL, _FLAG_TEAR, _FLAG_BACKGROUND = 0, 1, 2
+"""What the merge shader says of each output pixel: real geometry, a visibility gap, the background."""
 
 
 @dataclass(frozen=True)
@@ -84,14 +84,14 @@ class MergeOptions:
 
     def __post_init__(self) -> None:
         if not 0 <= self.depth_tol < 1:
-            raise ValueError(f"depth_tol must be in [0, 1), got {self.depth_tol}")
+            raise InputError(f"depth_tol must be in [0, 1), got {self.depth_tol}")
         if not 1 <= self.nodes_per_view <= MAX_NODES:
-            raise ValueError(f"nodes_per_view must be 1..{MAX_NODES}, got {self.nodes_per_view}")
+            raise InputError(f"nodes_per_view must be 1..{MAX_NODES}, got {self.nodes_per_view}")
         # k = 2 leaves one contributing node, whose weight is always 1: it would pop.
         if not 3 <= self.knn_k <= MAX_NODES + 1:
-            raise ValueError(f"knn_k must be 3..{MAX_NODES + 1}, got {self.knn_k}")
+            raise InputError(f"knn_k must be 3..{MAX_NODES + 1}, got {self.knn_k}")
         if not self.soft_sigma > 0:
-            raise ValueError(f"soft_sigma must be > 0, got {self.soft_sigma}")
+            raise InputError(f"soft_sigma must be > 0, got {self.soft_sigma}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -122,65 +122,9 @@ class View:
     """Wall time including readback."""
 
 
-def node_weights(centers: np.ndarray, eye, strategy: str, *, knn_k: int = 3,
-                 cam_exponent: float = 1.0) -> np.ndarray:
-    """The view-dependent (per node, not per pixel) weights of a strategy for the given nodes.
-
-    Parameters
-    ----------
-    centers : ndarray, shape (n, 3)
-        Centres of the nodes the view uses, nearest first.
-    eye : array_like, shape (3,)
-        The observer.
-    strategy : str
-        One of `STRATEGIES`.
-    knn_k : int, keyword-only
-        smooth_knn's k: the weight reaches zero at the distance of the k-th nearest node.
-    cam_exponent : float, keyword-only
-        soft_z's exponent on 1 / distance.
-
-    Returns
-    -------
-    ndarray, shape (n,)
-        Non-negative weights; they sum to 1 (positional, smooth_knn, soft_z) or are all 1.
-    """
-    c = np.asarray(centers, dtype=np.float64).reshape(-1, 3)
-    d = np.linalg.norm(c - np.asarray(eye, dtype=np.float64), axis=1)
-    n = len(d)
-    if strategy in ("mesh_layering", "binary_merge", "weighted_blending"):
-        return np.ones(n)
-    scale = max(float(d.max()), 1.0) * 1e-12
-    if strategy == "positional_weighted":
-        at = d <= scale
-        if at.any():  # at a node centre: that node alone (two nodes at one centre share equally)
-            return at / at.sum()
-        w = 1.0 / d
-        return w / w.sum()
-    if strategy == "soft_z":
-        w = 1.0 / np.maximum(d, scale) ** cam_exponent
-        return w / w.sum()
-    if strategy == "smooth_knn":
-        # Weights fall to zero at the k-th nearest node's distance (beyond the last node: twice its
-        # distance), so a node entering or leaving the k-set does so with weight 0.
-        thr = d[knn_k - 1] if n >= knn_k else 2.0 * float(d.max()) + scale
-        w = np.clip(1.0 - d / max(thr, scale), 0.0, None)
-        if w.sum() <= 0:
-            w = (d <= d.min() + scale).astype(np.float64)
-        return w / w.sum()
-    raise ValueError(f"unknown strategy {strategy!r}; choose one of {', '.join(STRATEGIES)}")
-
-
-_MERGE_VS = """
-#version 430
-void main() {
-    vec2 p = vec2((gl_VertexID << 1) & 2, gl_VertexID & 2);
-    gl_Position = vec4(p * 2.0 - 1.0, 0.0, 1.0);
-}
-"""
-
 _MERGE_FS = """
 #version 430
-uniform sampler2D col[4];   // rgb, coverage (0 none, 1 real, 2 gap fill, 3 background)
+uniform sampler2D col[4];   // rgb, coverage (ibr.reproject's codes)
 uniform sampler2D dat[4];   // planar depth, quality, stretch, node id
 // Compile-time constants (one program per node count and strategy): llvmpipe then unrolls the
 // loops and keeps the per-slot arrays in registers, where uniforms made it index memory.
@@ -190,42 +134,49 @@ uniform float node_w[4];
 uniform float depth_tol;
 uniform float soft_sigma;
 uniform vec3 soft_exp;
-layout(location = 0) out vec4 out_color;   // rgb, tear flag
+layout(location = 0) out vec4 out_color;   // rgb, output flag
 layout(location = 1) out vec4 out_weight;  // weight of each slot
 const float BIG = 3.0e38;
+%COVERAGE%
+%FLAGS%
 void main() {
     ivec2 p = ivec2(gl_FragCoord.xy);
     vec4 c[4];
     vec4 d[4];
     for (int i = 0; i < n; ++i) { c[i] = texelFetch(col[i], p, 0); d[i] = texelFetch(dat[i], p, 0); }
     // Nodes with zero view weight only fill gaps: find whether any preferred node covers the pixel.
+    bool real[4];
     bool any_pref = false;
     bool any_real = false;
     for (int i = 0; i < n; ++i) {
-        bool real = c[i].a > 0.5 && c[i].a < 1.5;
-        any_real = any_real || real;
-        any_pref = any_pref || (real && node_w[i] > 0.0);
+        real[i] = coverage_is(c[i].a, COVERAGE_REAL);
+        any_real = any_real || real[i];
+        any_pref = any_pref || (real[i] && node_w[i] > 0.0);
     }
     float w[4] = float[4](0.0, 0.0, 0.0, 0.0);
-    // Output flag: 0 real geometry, 1 tear (a visibility gap, filled or black), 2 background.
-    float flag = 0.0;
+    float flag = FLAG_REAL;
     if (!any_real) {
         // No real geometry: the nearest node's own word for the pixel, a gap fill (it lies between
         // two surfaces that node saw) or its sky; the sky of a farther node is seen along the
         // direction from there, not from this eye, so it does not outrank a nearer node's gap.
-        flag = 1.0;
+        flag = FLAG_TEAR;
         for (int i = 0; i < n; ++i) {
-            if (c[i].a > 1.5) { w[i] = 1.0; flag = c[i].a > 2.5 ? 2.0 : 1.0; break; }
+            bool sky = coverage_is(c[i].a, COVERAGE_BACKGROUND);
+            if (sky || coverage_is(c[i].a, COVERAGE_TEAR)) {
+                w[i] = 1.0;
+                flag = sky ? FLAG_BACKGROUND : FLAG_TEAR;
+                break;
+            }
         }
     } else if (strategy == 0) {
         // Layering: the first node (nearest first) with real geometry.
         for (int i = 0; i < n; ++i)
-            if (c[i].a > 0.5 && c[i].a < 1.5) { w[i] = 1.0; break; }
+            if (real[i]) { w[i] = 1.0; break; }
     } else {
         bool use[4];
         float zmin = BIG;
         for (int i = 0; i < n; ++i) {
-            use[i] = c[i].a > 0.5 && c[i].a < 1.5 && (!any_pref || node_w[i] > 0.0);
+            use[i] = real[i] && (!any_pref || node_w[i] > 0.0);
             if (use[i]) zmin = min(zmin, d[i].x);
         }
         float lim = zmin * (1.0 + depth_tol);
@@ -242,7 +193,7 @@ void main() {
                 float wi;
                 if (strategy == 4) {
                     float r = (d[i].x - zmin) / (soft_sigma * zmin);
-                    wi = exp(-r * r) * pow(max(d[i].z * d[i].y, 1e-6), soft_exp.x)
+                    wi = exp(-r * r) * pow(max(d[i].z * d[i].y, %SOFT_FLOOR%), soft_exp.x)
                        * pow(zmin / d[i].x, soft_exp.y) * node_w[i];
                 } else {
                     wi = d[i].x <= lim ? d[i].y * (strategy == 2 ? 1.0 : node_w[i]) : 0.0;
@@ -265,22 +216,29 @@ void main() {
     out_color = vec4(rgb, flag);
     out_weight = vec4(w[0], w[1], w[2], w[3]);
 }
-""".replace("%EPS%", repr(tol.weight_eps))
+"""
+_MERGE_FS = (_MERGE_FS.replace("%EPS%", repr(tol.weight_eps))
+             .replace("%SOFT_FLOOR%", repr(float(tol.soft_weight_floor)))
+             .replace("%COVERAGE%", COVERAGE_GLSL)
+             .replace("%FLAGS%", "".join(f"const float {name} = {float(v)!r};\n" for name, v in (
+                 ("FLAG_REAL", _FLAG_REAL), ("FLAG_TEAR", _FLAG_TEAR), ("FLAG_BACKGROUND", _FLAG_BACKGROUND)))))
 
 
+# The paper's stencil as an occlusion query: which pixels did the earlier nodes leave without real geometry?
 _PROBE_FS = """
 #version 430
 uniform int n_masks;
-uniform sampler2D masks[3];
+uniform sampler2D masks[3];  // the earlier nodes' colour targets
 out vec4 out_color;
+%COVERAGE%
 void main() {
     for (int i = 0; i < n_masks; ++i) {
         float a = texelFetch(masks[i], ivec2(gl_FragCoord.xy), 0).a;
-        if (a > 0.5 && a < 1.5) discard;
+        if (coverage_is(a, COVERAGE_REAL)) discard;
     }
     out_color = vec4(0.0);
 }
-"""
+""".replace("%COVERAGE%", COVERAGE_GLSL)
 
 
 def _set_array(uniform, values) -> None:
@@ -337,7 +295,7 @@ class Synthesizer:
         self.working_set = WorkingSet(ctx, nodes, meshes,
                                       capacity=max(options.nodes_per_view, options.knn_k - 1))
         self._merge: dict[tuple[int, int], tuple[moderngl.Program, moderngl.VertexArray]] = {}
-        self.probe = ctx.program(vertex_shader=_MERGE_VS, fragment_shader=_PROBE_FS)
+        self.probe = ctx.program(vertex_shader=FULLSCREEN_VERTEX_SHADER, fragment_shader=_PROBE_FS)
         self.probe["masks"].value = (1, 2, 3)
         self.probe_vao = ctx.vertex_array(self.probe, [])
         self.query = ctx.query(samples=True)
@@ -356,22 +314,70 @@ class Synthesizer:
     def render(self, camera: Camera, strategy: str) -> View:
         """Synthesize the view of ``camera`` with ``strategy``."""
         if strategy not in _CODE:
-            raise ValueError(f"unknown strategy {strategy!r}; choose one of {', '.join(STRATEGIES)}")
+            raise InputError(f"unknown strategy {strategy!r}; choose one of {', '.join(STRATEGIES)}")
         t0 = time.perf_counter()
-        opt = self.options
-        order = self.select(camera.eye, strategy)
-        # smooth_knn weights need the k-th node's distance, which is not drawn.
-        ring = nearest_nodes(self.working_set.centers, camera.eye, opt.knn_k)
-        weights = node_weights(self.working_set.centers[ring], camera.eye, strategy, knn_k=opt.knn_k,
-                               cam_exponent=opt.soft_exponents[2])[: len(order)]
+        order, weights = self._nodes_and_weights(camera.eye, strategy)
         gpu = self.working_set.acquire(order)
+        slots = self._slots_for(camera)
+        faces, tris, skipped = self._draw_nodes(gpu, camera, slots, weights,
+                                                layering=strategy == "mesh_layering")
+        self._merge_pass(slots, len(gpu), strategy, weights)
+        self.ctx.finish()
+        t1 = time.perf_counter()
+        rgba = readback(slots.out, attachment=0)
+        wts = readback(slots.out, attachment=1)[..., : len(gpu)]
+        t2 = time.perf_counter()
+        flag = np.rint(rgba[..., 3])
+        return View(color=np.ascontiguousarray(rgba[..., :3]), tear=flag == _FLAG_TEAR,
+                    background=flag == _FLAG_BACKGROUND, contributions=np.ascontiguousarray(wts),
+                    nodes=tuple(int(i) for i in order), faces_drawn=faces, triangles_drawn=tris,
+                    nodes_skipped=skipped, seconds_synthesis=t1 - t0, seconds_total=t2 - t0)
+
+    def render_node(self, k: int, camera: Camera) -> NodeView:
+        """Draw node ``k`` alone, as `ibr.reproject.render` does (no gap fill, culled), with the upload
+        this synthesizer keeps for it.
+
+        Parameters
+        ----------
+        k : int
+            Index of the node in the ``nodes`` this synthesizer was made with.
+        camera : Camera
+            The view; its resolution sets the output size.
+
+        Returns
+        -------
+        NodeView
+            The node's own image, coverage, depth and quality per pixel.
+        """
+        if not 0 <= k < len(self.working_set.nodes):
+            raise IndexError(f"node {k} out of range: this synthesizer holds {len(self.working_set.nodes)} nodes")
+        (g,) = self.working_set.acquire([k])
+        return render(g, camera)
+
+    def _nodes_and_weights(self, eye, strategy: str) -> tuple[np.ndarray, np.ndarray]:
+        """The nodes a view from ``eye`` draws (nearest first) and their `node_weights`."""
+        opt = self.options
+        order = self.select(eye, strategy)
+        # smooth_knn weights need the k-th node's distance, which is not drawn.
+        ring = nearest_nodes(self.working_set.centers, eye, opt.knn_k)
+        weights = node_weights(self.working_set.centers[ring], eye, strategy, knn_k=opt.knn_k,
+                               cam_exponent=opt.soft_exponents[2])[: len(order)]
+        return order, weights
+
+    def _slots_for(self, camera: Camera) -> _Slots:
+        """The slot framebuffers for ``camera``'s output size (made on first use)."""
         size = (camera.width, camera.height)
         slots = self._slots.get(size)
         if slots is None:
             slots = self._slots[size] = _Slots(self.ctx, size)
+        return slots
+
+    def _draw_nodes(self, gpu: list[GpuNode], camera: Camera, slots: _Slots, weights: np.ndarray, *,
+                    layering: bool) -> tuple[int, int, int]:
+        """Draw each node into its slot under one depth mapping; (faces, triangles, nodes skipped)."""
+        opt = self.options
         planes = shared_near_far(gpu, camera)
         faces = tris = skipped = 0
-        layering = strategy == "mesh_layering"
         for i, g in enumerate(gpu):
             fbo, tex, _ = slots.slots[i]
             fbo.use()
@@ -388,9 +394,14 @@ class Synthesizer:
             # draw cost more than a full one (benchmarks/merge_bench.py).
             f, t = draw(g, camera, planes, fill_gaps=opt.fill_gaps)
             faces, tris = faces + f, tris + t
+        return faces, tris, skipped
+
+    def _merge_pass(self, slots: _Slots, n: int, strategy: str, weights: np.ndarray) -> None:
+        """Combine the first ``n`` slots into ``slots.out`` with the merge shader."""
+        opt = self.options
         self.ctx.disable(moderngl.DEPTH_TEST)
         slots.out.use()
-        prog, vao = self._merge_program(len(gpu), _CODE[strategy])
+        prog, vao = self._merge_program(n, _CODE[strategy])
         # The compiler drops the uniforms (and trailing array slots) a strategy does not read.
         if "node_w" in prog:
             _set_array(prog["node_w"], [float(x) for x in weights])
@@ -398,27 +409,17 @@ class Synthesizer:
                             ("soft_exp", tuple(opt.soft_exponents))):
             if name in prog:
                 prog[name].value = value
-        for i in range(len(gpu)):
+        for i in range(n):
             slots.slots[i][1][0].use(2 * i)
             slots.slots[i][1][1].use(2 * i + 1)
         vao.render(moderngl.TRIANGLES, vertices=3)
-        self.ctx.finish()
-        t1 = time.perf_counter()
-        rgba = readback(slots.out, attachment=0)
-        wts = readback(slots.out, attachment=1)[..., : len(gpu)]
-        t2 = time.perf_counter()
-        flag = np.rint(rgba[..., 3])
-        return View(color=np.ascontiguousarray(rgba[..., :3]), tear=flag == 1, background=flag == 2,
-                    contributions=np.ascontiguousarray(wts), nodes=tuple(int(i) for i in order),
-                    faces_drawn=faces, triangles_drawn=tris, nodes_skipped=skipped,
-                    seconds_synthesis=t1 - t0, seconds_total=t2 - t0)
 
     def _merge_program(self, n: int, code: int) -> tuple[moderngl.Program, moderngl.VertexArray]:
         """The merge program for ``n`` nodes and strategy number ``code`` (compiled on first use)."""
         entry = self._merge.get((n, code))
         if entry is None:
             src = _MERGE_FS.replace("%N%", str(n)).replace("%STRATEGY%", str(code))
-            prog = self.ctx.program(vertex_shader=_MERGE_VS, fragment_shader=src)
+            prog = self.ctx.program(vertex_shader=FULLSCREEN_VERTEX_SHADER, fragment_shader=src)
             for name, first in (("col", 0), ("dat", 1)):
                 if name in prog:
                     _set_array(prog[name], range(first, 2 * MAX_NODES, 2))

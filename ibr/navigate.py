@@ -1,4 +1,5 @@
-"""Which nodes a view uses, and the working set that keeps them uploaded (paper sections 6 and 7)."""
+"""Which nodes a view uses, their per-node weights, and the working set that keeps them uploaded
+(paper sections 6 and 7)."""
 from __future__ import annotations
 
 from collections import OrderedDict
@@ -7,18 +8,72 @@ from typing import Sequence
 import moderngl
 import numpy as np
 
+from ibr.errors import InputError
 from ibr.mesh import Mesh
 from ibr.node import Node
 from ibr.reproject import GpuNode
+from ibr.tol import tol
+
+STRATEGIES = ("mesh_layering", "binary_merge", "weighted_blending", "positional_weighted", "soft_z",
+              "smooth_knn")
+"""Names of the merge strategies (`ibr.merge` describes them), in the merge shader's numbering."""
 
 
 def nearest_nodes(centers: np.ndarray, eye, k: int) -> np.ndarray:
     """Indices of the ``k`` node centres nearest ``eye``, nearest first (ties: lower index first)."""
     c = np.asarray(centers, dtype=np.float64).reshape(-1, 3)
     if k < 1:
-        raise ValueError(f"need at least one node per view, got k={k}")
+        raise InputError(f"need at least one node per view, got k={k}")
     d = np.linalg.norm(c - np.asarray(eye, dtype=np.float64), axis=1)
     return np.lexsort((np.arange(len(d)), d))[: min(k, len(d))]
+
+
+def node_weights(centers: np.ndarray, eye, strategy: str, *, knn_k: int = 3,
+                 cam_exponent: float = 1.0) -> np.ndarray:
+    """The view-dependent (per node, not per pixel) weights of a strategy for the given nodes.
+
+    Parameters
+    ----------
+    centers : ndarray, shape (n, 3)
+        Centres of the nodes the view uses, nearest first.
+    eye : array_like, shape (3,)
+        The observer.
+    strategy : str
+        One of `STRATEGIES`.
+    knn_k : int, keyword-only
+        smooth_knn's k: the weight reaches zero at the distance of the k-th nearest node.
+    cam_exponent : float, keyword-only
+        soft_z's exponent on 1 / distance.
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        Non-negative weights; they sum to 1 (positional, smooth_knn, soft_z) or are all 1.
+    """
+    c = np.asarray(centers, dtype=np.float64).reshape(-1, 3)
+    d = np.linalg.norm(c - np.asarray(eye, dtype=np.float64), axis=1)
+    n = len(d)
+    if strategy in ("mesh_layering", "binary_merge", "weighted_blending"):
+        return np.ones(n)
+    scale = max(float(d.max()), 1.0) * tol.at_node_rel
+    if strategy == "positional_weighted":
+        at = d <= scale
+        if at.any():  # at a node centre: that node alone (two nodes at one centre share equally)
+            return at / at.sum()
+        w = 1.0 / d
+        return w / w.sum()
+    if strategy == "soft_z":
+        w = 1.0 / np.maximum(d, scale) ** cam_exponent
+        return w / w.sum()
+    if strategy == "smooth_knn":
+        # Weights fall to zero at the k-th nearest node's distance (beyond the last node: twice its
+        # distance), so a node entering or leaving the k-set does so with weight 0.
+        thr = d[knn_k - 1] if n >= knn_k else 2.0 * float(d.max()) + scale
+        w = np.clip(1.0 - d / max(thr, scale), 0.0, None)
+        if w.sum() <= 0:
+            w = (d <= d.min() + scale).astype(np.float64)
+        return w / w.sum()
+    raise InputError(f"unknown strategy {strategy!r}; choose one of {', '.join(STRATEGIES)}")
 
 
 class WorkingSet:

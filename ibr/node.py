@@ -21,6 +21,7 @@ import numpy as np
 import OpenEXR
 
 from ibr.atomic import atomic_path
+from ibr.errors import InputError
 
 FORMAT_VERSION = 1
 _REQUIRED = ("R", "G", "B", "Z", "hit", "N.X", "N.Y", "N.Z")
@@ -48,11 +49,11 @@ class Node:
     def __post_init__(self) -> None:
         c = np.asarray(self.center, dtype=np.float64)
         if c.shape != (3,) or not np.all(np.isfinite(c)):
-            raise ValueError(f"node centre must be 3 finite numbers, got {self.center!r}")
+            raise InputError(f"node centre must be 3 finite numbers, got {self.center!r}")
         object.__setattr__(self, "center", c)
         color = np.asarray(self.color, dtype=np.float32)
         if color.ndim != 4 or color.shape[0] != 6 or color.shape[1] != color.shape[2] or color.shape[3] != 3:
-            raise ValueError(f"node colour must have shape (6, s, s, 3), got {color.shape}")
+            raise InputError(f"node colour must have shape (6, s, s, 3), got {color.shape}")
         s = color.shape[1]
         depth = np.asarray(self.depth, dtype=np.float32)
         hit = np.asarray(self.hit, dtype=bool)
@@ -60,19 +61,19 @@ class Node:
         for name, arr, shape in (("depth", depth, (6, s, s)), ("hit", hit, (6, s, s)),
                                  ("normal", normal, (6, s, s, 3))):
             if arr.shape != shape:
-                raise ValueError(f"node {name} must have shape {shape} to match the colour, got {arr.shape}")
+                raise InputError(f"node {name} must have shape {shape} to match the colour, got {arr.shape}")
         if len(self.faces) != 6:
-            raise ValueError(f"node faces must list 6 flags, got {self.faces!r}")
+            raise InputError(f"node faces must list 6 flags, got {self.faces!r}")
         faces = tuple(bool(f) for f in self.faces)
         present = np.asarray(faces)
         bad = hit & present[:, None, None] & ~(np.isfinite(depth) & (depth > 0))
         if bad.any():
             f = int(np.argwhere(bad)[0][0])
-            raise ValueError(f"node has {int(bad.sum())} hit samples with NaN, infinite, zero or negative "
+            raise InputError(f"node has {int(bad.sum())} hit samples with NaN, infinite, zero or negative "
                              f"depth (first on face {f}); re-render it or mask them with "
                              "ibr.node.mask_invalid_depth")
         if not np.all(np.isfinite(color[present])):
-            raise ValueError("node colour holds NaN or inf; re-render the node")
+            raise InputError("node colour holds NaN or inf; re-render the node")
         object.__setattr__(self, "color", color)
         object.__setattr__(self, "depth", np.where(hit, depth, np.float32(np.inf)).astype(np.float32))
         object.__setattr__(self, "hit", hit)
@@ -91,7 +92,7 @@ class Node:
             return face_directions(self.size) * self.depth[..., None].astype(np.float64)
 
 
-def mask_invalid_depth(color, depth, hit, normal) -> tuple[np.ndarray, np.ndarray, int]:
+def mask_invalid_depth(depth, hit) -> tuple[np.ndarray, np.ndarray, int]:
     """Mark hit samples with NaN, infinite or non-positive depth as background.
 
     Returns the new depth, the new hit mask and the number of samples masked.
@@ -128,16 +129,16 @@ def write_node(path, node: Node) -> None:
 
 
 def read_channels(path) -> tuple[dict, dict]:
-    """Header and float32 channel arrays of an EXR file; ValueError naming the file if unreadable."""
+    """Header and float32 channel arrays of an EXR file; InputError naming the file if unreadable."""
     path = Path(path)
     if not path.is_file():
-        raise ValueError(f"{path}: no such file; render it first (ibr-harness render)")
+        raise InputError(f"{path}: no such file; render it first (ibr-harness render)")
     try:
         with OpenEXR.File(str(path), separate_channels=True) as f:
             header = dict(f.header())
             flat = {k: np.array(v.pixels, dtype=np.float32) for k, v in f.channels().items()}
     except Exception as e:  # the OpenEXR binding raises plain Exception subclasses for corrupt data
-        raise ValueError(f"{path}: not a readable OpenEXR file ({e}); re-render it") from None
+        raise InputError(f"{path}: not a readable OpenEXR file ({e}); re-render it") from None
     return header, flat
 
 
@@ -152,13 +153,13 @@ def read_node(path, *, mask_invalid: bool = False) -> Node:
     header, ch = read_channels(path)
     missing = [c for c in _REQUIRED if c not in ch]
     if missing:
-        raise ValueError(f"{path}: missing channel(s) {', '.join(missing)} (has {', '.join(sorted(ch))}); "
+        raise InputError(f"{path}: missing channel(s) {', '.join(missing)} (has {', '.join(sorted(ch))}); "
                          "a node needs R, G, B, Z, hit, N.X, N.Y, N.Z")
     h, w = ch["Z"].shape
     if h != 6 * w:
-        raise ValueError(f"{path}: image is {w}x{h}; a cube map is s wide and 6s tall (faces stacked)")
+        raise InputError(f"{path}: image is {w}x{h}; a cube map is s wide and 6s tall (faces stacked)")
     if "ibr_center" not in header:
-        raise ValueError(f"{path}: header has no ibr_center; write nodes with ibr.write_node")
+        raise InputError(f"{path}: header has no ibr_center; write nodes with ibr.write_node")
     s = w
     f = lambda a: a.reshape((6, s, s) + a.shape[2:])
     color = f(np.stack([ch["R"], ch["G"], ch["B"]], axis=-1))
@@ -167,7 +168,7 @@ def read_node(path, *, mask_invalid: bool = False) -> Node:
     faces_flag = str(header.get("ibr_faces", "111111"))
     faces = tuple(c == "1" for c in faces_flag) if len(faces_flag) == 6 else (True,) * 6
     if mask_invalid:
-        depth, hit, n = mask_invalid_depth(color, depth, hit, normal)
+        depth, hit, n = mask_invalid_depth(depth, hit)
         if n:
             warnings.warn(f"{path}: masked {n} samples with invalid depth as background", stacklevel=2)
     color = np.nan_to_num(color, nan=0.0, posinf=0.0, neginf=0.0) if mask_invalid else color
@@ -175,6 +176,6 @@ def read_node(path, *, mask_invalid: bool = False) -> Node:
             ("ibr_center", "ibr_faces", "ibr_format")}
     try:
         return Node(np.asarray(header["ibr_center"], dtype=np.float64), color, depth, hit, normal, faces, meta)
-    except ValueError as e:  # name the file, and the reader's own way to mask bad depth
+    except InputError as e:  # name the file, and the reader's own way to mask bad depth
         hint = "" if mask_invalid else " (or read it with read_node(path, mask_invalid=True))"
-        raise ValueError(f"{path}: {e}{hint}") from None
+        raise InputError(f"{path}: {e}{hint}") from None

@@ -6,7 +6,7 @@ centre; the rasterizer interpolates it perspective-correctly (exact for planar t
 fragment shader picks the cube face by the major axis, projects onto that face in OpenEXR's layout
 (`ibr.cubemap`) and samples the face's layer of a 2D texture array. From the node centre the
 lookup lands on texel centres, so the stored image is reproduced. On a cube edge the lowest-index
-face is sampled (`ibr.tol.Tolerances.face_tie_rel`), the copy the mesh's shared vertices hold.
+face is sampled (`ibr.tol.NumericTolerances.face_tie_rel`), the copy the mesh's shared vertices hold.
 
 Per-triangle data costs nothing per vertex: the tear flag is a uniform per draw call (tears are
 drawn in their own ranges) and the static quality |N.V| is computed per fragment from screen-space
@@ -48,25 +48,34 @@ COVERAGE_NONE, COVERAGE_REAL, COVERAGE_TEAR, COVERAGE_BACKGROUND = 0, 1, 2, 3
 """Coverage codes: nothing drawn, a real (textured) triangle, a tear triangle's gap fill, and
 background: the node saw nothing in this direction (geometry at infinity or none at all)."""
 
-# Shared by the mesh and background shaders: OpenEXR's cube layout (ibr.cubemap) and the masks.
+COVERAGE_GLSL = "".join(f"const float {name} = {float(code)!r};\n" for name, code in (
+    ("COVERAGE_NONE", COVERAGE_NONE), ("COVERAGE_REAL", COVERAGE_REAL), ("COVERAGE_TEAR", COVERAGE_TEAR),
+    ("COVERAGE_BACKGROUND", COVERAGE_BACKGROUND))) + """\
+// A code travels as an exact small whole number in a float target: half a unit tells codes apart.
+bool coverage_is(float a, float code) { return abs(a - code) < 0.5; }
+"""
+"""GLSL that declares the coverage codes and ``coverage_is(a, code)``, for the shaders that write or read them."""
+
+FULLSCREEN_VERTEX_SHADER = """
+#version 430
+void main() {
+    vec2 p = vec2((gl_VertexID << 1) & 2, gl_VertexID & 2);
+    gl_Position = vec4(p * 2.0 - 1.0, 1.0, 1.0);  // depth 1: the far end, behind every triangle
+}
+"""
+"""One triangle over the whole viewport at depth 1 (draw 3 vertices from an empty vertex array)."""
+
+# Shared by the mesh and background shaders: OpenEXR's cube layout (ibr.cubemap) and the codes.
 _COMMON_GLSL = """
 uniform sampler2DArray faces;  // rgb = colour, a = 1 where the node holds geometry or no data
 uniform float size;
-uniform int n_masks;
-uniform sampler2D masks[3];    // earlier nodes' colour targets: skip what they covered for real
 uniform float node_id;
 layout(location = 0) out vec4 out_color;  // rgb, coverage
 layout(location = 1) out vec4 out_data;   // planar depth, quality, stretch, node id
 const vec3 RIGHT[6] = vec3[6](%RIGHT%);
 const vec3 UP[6] = vec3[6](%UP%);
 const vec3 AXIS[6] = vec3[6](%AXIS%);
-bool masked() {
-    for (int i = 0; i < n_masks; ++i) {
-        float a = texelFetch(masks[i], ivec2(gl_FragCoord.xy), 0).a;
-        if (a > 0.5 && a < 1.5) return true;
-    }
-    return false;
-}
+%COVERAGE%
 // On (or within float noise of) a cube edge the lowest-index face wins: x, then y, then z,
 // the face whose copy of a shared border sample the mesh's vertex colours hold too. Both
 // faces store the same ray there, but a renderer's two copies differ by noise and footprint.
@@ -155,7 +164,6 @@ in float v_depth;
 %GAP_IN%
 const float LOD_BIAS = %LOD_BIAS%;
 void main() {
-    if (masked()) discard;
     bool gap = %GAP_FLAG%;
     if (gap && !fill) discard;
     // Derivatives never cross a triangle, and the position is exact on its plane, so this is the
@@ -177,19 +185,11 @@ void main() {
     // reads the base level only.
     float lod = max(log2(max(max(length(gx), length(gy)), 1e-30)) + LOD_BIAS, 0.0);
     vec3 rgb = textureLod(faces, vec3((sample_xy + 0.5) / size, float(k)), lod).rgb;
-    out_color = gap ? vec4(v_color, 2.0) : vec4(rgb, 1.0);
+    out_color = gap ? vec4(v_color, COVERAGE_TEAR) : vec4(rgb, COVERAGE_REAL);
     out_data = vec4(v_depth, quality, min(texels, 1.0), node_id);
     // A gap fill is no surface: it must never hide a real triangle of this node, so it sits just in
     // front of the background (depth 1) and behind all real geometry (log depth < 1 - 7e-5).
     gl_FragDepth = gap ? %GAP_DEPTH% : log(v_depth * inv_near) * inv_log_range;
-}
-"""
-
-_FULLSCREEN_VERTEX_SHADER = """
-#version 430
-void main() {
-    vec2 p = vec2((gl_VertexID << 1) & 2, gl_VertexID & 2);
-    gl_Position = vec4(p * 2.0 - 1.0, 1.0, 1.0);  // depth 1: the far end, behind every triangle
 }
 """
 
@@ -219,7 +219,7 @@ vec3 sky_lookup(vec2 xy, int k) {
             sum += w * t.rgb;
             wsum += w;
         }
-    if (wsum > 1e-6) return sum / wsum;
+    if (wsum > %SKY_EPS%) return sum / wsum;
     ivec2 r = ivec2(floor(xy + 0.5));
     sum = vec3(0.0);
     wsum = 0.0;
@@ -229,10 +229,9 @@ vec3 sky_lookup(vec2 xy, int k) {
             sum += (1.0 - t.a) * t.rgb;
             wsum += 1.0 - t.a;
         }
-    return sum / max(wsum, 1e-6);
+    return sum / max(wsum, %SKY_EPS%);
 }
 void main() {
-    if (masked()) discard;
     // Background is at infinity: its direction is the view ray's, whatever the eye's position.
     vec2 ndc = gl_FragCoord.xy / viewport * 2.0 - 1.0;
     vec3 d = cam_forward + ndc.x * tan_half.x * cam_right + ndc.y * tan_half.y * cam_up;
@@ -244,7 +243,7 @@ void main() {
     float known = min(min(cube_lookup(xy + vec2(-0.5, -0.5), k).a, cube_lookup(xy + vec2(0.5, -0.5), k).a),
                       min(cube_lookup(xy + vec2(-0.5, 0.5), k).a, cube_lookup(xy + vec2(0.5, 0.5), k).a));
     if (known >= 1.0) discard;
-    out_color = vec4(sky_lookup(xy, k), 3.0);
+    out_color = vec4(sky_lookup(xy, k), COVERAGE_BACKGROUND);
     out_data = vec4(0.0, 0.0, 1.0, node_id);
 }
 """
@@ -255,7 +254,8 @@ def _glsl_vec3s(rows: np.ndarray) -> str:
 
 
 _COMMON_GLSL = (_COMMON_GLSL.replace("%RIGHT%", _glsl_vec3s(RIGHT)).replace("%UP%", _glsl_vec3s(UP))
-                .replace("%AXIS%", _glsl_vec3s(AXIS)).replace("%TIE%", repr(float(tol.face_tie_rel))))
+                .replace("%AXIS%", _glsl_vec3s(AXIS)).replace("%TIE%", repr(float(tol.face_tie_rel)))
+                .replace("%COVERAGE%", COVERAGE_GLSL))
 _FRAGMENT_SHADER = (_FRAGMENT_SHADER.replace("%COMMON%", _COMMON_GLSL)
                     .replace("%GAP_DEPTH%", repr(1.0 - 2.0 ** -20))
                     .replace("%LOD_BIAS%", repr(float(tol.mip_lod_bias))))
@@ -265,7 +265,8 @@ _REAL_SHADERS = dict(vertex_shader=_VERTEX_SHADER.replace("%P%", "v_"),
 _TEAR_SHADERS = dict(vertex_shader=_VERTEX_SHADER.replace("%P%", "vs_"), geometry_shader=_TEAR_GEOMETRY_SHADER,
                      fragment_shader=_FRAGMENT_SHADER.replace("%GAP_IN%", "flat in int g_gap;")
                      .replace("%GAP_FLAG%", "g_gap != 0"))
-_BACKGROUND_SHADER = _BACKGROUND_SHADER.replace("%COMMON%", _COMMON_GLSL)
+_BACKGROUND_SHADER = (_BACKGROUND_SHADER.replace("%COMMON%", _COMMON_GLSL)
+                      .replace("%SKY_EPS%", repr(float(tol.sky_weight_eps))))
 
 _UPLOAD_TOTAL = [0]  # a list so GpuNode can count without a global statement
 
@@ -284,7 +285,8 @@ class NodeView:
     depth: np.ndarray
     """Planar view depth (distance along the camera's forward axis), float32 (H, W); +inf where nothing."""
     coverage: np.ndarray
-    """0 nothing drawn, 1 a real triangle, 2 a tear triangle's gap fill; uint8 (H, W)."""
+    """0 nothing drawn, 1 a real triangle, 2 a tear triangle's gap fill, 3 background (`COVERAGE_NONE`
+    and so on); uint8 (H, W)."""
     quality: np.ndarray
     """The paper's static quality |N.V| of the drawing triangle, float32 (H, W), 0 where nothing: N its
     plane's normal, V the direction from the node centre to the pixel's point on it (`Mesh.quality`
@@ -310,10 +312,9 @@ class _Pipeline:
         self.ctx = ctx
         self.program = ctx.program(**_REAL_SHADERS)
         self.tear_program = ctx.program(**_TEAR_SHADERS)
-        self.background = ctx.program(vertex_shader=_FULLSCREEN_VERTEX_SHADER, fragment_shader=_BACKGROUND_SHADER)
+        self.background = ctx.program(vertex_shader=FULLSCREEN_VERTEX_SHADER, fragment_shader=_BACKGROUND_SHADER)
         for prog in (self.program, self.tear_program, self.background):
             prog["faces"].value = 0
-            prog["masks"].value = (1, 2, 3)
         self.background_vao = ctx.vertex_array(self.background, [])
         self.framebuffers: dict[tuple[int, int], moderngl.Framebuffer] = {}
 
@@ -451,7 +452,7 @@ class GpuNode:
         far = float(np.max((pts - eye) @ f))
         if not far > 0:
             return None
-        far *= 1.0 + 1e-3  # margin so the farthest vertex is not clipped by float rounding
+        far *= 1.0 + tol.far_margin_rel  # float rounding must not clip the farthest vertex
         gap = np.maximum(boxes[:, 0] - eye, 0) + np.maximum(eye - boxes[:, 1], 0)
         tx, ty = camera.tan_half
         # A point at distance d inside the frustum has view depth >= d * cos(half-diagonal angle).
@@ -480,6 +481,11 @@ class GpuNode:
                     ranges.append((first, count, bool(kind)))
         return ranges, nonempty
 
+    def check_live(self) -> None:
+        """Raise ValueError if this node was released (its GPU objects are gone)."""
+        if self._released:
+            raise ValueError("this GpuNode was released; upload the node again with GpuNode(ctx, mesh, node)")
+
     def release(self) -> None:
         """Free the node's GPU buffers and texture (idempotent)."""
         if self._released:
@@ -505,51 +511,48 @@ def shared_near_far(gpu_nodes, camera: Camera) -> tuple[float, float] | None:
 
 
 def draw(gpu_node: GpuNode, camera: Camera, planes: tuple[float, float] | None, *, fill_gaps: bool = False,
-         cull: bool = True, masks=()) -> tuple[int, int]:
+         cull: bool = True) -> tuple[int, int]:
     """Draw ``gpu_node`` into the bound framebuffer (the two float targets of `render`, with depth).
 
     First the triangles, then the background (directions where the node saw nothing) where they
     left the depth buffer clear.
     ``planes`` are the near and far planes (`GpuNode.near_far`, or `shared_near_far` for several
-    nodes; None when no geometry is in front of the eye). ``masks`` are up to three colour textures
-    of earlier nodes: pixels they covered with real geometry are skipped (the paper's stencil).
+    nodes; None when no geometry is in front of the eye).
     Returns (faces drawn, triangles drawn).
     """
-    if gpu_node._released:
-        raise ValueError("this GpuNode was released; upload the node again with GpuNode(ctx, mesh, node)")
-    if len(masks) > 3:
-        raise ValueError(f"at most 3 mask textures, got {len(masks)}")
-    pipe = gpu_node._pipe
-    ctx = gpu_node.ctx
-    ctx.enable_only(moderngl.DEPTH_TEST)
+    gpu_node.check_live()
+    gpu_node.ctx.enable_only(moderngl.DEPTH_TEST)
     gpu_node._texture.use(0)
-    for i, m in enumerate(masks):
-        m.use(1 + i)
     faces = gpu_node._has_face.copy()
     if cull:
         faces &= visible_faces(gpu_node.center, gpu_node.face_depth_max, camera)
     ranges, faces_drawn = gpu_node.draw_ranges(faces) if planes is not None else ([], 0)
     if ranges:
-        _draw_triangles(gpu_node, camera, planes, ranges, fill_gaps=fill_gaps, n_masks=len(masks))
+        _draw_triangles(gpu_node, camera, planes, ranges, fill_gaps=fill_gaps)
     if gpu_node.has_background:
-        bg = pipe.background
-        r, u, f = camera.basis()
-        for name, v in (("cam_right", r), ("cam_up", u), ("cam_forward", f)):
-            bg[name].value = tuple(float(x) for x in v)
-        bg["tan_half"].value = camera.tan_half
-        bg["viewport"].value = (float(camera.width), float(camera.height))
-        bg["size"].value = float(gpu_node.size)
-        bg["node_id"].value = float(gpu_node.node_id)
-        bg["n_masks"].value = len(masks)
-        # After the triangles, at depth 1 with a <= test: only where no triangle was kept (a
-        # background fragment costs five texture lookups; early depth tests skip it elsewhere).
-        ctx.depth_func = "<="
-        pipe.background_vao.render(moderngl.TRIANGLES, vertices=3)
+        _draw_background(gpu_node, camera)
     return (faces_drawn, int(sum(c for _, c, _ in ranges))) if ranges else (0, 0)
 
 
+def _draw_background(gpu_node: GpuNode, camera: Camera) -> None:
+    """The background part of `draw`: one full-screen pass, kept where no triangle was."""
+    pipe = gpu_node._pipe
+    bg = pipe.background
+    r, u, f = camera.basis()
+    for name, v in (("cam_right", r), ("cam_up", u), ("cam_forward", f)):
+        bg[name].value = tuple(float(x) for x in v)
+    bg["tan_half"].value = camera.tan_half
+    bg["viewport"].value = (float(camera.width), float(camera.height))
+    bg["size"].value = float(gpu_node.size)
+    bg["node_id"].value = float(gpu_node.node_id)
+    # After the triangles, at depth 1 with a <= test: only where no triangle was kept (a
+    # background fragment costs five texture lookups; early depth tests skip it elsewhere).
+    gpu_node.ctx.depth_func = "<="
+    pipe.background_vao.render(moderngl.TRIANGLES, vertices=3)
+
+
 def _draw_triangles(gpu_node: GpuNode, camera: Camera, planes: tuple[float, float], ranges, *,
-                    fill_gaps: bool, n_masks: int) -> None:
+                    fill_gaps: bool) -> None:
     """The triangle part of `draw`: uniforms, then one call per (first, count, tear) range."""
     near, far = planes
     pipe, ctx = gpu_node._pipe, gpu_node.ctx
@@ -562,7 +565,6 @@ def _draw_triangles(gpu_node: GpuNode, camera: Camera, planes: tuple[float, floa
         prog["node_id"].value = float(gpu_node.node_id)
         prog["inv_near"].value = 1.0 / near
         prog["inv_log_range"].value = 1.0 / math.log(far / near)
-        prog["n_masks"].value = n_masks
         if "fill" in prog:  # the real-triangle program has no gaps, and the compiler drops it there
             prog["fill"].value = bool(fill_gaps)
     pipe.tear_program["eye_rel"].value = tuple(float(x) for x in np.asarray(camera.eye) - gpu_node.center)
@@ -604,8 +606,7 @@ def render(gpu_node: GpuNode, camera: Camera, *, fill_gaps: bool = False, cull: 
     -------
     NodeView
     """
-    if gpu_node._released:
-        raise ValueError("this GpuNode was released; upload the node again with GpuNode(ctx, mesh, node)")
+    gpu_node.check_live()
     t0 = time.perf_counter()
     fbo = gpu_node._pipe.framebuffer(camera.width, camera.height)
     fbo.use()

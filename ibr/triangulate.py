@@ -59,6 +59,7 @@ import numpy as np
 from ibr.cubemap import AXIS, RIGHT, UP
 from ibr.mesh import Mesh, MeshStats
 from ibr.node import Node
+from ibr.errors import InputError
 from ibr.tol import tol
 
 METHODS = ("topdown", "bottomup", "grid")
@@ -603,7 +604,7 @@ def _bottomup_budget(sm: _Samples, tris: list[np.ndarray], max_error: float,
     coarsest = _bottomup(sm, hi)
     floor = _kept_count(sm, coarsest)
     if floor > max_triangles:
-        raise ValueError(f"max_triangles={max_triangles} is below the {floor} triangles the node's "
+        raise InputError(f"max_triangles={max_triangles} is below the {floor} triangles the node's "
                          "silhouettes and seams need with method='bottomup'; allow at least that many")
     lo, best = max_error, coarsest
     for _ in range(12):
@@ -690,7 +691,7 @@ def _topdown(sm: _Samples, max_error: float, max_triangles: int | None) -> list[
         p = np.concatenate([c[2] for c in cands])
         if max_triangles is not None:
             if total > max_triangles:
-                raise ValueError(f"max_triangles={max_triangles} is below the {total} triangles the "
+                raise InputError(f"max_triangles={max_triangles} is below the {total} triangles the "
                                  "node's borders and silhouettes need; allow at least that many")
             # Each sample inserted inside a triangle adds two triangles.
             room = (max_triangles - total) // 2
@@ -724,7 +725,7 @@ def triangulate(node: Node, *, method: str = "bottomup", max_error: float = 0.5,
     max_error : bound on the reprojection error in face pixels for the reference baseline (see the
         module docstring), > 0. ``grid`` ignores it (its error is zero but for seam sharing).
     max_triangles : optional triangle budget (tears included). ``topdown`` stops refining and
-        ``bottomup`` coarsens to meet it; the error it achieved is in ``mesh.stats``. ValueError if
+        ``bottomup`` coarsens to meet it; the error it achieved is in ``mesh.stats``. InputError if
         the node's borders and silhouettes alone need more.
 
     Returns
@@ -732,20 +733,20 @@ def triangulate(node: Node, *, method: str = "bottomup", max_error: float = 0.5,
     Mesh with vertices relative to the node centre and its measured error in ``mesh.stats``.
     """
     if method not in METHODS:
-        raise ValueError(f"unknown triangulation method {method!r}; use one of {', '.join(METHODS)}")
+        raise InputError(f"unknown triangulation method {method!r}; use one of {', '.join(METHODS)}")
     if not (isinstance(max_error, (int, float)) and np.isfinite(max_error) and max_error > 0):
-        raise ValueError(f"max_error must be a finite number of pixels > 0 (e.g. 0.5), got {max_error!r}")
+        raise InputError(f"max_error must be a finite number of pixels > 0 (e.g. 0.5), got {max_error!r}")
     if max_triangles is not None and (isinstance(max_triangles, bool) or not isinstance(max_triangles, int)
                                       or max_triangles < 2):
-        raise ValueError(f"max_triangles must be None or an integer >= 2, got {max_triangles!r}")
+        raise InputError(f"max_triangles must be None or an integer >= 2, got {max_triangles!r}")
     if node.size < 2:
-        raise ValueError(f"cannot triangulate a node with {node.size}-pixel faces; render at least 2x2 per face")
+        raise InputError(f"cannot triangulate a node with {node.size}-pixel faces; render at least 2x2 per face")
     t0 = time.perf_counter()
     sm = _samples(node)
     if method == "grid":
         mesh = _assemble(node, sm, _grid(sm), method=method, max_error=max_error, t0=t0)
         if max_triangles is not None and mesh.num_triangles > max_triangles:
-            raise ValueError(f"max_triangles={max_triangles} is below the {mesh.num_triangles} triangles "
+            raise InputError(f"max_triangles={max_triangles} is below the {mesh.num_triangles} triangles "
                              "of this grid mesh; use method='bottomup' or 'topdown' for a budget")
         return mesh
     if method == "bottomup":

@@ -7,9 +7,79 @@ import re
 import numpy as np
 import pytest
 
+from harness import bench, bench_report
 from harness.bench import pareto_front
 from harness.cli import main
-from ibr.merge import PAPER_STRATEGIES
+from harness.report import PAPER_FPS
+from ibr.merge import PAPER_STRATEGIES, STRATEGIES
+
+POINT_KEYS = ["face_resolution", "method", "max_error_px", "label", "nodes", "strategy", "triangles",
+              "measured_max_px", "psnr", "ssim", "flip", "ms_per_frame", "ms_mean", "ms_synthesis_only",
+              "preprocess_s", "triangle_bytes", "texture_bytes", "pareto", "pareto_ssim", "pareto_flip"]
+"""bench.json's keys of a point, in order: what consumers of earlier bench.json files read."""
+HEADLINE_KEYS = ["synthesis_vs_render", "synthesis_vs_render_strategy", "render_ms_per_frame",
+                 "synthesis_ms_per_frame", "fps", "fps_of_median_frame", "paper_fps", "paper_triangles",
+                 "paper_triangulation", "warm_run_s", "cold_run_s"]
+DOCUMENT_KEYS = ["format", "benchmark", "quick", "scene", "created", "package_version", "machine", "headline",
+                 "targets", "targets_met", "frames", "render", "synthesis_vs_render", "timing_note",
+                 "memory_peak_rss_bytes", "end_to_end", "points"]
+
+
+def _point(j: int, strategy: str, nodes: int = 2) -> bench.BenchPoint:
+    return bench.BenchPoint(
+        face_resolution=64, method="bottomup", max_error_px=0.5, label="64 px bottomup 0.5", nodes=nodes,
+        strategy=strategy, triangles=1000 + j, measured_max_px=0.4, psnr=None if j == 5 else 20.0 + j,
+        ssim=0.8, flip=0.2, ms_per_frame=2.0 + j, ms_mean=2.1 + j, ms_synthesis_only=1.5 + j, preprocess_s=0.3,
+        triangle_bytes=36_000, texture_bytes=1_000_000, pareto=j < 3, pareto_ssim=j == 0, pareto_flip=j == 0)
+
+
+def _result() -> bench.BenchResult:
+    """A hand-made bench run: the paper configuration's strategies, then two 1-node points."""
+    plan = bench.quick_plan()
+    points = tuple(_point(j, s) for j, s in enumerate(STRATEGIES))
+    points += (_point(len(points), "mesh_layering", 1), _point(len(points) + 1, "mesh_layering", 1))
+    return bench.BenchResult(
+        scene="stonehenge", quick=True, created="2026-12-15T00:00:00+00:00", package_version="0.1.0", plan=plan,
+        machine=bench.Machine(cores=2, gl_renderer="llvmpipe", variant="scalar_rgb", cpu="cpu", lp_num_threads="2",
+                              python="3.12", load_average_start=1.0, load_average_end=1.5),
+        frames=bench.Frames(path="short", path_frames=6, step=2, sweep_frames=(0, 2, 4), resolution=(64, 48)),
+        render=bench.RenderTiming(spp=4, integrator="path", ms_per_frame=400.0, ms_per_frame_each=(390.0, 400.0, 410.0)),
+        end_to_end=bench.EndToEnd(command="ibr-harness run stonehenge", cold_run_s=20.0, warm_run_s=70.0),
+        memory_peak_rss_bytes={"start": 10**8, "end": 2 * 10**8},
+        headline=bench.Headline(
+            synthesis_vs_render=400.0 / points[len(STRATEGIES) - 1].ms_per_frame,
+            synthesis_vs_render_strategy=STRATEGIES[-1], render_ms_per_frame=400.0,
+            synthesis_ms_per_frame=points[len(STRATEGIES) - 1].ms_per_frame,
+            fps={s: 100.0 + k for k, s in enumerate(PAPER_STRATEGIES)},
+            fps_of_median_frame={s: 101.0 + k for k, s in enumerate(PAPER_STRATEGIES)}, paper_fps=dict(PAPER_FPS),
+            paper_triangles=points[0].triangles, paper_triangulation=plan.paper, warm_run_s=70.0, cold_run_s=20.0),
+        points=points)
+
+
+def test_document_keeps_the_bench_json_keys():
+    result = _result()
+    doc = bench.document(result)
+    assert list(doc) == DOCUMENT_KEYS
+    assert list(doc["headline"]) == HEADLINE_KEYS and all(list(p) == POINT_KEYS for p in doc["points"])
+    assert doc["headline"]["paper_triangulation"] == {"method": "bottomup", "max_error_px": 0.5,
+                                                      "face_resolution": 64, "why": result.plan.paper_note}
+    assert doc["targets_met"] == {"synthesis_vs_render": False, "warm_run_s": False, "cold_run_s": True}
+    assert list(doc["synthesis_vs_render"]) == list(STRATEGIES)
+    assert doc["synthesis_vs_render"]["mesh_layering"] == pytest.approx(400.0 / 2.0)
+    assert doc["frames"]["sweep_frames"] == [0, 2, 4] and doc["frames"]["resolution"] == [64, 48]
+    assert "every 2th frame" in doc["frames"]["note"]
+    assert set(doc["render"]) == {"spp", "integrator", "ms_per_frame", "ms_per_frame_each", "note"}
+    assert set(doc["end_to_end"]) == {"command", "cold_run_s", "warm_run_s", "note"}
+    assert json.loads(json.dumps(doc, allow_nan=False)) == doc  # plain JSON, nothing typed left
+
+
+def test_write_bench_writes_both_files_from_a_typed_result(tmp_path):
+    json_path, html_path = bench_report.write_bench(_result(), tmp_path / "out")
+    assert json.loads(json_path.read_text()) == bench.document(_result())
+    html = html_path.read_text()
+    assert len(re.findall(r'<img[^>]*\ssrc="data:image/png;base64,', html)) == 3
+    assert "<td>\u2014</td>" in html  # the undefined PSNR
+    assert html.count('<tr class="front">') == 3 and "warm ibr-harness run</td><td>70.0 s" in html
 
 
 def test_pareto_front_matches_brute_force():

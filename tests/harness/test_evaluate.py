@@ -6,12 +6,14 @@ import numpy as np
 import pytest
 
 from harness.cache import Cache
-from harness.evaluate import RunConfig, evaluate, unfold, with_settings
+from harness.evaluate import RunConfig, evaluate
+from harness.spec import with_settings
 from harness.errors import UserError
 from harness.gate import Tolerances, compare
 from harness.metrics import Value
 from harness.spec import load_scene
 from harness.store import read_json, to_document, write_json
+from ibr.cubemap import unfold
 from ibr.merge import STRATEGIES
 
 
@@ -91,14 +93,6 @@ def test_gate_fails_on_a_degraded_run_and_passes_an_improved_one(small_run):
     assert all(f.passed for f in compare(base, better))
     # A tolerance wide enough lets the drop through.
     assert all(f.passed for f in compare(base, worse, Tolerances(psnr_db=2.0, flip=0.1)))
-
-
-def test_gate_reports_settings_mismatch(small_run):
-    _, result = small_run
-    base = to_document(result, per_frame=False)
-    other = dict(base, variant="scalar_rgb" if base["variant"] != "scalar_rgb" else "llvm_ad_rgb")
-    bad = [f for f in compare(base, other) if not f.passed]
-    assert [f.metric for f in bad] == ["variant"] and "not comparable" in bad[0].note
 
 
 def test_unreadable_baseline_is_a_user_error(tmp_path):

@@ -8,7 +8,7 @@ import pytest
 
 from harness import stress
 from harness.cli import main
-from harness.stress import Case, Scene, cast, cast_node, cast_view
+from harness.stress import InvarianceCase, RejectCase, Scene, cast, cast_node, cast_view
 from ibr.camera import Camera
 
 CASES = ["scale_1e-3", "scale_1e3", "scale_1e4", "translate_1e5", "translate_1e6", "observer_at_centre",
@@ -22,25 +22,35 @@ CASES = ["scale_1e-3", "scale_1e3", "scale_1e4", "translate_1e5", "translate_1e6
 
 @pytest.fixture(scope="module")
 def quick_run(tmp_path_factory, gl_ctx, mitsuba_variant):
-    """One ``stress --quick`` run (a few seconds): exit status, printed table and output folder."""
+    """One ``stress --quick`` run (a few seconds): exit status, printed table, output folder and the
+    cases `stress.run_all` returned to the command."""
     out = tmp_path_factory.mktemp("stress")
     import contextlib
     import io
 
+    cases = []
+    run_all = stress.run_all
+
+    def recording(**kwargs):
+        cases.extend(run_all(**kwargs))
+        return cases
+
     buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):
+    with contextlib.redirect_stdout(buf), pytest.MonkeyPatch.context() as mp:
+        mp.setattr(stress, "run_all", recording)
         rc = main(["stress", "--quick", "--out", str(out), "--cache-dir", str(out / "cache"),
                    "--variant", mitsuba_variant])
-    return rc, buf.getvalue(), out
+    return rc, buf.getvalue(), out, cases
 
 
 def test_quick_suite_passes_every_case_and_writes_its_report(quick_run):
-    rc, printed, out = quick_run
+    rc, printed, out, cases = quick_run
     doc = json.loads((out / "stress.json").read_text())
     failed = [c for c in doc["cases"] if not c["passed"]]
     assert not failed, failed
     assert rc == 0
     assert [c["name"] for c in doc["cases"]] == CASES
+    assert doc["cases"] == [{"name": c.name, "passed": c.passed, "figure": c.figure} for c in cases]
     assert all(c["figure"] for c in doc["cases"])
     assert doc["quick"] is True and doc["passed"] is True
     assert doc["variant"] and doc["gl_renderer"] and doc["machine"]
@@ -51,11 +61,12 @@ def test_quick_suite_passes_every_case_and_writes_its_report(quick_run):
 
 
 def test_scale_and_translation_figures_are_within_a_tenth_of_a_db(quick_run):
-    doc = json.loads(quick_run[2].joinpath("stress.json").read_text())
-    for c in doc["cases"]:
-        if c["name"].startswith(("scale_", "translate_")):
-            db = float(c["figure"].split("|dPSNR|")[1].split("dB")[0])
-            assert db <= stress.PSNR_TOL_DB, c
+    moved = [c for c in quick_run[3] if c.name.startswith(("scale_", "translate_"))]
+    assert [c.name for c in moved] == CASES[:5]
+    for c in moved:
+        assert isinstance(c, InvarianceCase) and c.strategy in stress.STRATEGIES
+        assert c.dpsnr_db <= stress.PSNR_TOL_DB, c
+        assert f"max |dPSNR| {c.dpsnr_db:.4f} dB" in c.figure
 
 
 def test_moved_nodes_are_what_casting_the_moved_scene_gives():
@@ -93,12 +104,12 @@ def test_cast_gives_exact_planar_depth_and_sky():
 
 
 def test_reports_show_failures():
-    cases = [Case("a_case", True, "fine"), Case("b", False, "x | y")]
+    cases = [RejectCase(name="a_case", passed=True, message="fine"), RejectCase(name="b", passed=False, message="x | y")]
     t = stress.table(cases)
-    assert "a_case  pass  fine" in t and "FAIL" in t.splitlines()[1]
+    assert "a_case  pass  rejected: fine" in t and "FAIL" in t.splitlines()[1]
     md = stress.markdown({"quick": True, "variant": "v", "gl_renderer": "g", "machine": "m",
-                          "cases": [c.__dict__ for c in cases]})
-    assert "| b | **FAIL** | x \\| y |" in md and "1 of 2 cases passed" in md
+                          "cases": [stress.case_document(c) for c in cases]})
+    assert "| b | **FAIL** | rejected: x \\| y |" in md and "1 of 2 cases passed" in md
 
 
 def test_out_must_be_a_folder(tmp_path, capsys):
@@ -111,6 +122,6 @@ def test_out_must_be_a_folder(tmp_path, capsys):
 def test_sky_next_to_a_node_silhouette_is_not_tinted(gl_ctx):
     """At face 64 the parallax band once showed sphere colour as sky (0.28 off); now the sky only."""
     case = stress.background_cases(64, 64)[0]
+    assert isinstance(case, stress.SkyCase)
     assert case.passed, case.figure
-    err = float(case.figure.split("max sky colour error ")[1].split()[0])
-    assert err < 0.01, case.figure
+    assert case.max_sky_error < 0.01, case.figure

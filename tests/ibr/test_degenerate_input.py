@@ -78,7 +78,7 @@ def test_invalid_depth_is_rejected_or_masked(gl_ctx, depth, hit_p, seed):
     except ValueError as e:
         assert bad.any()
         assert "depth" in str(e) and "mask_invalid_depth" in str(e)  # names the problem and the fix
-    d, h, n = mask_invalid_depth(good.color, depth, hit, good.normal)
+    d, h, n = mask_invalid_depth(depth, hit)
     assert n == int(bad.sum())
     assert_usable(Node(good.center, good.color, d, h, good.normal), gl_ctx)
 

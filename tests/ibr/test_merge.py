@@ -8,8 +8,9 @@ import pytest
 
 from ibr.camera import Camera
 from ibr.cubemap import face_directions
-from ibr.merge import PAPER_STRATEGIES, STRATEGIES, MergeOptions, Synthesizer, node_weights
+from ibr.merge import PAPER_STRATEGIES, STRATEGIES, MergeOptions, Synthesizer
 from ibr.mesh import Mesh, MeshStats
+from ibr.navigate import node_weights
 from ibr.node import Node
 from ibr.reproject import COVERAGE_REAL, GpuNode, render
 from ibr.triangulate import triangulate

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 from ibr.camera import Camera
-from ibr.merge import MergeOptions, Synthesizer, node_weights
-from ibr.navigate import WorkingSet, nearest_nodes
-from ibr.reproject import upload_count
+from ibr.merge import MergeOptions, Synthesizer
+from ibr.navigate import WorkingSet, nearest_nodes, node_weights
+from ibr.reproject import GpuNode, render, upload_count
 from ibr.triangulate import triangulate
 from tests.ibr.test_merge import GREEN, RED, plane_node
 
@@ -144,3 +144,22 @@ def test_working_set_rejects_more_nodes_than_it_holds(gl_ctx, plane_nodes):
         assert ws.uploads == 3
     with pytest.raises(ValueError, match="one mesh per node"):
         WorkingSet(gl_ctx, nodes, meshes[:2])
+
+
+def test_render_node_is_the_nodes_own_render_with_the_kept_upload(gl_ctx, plane_nodes):
+    nodes, meshes = plane_nodes
+    cam = _path(3.0, 3.0, 1)[0]
+    with Synthesizer(gl_ctx, nodes, meshes) as synth:
+        view = synth.render(cam, "mesh_layering")
+        uploads = synth.uploads
+        for k in view.nodes:
+            alone = synth.render_node(k, cam)
+            with GpuNode(gl_ctx, meshes[k], nodes[k], node_id=k) as g:
+                expect = render(g, cam)
+            for field in ("color", "depth", "coverage", "quality", "stretch", "node_id"):
+                np.testing.assert_array_equal(getattr(alone, field), getattr(expect, field), err_msg=field)
+        assert synth.uploads == uploads  # the view's nodes were live already
+        with pytest.raises(IndexError, match="out of range"):
+            synth.render_node(len(nodes), cam)
+        with pytest.raises(IndexError, match="out of range"):
+            synth.render_node(-1, cam)

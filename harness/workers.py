@@ -1,0 +1,43 @@
+"""Worker processes that end when their parent does, however it ends (``kill -9`` included).
+
+A pool's workers otherwise outlive a killed parent: re-parented to init, each holding its memory
+and the multiprocessing resource tracker's pipe (so the tracker lives on too) for good.
+"""
+from __future__ import annotations
+
+import ctypes
+import os
+import signal
+import threading
+import time
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
+
+PR_SET_PDEATHSIG = 1
+"""Linux prctl(2) option: the signal this process gets when its parent dies."""
+WATCH_INTERVAL_S = 0.5
+"""Where prctl is missing, how often a worker checks that its parent is alive."""
+
+
+def _watch(parent: int) -> None:
+    while os.getppid() == parent:
+        time.sleep(WATCH_INTERVAL_S)
+    os._exit(1)
+
+
+def _tie_to_parent(parent: int) -> None:
+    """Pool initializer: make the kernel (or, off Linux, a watchdog thread) end this worker with ``parent``."""
+    try:
+        tied = ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL) == 0
+    except (OSError, AttributeError):
+        tied = False
+    if not tied:
+        threading.Thread(target=_watch, args=(parent,), daemon=True).start()
+    if os.getppid() != parent:  # the parent died before the tie was made
+        os._exit(1)
+
+
+def tied_pool(workers: int) -> ProcessPoolExecutor:
+    """A process pool of ``workers`` spawned processes tied to this one."""
+    return ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_tie_to_parent,
+                               initargs=(os.getpid(),))
