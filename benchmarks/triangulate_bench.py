@@ -31,9 +31,10 @@ BOUNDS = (0.05, 0.1, 0.25, 0.5, 1.0, 2.0, 4.0)
 def synthetic_nodes(size: int) -> dict:
     """The test suite's analytic nodes: the off-centre box room with a sphere, and the inside
     of a sphere (smooth, no creases)."""
-    from tests.ibr.test_triangulate import SPHERE, inside_sphere_node, room_node
+    from tests.ibr.synthetic import OFFCENTRE_SPHERE, inside_sphere_node, offcentre_room_node
 
-    return {"room+sphere": room_node(size, sphere=SPHERE), "inside-sphere": inside_sphere_node(size)}
+    return {"room+sphere": offcentre_room_node(size, sphere=OFFCENTRE_SPHERE),
+            "inside-sphere": inside_sphere_node(size)}
 
 
 def topdown_triangles_at(rows: list[dict], error: float) -> float | None:

@@ -14,8 +14,8 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter
 
 from harness.bench import TARGETS, BenchPoint, BenchResult, Headline, document
-from harness.errors import UserError
 from harness.html import ENV, figure_uri, num
+from harness.outputs import check_folder
 from harness.store import write_json
 from ibr.atomic import write_text_atomic
 from ibr.merge import PAPER_STRATEGIES, STRATEGIES
@@ -181,8 +181,7 @@ def render_bench_html(result: BenchResult) -> str:
 def write_bench(result: BenchResult, out_dir: Path) -> tuple[Path, Path]:
     """Write ``out_dir/bench.json`` and ``out_dir/bench.html`` (each atomically); returns both paths."""
     out_dir = Path(out_dir)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise UserError(f"output {out_dir} is a file, not a folder; pass another --out")
+    check_folder(out_dir, "output folder")
     out_dir.mkdir(parents=True, exist_ok=True)
     html = render_bench_html(result)  # drawn before anything is written: a failure leaves the old files
     write_json(out_dir / "bench.json", document(result))

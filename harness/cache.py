@@ -21,14 +21,15 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
 
-from ibr.node import read_channels, write_exr_atomic
+from ibr.errors import InputError
+from ibr.exr import CHANNELS, read_channels, write_exr_atomic
 
 CACHE_FORMAT = 1
 """Bump when the meaning of an entry changes, so old entries stop matching."""
 ENV_VAR = "IBR_HARNESS_CACHE"
 DEFAULT_DIR = Path(__file__).resolve().parent.parent / ".cache" / "ibr-harness"
 TEMP_SUFFIX = ".tmp.exr"
-"""Suffix `ibr.node.write_exr_atomic` gives its temporary files."""
+"""Suffix `ibr.exr.write_exr_atomic` gives its temporary files."""
 STALE_TEMP_S = 600.0
 """Age after which a temporary file belongs to a dead writer (a write takes milliseconds)."""
 
@@ -55,8 +56,8 @@ class Expect:
     """The entry's ``ibr_kind`` header value (``node-face``, ``truth``)."""
     shape: tuple[int, int]
     """(height, width) of every channel."""
-    channels: tuple[str, ...]
-    """Channels that must be present."""
+    channels: tuple[str, ...] = CHANNELS
+    """Channels that must be present (by default every channel of the codec, `ibr.exr.CHANNELS`)."""
     labels: tuple[tuple[str, str], ...] = ()
     """Further identifying header (name, value) pairs that must match exactly, e.g. the face."""
     check: Callable[[dict], str | None] | None = None
@@ -126,7 +127,7 @@ class Cache:
             path = self.path(key)
             try:
                 header, channels = read_channels(path)
-            except ValueError:  # read_channels' error for a damaged or truncated file
+            except InputError:  # read_channels' error for a damaged or truncated file
                 problem = "not a readable OpenEXR file"
             else:
                 problem = expect.problem(key, header, channels)

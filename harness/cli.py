@@ -118,14 +118,26 @@ def _add_render(sub) -> None:
 # ---- run and check -------------------------------------------------------------------------
 
 def _add_evaluation(p: argparse.ArgumentParser) -> None:
+    """The options of an evaluation; their defaults are `harness.evaluate.RunConfig`'s own."""
+    from dataclasses import fields
+
+    from harness.evaluate import RunConfig
+    from ibr.triangulate import METHODS
+
+    default = {f.name: f.default for f in fields(RunConfig)}
     p.add_argument("--path", default=None, help="camera path (default: the scene's first)")
     p.add_argument("--strategies", default=None,
                    help="comma-separated strategies (default: all of them)")
-    p.add_argument("--method", default="bottomup", help="triangulation method: topdown, bottomup or grid")
-    p.add_argument("--max-error", type=float, default=0.5, help="triangulation error bound, pixels (default 0.5)")
+    p.add_argument("--method", default=default["method"],
+                   help=f"triangulation method: {', '.join(METHODS)} (default %(default)s)")
+    p.add_argument("--max-error", type=float, default=default["max_error"],
+                   help="triangulation error bound, pixels (default %(default)s)")
     p.add_argument("--face-resolution", type=int, default=None, help="override the scene's cube face size")
     p.add_argument("--spp", type=int, default=None, help="override the scene's samples per pixel")
-    p.add_argument("--workers", type=int, default=1, help="scoring processes (default 1; 0 scores in-process)")
+    p.add_argument("--workers", type=int, default=default["workers"],
+                   help="scoring processes (default %(default)s; 0 scores in-process)")
+    p.add_argument("--equivalence-db", type=float, default=default["equivalence_db"],
+                   help="paired PSNR differences within this many dB read 'tied in practice' (default %(default)s)")
     _add_common(p)
 
 
@@ -136,15 +148,17 @@ def _evaluate(args, *, out: Path | None = None):
     """
     from harness import preflight
     from harness.evaluate import RunConfig, evaluate
+    from harness.gate import requested_strategies
     from harness.render import effective_settings
     from harness.spec import load_scene, with_settings
     from harness.variant import resolve_variant
 
     spec = with_settings(load_scene(args.scene), face_resolution=args.face_resolution, spp=args.spp)
     path = spec.path(args.path)
-    strategies = tuple(s.strip() for s in args.strategies.split(",") if s.strip()) if args.strategies else None
+    strategies = requested_strategies(args.strategies)
     config = RunConfig(**({"strategies": strategies} if strategies is not None else {}), method=args.method,
-                       max_error=args.max_error, workers=args.workers)
+                       max_error=args.max_error, workers=args.workers,
+                       equivalence_db=args.equivalence_db)
     cache = _cache(args)
     preflight.check(spec, [path], out=out, cache_root=cache.root, writes_renders=False)
     variant = resolve_variant(args.variant)

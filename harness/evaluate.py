@@ -2,9 +2,12 @@
 
 The chain, once per run: render or take from the cache the nodes (only the faces the path can
 see) and the ground-truth frames; triangulate each node once; synthesize every frame with every
-strategy on the GPU; score each synthesis against its frame on display-referred images (in
-worker processes, while the GPU goes on); render a second ground truth with another seed on a
-subset of frames for the noise floor; aggregate with confidence intervals.
+strategy, and with the nearest node alone (the reference row), on the GPU; classify each frame's
+regions from geometry once (`harness.regions`: what the frame's nodes saw, and its edges); score each
+synthesis against its frame on display-referred images, whole and per region, from one SSIM and one
+FLIP map per image (in worker processes, while the GPU goes on); render a second ground truth with
+another seed on a subset of frames for the noise floor; aggregate with confidence intervals, pooled
+PSNRs and each strategy's error budget over the regions.
 """
 from __future__ import annotations
 
@@ -26,11 +29,13 @@ from harness import metrics
 from harness.cache import Cache
 from harness.errors import UserError
 from harness.metrics import Value
+from harness.regions import CLASSES, REGIONS, SPLIT, Regions, classify
 from harness.render import Frame, needed_faces, render_node, render_truth, scene_hash
-from harness.results import (FrameScore, NodeSummary, NoiseFloor, Provenance, RunResult, StrategyImages,
+from harness.results import (Budget, BudgetShare, FrameScore, NodeSummary, NoiseFloor, PixelComparison, PixelError,
+                             Provenance, RegionResult, RegionScore, RunResult, SecondNode, StrategyImages,
                              StrategyResult, Strip)
 from harness.spec import PathSpec, SceneSpec
-from harness.stats import Comparison, Estimate, mean_ci, paired
+from harness.stats import EQUIVALENCE_DB, UNBOUNDED, Comparison, Estimate, mean_ci, paired
 from harness.workers import tied_pool
 from ibr.camera import Camera
 from ibr.cubemap import face_camera, unfold
@@ -42,6 +47,20 @@ from ibr.reproject import COVERAGE_REAL
 from ibr.triangulate import METHODS, triangulate
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
+REFERENCE = "nearest_node"
+"""Name of the reference row: the nearest node alone, with gap fill (`RunResult.reference`)."""
+REFERENCE_SOURCE = "reference: the nearest node alone, gap fill on"
+"""Its ``source``."""
+REFERENCE_STRATEGY = "mesh_layering"
+"""The strategy the reference runs with one node per view: its own real geometry, else its gap fill or sky."""
+WORST_REASONS = ("worst PSNR", "2nd-worst PSNR")
+"""Labels of the frames pictured for the lowest mean PSNR across strategies (besides the first, middle and
+last), worst first: one frame per label."""
+
+
+METRIC_BOUNDS = {"psnr": UNBOUNDED, "ssim": (-1.0, 1.0), "flip": (0.0, 1.0), "tear_coverage": (0.0, 1.0),
+                 "ms": (0.0, math.inf)}
+"""Each metric's range: its confidence intervals stay inside it (`harness.stats.mean_ci`)."""
 
 
 @dataclass(frozen=True)
@@ -64,6 +83,8 @@ class RunConfig:
     with 1, 132 s with 2."""
     timed_frames: int = 50
     """Frames (evenly spaced) timed again on an idle machine; the others' times are NaN."""
+    equivalence_db: float = EQUIVALENCE_DB
+    """Practical-equivalence margin of paired PSNR verdicts, dB: smaller differences are ties."""
 
     def __post_init__(self) -> None:
         bad = [s for s in self.strategies if s not in STRATEGIES]
@@ -77,6 +98,9 @@ class RunConfig:
             raise UserError(f"max_error must be > 0 pixels, got {self.max_error}")
         if self.noise_frames < 1 or self.workers < 0 or self.timed_frames < 1:
             raise UserError("noise_frames and timed_frames must be >= 1 and workers >= 0")
+        if not (math.isfinite(self.equivalence_db) and self.equivalence_db >= 0):
+            raise UserError(f"the equivalence margin must be a finite number of dB >= 0 (e.g. 0.1), "
+                            f"got {self.equivalence_db}")
 
 
 @dataclass(frozen=True)
@@ -107,16 +131,20 @@ class _Run:
 
 @dataclass(frozen=True)
 class ScoreJob:
-    """One frame's display images, sent to a scoring worker."""
+    """One frame's display images and regions, sent to a scoring worker."""
 
     truth: np.ndarray
     """Ground truth, sRGB display values (H, W, 3)."""
     hit: np.ndarray
     """Where ground truth sees geometry, bool (H, W)."""
     images: tuple[np.ndarray, ...]
-    """Each strategy's synthesis, sRGB display values (H, W, 3), in strategy order."""
+    """Each strategy's synthesis, sRGB display values (H, W, 3), in strategy order, then the reference's."""
     reals: tuple[np.ndarray, ...]
-    """Each strategy's real-geometry mask (neither tear nor background), bool (H, W)."""
+    """Each image's real-geometry mask (neither tear nor background), bool (H, W), in the same order."""
+    second: tuple[np.ndarray | None, ...]
+    """Per strategy, where a node other than the nearest supplied colour, bool (H, W); None: one node."""
+    regions: Regions
+    """The frame's regions (from geometry: the same for every strategy)."""
     want_maps: bool
     """Whether to keep the FLIP error maps (only the picture strips' frames need them)."""
 
@@ -132,13 +160,27 @@ class Scored:
 
 
 @dataclass(frozen=True)
+class FrameScores:
+    """Every image of one frame scored: the strategies, the reference, and each pair of strategies."""
+
+    strategies: tuple[Scored, ...]
+    """Each strategy's scores, in strategy order."""
+    reference: Scored
+    """The nearest node alone's."""
+    pairs: tuple[PixelError, ...]
+    """Per pair of strategies (`itertools.combinations` order): the pixels where they differ, with each's error."""
+
+
+@dataclass(frozen=True)
 class FrameSynthesis:
-    """One frame synthesized by every strategy and by each node alone."""
+    """One frame synthesized by every strategy, by the nearest node alone, and by each node alone."""
 
     job: ScoreJob
-    """Its display images, to score."""
+    """Its display images and regions, to score."""
     views: tuple[View, ...]
     """Each strategy's merged view, in strategy order."""
+    nodes: tuple[int, ...]
+    """The nodes its strategies drew (its regions' nodes)."""
     single_node_tears: tuple[Value, ...]
     """Each node's tear coverage when it alone draws the frame, in node order."""
     render_ms: float
@@ -149,33 +191,78 @@ class FrameSynthesis:
 class Synthesis:
     """The synthesize-and-score phase over a whole path."""
 
-    scored: tuple[tuple[Scored, ...], ...]
-    """Per frame (outer), per strategy (inner)."""
+    scored: tuple[FrameScores, ...]
+    """Per frame, in frame order."""
     single_node_tears: tuple[tuple[Value, ...], ...]
     """Per node (outer), per frame (inner): that node's tear coverage alone."""
     render_ms: tuple[float, ...]
     """Mitsuba's time per ground-truth frame, milliseconds, in frame order."""
-    strips: tuple[Strip, ...]
-    """Picture strips for the first, middle and last frames."""
+    frame_nodes: tuple[tuple[int, ...], ...]
+    """Per frame, the nodes its strategies drew."""
+    strips: dict[int, Strip]
+    """Picture strips of the first, middle and last frames, by frame."""
 
 
-def _score_image(truth: np.ndarray, hit: np.ndarray, image: np.ndarray, real: np.ndarray,
-                 want_map: bool) -> Scored:
-    """One synthesized display image against the truth display image."""
+_CODES = 2 * len(CLASSES)
+"""Pixel codes class + 4 * edge: every region is a union of codes."""
+_REGION_OF_CODE = np.array([[c % len(CLASSES) == k for c in range(_CODES)] for k in range(len(CLASSES))]
+                           + [[c >= len(CLASSES) for c in range(_CODES)], [c < len(CLASSES) for c in range(_CODES)]],
+                           dtype=np.float64)
+"""(len(REGIONS), codes): which codes make up each region, in `REGIONS` order."""
+
+
+def _region_scores(sq: np.ndarray, smap: np.ndarray | None, fmap: np.ndarray, regions: Regions) -> tuple[RegionScore, ...]:
+    """Each region's pixels, pooled squared error, PSNR and SSIM and FLIP map means, from the frame's maps."""
+    code = (regions.label.astype(np.intp) + len(CLASSES) * regions.edges).ravel()
+    # One weighted bincount per map gives every region's sums in one pass over the frame.
+    sums = np.stack([np.bincount(code, weights=None if m is None else m.ravel(), minlength=_CODES)
+                     for m in (None, sq, fmap, sq if smap is None else smap)], axis=1)
+    out = []
+    for name, (n, se, fl, ss) in zip(REGIONS, _REGION_OF_CODE @ sums):
+        if n == 0:
+            empty = Value(None, "region empty in this frame")
+            out.append(RegionScore(name=name, pixels=0, sq_error=0.0, psnr=empty, ssim=empty, flip=empty))
+            continue
+        ssim = Value(None, f"image smaller than the {metrics.SSIM_WIN}-pixel SSIM window") if smap is None \
+            else Value(float(ss / n))
+        out.append(RegionScore(name=name, pixels=int(n), sq_error=float(se),
+                               psnr=metrics.psnr_of_mse(float(se) / (3 * n), data_range=1.0), ssim=ssim,
+                               flip=Value(float(fl / n))))
+    return tuple(out)
+
+
+def _score_image(job: ScoreJob, image: np.ndarray, real: np.ndarray, sq: np.ndarray) -> Scored:
+    """One synthesized display image against the truth display image (``sq``: its squared error per pixel)."""
+    truth, hit = job.truth, job.hit
     fl, fmap = metrics.flip(truth, image)
-    whole, geometry = metrics.ssim_means(truth, image, data_range=1.0, masks=(None, hit))
+    mean, smap = metrics.ssim_map(truth, image, data_range=1.0)
+    whole, geometry = (metrics.ssim_masked(mean, smap, m) for m in (None, hit))
     flip_geometry = Value(float(fmap[hit].mean())) if hit.any() else Value(None, "ground truth sees no geometry")
     score = FrameScore(psnr=metrics.psnr(truth, image, data_range=1.0), ssim=whole, flip=fl,
                        psnr_geometry=metrics.psnr(truth, image, data_range=1.0, mask=hit), ssim_geometry=geometry,
                        flip_geometry=flip_geometry, tear_coverage=metrics.tear_coverage(real, hit),
-                       ms_synthesis=math.nan, ms_total=math.nan)
-    return Scored(score=score, error=fmap.astype(np.float32) if want_map else None)
+                       ms_synthesis=math.nan, ms_total=math.nan, pixels=int(hit.size), sq_error=float(sq.sum()),
+                       regions=_region_scores(sq, smap, fmap, job.regions))
+    return Scored(score=score, error=fmap.astype(np.float32) if job.want_maps else None)
 
 
-def _score(job: ScoreJob) -> tuple[Scored, ...]:
-    """Each strategy's scores on one frame, in strategy order (a worker's job)."""
-    return tuple(_score_image(job.truth, job.hit, image, real, job.want_maps)
-                 for image, real in zip(job.images, job.reals))
+def _pixel_error(mask: np.ndarray, sq: np.ndarray, sq_other: np.ndarray) -> PixelError:
+    """Both images' squared errors summed over ``mask``."""
+    return PixelError(pixels=int(np.count_nonzero(mask)), sq_error=float(sq[mask].sum()),
+                      sq_error_other=float(sq_other[mask].sum()))
+
+
+def _score(job: ScoreJob) -> FrameScores:
+    """Every image of one frame scored (a worker's job)."""
+    sq = [np.sum((job.truth - image) ** 2, axis=-1, dtype=np.float64) for image in job.images]
+    scored = [_score_image(job, image, real, e) for image, real, e in zip(job.images, job.reals, sq)]
+    n = len(job.second)
+    strategies = tuple(dataclasses.replace(sc, score=dataclasses.replace(
+        sc.score, second_node=None if m is None else _pixel_error(m, sq[j], sq[n])))
+        for j, (sc, m) in enumerate(zip(scored[:n], job.second)))
+    pairs = tuple(_pixel_error(np.any(job.images[i] != job.images[j], axis=-1), sq[i], sq[j])
+                  for i, j in itertools.combinations(range(n), 2))
+    return FrameScores(strategies=strategies, reference=scored[n], pairs=pairs)
 
 
 class _Scorer:
@@ -185,7 +272,7 @@ class _Scorer:
         self._workers = workers
         self._pool = tied_pool(workers) if workers else None
         self._pending: deque[Future] = deque()
-        self._scored: list[tuple[Scored, ...]] = []
+        self._scored: list[FrameScores] = []
 
     def __enter__(self) -> "_Scorer":
         return self
@@ -202,7 +289,7 @@ class _Scorer:
         self._pending.append(self._pool.submit(_score, job))
         self._collect(block=False)
 
-    def finish(self) -> tuple[tuple[Scored, ...], ...]:
+    def finish(self) -> tuple[FrameScores, ...]:
         """Every submitted frame's scores, in frame order, once all are done."""
         self._collect(block=True)
         return tuple(self._scored)
@@ -246,54 +333,116 @@ def _nodes_and_meshes(run: _Run) -> tuple[list[Node], list[Mesh]]:
     return nodes, [triangulate(n, method=run.config.method, max_error=run.config.max_error) for n in nodes]
 
 
-def _synthesize_frame(run: _Run, syn: Synthesizer, camera: Camera, n_nodes: int, want_maps: bool) -> FrameSynthesis:
-    """``camera``'s ground truth, its synthesis by every strategy, and each node's tears alone."""
+@dataclass(frozen=True, eq=False)
+class _Gpu:
+    """What synthesizes a run's frames: the nodes, the strategies' synthesizer and the reference's."""
+
+    nodes: tuple[Node, ...]
+    """Every node of the scene (their depth maps classify each frame's regions)."""
+    syn: Synthesizer
+    """Synthesizes the strategies (``RunConfig.options``)."""
+    reference: Synthesizer
+    """Synthesizes the reference: the same options with one node per view."""
+
+
+def _second(view: View) -> np.ndarray | None:
+    """Where a node other than the nearest supplied colour to ``view``; None if it drew one node."""
+    return np.any(view.contributions[..., 1:] > 0, axis=-1) if len(view.nodes) > 1 else None
+
+
+def _synthesize_frame(run: _Run, gpu: _Gpu, camera: Camera, want_maps: bool) -> FrameSynthesis:
+    """``camera``'s ground truth and regions, its synthesis by every strategy and the reference, and each
+    node's tears alone."""
     truth = run.truth(camera)
-    views = tuple(syn.render(camera, s) for s in run.config.strategies)
-    singles = tuple(metrics.tear_coverage(syn.render_node(k, camera).coverage == COVERAGE_REAL, truth.hit)
-                    for k in range(n_nodes))
+    views = tuple(gpu.syn.render(camera, s) for s in run.config.strategies)
+    ref = gpu.reference.render(camera, REFERENCE_STRATEGY)
+    singles = tuple(metrics.tear_coverage(gpu.syn.render_node(k, camera).coverage == COVERAGE_REAL, truth.hit)
+                    for k in range(len(gpu.nodes)))
+    used = tuple(sorted(set().union(*(v.nodes for v in views))))
+    regions = classify(truth.depth, truth.hit, truth.normal, camera=camera, nodes=[gpu.nodes[k] for k in used])
     job = ScoreJob(truth=metrics.to_display(truth.color), hit=truth.hit,
-                   images=tuple(metrics.to_display(v.color) for v in views),
-                   reals=tuple(~v.tear & ~v.background for v in views), want_maps=want_maps)
-    return FrameSynthesis(job=job, views=views, single_node_tears=singles,
+                   images=tuple(metrics.to_display(v.color) for v in views + (ref,)),
+                   reals=tuple(~v.tear & ~v.background for v in views + (ref,)),
+                   second=tuple(_second(v) for v in views), regions=regions, want_maps=want_maps)
+    return FrameSynthesis(job=job, views=views, nodes=used, single_node_tears=singles,
                           render_ms=float(truth.meta.get("render_seconds", float("nan"))) * 1e3)
 
 
-def _strip(frame: int, synthesis: FrameSynthesis, scored: tuple[Scored, ...], strategies: tuple[str, ...]) -> Strip:
-    """The picture strip of ``frame``."""
-    images = zip(strategies, synthesis.job.images, scored, synthesis.views)
-    return Strip(frame=frame, truth=synthesis.job.truth, strategies=tuple(
-        StrategyImages(name=s, image=image, error=sc.error, tear=v.tear, contributions=v.contributions, nodes=v.nodes)
-        for s, image, sc, v in images))
+def _strip(frame: int, synthesis: FrameSynthesis, scored: FrameScores, strategies: tuple[str, ...],
+           reason: str) -> Strip:
+    """The picture strip of ``frame``, pictured for ``reason``."""
+    images = zip(strategies, synthesis.job.images, scored.strategies, synthesis.views)
+    return Strip(frame=frame, truth=synthesis.job.truth, reason=reason, regions=synthesis.job.regions,
+                 strategies=tuple(StrategyImages(name=s, image=image, error=sc.error, tear=v.tear,
+                                                 contributions=v.contributions, nodes=v.nodes)
+                                  for s, image, sc, v in images))
 
 
-def _synthesize_and_score(run: _Run, syn: Synthesizer, cams: list[Camera], n_nodes: int) -> Synthesis:
+def _add_reason(reasons: dict[int, str], frame: int, why: str) -> None:
+    reasons[frame] = f"{reasons[frame]}, {why}" if frame in reasons else why
+
+
+def _fixed_strip_frames(n: int) -> dict[int, str]:
+    """The first, middle and last frames of ``n``, each with why it is pictured."""
+    reasons: dict[int, str] = {}
+    for i, why in ((0, "first"), (n // 2, "middle"), (n - 1, "last")):
+        _add_reason(reasons, i, why)
+    return reasons
+
+
+def _worst_frames(scored: tuple[FrameScores, ...]) -> list[int]:
+    """The ``len(WORST_REASONS)`` frames of lowest mean PSNR across strategies, worst first (undefined PSNRs skipped)."""
+    means = {i: np.mean(v) for i, f in enumerate(scored)
+             if (v := [sc.score.psnr.value for sc in f.strategies if sc.score.psnr.value is not None])}
+    return sorted(means, key=lambda i: (means[i], i))[:len(WORST_REASONS)]
+
+
+def _synthesize_and_score(run: _Run, gpu: _Gpu, cams: list[Camera]) -> Synthesis:
     """Every frame synthesized on the GPU and scored against its ground truth, in frame order."""
-    strip_frames = sorted({0, len(cams) // 2, len(cams) - 1})
+    reasons = _fixed_strip_frames(len(cams))
     kept: dict[int, FrameSynthesis] = {}
-    singles, render_ms = [], []
+    singles, render_ms, used = [], [], []
     with _Scorer(run.config.workers) as scorer:
         for i, cam in enumerate(run.bar(cams, f"{run.spec.name}/{run.path.name}", "frame")):
-            frame = _synthesize_frame(run, syn, cam, n_nodes, want_maps=i in strip_frames)
+            frame = _synthesize_frame(run, gpu, cam, want_maps=i in reasons)
             scorer.submit(frame.job)
             singles.append(frame.single_node_tears)
             render_ms.append(frame.render_ms)
-            if i in strip_frames:
+            used.append(frame.nodes)
+            if i in reasons:
                 kept[i] = frame
         scored = scorer.finish()
     return Synthesis(scored=scored, single_node_tears=tuple(zip(*singles)), render_ms=tuple(render_ms),
-                     strips=tuple(_strip(i, kept[i], scored[i], run.config.strategies) for i in strip_frames))
+                     frame_nodes=tuple(used),
+                     strips={i: _strip(i, kept[i], scored[i], run.config.strategies, why) for i, why in reasons.items()})
 
 
-def _time_frames(run: _Run, syn: Synthesizer, cams: list[Camera]) -> np.ndarray:
-    """Synthesis and total milliseconds, (frames, strategies, 2): NaN off the evenly spaced timed frames."""
+def _strips(run: _Run, gpu: _Gpu, cams: list[Camera], synthesis: Synthesis) -> tuple[Strip, ...]:
+    """The first, middle and last frames' strips and the worst frames', in frame order.
+
+    The worst are known only once every frame is scored, so they are synthesized (deterministically)
+    and scored again here, rather than keeping every frame's images in memory until then.
+    """
+    strips = dict(synthesis.strips)
+    for i, why in zip(_worst_frames(synthesis.scored), WORST_REASONS):
+        if i in strips:
+            strips[i] = dataclasses.replace(strips[i], reason=f"{strips[i].reason}, {why}")
+            continue
+        frame = _synthesize_frame(run, gpu, cams[i], want_maps=True)
+        strips[i] = _strip(i, frame, _score(frame.job), run.config.strategies, why)
+    return tuple(strips[i] for i in sorted(strips))
+
+
+def _time_frames(run: _Run, gpu: _Gpu, cams: list[Camera]) -> np.ndarray:
+    """Synthesis and total milliseconds, (frames, strategies + reference, 2): NaN off the evenly spaced
+    timed frames."""
     # Timed apart, once the scoring processes are done, so they do not steal the cores;
     # strategies interleave frame by frame so their ratios hold on a noisy machine.
-    strategies = run.config.strategies
-    ms = np.full((len(cams), len(strategies), 2), np.nan)
+    renders = [(gpu.syn, s) for s in run.config.strategies] + [(gpu.reference, REFERENCE_STRATEGY)]
+    ms = np.full((len(cams), len(renders), 2), np.nan)
     stride = -(-len(cams) // run.config.timed_frames)
     for i in run.bar(range(0, len(cams), stride), "timing", "frame"):
-        for j, s in enumerate(strategies):
+        for j, (syn, s) in enumerate(renders):
             v = syn.render(cams[i], s)
             ms[i, j] = v.seconds_synthesis * 1e3, v.seconds_total * 1e3
     return ms
@@ -304,43 +453,116 @@ def _noise_floor(run: _Run, cams: list[Camera]) -> NoiseFloor:
     n = len(cams)
     picks = sorted(set(np.linspace(0, n - 1, min(run.config.noise_frames, n)).round().astype(int)))
     psnr, ssim, flip = [], [], []
+    sq_error, values = 0.0, 0
     for i in run.bar(picks, "noise floor", "frame"):
         a = metrics.to_display(run.truth(cams[i]).color)
         b = metrics.to_display(run.truth(cams[i], seed=run.spec.render.seed + 1).color)
         psnr.append(metrics.psnr(a, b, data_range=1.0).value)
         ssim.append(metrics.ssim(a, b, data_range=1.0).value)
         flip.append(metrics.flip(a, b)[0].value)
-    return NoiseFloor(psnr=mean_ci(psnr), ssim=mean_ci(ssim), flip=mean_ci(flip), frames=tuple(int(i) for i in picks))
+        sq_error, values = sq_error + float(np.sum((a - b) ** 2, dtype=np.float64)), values + a.size
+    mse = sq_error / values
+    return NoiseFloor(psnr=mean_ci(psnr), ssim=mean_ci(ssim, bounds=METRIC_BOUNDS["ssim"]),
+                      flip=mean_ci(flip, bounds=METRIC_BOUNDS["flip"]), frames=tuple(int(i) for i in picks),
+                      psnr_pooled=metrics.psnr_of_mse(mse, data_range=1.0), mse_pooled=mse)
 
 
-def _strategy_result(name: str, frames: tuple[FrameScore, ...]) -> StrategyResult:
-    """``name``'s frames and their means with 95% intervals."""
+def _pooled(sq_error: float, pixels: int, empty: str) -> Value:
+    """PSNR of a squared error summed over ``pixels`` pixels of three channels; None with ``empty`` if none."""
+    return metrics.psnr_of_mse(sq_error / (3 * pixels), data_range=1.0) if pixels else Value(None, empty)
+
+
+def _region_result(k: int, frames: tuple[FrameScore, ...]) -> RegionResult:
+    """Region ``REGIONS[k]`` of a strategy over the path."""
+    rs = [f.regions[k] for f in frames]
+    n, se = sum(r.pixels for r in rs), sum(r.sq_error for r in rs)
+    ci = lambda attr: mean_ci([getattr(r, attr).value for r in rs], bounds=METRIC_BOUNDS[attr])
+    return RegionResult(name=REGIONS[k], fraction=float(np.mean([r.pixels / f.pixels for r, f in zip(rs, frames)])),
+                        frames=sum(r.pixels > 0 for r in rs), psnr=ci("psnr"),
+                        psnr_pooled=_pooled(se, n, "region empty on every frame"), ssim=ci("ssim"), flip=ci("flip"),
+                        pixels=n, mse=se / (3 * n) if n else None)
+
+
+def _budget(frames: tuple[FrameScore, ...], regions: tuple[RegionResult, ...], noise_mse: float | None) -> Budget:
+    """Each region's share of the squared error and the pooled PSNR with that region at the noise floor."""
+    total, values = sum(f.sq_error for f in frames), 3 * sum(f.pixels for f in frames)
+    pooled = metrics.psnr_of_mse(total / values, data_range=1.0)
+
+    def share(r: RegionResult) -> BudgetShare:
+        se = 0.0 if r.mse is None else r.mse * 3 * r.pixels
+        if r.mse is None or noise_mse is None:
+            fixed = Value(None, "region empty on every frame" if r.mse is None else "no noise floor measured")
+        else:  # a region already below the floor keeps its own error
+            fixed = metrics.psnr_of_mse((total - se + min(r.mse, noise_mse) * 3 * r.pixels) / values, data_range=1.0)
+        gain = fixed.value - pooled.value if fixed.value is not None and pooled.value is not None else None
+        return BudgetShare(region=r.name, share=se / total if total > 0 else None, psnr_if_at_floor=fixed,
+                           gain_db=gain)
+
+    by_name = {r.name: r for r in regions}
+    return Budget(psnr_pooled=pooled, noise_mse=noise_mse, classes=tuple(share(by_name[c]) for c in CLASSES),
+                  split=tuple(share(by_name[c]) for c in SPLIT))
+
+
+def _second_node(frames: tuple[FrameScore, ...]) -> SecondNode | None:
+    """Pooled PSNR with the strategy and with the nearest node alone where a second node coloured."""
+    errs = [f.second_node for f in frames if f.second_node is not None]
+    if not errs:
+        return None
+    n = sum(e.pixels for e in errs)
+    why = "no node other than the nearest supplied colour on any frame"
+    return SecondNode(fraction=n / sum(f.pixels for f in frames),
+                      psnr_strategy=_pooled(sum(e.sq_error for e in errs), n, why),
+                      psnr_nearest_alone=_pooled(sum(e.sq_error_other for e in errs), n, why))
+
+
+def _strategy_result(name: str, source: str, frames: tuple[FrameScore, ...], noise_mse: float | None) -> StrategyResult:
+    """``name``'s frames, their means with 95% intervals, and its pooled, per-region and budget scores."""
     def ci(attr: str) -> Estimate:
-        return mean_ci([getattr(f, attr).value for f in frames])
+        return mean_ci([getattr(f, attr).value for f in frames], bounds=METRIC_BOUNDS[attr])
 
-    return StrategyResult(name=name, source=SOURCES[name], frames=frames, psnr=ci("psnr"), ssim=ci("ssim"),
+    regions = tuple(_region_result(k, frames) for k in range(len(REGIONS)))
+    return StrategyResult(name=name, source=source, frames=frames, psnr=ci("psnr"), ssim=ci("ssim"),
                           flip=ci("flip"), tear_coverage=ci("tear_coverage"),
-                          ms_per_frame=mean_ci([f.ms_total for f in frames]),
-                          ms_synthesis=mean_ci([f.ms_synthesis for f in frames]))
+                          ms_per_frame=mean_ci([f.ms_total for f in frames], bounds=METRIC_BOUNDS["ms"]),
+                          ms_synthesis=mean_ci([f.ms_synthesis for f in frames], bounds=METRIC_BOUNDS["ms"]),
+                          psnr_pooled=_pooled(sum(f.sq_error for f in frames), sum(f.pixels for f in frames),
+                                              "no frames"),
+                          regions=regions, budget=_budget(frames, regions, noise_mse), second_node=_second_node(frames))
 
 
-def _strategy_results(strategies: tuple[str, ...], scored: tuple[tuple[Scored, ...], ...],
-                      ms: np.ndarray) -> tuple[StrategyResult, ...]:
-    """Each strategy's result from the per-frame scores and the timings of `_time_frames`."""
-    results = []
-    for j, s in enumerate(strategies):
-        frames = tuple(dataclasses.replace(frame[j].score, ms_synthesis=float(t[j, 0]), ms_total=float(t[j, 1]))
-                       for frame, t in zip(scored, ms))
-        results.append(_strategy_result(s, frames))
-    return tuple(results)
+def _strategy_results(strategies: tuple[str, ...], scored: tuple[FrameScores, ...], ms: np.ndarray,
+                      noise_mse: float | None) -> tuple[StrategyResult, ...]:
+    """Each strategy's result, then the reference's, from the per-frame scores and `_time_frames`'s times."""
+    def timed(j: int) -> tuple[FrameScore, ...]:
+        return tuple(dataclasses.replace((f.strategies[j] if j < len(strategies) else f.reference).score,
+                                         ms_synthesis=float(t[j, 0]), ms_total=float(t[j, 1]))
+                     for f, t in zip(scored, ms))
+
+    rows = [(s, SOURCES[s]) for s in strategies] + [(REFERENCE, REFERENCE_SOURCE)]
+    return tuple(_strategy_result(name, source, timed(j), noise_mse) for j, (name, source) in enumerate(rows))
 
 
-def _comparisons(results: tuple[StrategyResult, ...]) -> tuple[Comparison, ...]:
-    """Paired PSNR differences between every two strategies, in report order."""
+def _comparisons(results: tuple[StrategyResult, ...], *, margin: float) -> tuple[Comparison, ...]:
+    """Paired PSNR differences between every two strategies, in report order (ties within ``margin`` dB)."""
     def psnr(r: StrategyResult) -> list:
         return [f.psnr.value for f in r.frames]
 
-    return tuple(paired(a.name, psnr(a), b.name, psnr(b)) for a, b in itertools.combinations(results, 2))
+    return tuple(paired(a.name, psnr(a), b.name, psnr(b), margin=margin) for a, b in itertools.combinations(results, 2))
+
+
+def _pixel_comparisons(strategies: tuple[str, ...], scored: tuple[FrameScores, ...]) -> tuple[PixelComparison, ...]:
+    """For every two strategies (`_comparisons` order): where their images differ, and the PSNR difference there."""
+    total = sum(f.reference.score.pixels for f in scored)
+    out = []
+    for k, (a, b) in enumerate(itertools.combinations(strategies, 2)):
+        n = sum(f.pairs[k].pixels for f in scored)
+        why = "the two images are identical on every pixel"
+        pa = _pooled(sum(f.pairs[k].sq_error for f in scored), n, why)
+        pb = _pooled(sum(f.pairs[k].sq_error_other for f in scored), n, why)
+        diff = Value(pa.value - pb.value) if pa.value is not None and pb.value is not None \
+            else Value(None, pa.reason or pb.reason)
+        out.append(PixelComparison(a=a, b=b, differing_fraction=n / total, psnr_diff_differing=diff))
+    return tuple(out)
 
 
 def _provenance(run: _Run) -> Provenance:
@@ -374,15 +596,22 @@ def evaluate(spec: SceneSpec, path: PathSpec, *, config: RunConfig = RunConfig()
                quiet=None if progress is None else not progress)
     nodes, meshes = _nodes_and_meshes(run)
     cams = path.cameras()
-    with Synthesizer(get_context(), nodes, meshes, options=config.options) as syn:
+    ctx = get_context()
+    with Synthesizer(ctx, nodes, meshes, options=config.options) as syn, \
+            Synthesizer(ctx, nodes, meshes, options=dataclasses.replace(config.options, nodes_per_view=1)) as ref:
+        gpu = _Gpu(nodes=tuple(nodes), syn=syn, reference=ref)
         summaries = tuple(_node_summary(k, n, m, syn) for k, (n, m) in enumerate(zip(nodes, meshes)))
-        synthesis = _synthesize_and_score(run, syn, cams, len(nodes))
-        ms = _time_frames(run, syn, cams)
+        synthesis = _synthesize_and_score(run, gpu, cams)
+        strips = _strips(run, gpu, cams, synthesis)
+        ms = _time_frames(run, gpu, cams)
         uploads = syn.uploads
     noise = _noise_floor(run, cams)
-    results = _strategy_results(config.strategies, synthesis.scored, ms)
+    *results, reference = _strategy_results(config.strategies, synthesis.scored, ms, noise.mse_pooled)
+    results = tuple(results)
     return RunResult(scene=spec.name, path=path.name, frames=len(cams), provenance=_provenance(run),
-                     strategies=results, comparisons=_comparisons(results), noise_floor=noise,
+                     strategies=results, comparisons=_comparisons(results, margin=config.equivalence_db), noise_floor=noise,
                      single_node_tears=synthesis.single_node_tears, single_node_nodes=tuple(range(len(nodes))),
-                     render_ms_per_frame=mean_ci(list(synthesis.render_ms)), strips=synthesis.strips,
-                     nodes=summaries, uploads=uploads)
+                     render_ms_per_frame=mean_ci(list(synthesis.render_ms), bounds=METRIC_BOUNDS["ms"]), strips=strips,
+                     nodes=summaries, uploads=uploads, reference=(reference,),
+                     pixel_comparisons=_pixel_comparisons(config.strategies, synthesis.scored),
+                     eyes=tuple(tuple(float(x) for x in c.eye) for c in cams), frame_nodes=synthesis.frame_nodes)

@@ -66,3 +66,17 @@ def figure_uri(fig: Figure) -> str:
 def png_data_uri(png: bytes) -> str:
     """PNG bytes as a ``data:image/png;base64,...`` URI."""
     return "data:image/png;base64," + base64.b64encode(png).decode("ascii")
+
+
+def signed(x: float | None, digits: int, *, scale: float = 1.0) -> str:
+    """``x * scale`` with an explicit sign and ``digits`` decimals (a difference); `DASH` where undefined."""
+    return DASH if x is None or not math.isfinite(x) else f"{x * scale:+.{digits}f}"
+
+
+def percent(x: float | None, digits: int = 1) -> str:
+    """A fraction in [0, 1] as a percentage with ``digits`` decimals and " %"; `DASH` where undefined."""
+    return DASH if x is None or not math.isfinite(x) else f"{100.0 * x:.{digits}f} %"
+
+
+ENV.globals["signed"] = signed
+ENV.globals["percent"] = percent

@@ -70,6 +70,15 @@ def _check_pair(ref: np.ndarray, test: np.ndarray, mask) -> np.ndarray | None:
     return m
 
 
+def psnr_of_mse(mse: float, *, data_range: float) -> Value:
+    """PSNR in dB of a mean squared error; None when it is 0 (identical) or undefined (NaN: no pixels)."""
+    if not math.isfinite(mse):
+        return Value(None, "no pixels")
+    if mse == 0.0:
+        return Value(None, "identical images (PSNR is +inf)")
+    return Value(10.0 * math.log10(data_range**2 / mse))
+
+
 def psnr(ref: np.ndarray, test: np.ndarray, *, data_range: float, mask=None) -> Value:
     """Peak signal-to-noise ratio in dB over all pixels or those in ``mask``; None if identical."""
     m = _check_pair(ref, test, mask)
@@ -78,10 +87,7 @@ def psnr(ref: np.ndarray, test: np.ndarray, *, data_range: float, mask=None) -> 
         if not m.any():
             return Value(None, "empty mask")
         err = err[m]
-    mse = float(np.mean(err, dtype=np.float64))
-    if mse == 0.0:
-        return Value(None, "identical images (PSNR is +inf)")
-    return Value(10.0 * math.log10(data_range**2 / mse))
+    return psnr_of_mse(float(np.mean(err, dtype=np.float64)), data_range=data_range)
 
 
 def ssim(ref: np.ndarray, test: np.ndarray, *, data_range: float, mask=None) -> Value:
@@ -93,27 +99,37 @@ def ssim(ref: np.ndarray, test: np.ndarray, *, data_range: float, mask=None) -> 
     return ssim_means(ref, test, data_range=data_range, masks=(mask,))[0]
 
 
-def ssim_means(ref: np.ndarray, test: np.ndarray, *, data_range: float, masks) -> list[Value]:
-    """`ssim` for several masks (None: the whole image) from one SSIM map."""
-    for m in masks:
-        _check_pair(ref, test, m)
+def ssim_map(ref: np.ndarray, test: np.ndarray, *, data_range: float) -> tuple[Value, np.ndarray | None]:
+    """Whole-image mean SSIM (`ssim`) and the SSIM map averaged over channels, (H, W) float64.
+
+    The map is None (and the mean None with the reason) for images smaller than the window.
+    """
     if min(ref.shape[:2]) < SSIM_WIN:
-        return [Value(None, f"image smaller than the {SSIM_WIN}-pixel SSIM window")] * len(masks)
+        return Value(None, f"image smaller than the {SSIM_WIN}-pixel SSIM window"), None
     kw = dict(data_range=data_range, gaussian_weights=True, sigma=SSIM_SIGMA, use_sample_covariance=False)
     if ref.ndim == 3:
         kw["channel_axis"] = -1
     mean, smap = structural_similarity(np.asarray(ref, dtype=np.float64), np.asarray(test, dtype=np.float64),
                                        full=True, **kw)
-    smap = smap.mean(axis=-1) if smap.ndim == 3 else smap
-    out = []
+    return Value(float(mean)), smap.mean(axis=-1) if smap.ndim == 3 else smap
+
+
+def ssim_masked(mean: Value, smap: np.ndarray | None, mask) -> Value:
+    """`ssim` over ``mask`` (None: the whole image) from `ssim_map`'s results: the map's mean over the
+    mask eroded by the window."""
+    if mask is None or smap is None:
+        return mean
+    inner = ndimage.binary_erosion(np.asarray(mask, bool), structure=np.ones((SSIM_WIN, SSIM_WIN)), border_value=0)
+    return Value(float(np.mean(smap[inner], dtype=np.float64))) if inner.any() \
+        else Value(None, "mask too thin for the SSIM window")
+
+
+def ssim_means(ref: np.ndarray, test: np.ndarray, *, data_range: float, masks) -> list[Value]:
+    """`ssim` for several masks (None: the whole image) from one SSIM map."""
     for m in masks:
-        if m is None:
-            out.append(Value(float(mean)))
-            continue
-        inner = ndimage.binary_erosion(np.asarray(m, bool), structure=np.ones((SSIM_WIN, SSIM_WIN)), border_value=0)
-        out.append(Value(float(np.mean(smap[inner], dtype=np.float64))) if inner.any()
-                   else Value(None, "mask too thin for the SSIM window"))
-    return out
+        _check_pair(ref, test, m)
+    mean, smap = ssim_map(ref, test, data_range=data_range)
+    return [ssim_masked(mean, smap, m) for m in masks]
 
 
 def flip(ref: np.ndarray, test: np.ndarray, *, mask=None) -> tuple[Value, np.ndarray]:

@@ -26,12 +26,12 @@ from harness.spec import PathSpec, SceneSpec
 from ibr.camera import Camera
 from ibr.cubemap import FACE_NAMES, face_camera
 from ibr.cull import visible_faces
-from ibr.node import Node, read_channels, write_exr_atomic
+from ibr.exr import (PREFIX, make_header, meta_from_header, missing_channels, pack_channels,
+                     read_channels, unpack_channels, write_exr_atomic)
+from ibr.node import Node
 
 RENDER_FORMAT = 3
 """Version of the render passes; part of every cache key."""
-CHANNELS = ("R", "G", "B", "Z", "hit", "N.X", "N.Y", "N.Z")
-"""The channels of every cache entry and frame file."""
 NEAR_CLIP_REL = 1e-4
 """Near clip distance as a fraction of the scene's bounding-box diagonal."""
 _INSIDE_DIRS = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]]
@@ -57,22 +57,10 @@ class Frame:
     """Provenance strings (scene hash, spp, variant, ...)."""
 
 
-def _pack(color, depth, hit, normal) -> dict:
-    c = lambda a: np.ascontiguousarray(a, dtype=np.float32)
-    return {"RGB": c(color), "Z": c(depth), "hit": c(hit), "N.X": c(normal[..., 0]),
-            "N.Y": c(normal[..., 1]), "N.Z": c(normal[..., 2])}
-
-
-def _arrays(ch: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Colour, depth, hit (as stored: 0 or 1) and normal of a channel dict."""
-    color = np.stack([ch["R"], ch["G"], ch["B"]], axis=-1)
-    normal = np.stack([ch["N.X"], ch["N.Y"], ch["N.Z"]], axis=-1)
-    return color, ch["Z"], ch["hit"], normal
-
-
 def _unpack(ch: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    color, depth, hit, normal = _arrays(ch)
-    return color, depth, hit > 0.5, normal
+    """Colour, depth, hit mask and normal of an entry's or a frame's channels (`ibr.exr`)."""
+    px = unpack_channels(ch)
+    return px.color, px.depth, px.hit, px.normal
 
 
 def _defect(color, depth, hit, normal) -> str | None:
@@ -92,13 +80,14 @@ def _defect(color, depth, hit, normal) -> str | None:
 
 
 def _entry_defect(ch: dict) -> str | None:
-    return _defect(*_arrays(ch))
+    px = unpack_channels(ch)
+    return _defect(px.color, px.depth, px.stored_hit, px.normal)
 
 
 def _expect(kind: str, shape: tuple[int, int], face: int | None = None) -> Expect:
     """What a cache entry of ``kind`` must hold: all channels at ``shape``, usable values, its face."""
     labels = () if face is None else (("ibr_face", FACE_NAMES[face]),)
-    return Expect(kind, shape, CHANNELS, labels, _entry_defect)
+    return Expect(kind, shape, labels=labels, check=_entry_defect)
 
 
 def _require_usable(spec: SceneSpec, what: str, color, depth, hit, normal) -> None:
@@ -109,31 +98,29 @@ def _require_usable(spec: SceneSpec, what: str, color, depth, hit, normal) -> No
                         "emitters and materials (and shapes, for depth or normals) for NaN/inf values")
 
 
-def write_frame(path, frame: Frame) -> None:
-    """Write ``frame`` to an EXR (channels R, G, B, Z, hit, N.X, N.Y, N.Z; camera in the header)."""
-    import OpenEXR
+_FRAME_KEYS = ("eye", "forward", "up", "fov")
+"""Header keys (after ``ibr_``) of a frame's camera; the others are provenance."""
 
+
+def write_frame(path, frame: Frame) -> None:
+    """Write ``frame`` to an EXR (the channels of `ibr.exr`; the camera in the header)."""
     cam = frame.camera
-    header = {"compression": OpenEXR.ZIP_COMPRESSION, "ibr_eye": np.array(cam.eye, dtype=np.float64),
-              "ibr_forward": np.array(cam.forward, dtype=np.float64),
-              "ibr_up": np.array(cam.up, dtype=np.float64), "ibr_fov": float(cam.fov)}
-    for k, v in frame.meta.items():
-        header[f"ibr_{k}"] = str(v)
-    write_exr_atomic(path, header, _pack(frame.color, frame.depth, frame.hit, frame.normal))
+    header = make_header({"eye": np.array(cam.eye, dtype=np.float64),
+                          "forward": np.array(cam.forward, dtype=np.float64),
+                          "up": np.array(cam.up, dtype=np.float64), "fov": float(cam.fov)}, frame.meta)
+    write_exr_atomic(path, header, pack_channels(frame.color, frame.depth, frame.hit, frame.normal))
 
 
 def read_frame(path) -> Frame:
-    """Read a frame written by `write_frame`."""
+    """Read a frame written by `write_frame`; UserError if the file is not one."""
     header, ch = read_channels(path)
-    missing = [k for k in (*CHANNELS, "ibr_eye") if k not in ch and k not in header]
+    missing = missing_channels(ch) + [PREFIX + k for k in _FRAME_KEYS if PREFIX + k not in header]
     if missing:
-        raise ValueError(f"{path}: not a ground-truth frame (missing {', '.join(missing)}); re-render it")
+        raise UserError(f"{path}: not a ground-truth frame (missing {', '.join(missing)}); re-render it")
     h, w = ch["Z"].shape
     cam = Camera(tuple(header["ibr_eye"]), tuple(header["ibr_forward"]), tuple(header["ibr_up"]),
                  float(header["ibr_fov"]), w, h)
-    meta = {k[4:]: v for k, v in header.items()
-            if k.startswith("ibr_") and k not in ("ibr_eye", "ibr_forward", "ibr_up", "ibr_fov")}
-    return Frame(*_unpack(ch), cam, meta)
+    return Frame(*_unpack(ch), cam, meta_from_header(header, _FRAME_KEYS))
 
 
 # ---- the scene ----------------------------------------------------------------------------
@@ -310,11 +297,13 @@ def validate_path(spec: SceneSpec, path: PathSpec, *, variant: str) -> None:
 # ---- passes -------------------------------------------------------------------------------
 
 def _sensor(mi, camera: Camera, near_clip: float, far_clip: float) -> dict:
+    """Mitsuba's perspective sensor for ``camera``: its look_at gets the up already orthogonalised."""
     eye = np.asarray(camera.eye)
+    _, up, forward = camera.basis()
     return {"type": "perspective", "fov": camera.fov, "fov_axis": "x",
             "near_clip": near_clip, "far_clip": far_clip,
-            "to_world": mi.ScalarTransform4f().look_at(origin=list(eye), target=list(eye + camera.basis()[2]),
-                                                       up=list(camera.mitsuba_up()))}
+            "to_world": mi.ScalarTransform4f().look_at(origin=list(eye), target=list(eye + forward),
+                                                       up=[float(x) for x in up])}
 
 
 def _interrupted(e: BaseException | None) -> bool:
@@ -478,7 +467,7 @@ def render_node(spec: SceneSpec, k: int, *, faces=None, variant: str, cache: Cac
             progress(1)
     # Stored only once every missing face passed its check: a failed render leaves no entries.
     for f, (c, z, h, n) in _fresh_faces(loaded, spec, k, missing, progress).items():
-        cache.put(keys[f], expects[f].header(), _pack(c, z, h, n))
+        cache.put(keys[f], expects[f].header(), pack_channels(c, z, h, n))
         color[f], depth[f], hit[f], normal[f] = c, z, h, n
     meta = dict(_meta(spec, variant, spec.render.seed), face_size=s)
     return Node(center, color, depth, hit, normal, faces, meta)
@@ -526,7 +515,7 @@ def render_truth(spec: SceneSpec, camera: Camera, *, variant: str, cache: Cache,
         seconds = time.perf_counter() - t0
         eye = tuple(round(float(v), 6) for v in camera.eye)
         _require_usable(spec, f"the truth frame from eye {eye}", color, depth, hit, normal)
-        cache.put(key, {**expect.header(), "ibr_render_seconds": repr(seconds)}, _pack(color, depth, hit, normal))
+        cache.put(key, {**expect.header(), "ibr_render_seconds": repr(seconds)}, pack_channels(color, depth, hit, normal))
     return Frame(color, depth, hit, normal, camera, dict(_meta(spec, variant, seed), render_seconds=seconds))
 
 

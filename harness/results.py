@@ -5,12 +5,47 @@ These types are the contract between `harness.evaluate` (which fills them), `har
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from harness.metrics import Value
+from harness.regions import Regions
 from harness.stats import Comparison, Estimate
+
+NOT_MEASURED = Value(None, "not measured by this run")
+"""What a field holds where the code that filled the record did not measure it (hand-made records)."""
+
+
+@dataclass(frozen=True)
+class RegionScore:
+    """One strategy on one frame, over one region of `harness.regions.REGIONS`."""
+
+    name: str
+    """Region name."""
+    pixels: int
+    """Pixels of the frame in the region (0: empty, and every score None)."""
+    sq_error: float
+    """Squared display error summed over the region's pixels and the three channels, for pooling."""
+    psnr: Value
+    """PSNR over the region (dB)."""
+    ssim: Value
+    """Mean of the frame's SSIM map over the region (not eroded: edge regions are thinner than the window)."""
+    flip: Value
+    """Mean of the frame's FLIP map over the region."""
+
+
+@dataclass(frozen=True)
+class PixelError:
+    """Squared display errors pooled over a set of pixels of one frame, to pool again across frames."""
+
+    pixels: int
+    """Pixels in the set."""
+    sq_error: float
+    """The strategy's squared error summed over them and the three channels."""
+    sq_error_other: float
+    """The other image's (the nearest node alone, or the second strategy of a pair), likewise."""
 
 
 @dataclass(frozen=True)
@@ -35,6 +70,93 @@ class FrameScore:
     """Synthesis time on the GPU (finished), milliseconds."""
     ms_total: float
     """Synthesis plus readback, milliseconds."""
+    pixels: int = 0
+    """Pixels of the frame."""
+    sq_error: float = math.nan
+    """Squared display error summed over the frame's pixels and channels (pooled PSNR's numerator)."""
+    regions: tuple[RegionScore, ...] = ()
+    """Scores per region, in `harness.regions.REGIONS` order."""
+    second_node: PixelError | None = None
+    """Over the pixels where a node other than the nearest supplied colour: this strategy's error and
+    the nearest node alone's; None where the strategy drew one node."""
+
+
+@dataclass(frozen=True)
+class RegionResult:
+    """A strategy's scores over one region, over a path."""
+
+    name: str
+    """Region name (`harness.regions.REGIONS`)."""
+    fraction: float
+    """Mean share of the frame's pixels in the region."""
+    frames: int
+    """Frames where the region is not empty."""
+    psnr: Estimate
+    """Mean over those frames of the per-frame masked PSNR."""
+    psnr_pooled: Value
+    """PSNR of the squared error pooled over all the region's pixels of all frames."""
+    ssim: Estimate
+    """Mean over those frames of the SSIM map's mean over the region."""
+    flip: Estimate
+    """Mean over those frames of the FLIP map's mean over the region."""
+    pixels: int
+    """Pixels of the region over all frames."""
+    mse: float | None
+    """Pooled mean squared display error of the region (per channel); None where it is always empty."""
+
+
+@dataclass(frozen=True)
+class BudgetShare:
+    """One region's part of a strategy's squared error, and what fixing it would buy."""
+
+    region: str
+    """Region name."""
+    share: float | None
+    """Its share of the squared error over the whole path (None: the strategy made no error)."""
+    psnr_if_at_floor: Value
+    """Whole-path pooled PSNR if this region's MSE were the noise floor's (kept if already below)."""
+    gain_db: float | None
+    """``psnr_if_at_floor`` minus the strategy's pooled PSNR."""
+
+
+@dataclass(frozen=True)
+class Budget:
+    """Where a strategy's squared error lies, over the four classes and over the edge/interior split."""
+
+    psnr_pooled: Value
+    """The strategy's pooled PSNR over the path (what the shares divide)."""
+    noise_mse: float | None
+    """Pooled MSE of the noise floor's two seeds, the target of ``psnr_if_at_floor``."""
+    classes: tuple[BudgetShare, ...]
+    """One share per class of `harness.regions.CLASSES` (they sum to 1)."""
+    split: tuple[BudgetShare, ...]
+    """One share per part of `harness.regions.SPLIT` (they sum to 1)."""
+
+
+@dataclass(frozen=True)
+class SecondNode:
+    """Where the second node helps and where it hurts: the pixels a node other than the nearest coloured."""
+
+    fraction: float
+    """Share of all pixels of the path where a node other than the nearest supplied colour."""
+    psnr_strategy: Value
+    """Pooled PSNR of the strategy over those pixels."""
+    psnr_nearest_alone: Value
+    """Pooled PSNR of the nearest node alone (gap fill on) over the same pixels."""
+
+
+@dataclass(frozen=True)
+class PixelComparison:
+    """Where two strategies' images differ at all, and by how much there (complements a `Comparison`)."""
+
+    a: str
+    """First strategy."""
+    b: str
+    """Second strategy."""
+    differing_fraction: float
+    """Share of all pixels of the path where the two display images differ (exactly)."""
+    psnr_diff_differing: Value
+    """Pooled PSNR of a minus that of b, over the differing pixels alone (dB)."""
 
 
 @dataclass(frozen=True)
@@ -59,6 +181,14 @@ class StrategyResult:
     """Mean synthesis-plus-readback time, milliseconds."""
     ms_synthesis: Estimate
     """Mean synthesis-only time, milliseconds."""
+    psnr_pooled: Value = NOT_MEASURED
+    """PSNR of the squared error pooled over every pixel of every frame."""
+    regions: tuple[RegionResult, ...] = ()
+    """Scores per region, in `harness.regions.REGIONS` order."""
+    budget: Budget | None = None
+    """Where the squared error lies; None where the run measured no regions."""
+    second_node: SecondNode | None = None
+    """Scores where the second node supplied colour; None for a strategy drawing one node."""
 
 
 @dataclass(frozen=True)
@@ -73,6 +203,10 @@ class NoiseFloor:
     """FLIP between the two renders."""
     frames: tuple[int, ...]
     """Frames rendered twice."""
+    psnr_pooled: Value = NOT_MEASURED
+    """PSNR of the two renders' squared difference pooled over every pixel of those frames."""
+    mse_pooled: float | None = None
+    """That pooled mean squared difference (per channel): the error budget's target."""
 
 
 @dataclass(frozen=True)
@@ -103,6 +237,10 @@ class Strip:
     """Ground truth, sRGB display values (H, W, 3)."""
     strategies: tuple[StrategyImages, ...]
     """Each strategy's pictures."""
+    reason: str = ""
+    """Why the frame was pictured: "first", "middle", "last", "worst PSNR", "2nd-worst PSNR" (joined by ", ")."""
+    regions: Regions | None = None
+    """The frame's region label map and edges (`harness.regions`), to draw next to the error maps."""
 
 
 @dataclass(frozen=True)
@@ -183,3 +321,12 @@ class RunResult:
     """Triangulation summaries."""
     uploads: int
     """Node uploads along the path (a path that keeps its nodes uploads each once)."""
+    reference: tuple[StrategyResult, ...] = ()
+    """Reference rows scored like the strategies but not held to baselines: ``nearest_node``, the nearest
+    node alone with gap fill."""
+    pixel_comparisons: tuple[PixelComparison, ...] = ()
+    """Per pair of ``comparisons`` (same order): where the two images differ, and by how much there."""
+    eyes: tuple[tuple[float, float, float], ...] = ()
+    """The camera's eye per frame, for a top view of the path over the nodes' centres (``nodes``)."""
+    frame_nodes: tuple[tuple[int, ...], ...] = ()
+    """Per frame, the nodes its strategies drew (the nodes its regions are classified with)."""

@@ -15,6 +15,7 @@ import colorsys
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -128,7 +129,18 @@ def _stonehenge() -> Builtin:
         base = 0.42 + rng.uniform(-0.05, 0.05)
         return tuple(base + rng.uniform(-0.03, 0.03, 3) + np.array([0.02, 0.01, -0.02]))
 
-    shapes = [_ground(30.0, (0.24, 0.36, 0.16))]
+    # one generator in a fixed order: the ring first, then the stones inside it
+    shapes = [_ground(30.0, (0.24, 0.36, 0.16)), *_sarsen_circle(rng, grey), *_inner_stones(rng, grey)]
+    # sun behind the nodes' right shoulder lights the stone faces the paper path looks at
+    lights = (Light(tuple(-_dir(140.0, 40.0)), (4.3, 4.1, 3.7)), Light(tuple(-_dir(-50.0, 30.0)), (1.0, 1.1, 1.3)))
+    n0, n1 = (-1.5, 1.7, 0.5), (1.5, 1.7, 0.5)
+    return Builtin("stonehenge", "a ruined stone circle like the paper's test model (default scene)",
+                   tuple(shapes), lights, (n0, n1), _stonehenge_paths(n0, n1), RenderSettings(256, 64))
+
+
+def _sarsen_circle(rng: np.random.Generator, grey: Callable[[], Vec3]) -> list[Shape]:
+    """The outer ring: 16 uprights, lintels over 11 of the gaps."""
+    shapes = []
     n, radius, height = 16, 7.0, 2.2
     # lintels over 11 of the 16 gaps: the missing ones make it a ruin, as the real monument is
     lintel_gaps = {0, 1, 2, 3, 5, 6, 8, 9, 10, 12, 13}
@@ -149,6 +161,12 @@ def _stonehenge() -> Builtin:
         p = radius * math.cos(math.pi / n) * _dir(mid)
         shapes.append(_box(f"lintel_{g:02d}", grey(), (chord + 0.3, 0.45, 0.7),
                            (p[0], height + 0.225, p[2]), yaw=-mid + rng.uniform(-1.5, 1.5)))
+    return shapes
+
+
+def _inner_stones(rng: np.random.Generator, grey: Callable[[], Vec3]) -> list[Shape]:
+    """The trilithon horseshoe, the altar and two fallen stones."""
+    shapes = []
     # inner horseshoe of taller trilithons on the far (-Z) side, open towards the nodes
     for j, phi in enumerate((-62.0, -20.0, 22.0, 64.0)):
         h = 3.0 if j in (1, 2) else 2.7
@@ -166,10 +184,11 @@ def _stonehenge() -> Builtin:
     shapes.append(_box("fallen_stone", grey(), (1.0, 0.6, 2.3), (fallen[0], 0.3, fallen[2]), yaw=20.0))
     fallen = 5.5 * _dir(-115.0)
     shapes.append(_box("fallen_lintel", grey(), (2.9, 0.45, 0.7), (fallen[0], 0.225, fallen[2]), yaw=70.0))
-    # sun behind the nodes' right shoulder lights the stone faces the paper path looks at
-    lights = (Light(tuple(-_dir(140.0, 40.0)), (4.3, 4.1, 3.7)), Light(tuple(-_dir(-50.0, 30.0)), (1.0, 1.1, 1.3)))
+    return shapes
 
-    n0, n1 = (-1.5, 1.7, 0.5), (1.5, 1.7, 0.5)
+
+def _stonehenge_paths(n0: Vec3, n1: Vec3) -> tuple[PathSpec, ...]:
+    """The paper path along the baseline between the nodes, a short one and an orbit."""
     # look across the baseline (towards -Z, slightly down) at the trilithons and the ring behind them
     look = _dir(0.0, -4.0)
     third = [tuple(np.asarray(n0) + t * (np.asarray(n1) - np.asarray(n0))) for t in (1 / 3, 2 / 3)]
@@ -182,8 +201,7 @@ def _stonehenge() -> Builtin:
     target = np.array([0.0, 1.3, -6.5])
     orbit = PathSpec("orbit", 24, 60.0, (128, 128),
                      tuple(_key(e, (target - e) / np.linalg.norm(target - e)) for e in arc))
-    return Builtin("stonehenge", "a ruined stone circle like the paper's test model (default scene)",
-                   tuple(shapes), lights, (n0, n1), (paper, short, orbit), RenderSettings(256, 64))
+    return paper, short, orbit
 
 
 # ----------------------------------------------------------------------------------------- spheres

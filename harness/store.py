@@ -1,6 +1,25 @@
 """metrics.json: a run's numbers as JSON (non-finite values become null with a reason), and baselines.
 
 A baseline is the same document without per-frame data; `harness.gate` compares runs with it.
+
+Per strategy (``strategies.<name>``), and likewise for the reference rows (``reference.<name>``,
+e.g. ``nearest_node``: the nearest node alone with gap fill, which the gate never checks):
+
+- ``psnr`` (mean of per-frame PSNRs, with ``psnr_ci95``), ``psnr_pooled`` (PSNR of the MSE pooled over
+  every pixel of every frame), ``ssim``, ``flip``, ``tear_coverage``, times;
+- ``regions.<region>`` for each of `harness.regions.REGIONS`: ``fraction`` (mean share of the pixels),
+  ``frames`` (where the region is not empty), ``psnr`` (mean of per-frame masked PSNRs), ``psnr_pooled``,
+  ``ssim`` and ``flip`` (means of the frame's SSIM and FLIP maps over the region, averaged over frames);
+- ``budget``: ``psnr_pooled``, ``noise_floor_mse`` and, under ``classes`` (the four exclusive classes) and
+  ``split`` (edges and interior), per region its ``share`` of the squared error, ``psnr_if_at_noise_floor``
+  (the pooled PSNR if that region's MSE were the noise floor's) and ``gain_db``;
+- ``second_node``: over the pixels where a node other than the nearest supplied colour, ``fraction`` of
+  all pixels, ``psnr_strategy`` and ``psnr_nearest_alone`` (pooled); null with ``second_node_reason``
+  for a strategy that draws one node.
+
+Each comparison adds ``differing_fraction`` (share of pixels where the two images differ at all) and
+``psnr_diff_differing`` (pooled PSNR of a minus b over those pixels). Every undefined number is null
+with a ``<key>_reason``, never NaN.
 """
 from __future__ import annotations
 
@@ -10,7 +29,7 @@ from pathlib import Path
 
 from harness.errors import UserError
 from harness.metrics import Value
-from harness.results import FrameScore, RunResult, StrategyResult
+from harness.results import Budget, BudgetShare, FrameScore, RegionResult, RunResult, SecondNode, StrategyResult
 from harness.stats import Estimate
 from ibr.atomic import write_text_atomic
 
@@ -47,6 +66,47 @@ def _frame_doc(f: FrameScore) -> dict:
     return d
 
 
+def _region_doc(r: RegionResult) -> dict:
+    """One region's entry of a strategy's ``regions``."""
+    d: dict = {"fraction": _num(r.fraction), "frames": r.frames}
+    for key in ("psnr", "ssim", "flip"):
+        _put_estimate(d, key, getattr(r, key), ci=False)
+        if d[key] is None:
+            d[f"{key}_reason"] = "region empty on every frame" if r.frames == 0 else "undefined on every frame"
+    _put_value(d, "psnr_pooled", r.psnr_pooled)
+    return d
+
+
+def _share_doc(b: BudgetShare) -> dict:
+    """One region's entry of a budget."""
+    d: dict = {"share": _num(b.share)}
+    if d["share"] is None:
+        d["share_reason"] = "the strategy made no error"
+    _put_value(d, "psnr_if_at_noise_floor", b.psnr_if_at_floor)
+    d["gain_db"] = _num(b.gain_db)
+    return d
+
+
+def _budget_doc(b: Budget) -> dict:
+    """A strategy's ``budget``."""
+    d: dict = {}
+    _put_value(d, "psnr_pooled", b.psnr_pooled)
+    d["noise_floor_mse"] = _num(b.noise_mse)
+    d["classes"] = {x.region: _share_doc(x) for x in b.classes}
+    d["split"] = {x.region: _share_doc(x) for x in b.split}
+    return d
+
+
+def _second_node_doc(d: dict, s: SecondNode | None) -> None:
+    """A strategy's ``second_node`` into ``d``."""
+    if s is None:
+        d["second_node"], d["second_node_reason"] = None, "the strategy draws one node"
+        return
+    d["second_node"] = {"fraction": _num(s.fraction)}
+    _put_value(d["second_node"], "psnr_strategy", s.psnr_strategy)
+    _put_value(d["second_node"], "psnr_nearest_alone", s.psnr_nearest_alone)
+
+
 def _strategy_doc(s: StrategyResult, render_ms: float | None, *, per_frame: bool) -> dict:
     """A strategy's entry of ``strategies`` (``render_ms``: Mitsuba's mean time per frame, for the ratio)."""
     d: dict = {"source": s.source}
@@ -57,9 +117,28 @@ def _strategy_doc(s: StrategyResult, render_ms: float | None, *, per_frame: bool
     ms = s.ms_per_frame.mean
     d["fps"] = _num(1e3 / ms) if ms else None
     d["render_over_synthesis"] = _num(render_ms / ms) if ms and render_ms is not None else None
+    _put_value(d, "psnr_pooled", s.psnr_pooled)
+    d["regions"] = {r.name: _region_doc(r) for r in s.regions}
+    d["budget"] = None if s.budget is None else _budget_doc(s.budget)
+    _second_node_doc(d, s.second_node)
     if per_frame:
         d["per_frame"] = [_frame_doc(f) for f in s.frames]
     return d
+
+
+def _comparison_docs(result: RunResult) -> list[dict]:
+    """``comparisons``: each paired PSNR comparison with where its two images differ."""
+    docs = []
+    pixels = {(p.a, p.b): p for p in result.pixel_comparisons}
+    for c in result.comparisons:
+        d = {"a": c.a, "b": c.b, "psnr_diff": _num(c.diff.mean), "psnr_diff_ci95": [_num(c.diff.lo), _num(c.diff.hi)],
+             "verdict": c.verdict, "outcome": c.outcome, "equivalence_db": c.margin}
+        p = pixels.get((c.a, c.b))
+        if p is not None:
+            d["differing_fraction"] = _num(p.differing_fraction)
+            _put_value(d, "psnr_diff_differing", p.psnr_diff_differing)
+        docs.append(d)
+    return docs
 
 
 def to_document(result: RunResult, *, per_frame: bool = True) -> dict:
@@ -73,16 +152,19 @@ def to_document(result: RunResult, *, per_frame: bool = True) -> dict:
     nf: dict = {}
     for key in ("psnr", "ssim", "flip"):
         _put_estimate(nf, key, getattr(result.noise_floor, key), ci=False)
+    _put_value(nf, "psnr_pooled", result.noise_floor.psnr_pooled)
+    nf["mse_pooled"] = _num(result.noise_floor.mse_pooled)
     nf["frames"] = list(result.noise_floor.frames)
     doc["noise_floor"] = nf
     render_ms = result.render_ms_per_frame.mean
     doc["render_ms_per_frame"] = _num(render_ms)
     doc["strategies"] = {s.name: _strategy_doc(s, render_ms, per_frame=per_frame) for s in result.strategies}
-    doc["comparisons"] = [{"a": c.a, "b": c.b, "psnr_diff": _num(c.diff.mean),
-                           "psnr_diff_ci95": [_num(c.diff.lo), _num(c.diff.hi)], "verdict": c.verdict}
-                          for c in result.comparisons]
+    doc["reference"] = {s.name: _strategy_doc(s, render_ms, per_frame=per_frame) for s in result.reference}
+    doc["comparisons"] = _comparison_docs(result)
     doc["single_node_tear_coverage"] = {
         str(k): [_num(v.value) for v in vals] for k, vals in zip(result.single_node_nodes, result.single_node_tears)}
+    if per_frame:
+        doc["path_eyes"] = [list(e) for e in result.eyes]
     return doc
 
 

@@ -502,7 +502,8 @@ def grazing_case(face: int, view: int) -> Case:
     scene = Scene(strip=(0.5, 20.0, -1.0, 1.0))
     nodes = [cast_node(scene, (0.0, y, 0.05), face) for y in (-0.3, 0.3)]
     meshes = [triangulate(n) for n in nodes]
-    q = max((float(np.max(m.quality, initial=0.0)) for m in meshes), default=0.0)
+    # Skirt triangles (sky samples beside the strip, at its depth) face the node, not the plane.
+    q = max((float(np.max(m.quality[~m.skirt], initial=0.0)) for m in meshes), default=0.0)
     ntri = sum(m.num_triangles for m in meshes)
     cams = [Camera((x, 0.0, 1.5), (3.0, 0.0, -1.5), (0.0, 0.0, 1.0), 60.0, view, view) for x in (0.0, 2.0)]
     views = [v for per in _synthesize(nodes, cams) for v in per]
@@ -569,11 +570,12 @@ def background_cases(face: int, view: int) -> list[Case]:
     cam = Camera((0.2, 0.1, 0.1), (0.1, 0.0, -1.0), (0.0, 1.0, 0.0), 70.0, view, view)
     want, hit = cast_view(scene, cam)
     vs = _synthesize(nodes, [cam])[0]
-    # Within one node sample of a silhouette the view cannot know which side it is on (the
-    # triangulation leaves the band between the last hit and the first sky sample to the sky).
+    # Within two node samples of a silhouette the view cannot know which side it is on: the skirt
+    # (sky samples next to a hit, drawn as geometry with their mixed colour) is one sample wide, and
+    # the sky just past it is filtered from one side only.
     from scipy import ndimage
 
-    band_px = math.ceil(math.degrees(2 * math.atan(1.0 / (face - 1))) / (cam.fov / view)) + 1
+    band_px = math.ceil(2 * math.degrees(2 * math.atan(1.0 / (face - 1))) / (cam.fov / view)) + 1
     edge = hit ^ ndimage.binary_erosion(hit, border_value=1) | ~hit ^ ndimage.binary_erosion(~hit, border_value=1)
     clear = ~ndimage.binary_dilation(edge, iterations=band_px)
     errs, flagged, wrong = [], [], []

@@ -1,4 +1,4 @@
-"""The pinhole camera shared by Mitsuba sensors, GL matrices and reports."""
+"""The pinhole camera shared by renderers' sensors, GL matrices and reports."""
 from __future__ import annotations
 
 import math
@@ -21,7 +21,7 @@ def _unit(v: np.ndarray, what: str) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Camera:
-    """A pinhole camera: image right = forward x up, image top = up (Mitsuba's look_at)."""
+    """A pinhole camera: image right = forward x up, image top = up (the usual look_at convention)."""
 
     eye: Vec3
     """Centre of projection in world units (float64)."""
@@ -113,7 +113,3 @@ class Camera:
         p[2, 3] = -2.0 * far * near / (far - near)
         p[3, 2] = -1.0
         return p
-
-    def mitsuba_up(self) -> Vec3:
-        """The orthogonalised up vector to hand to Mitsuba's look_at."""
-        return tuple(float(x) for x in self.basis()[1])

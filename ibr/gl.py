@@ -69,3 +69,15 @@ def readback(fbo: moderngl.Framebuffer, *, attachment: int = 0, components: int 
     raw = fbo.read(attachment=attachment, components=components, dtype=dtype)
     # Copied so callers get a writable, C-ordered array independent of moderngl's buffer.
     return np.ascontiguousarray(np.frombuffer(raw, dtype=_DTYPES[dtype]).reshape(h, w, components)[::-1])
+
+
+def release_framebuffer(fbo: moderngl.Framebuffer, *attachments) -> None:
+    """Release ``fbo`` and ``attachments``, binding the default framebuffer first.
+
+    moderngl remembers the bound framebuffer and binds that name again before the next one it
+    creates; had the name been deleted, Mesa reports GL_INVALID_OPERATION there.
+    """
+    fbo.ctx.detect_framebuffer(0).use()
+    fbo.release()
+    for a in attachments:
+        a.release()

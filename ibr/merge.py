@@ -22,6 +22,10 @@ Strategies, by name:
   weights 1 - d_i / d_k that fall to zero at the k-th nearest, so the active set can change along
   a path without a pop.
 
+A skirt triangle (``Mesh.skirt``: geometry made of the background samples along a silhouette) may
+reach up to a sample past the silhouette: where a nearer node (earlier slot) saw the sky, that sky
+outranks it, so at a node centre no other node's skirt covers the node's own sky.
+
 Every strategy takes any number of nodes, up to `MAX_NODES` per view, and returns a `View`: the
 colour, the tear mask (pixels that no node covered with real geometry, before gap fill) and the
 per-pixel contribution of each node. Where every weight is zero, a pixel falls back to an even
@@ -38,7 +42,7 @@ import numpy as np
 
 from ibr.camera import Camera
 from ibr.errors import InputError
-from ibr.gl import readback
+from ibr.gl import readback, release_framebuffer
 from ibr.mesh import Mesh
 from ibr.navigate import STRATEGIES, WorkingSet, nearest_nodes, node_weights
 from ibr.node import Node
@@ -148,8 +152,12 @@ void main() {
     bool real[4];
     bool any_pref = false;
     bool any_real = false;
+    bool sky_before = false;
     for (int i = 0; i < n; ++i) {
-        real[i] = coverage_is(c[i].a, COVERAGE_REAL);
+        // A skirt triangle may reach up to a sample past its silhouette: where a nearer node saw
+        // the sky in this direction, that node's sky outranks it.
+        real[i] = coverage_is(c[i].a, COVERAGE_REAL) && !(sky_before && coverage_skirt(c[i].a));
+        sky_before = sky_before || coverage_is(c[i].a, COVERAGE_BACKGROUND);
         any_real = any_real || real[i];
         any_pref = any_pref || (real[i] && node_w[i] > 0.0);
     }
@@ -263,13 +271,8 @@ class _Slots:
 
     def release(self) -> None:
         for fbo, tex, depth in self.slots:
-            fbo.release()
-            depth.release()
-            for t in tex:
-                t.release()
-        self.out.release()
-        for t in self.out_tex:
-            t.release()
+            release_framebuffer(fbo, depth, *tex)
+        release_framebuffer(self.out, *self.out_tex)
 
 
 class Synthesizer:

@@ -27,7 +27,8 @@ class MeshStats:
     seconds: float
     """Wall time the triangulation took."""
     uncovered: int = 0
-    """Hit samples no kept triangle covers (every triangle around them touches background)."""
+    """Geometry (hit or skirt) samples no kept triangle of their face covers (every triangle around
+    them there touches pure background)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -52,6 +53,17 @@ class Mesh:
     """Largest planar depth of any vertex of each face (0 for empty faces), float64 (6,), for culling."""
     stats: MeshStats
     """How the mesh was made and its measured error."""
+    skirt: np.ndarray | None = None
+    """True for triangles with a skirt vertex (`ibr.triangulate.skirt_samples`: a background sample
+    next to a silhouette, made geometry), bool (T,); None means none. Such a triangle may reach past
+    the silhouette by up to a sample, so merging lets a nearer node's background outrank it."""
+
+    def __post_init__(self) -> None:
+        n = int(np.asarray(self.triangles).shape[0])
+        skirt = np.zeros(n, dtype=bool) if self.skirt is None else np.asarray(self.skirt, dtype=bool)
+        if skirt.shape != (n,):
+            raise ValueError(f"mesh skirt must have one flag per triangle ({n}), got shape {skirt.shape}")
+        object.__setattr__(self, "skirt", skirt)
 
     @property
     def num_triangles(self) -> int:

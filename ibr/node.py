@@ -1,13 +1,8 @@
 """A node: a cube map with colour and planar depth at a centre, read from and written to EXR.
 
 File layout (OpenEXR's own cube map, see `ibr.cubemap`): one image ``s`` wide and ``6s`` tall,
-``envmap`` = cube. Channels, all float32:
-
-- ``R``, ``G``, ``B``: linear colour (box-filtered over each pixel).
-- ``Z``: planar depth along each face's axis, measured from the node centre at the exact
-  sample direction (not pixel-averaged); ``+inf`` where the ray hits nothing.
-- ``hit``: 1 where the sample ray hits geometry, 0 for background.
-- ``N.X``, ``N.Y``, ``N.Z``: world-space shading normal at the hit, 0 for background.
+``envmap`` = cube, holding the channels of `ibr.exr` (colour, planar depth ``Z`` measured from the
+node centre at the exact sample direction, ``hit``, normals).
 
 Header: ``ibr_center`` (float64 x3), ``ibr_faces`` (which faces hold data, e.g. "111111"),
 ``ibr_format`` (int), and free-form provenance strings ``ibr_<key>``.
@@ -15,16 +10,16 @@ Header: ``ibr_center`` (float64 x3), ``ibr_faces`` (which faces hold data, e.g. 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
-import OpenEXR
 
-from ibr.atomic import atomic_path
 from ibr.errors import InputError
+from ibr.exr import (CHANNELS, make_header, meta_from_header, missing_channels, pack_channels,
+                     read_channels, unpack_channels, write_exr_atomic)
 
 FORMAT_VERSION = 1
-_REQUIRED = ("R", "G", "B", "Z", "hit", "N.X", "N.Y", "N.Z")
+_RESERVED = ("center", "faces", "format")
+"""Header keys (after ``ibr_``) that are the node's own, not provenance."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -103,43 +98,18 @@ def mask_invalid_depth(depth, hit) -> tuple[np.ndarray, np.ndarray, int]:
     return np.where(bad, np.float32(np.inf), depth), hit & ~bad, int(bad.sum())
 
 
-def write_exr_atomic(path, header: dict, channels: dict) -> None:
-    """Write an EXR through a temporary file in the same folder, then rename it into place."""
-    with atomic_path(path) as tmp:
-        OpenEXR.File(header, channels).write(str(tmp))
-
-
 def node_channels(node: Node) -> dict:
     """The node's channels in the file layout (6s rows x s columns)."""
     s = node.size
-    stack = lambda a: np.ascontiguousarray(a.reshape((6 * s, s) + a.shape[3:]), dtype=np.float32)
-    return {"RGB": stack(node.color), "Z": stack(node.depth), "hit": stack(node.hit.astype(np.float32)),
-            "N.X": stack(node.normal[..., 0]), "N.Y": stack(node.normal[..., 1]),
-            "N.Z": stack(node.normal[..., 2])}
+    stack = lambda a: a.reshape((6 * s, s) + a.shape[3:])
+    return pack_channels(stack(node.color), stack(node.depth), stack(node.hit), stack(node.normal))
 
 
 def write_node(path, node: Node) -> None:
     """Write ``node`` to ``path`` as an OpenEXR cube map (atomically)."""
-    header = {"compression": OpenEXR.ZIP_COMPRESSION, "envmap": OpenEXR.ENVMAP_CUBE,
-              "ibr_center": node.center.astype(np.float64), "ibr_format": FORMAT_VERSION,
-              "ibr_faces": "".join("1" if f else "0" for f in node.faces)}
-    for k, v in node.meta.items():
-        header[f"ibr_{k}"] = str(v)
+    header = make_header({"center": node.center.astype(np.float64), "format": FORMAT_VERSION,
+                          "faces": "".join("1" if f else "0" for f in node.faces)}, node.meta, cube=True)
     write_exr_atomic(path, header, node_channels(node))
-
-
-def read_channels(path) -> tuple[dict, dict]:
-    """Header and float32 channel arrays of an EXR file; InputError naming the file if unreadable."""
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: no such file; render it first (ibr-harness render)")
-    try:
-        with OpenEXR.File(str(path), separate_channels=True) as f:
-            header = dict(f.header())
-            flat = {k: np.array(v.pixels, dtype=np.float32) for k, v in f.channels().items()}
-    except Exception as e:  # the OpenEXR binding raises plain Exception subclasses for corrupt data
-        raise InputError(f"{path}: not a readable OpenEXR file ({e}); re-render it") from None
-    return header, flat
 
 
 def read_node(path, *, mask_invalid: bool = False) -> Node:
@@ -151,10 +121,10 @@ def read_node(path, *, mask_invalid: bool = False) -> Node:
     import warnings
 
     header, ch = read_channels(path)
-    missing = [c for c in _REQUIRED if c not in ch]
+    missing = missing_channels(ch)
     if missing:
         raise InputError(f"{path}: missing channel(s) {', '.join(missing)} (has {', '.join(sorted(ch))}); "
-                         "a node needs R, G, B, Z, hit, N.X, N.Y, N.Z")
+                         f"a node needs {', '.join(CHANNELS)}")
     h, w = ch["Z"].shape
     if h != 6 * w:
         raise InputError(f"{path}: image is {w}x{h}; a cube map is s wide and 6s tall (faces stacked)")
@@ -162,9 +132,8 @@ def read_node(path, *, mask_invalid: bool = False) -> Node:
         raise InputError(f"{path}: header has no ibr_center; write nodes with ibr.write_node")
     s = w
     f = lambda a: a.reshape((6, s, s) + a.shape[2:])
-    color = f(np.stack([ch["R"], ch["G"], ch["B"]], axis=-1))
-    normal = f(np.stack([ch["N.X"], ch["N.Y"], ch["N.Z"]], axis=-1))
-    depth, hit = f(ch["Z"]), f(ch["hit"]) > 0.5
+    px = unpack_channels(ch)
+    color, normal, depth, hit = f(px.color), f(px.normal), f(px.depth), f(px.hit)
     faces_flag = str(header.get("ibr_faces", "111111"))
     faces = tuple(c == "1" for c in faces_flag) if len(faces_flag) == 6 else (True,) * 6
     if mask_invalid:
@@ -172,8 +141,7 @@ def read_node(path, *, mask_invalid: bool = False) -> Node:
         if n:
             warnings.warn(f"{path}: masked {n} samples with invalid depth as background", stacklevel=2)
     color = np.nan_to_num(color, nan=0.0, posinf=0.0, neginf=0.0) if mask_invalid else color
-    meta = {k[4:]: v for k, v in header.items() if k.startswith("ibr_") and k not in
-            ("ibr_center", "ibr_faces", "ibr_format")}
+    meta = meta_from_header(header, _RESERVED)
     try:
         return Node(np.asarray(header["ibr_center"], dtype=np.float64), color, depth, hit, normal, faces, meta)
     except InputError as e:  # name the file, and the reader's own way to mask bad depth

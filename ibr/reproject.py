@@ -6,10 +6,15 @@ centre; the rasterizer interpolates it perspective-correctly (exact for planar t
 fragment shader picks the cube face by the major axis, projects onto that face in OpenEXR's layout
 (`ibr.cubemap`) and samples the face's layer of a 2D texture array. From the node centre the
 lookup lands on texel centres, so the stored image is reproduced. On a cube edge the lowest-index
-face is sampled (`ibr.tol.NumericTolerances.face_tie_rel`), the copy the mesh's shared vertices hold.
+face that holds data is sampled (`ibr.tol.NumericTolerances.face_tie_rel`), the copy the mesh's shared
+vertices hold; a skipped face's texels are never read.
 
-Per-triangle data costs nothing per vertex: the tear flag is a uniform per draw call (tears are
-drawn in their own ranges) and the static quality |N.V| is computed per fragment from screen-space
+Silhouettes against the background: the mesh's skirt (`ibr.triangulate.skirt_samples`) is drawn as
+geometry, so the background pass reprojects only the pure background samples (no hit neighbour),
+by direction, and never a silhouette's mixed colour.
+
+Per-triangle data costs nothing per vertex: the tear and skirt flags are uniforms per draw call
+(such triangles are drawn in their own ranges) and the static quality |N.V| is computed per fragment from screen-space
 derivatives of the position (the triangle's exact plane). Fetching per-triangle data through
 ``gl_PrimitiveID`` cost ~1 ms per 30K-triangle frame on llvmpipe; duplicating vertices, more.
 
@@ -36,10 +41,11 @@ import numpy as np
 from ibr.camera import Camera
 from ibr.cubemap import AXIS, RIGHT, UP
 from ibr.cull import visible_faces
-from ibr.gl import readback
+from ibr.gl import readback, release_framebuffer
 from ibr.mesh import Mesh
 from ibr.node import Node
 from ibr.tol import tol
+from ibr.triangulate import skirt_samples
 
 NEAR_FLOOR = 1e-6
 """Smallest near / far ratio: geometry nearer the eye than this fraction of far is clipped."""
@@ -48,13 +54,21 @@ COVERAGE_NONE, COVERAGE_REAL, COVERAGE_TEAR, COVERAGE_BACKGROUND = 0, 1, 2, 3
 """Coverage codes: nothing drawn, a real (textured) triangle, a tear triangle's gap fill, and
 background: the node saw nothing in this direction (geometry at infinity or none at all)."""
 
+COVERAGE_SKIRT_MARK = 0.25
+"""Added to `COVERAGE_REAL` in a node's float target where a skirt triangle (``Mesh.skirt``) drew: still
+real coverage (within half a unit of the code, and rounded away in `NodeView.coverage`), but merging
+lets a nearer node's background outrank it."""
+
 COVERAGE_GLSL = "".join(f"const float {name} = {float(code)!r};\n" for name, code in (
     ("COVERAGE_NONE", COVERAGE_NONE), ("COVERAGE_REAL", COVERAGE_REAL), ("COVERAGE_TEAR", COVERAGE_TEAR),
-    ("COVERAGE_BACKGROUND", COVERAGE_BACKGROUND))) + """\
+    ("COVERAGE_BACKGROUND", COVERAGE_BACKGROUND), ("COVERAGE_SKIRT_MARK", COVERAGE_SKIRT_MARK))) + """\
 // A code travels as an exact small whole number in a float target: half a unit tells codes apart.
 bool coverage_is(float a, float code) { return abs(a - code) < 0.5; }
+// Real coverage drawn by a skirt triangle (the mark is exact in float32).
+bool coverage_skirt(float a) { return coverage_is(a, COVERAGE_REAL) && a > COVERAGE_REAL; }
 """
-"""GLSL that declares the coverage codes and ``coverage_is(a, code)``, for the shaders that write or read them."""
+"""GLSL that declares the coverage codes, ``coverage_is(a, code)`` and ``coverage_skirt(a)``, for the
+shaders that write or read them."""
 
 FULLSCREEN_VERTEX_SHADER = """
 #version 430
@@ -70,21 +84,27 @@ _COMMON_GLSL = """
 uniform sampler2DArray faces;  // rgb = colour, a = 1 where the node holds geometry or no data
 uniform float size;
 uniform float node_id;
+uniform int present;  // bit k: face k holds data (a skipped face's texels are no image)
 layout(location = 0) out vec4 out_color;  // rgb, coverage
 layout(location = 1) out vec4 out_data;   // planar depth, quality, stretch, node id
 const vec3 RIGHT[6] = vec3[6](%RIGHT%);
 const vec3 UP[6] = vec3[6](%UP%);
 const vec3 AXIS[6] = vec3[6](%AXIS%);
 %COVERAGE%
-// On (or within float noise of) a cube edge the lowest-index face wins: x, then y, then z,
-// the face whose copy of a shared border sample the mesh's vertex colours hold too. Both
+// On (or within float noise of) a cube edge the lowest-index face that holds data wins: x, then
+// y, then z, the face whose copy of a shared border sample the mesh's vertices hold too. Both
 // faces store the same ray there, but a renderer's two copies differ by noise and footprint.
 int cube_face(vec3 d) {
     vec3 a = abs(d);
     float tie = max(a.x, max(a.y, a.z)) * (1.0 - %TIE%);
-    if (a.x >= tie) return d.x >= 0.0 ? 0 : 1;
-    if (a.y >= tie) return d.y >= 0.0 ? 2 : 3;
-    return d.z >= 0.0 ? 4 : 5;
+    int major = -1;
+    for (int i = 0; i < 3; ++i) {
+        if (a[i] < tie) continue;
+        int k = 2 * i + (d[i] >= 0.0 ? 0 : 1);
+        if (((present >> k) & 1) != 0) return k;
+        if (major < 0) major = k;
+    }
+    return major;
 }
 // Continuous (column, row) sample index of direction d on face k.
 vec2 cube_xy(vec3 d, int k) {
@@ -156,6 +176,7 @@ _FRAGMENT_SHADER = """
 #version 430
 %COMMON%
 uniform bool fill;
+uniform bool skirt;  // this draw call's triangles have a skirt vertex (Mesh.skirt)
 uniform float inv_near;
 uniform float inv_log_range;
 in vec3 v_dir;
@@ -185,7 +206,8 @@ void main() {
     // reads the base level only.
     float lod = max(log2(max(max(length(gx), length(gy)), 1e-30)) + LOD_BIAS, 0.0);
     vec3 rgb = textureLod(faces, vec3((sample_xy + 0.5) / size, float(k)), lod).rgb;
-    out_color = gap ? vec4(v_color, COVERAGE_TEAR) : vec4(rgb, COVERAGE_REAL);
+    out_color = gap ? vec4(v_color, COVERAGE_TEAR)
+                    : vec4(rgb, COVERAGE_REAL + (skirt ? COVERAGE_SKIRT_MARK : 0.0));
     out_data = vec4(v_depth, quality, min(texels, 1.0), node_id);
     // A gap fill is no surface: it must never hide a real triangle of this node, so it sits just in
     // front of the background (depth 1) and behind all real geometry (log depth < 1 - 7e-5).
@@ -203,9 +225,10 @@ uniform vec3 cam_up;
 uniform vec3 cam_forward;
 uniform vec2 tan_half;
 uniform vec2 viewport;
-// Bilinear filter over the sky samples only: next to a silhouette the plain filter would tint the
-// sky with the geometry's colour (found by ibr-harness stress, background_at_infinity). Where the
-// nearest four samples hold no sky, the sky samples of the 3x3 neighbourhood the band test saw.
+// Bilinear filter over the pure sky samples only (alpha 0): hits and the skirt, whose colour mixes
+// in the silhouette's, are drawn as geometry; the plain filter would tint the sky with them (found
+// by ibr-harness stress, background_at_infinity). Where the nearest four samples hold no pure sky,
+// the pure sky samples of the 3x3 neighbourhood the band test saw.
 vec3 sky_lookup(vec2 xy, int k) {
     ivec2 b = ivec2(floor(xy));
     vec2 f = xy - vec2(b);
@@ -231,18 +254,79 @@ vec3 sky_lookup(vec2 xy, int k) {
         }
     return sum / max(wsum, %SKY_EPS%);
 }
+uniform bool fill;
+uniform vec3 eye_rel;      // the eye relative to the node centre
+uniform sampler2DArray depths;  // planar depth of hits, -1 elsewhere
+// A pixel no triangle of the node covered, whose direction d the node saw geometry in: where is
+// the eye's ray E + t d (t > 0) hidden from the node? Seen from the node centre its points run
+// along the directions d + s (E - C), s = 1 / t, from d (t = infinity) back towards the eye. March
+// them from d: while each lies behind the node's sample in its direction the ray is still hidden;
+// a pure sky sample there means the ray went behind a silhouette against the sky (no tear triangle
+// spans one): the gap is filled with that sky, the far side of the silhouette, as tear triangles
+// fill theirs from the surfaces they span. A point the node sees in front of its sample (the ray
+// crossed a surface the mesh missed), a skipped face or too many steps: no claim.
+bool behind_sky_silhouette(vec3 dn, out int ks, out vec2 xys) {
+    ks = 0;
+    xys = vec2(0.0);
+    vec3 e = eye_rel;
+    float step_angle = 0.33 * 2.0 / (size - 1.0);
+    if (length(cross(dn, e)) <= step_angle * 1e-3 * max(length(e), 1e-30)) return false;
+    float s = 0.0;
+    vec3 u = dn;
+    for (int i = 0; i < %STEPS%; ++i) {
+        float rate = length(cross(u, e)) / dot(u, u);  // angular speed of u(s) / |u| along s
+        if (rate <= 0.0) return false;
+        s += step_angle / rate;
+        u = dn + s * e;
+        int k = cube_face(u);
+        if (((present >> k) & 1) == 0) return false;
+        vec2 xy = cube_xy(u, k);
+        ivec2 r = clamp(ivec2(floor(xy + 0.5)), ivec2(0), ivec2(int(size) - 1));
+        if (texelFetch(faces, ivec3(r, k), 0).a < 1.0) {
+            ks = k;
+            xys = xy;
+            return true;
+        }
+        float z = texelFetch(depths, ivec3(r, k), 0).r;
+        // The ray's point here, relative to the centre, is u / s: its planar depth on face k.
+        if (z > 0.0 && dot(u, AXIS[k]) / s < z * (1.0 - %DEPTH_REL%)) return false;
+    }
+    return false;
+}
 void main() {
     // Background is at infinity: its direction is the view ray's, whatever the eye's position.
     vec2 ndc = gl_FragCoord.xy / viewport * 2.0 - 1.0;
     vec3 d = cam_forward + ndc.x * tan_half.x * cam_right + ndc.y * tan_half.y * cam_up;
     int k = cube_face(d);
     vec2 xy = cube_xy(d, k);
-    // Claim the band between a last hit sample and the first sky sample too (the triangulation
-    // drops triangles that touch the sky, so nothing else draws there): a pixel is background
-    // when its one-sample neighbourhood touches the sky.
+    // A ray that is a geometry sample's own (at the node centre pixel centres fall on the mesh's
+    // vertices, and the fill rule leaves those on its right and bottom boundary open) shows that
+    // sample, as the node's image does: the skirt's outer samples, and a hit beside a skipped face.
+    ivec2 r = ivec2(floor(xy + 0.5));
+    vec2 off = abs(xy - vec2(r));
+    if (max(off.x, off.y) < %SNAP% && ((present >> k) & 1) != 0) {
+        vec4 t = texelFetch(faces, ivec3(r, k), 0);
+        if (t.a >= 1.0) {
+            out_color = vec4(t.rgb, COVERAGE_BACKGROUND);
+            out_data = vec4(0.0, 0.0, 1.0, node_id);
+            return;
+        }
+    }
+    // Claim the band between a last skirt sample and the first pure sky sample too (the
+    // triangulation drops triangles that touch pure sky, so nothing else draws there): a pixel
+    // is background when its one-sample neighbourhood touches pure sky.
     float known = min(min(cube_lookup(xy + vec2(-0.5, -0.5), k).a, cube_lookup(xy + vec2(0.5, -0.5), k).a),
                       min(cube_lookup(xy + vec2(-0.5, 0.5), k).a, cube_lookup(xy + vec2(0.5, 0.5), k).a));
-    if (known >= 1.0) discard;
+    if (known >= 1.0) {
+        // The node saw geometry in this direction, yet none of its triangles covers the pixel: the
+        // eye looks past a silhouette into what the node never saw. Gap fill (only when filling).
+        int ks;
+        vec2 xys;
+        if (!fill || !behind_sky_silhouette(normalize(d), ks, xys)) discard;
+        out_color = vec4(sky_lookup(xys, ks), COVERAGE_TEAR);
+        out_data = vec4(%BIG%, 0.0, 1.0, node_id);
+        return;
+    }
     out_color = vec4(sky_lookup(xy, k), COVERAGE_BACKGROUND);
     out_data = vec4(0.0, 0.0, 1.0, node_id);
 }
@@ -266,7 +350,11 @@ _TEAR_SHADERS = dict(vertex_shader=_VERTEX_SHADER.replace("%P%", "vs_"), geometr
                      fragment_shader=_FRAGMENT_SHADER.replace("%GAP_IN%", "flat in int g_gap;")
                      .replace("%GAP_FLAG%", "g_gap != 0"))
 _BACKGROUND_SHADER = (_BACKGROUND_SHADER.replace("%COMMON%", _COMMON_GLSL)
-                      .replace("%SKY_EPS%", repr(float(tol.sky_weight_eps))))
+                      .replace("%SKY_EPS%", repr(float(tol.sky_weight_eps)))
+                      .replace("%SNAP%", repr(float(tol.sample_ray_snap)))
+                      .replace("%STEPS%", str(int(tol.sky_gap_steps)))
+                      .replace("%DEPTH_REL%", repr(float(tol.sky_gap_depth_rel)))
+                      .replace("%BIG%", repr(3.0e38)))
 
 _UPLOAD_TOTAL = [0]  # a list so GpuNode can count without a global statement
 
@@ -315,6 +403,7 @@ class _Pipeline:
         self.background = ctx.program(vertex_shader=FULLSCREEN_VERTEX_SHADER, fragment_shader=_BACKGROUND_SHADER)
         for prog in (self.program, self.tear_program, self.background):
             prog["faces"].value = 0
+        self.background["depths"].value = 1
         self.background_vao = ctx.vertex_array(self.background, [])
         self.framebuffers: dict[tuple[int, int], moderngl.Framebuffer] = {}
 
@@ -329,9 +418,7 @@ class _Pipeline:
 
     def release(self) -> None:
         for fbo in self.framebuffers.values():
-            for att in (*fbo.color_attachments, fbo.depth_attachment):
-                att.release()
-            fbo.release()
+            release_framebuffer(fbo, *fbo.color_attachments, fbo.depth_attachment)
         self.framebuffers.clear()
         self.background_vao.release()
         self.background.release()
@@ -397,10 +484,12 @@ class GpuNode:
 
         face_of = np.repeat(np.arange(6), np.diff(offsets))
         tear = np.asarray(mesh.tear, dtype=bool)
-        order = np.lexsort((face_of, tear))  # real before tear, then by face; stable within a face
-        counts = np.zeros((2, 6), dtype=np.int64)
-        np.add.at(counts, (tear.astype(np.int64), face_of), 1)
-        starts = np.concatenate([[0], np.cumsum(counts.ravel())[:-1]]).reshape(2, 6)
+        skirt = np.asarray(mesh.skirt, dtype=bool)
+        # Kinds 2 * tear + skirt, in that order, then by face; stable within a face.
+        order = np.lexsort((face_of, skirt, tear))
+        counts = np.zeros((4, 6), dtype=np.int64)
+        np.add.at(counts, (2 * tear.astype(np.int64) + skirt, face_of), 1)
+        starts = np.concatenate([[0], np.cumsum(counts.ravel())[:-1]]).reshape(4, 6)
         self._ranges = np.stack([starts, counts], axis=-1)  # (kind, face, (first, count))
 
         verts = np.asarray(mesh.vertices, dtype=np.float32)
@@ -423,9 +512,11 @@ class GpuNode:
         self._vao_tear = ctx.vertex_array(self._pipe.tear_program, [(self._vbo, "3f 3f", "in_pos", "in_color")],
                                           self._ibo, index_element_size=4)
         s = node.size
-        # Alpha marks where the node holds geometry, or holds no data (a skipped face): everywhere
-        # else the node saw nothing, and the background pass may claim the pixel.
-        known = node.hit | ~np.asarray(node.faces)[:, None, None]
+        self.present = int(sum(1 << k for k, f in enumerate(node.faces) if f))
+        # Alpha marks where the node holds geometry (hits and the skirt the mesh draws), or holds no
+        # data (a skipped face): everywhere else the node saw nothing, and the background pass may
+        # claim the pixel.
+        known = node.hit | skirt_samples(node) | ~np.asarray(node.faces)[:, None, None]
         self.has_background = bool((~known).any())
         rgba = np.concatenate([node.color, known[..., None].astype(np.float32)], axis=-1)
         self._texture = ctx.texture_array((s, s, 6), 4, np.ascontiguousarray(rgba).tobytes(), dtype="f4")
@@ -433,7 +524,13 @@ class GpuNode:
         self._texture.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
         self._texture.repeat_x = False
         self._texture.repeat_y = False
-        self.bytes_uploaded = self._vbo.size + self._ibo.size + rgba.nbytes
+        # Planar depth of the hits, for the background pass's march behind silhouettes (-1 elsewhere).
+        z = np.where(node.hit & np.asarray(node.faces)[:, None, None], node.depth, -1.0).astype(np.float32)
+        self._depths = ctx.texture_array((s, s, 6), 1, np.ascontiguousarray(z).tobytes(), dtype="f4")
+        self._depths.filter = (moderngl.NEAREST, moderngl.NEAREST)
+        self._depths.repeat_x = False
+        self._depths.repeat_y = False
+        self.bytes_uploaded = self._vbo.size + self._ibo.size + rgba.nbytes + z.nbytes
         self._released = False
         _UPLOAD_TOTAL[0] += 1
 
@@ -460,25 +557,26 @@ class GpuNode:
         near = max(near, NEAR_FLOOR * far)
         # Every point in the frustum lies deeper than 2 * near: with far below that, the mesh is
         # all beside the frustum (found by tests/ibr/test_degenerate_input.py: near > far raised).
-        return (near, far) if near < far else None
+        return (near, far) if 2.0 * near < far else None
 
-    def draw_ranges(self, faces: np.ndarray) -> tuple[list[tuple[int, int, bool]], int]:
-        """(first triangle, count, tear) ranges to draw for the faces flagged in ``faces``, contiguous
-        ones of the same kind merged, and the number of faces that have something to draw.
+    def draw_ranges(self, faces: np.ndarray) -> tuple[list[tuple[int, int, bool, bool]], int]:
+        """(first triangle, count, tear, skirt) ranges to draw for the faces flagged in ``faces``,
+        contiguous ones of the same kind merged, and the number of faces that have something to draw.
 
         Tear triangles are always drawn: only their gap fragments depend on ``fill_gaps``.
         """
-        ranges: list[tuple[int, int, bool]] = []
+        ranges: list[tuple[int, int, bool, bool]] = []
         nonempty = int(np.count_nonzero(faces & (self._ranges[:, :, 1].sum(axis=0) > 0)))
-        for kind in (0, 1):
+        for kind in range(4):
+            flags = (kind >= 2, kind % 2 == 1)
             for k in np.flatnonzero(faces):
                 first, count = (int(x) for x in self._ranges[kind, k])
                 if count == 0:
                     continue
-                if ranges and ranges[-1][2] == bool(kind) and ranges[-1][0] + ranges[-1][1] == first:
-                    ranges[-1] = (ranges[-1][0], ranges[-1][1] + count, bool(kind))
+                if ranges and ranges[-1][2:] == flags and ranges[-1][0] + ranges[-1][1] == first:
+                    ranges[-1] = (ranges[-1][0], ranges[-1][1] + count, *flags)
                 else:
-                    ranges.append((first, count, bool(kind)))
+                    ranges.append((first, count, *flags))
         return ranges, nonempty
 
     def check_live(self) -> None:
@@ -490,7 +588,7 @@ class GpuNode:
         """Free the node's GPU buffers and texture (idempotent)."""
         if self._released:
             return
-        for obj in (self._vao, self._vao_tear, self._vbo, self._ibo, self._texture):
+        for obj in (self._vao, self._vao_tear, self._vbo, self._ibo, self._texture, self._depths):
             obj.release()
         self._released = True
 
@@ -530,14 +628,18 @@ def draw(gpu_node: GpuNode, camera: Camera, planes: tuple[float, float] | None, 
     if ranges:
         _draw_triangles(gpu_node, camera, planes, ranges, fill_gaps=fill_gaps)
     if gpu_node.has_background:
-        _draw_background(gpu_node, camera)
-    return (faces_drawn, int(sum(c for _, c, _ in ranges))) if ranges else (0, 0)
+        _draw_background(gpu_node, camera, fill_gaps=fill_gaps)
+    return (faces_drawn, int(sum(r[1] for r in ranges))) if ranges else (0, 0)
 
 
-def _draw_background(gpu_node: GpuNode, camera: Camera) -> None:
-    """The background part of `draw`: one full-screen pass, kept where no triangle was."""
+def _draw_background(gpu_node: GpuNode, camera: Camera, *, fill_gaps: bool = False) -> None:
+    """The background part of `draw`: one full-screen pass, kept where no triangle was. With
+    ``fill_gaps`` it also fills the gaps behind silhouettes against the sky (coverage tear)."""
     pipe = gpu_node._pipe
     bg = pipe.background
+    gpu_node._depths.use(1)
+    bg["eye_rel"].value = tuple(float(x) for x in np.asarray(camera.eye, dtype=np.float64) - gpu_node.center)
+    bg["fill"].value = bool(fill_gaps)
     r, u, f = camera.basis()
     for name, v in (("cam_right", r), ("cam_up", u), ("cam_forward", f)):
         bg[name].value = tuple(float(x) for x in v)
@@ -545,6 +647,7 @@ def _draw_background(gpu_node: GpuNode, camera: Camera) -> None:
     bg["viewport"].value = (float(camera.width), float(camera.height))
     bg["size"].value = float(gpu_node.size)
     bg["node_id"].value = float(gpu_node.node_id)
+    bg["present"].value = gpu_node.present
     # After the triangles, at depth 1 with a <= test: only where no triangle was kept (a
     # background fragment costs five texture lookups; early depth tests skip it elsewhere).
     gpu_node.ctx.depth_func = "<="
@@ -563,13 +666,16 @@ def _draw_triangles(gpu_node: GpuNode, camera: Camera, planes: tuple[float, floa
         prog["projection"].write(proj.T.astype(np.float32).tobytes())
         prog["size"].value = float(gpu_node.size)
         prog["node_id"].value = float(gpu_node.node_id)
+        prog["present"].value = gpu_node.present
         prog["inv_near"].value = 1.0 / near
         prog["inv_log_range"].value = 1.0 / math.log(far / near)
         if "fill" in prog:  # the real-triangle program has no gaps, and the compiler drops it there
             prog["fill"].value = bool(fill_gaps)
     pipe.tear_program["eye_rel"].value = tuple(float(x) for x in np.asarray(camera.eye) - gpu_node.center)
     ctx.depth_func = "<"
-    for first, count, tear in ranges:
+    for first, count, tear, skirt in ranges:
+        prog = pipe.tear_program if tear else pipe.program
+        prog["skirt"].value = skirt
         (gpu_node._vao_tear if tear else gpu_node._vao).render(moderngl.TRIANGLES, vertices=3 * count,
                                                                first=3 * first)
 
@@ -577,7 +683,7 @@ def _draw_triangles(gpu_node: GpuNode, camera: Camera, planes: tuple[float, floa
 def to_view(rgba: np.ndarray, data: np.ndarray, faces_drawn: int, triangles_drawn: int,
             seconds: float) -> NodeView:
     """A `NodeView` from the two targets read back top-down."""
-    coverage = rgba[..., 3].astype(np.uint8)
+    coverage = np.rint(rgba[..., 3]).astype(np.uint8)  # rounds the skirt mark away
     empty = coverage == COVERAGE_NONE
     depth = np.where(empty | (coverage == COVERAGE_BACKGROUND), np.float32(np.inf), data[..., 0])
     node_id = np.where(empty, -1, np.rint(data[..., 3])).astype(np.int32)

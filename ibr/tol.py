@@ -1,4 +1,5 @@
 """The one place that holds numerical tolerances (in the manner of trimesh's ``tol``)."""
+import math
 from dataclasses import dataclass
 
 
@@ -19,7 +20,7 @@ class NumericTolerances:
     node's median planar depth (see `ibr.triangulate`)."""
     face_tie_rel: float = 1e-5
     """Relative gap between a direction's two largest components under which reprojection treats it
-    as on the cube edge and samples the lowest-index face (as triangulation's shared vertices do)."""
+    as on the cube edge and samples the lowest-index face holding data (as shared vertices do)."""
     gap_stretch: float = 0.5
     """A tear triangle's fragment is a visibility gap where the view magnifies its source samples
     by more than 1 / gap_stretch beyond what a pure rotation at the node centre would."""
@@ -32,6 +33,17 @@ class NumericTolerances:
     sky_weight_eps: float = 1e-6
     """Bilinear sky weight of a background pixel's four nearest samples under which none counts as
     sky (the 3x3 neighbourhood's sky is used): a 0 / 0 guard, far below a sky sample's real weight."""
+    sample_ray_snap: float = 1e-3
+    """Distance, in samples, under which a ray not drawn by the mesh is a geometry sample's own ray and
+    the background pass shows that sample (at a node centre: float32 puts such rays within 1e-5)."""
+    sky_gap_depth_rel: float = 0.04
+    """Relative planar depth by which a point of the eye's ray must lie in front of a node's sample for
+    the background pass's silhouette march (`ibr.reproject`) to count it as seen by the node: the
+    march then stops without claiming the pixel. The figure of `discontinuity_rel`, so a simplified
+    surface (which strays from its samples by less than a tear's jump) never reads as open space."""
+    sky_gap_steps: int = 512
+    """Most steps of that march (each about a third of a sample): far more than any silhouette's
+    parallax strip at the harness's face sizes; a march that runs out claims nothing."""
     far_margin_rel: float = 1e-3
     """Relative margin on reprojection's far plane so float32 rounding never clips the farthest vertex;
     it widens the log depth range by only log(1.001) = 1e-3."""
@@ -44,5 +56,15 @@ class NumericTolerances:
     cull_margin_rel: float = 1e-12
     """Margin of the pyramid test (`ibr.cull`), relative to eye-to-centre distance plus face depth, under
     which solids that only touch (the shared apex) are apart: above float64 noise, far below a pixel."""
+    seen_rounding_rel: float = 1e-4
+    """Relative depth disagreement `ibr.visibility.seen_by` allows for float32 storage and the renderer's
+    ray-intersection rounding (the figure of `depth_rel`, which tests renders against analytic depth)."""
+    seen_cell_spacings: float = math.sqrt(2.0)
+    """Margin of `ibr.visibility.seen_by` for what a tangent plane misses (curvature, shading normals), in
+    node sample spacings 2 / (s - 1): the cell's diagonal, the farthest a point lies from the corner that
+    extrapolates to it."""
+    normal_min: float = 0.5
+    """Length under which a node normal counts as absent (a renderer that wrote none): `seen_by` then
+    compares that sample's own depth instead of its tangent plane's."""
 
 tol = NumericTolerances()

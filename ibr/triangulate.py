@@ -38,16 +38,24 @@ Seams and tears:
   edge (``grid``: all; ``bottomup``: the union of both faces' leaf corners on it; ``topdown``: a
   border sample inserted on one face is inserted on every face holding it), so both sides of
   an edge have the same segments and no crack opens along a cube edge or at a cube corner.
-- A triangle with a background vertex is dropped (the background has no depth to place it at).
-- A neighbour pair of hit samples (8-neighbourhood) is a discontinuity when its inverse depths
+- Silhouettes against the background: a background sample next to a hit (8-neighbourhood) is a
+  skirt sample (`skirt_samples`). Its colour is the silhouette's pixel-area mix, so it becomes
+  geometry at the planar depth (and with the normal) of its nearest hit neighbour: triangles
+  reach the last background sample that holds any of the surface's colour, and that colour
+  moves with the surface. Triangles with a skirt vertex are marked (``Mesh.skirt``).
+  A triangle with a pure background vertex (no hit neighbour) is dropped (the background has
+  no depth to place it at); reprojection draws the pure background by direction.
+- A neighbour pair of geometry samples (hit or skirt, 8-neighbourhood) is a discontinuity when its inverse depths
   differ by more than ``tol.discontinuity_rel`` of the nearer and the tangent planes from the
   node's normals do not explain the jump (see `_discontinuous`: a grazing wall or a crease has
   big jumps that its planes predict; a silhouette does not). A triangle is a tear
   (``Mesh.tear``: gap fill, not geometry) when it covers both samples of such a pair.
 
-A hit sample that no kept triangle covers (only an isolated hit sample, or a one-sample-thin
-line, whose every triangle touches the background) is counted in ``MeshStats.uncovered`` and
-left out of the measured error.
+Errors are measured at skirt samples as at hits (against their assigned depth), so the
+simplifying methods keep them covered. A geometry sample that no kept triangle covers is counted
+in ``MeshStats.uncovered`` (per face copy) and left out of the measured error; with the skirt
+every hit sample has geometry all round, so only a skirt sample can be (a border sample whose
+hit neighbours all lie on the other face).
 """
 from __future__ import annotations
 
@@ -81,12 +89,15 @@ class _Samples:
     """Global index (face*s*s + r*s + c) of the canonical copy of each sample, int64 (6, s, s)."""
     depth: np.ndarray
     """Canonical planar depth, float64 (6, s, s); inf for background."""
-    hit: np.ndarray
-    """Canonical hit flag (False on absent faces), bool (6, s, s)."""
+    geometry: np.ndarray
+    """Canonical geometry flag: a hit or a skirt sample (False on absent faces), bool (6, s, s)."""
+    skirt: np.ndarray
+    """Canonical skirt flag (see `skirt_samples`), bool (6, s, s)."""
     inv: np.ndarray
     """Canonical inverse depth 1/Z, float64 (6, s, s); 0 for background."""
     inv_stored: np.ndarray
-    """Each face's own stored inverse depth (what the error is measured against), float64 (6, s, s)."""
+    """Each face's own stored inverse depth (what the error is measured against; a skirt sample's is
+    its canonical one), float64 (6, s, s); 0 for background."""
     normal: np.ndarray
     """Canonical unit normal, float64 (6, s, s, 3)."""
     directions: np.ndarray
@@ -133,22 +144,78 @@ def _canonical_index(s: int, present: np.ndarray) -> np.ndarray:
     return canon
 
 
+def _skirt(s: int, canon: np.ndarray, hit: np.ndarray, depth: np.ndarray,
+           normal: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Skirt flag, planar depth and normal of every sample, canonical, from the canonical hits.
+
+    A background sample with a hit among its 8 face neighbours (on any face holding a copy of it)
+    takes the planar depth and normal of its nearest such neighbour: its colour is the silhouette's
+    pixel-area mix, and as geometry it moves with the surface it mixes in.
+    """
+    pad_z = np.pad(np.where(hit, depth, np.inf), ((0, 0), (1, 1), (1, 1)), constant_values=np.inf)
+    pad_n = np.pad(normal, ((0, 0), (1, 1), (1, 1), (0, 0)))
+    z = np.full(depth.shape, np.inf)
+    n = np.zeros(normal.shape)
+    for dr in (-1, 0, 1):
+        for dc in (-1, 0, 1):
+            zi = pad_z[:, 1 + dr:1 + dr + s, 1 + dc:1 + dc + s]
+            nearer = zi < z
+            z = np.where(nearer, zi, z)
+            n = np.where(nearer[..., None], pad_n[:, 1 + dr:1 + dr + s, 1 + dc:1 + dc + s], n)
+    z = np.where(hit, np.inf, z).reshape(-1)
+    # The copies of a border sample see different neighbours: the nearest over all copies wins.
+    g = canon.reshape(-1)
+    order = np.lexsort((z, g))
+    groups, first = np.unique(g[order], return_index=True)
+    best = order[first]
+    z_canon = np.full(z.size, np.inf)
+    n_canon = np.zeros((z.size, 3))
+    z_canon[groups], n_canon[groups] = z[best], n.reshape(-1, 3)[best]
+    z_canon, n_canon = z_canon[g].reshape(depth.shape), n_canon[g].reshape(normal.shape)
+    return np.isfinite(z_canon) & ~hit, z_canon, n_canon
+
+
+def _canonical_hits(node: Node) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Present faces, canonical index, and canonical hit flag, planar depth and normal of a node."""
+    present = np.asarray(node.faces, dtype=bool)
+    canon = _canonical_index(node.size, present)
+    hit_own = node.hit & present[:, None, None]
+    depth = np.where(hit_own, node.depth.astype(np.float64), np.inf).reshape(-1)[canon]
+    hit = hit_own.reshape(-1)[canon] & present[:, None, None]
+    normal = node.normal.astype(np.float64).reshape(-1, 3)[canon]
+    return present, canon, hit, depth, normal
+
+
+def skirt_samples(node: Node) -> np.ndarray:
+    """The node's skirt: background samples next to a hit, which triangulation makes geometry.
+
+    Colour is filtered over each pixel's area while hits are tested at its centre, so the
+    background samples along a silhouette carry some of the surface's colour. As geometry (at the
+    planar depth of their nearest hit neighbour) they close the band between the last hit and the
+    background and keep that colour on the silhouette; only the remaining (pure) background is
+    reprojected by direction. Canonical on shared border samples; bool (6, s, s).
+    """
+    present, canon, hit, depth, normal = _canonical_hits(node)
+    return _skirt(node.size, canon, hit, depth, normal)[0] & present[:, None, None]
+
+
 def _samples(node: Node) -> _Samples:
     s = node.size
-    present = np.asarray(node.faces, dtype=bool)
-    canon = _canonical_index(s, present)
+    present, canon, hit, depth, normal = _canonical_hits(node)
+    skirt, z_skirt, n_skirt = _skirt(s, canon, hit, depth, normal)
+    skirt &= present[:, None, None]
+    geometry = hit | skirt
+    depth = np.where(skirt, z_skirt, depth)
+    normal = np.where(skirt[..., None], n_skirt, normal)
+    inv = np.where(geometry, 1.0 / np.where(geometry, depth, 1.0), 0.0)
     hit_own = node.hit & present[:, None, None]
-    depth_own = np.where(hit_own, node.depth.astype(np.float64), np.inf)
-    depth = depth_own.reshape(-1)[canon]
-    hit = hit_own.reshape(-1)[canon] & present[:, None, None]
-    inv = np.where(hit, 1.0 / np.where(hit, depth, 1.0), 0.0)
-    inv_stored = np.where(hit_own, 1.0 / np.where(hit_own, depth_own, 1.0), 0.0)
-    normal = node.normal.astype(np.float64).reshape(-1, 3)[canon]
+    inv_own = 1.0 / np.where(hit_own, node.depth.astype(np.float64), 1.0)
+    inv_stored = np.where(hit_own, inv_own, np.where(skirt, inv, 0.0))
     directions = _integer_directions(s).astype(np.float64) / (s - 1)
-    sm = _Samples(s, present, canon, depth, hit, inv, inv_stored, normal, directions,
+    sm = _Samples(s, present, canon, depth, geometry, skirt, inv, inv_stored, normal, directions,
                   reprojection_scale(node), np.zeros((6, 4, s * s), dtype=bool))
     for k in range(6):
-        h = hit[k].reshape(-1)
+        h = geometry[k].reshape(-1)
         for j, (step, ok) in enumerate(zip(_pair_steps(s), _pair_valid(s))):
             p = np.flatnonzero(ok & h & np.roll(h, -step))
             sm.breaks[k, j, p] = _discontinuous(sm, k, p, p + step)
@@ -262,8 +329,8 @@ def _discontinuous(sm: _Samples, face: int, ia: np.ndarray, ib: np.ndarray) -> n
 
 
 def _dropped(sm: _Samples, face: int, tri: np.ndarray) -> np.ndarray:
-    """Triangles (T, 3) of face-local sample indices with a background vertex."""
-    return ~sm.hit[face].reshape(-1)[tri].all(axis=1)
+    """Triangles (T, 3) of face-local sample indices with a (pure) background vertex."""
+    return ~sm.geometry[face].reshape(-1)[tri].all(axis=1)
 
 
 @dataclass(frozen=True, eq=False)
@@ -324,6 +391,7 @@ def _assemble(node: Node, sm: _Samples, face_tris: list[np.ndarray], *, method: 
     verts64 = d * sm.depth.reshape(-1)[used][:, None]
     vertices = verts64.astype(np.float32)
     colors = node.color.reshape(-1, 3)[used].astype(np.float32)
+    skirt = sm.skirt.reshape(-1)[used][tri_idx].any(axis=1)
     counts = np.array([t.shape[0] for t in kept], dtype=np.int64)
     offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
     tear = np.concatenate(tears) if tears else np.zeros(0, dtype=bool)
@@ -350,7 +418,7 @@ def _assemble(node: Node, sm: _Samples, face_tris: list[np.ndarray], *, method: 
                       seconds=time.perf_counter() - t0, uncovered=uncovered)
     return Mesh(center=node.center.copy(), vertices=vertices, colors=colors, triangles=tri_idx,
                 face_offsets=offsets, tear=tear, quality=quality, face_depth_max=depth_max,
-                stats=stats)
+                stats=stats, skirt=skirt)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -427,7 +495,7 @@ class _FaceQuadtree:
         brk = sm.breaks[face]
         rr, cc = np.meshgrid(np.arange(s - 1), np.arange(s - 1), indexing="ij")
         a = (rr * s + cc).reshape(-1)
-        hit = sm.hit[face].reshape(-1)
+        hit = sm.geometry[face].reshape(-1)
         good = hit[a] & hit[a + 1] & hit[a + s] & hit[a + s + 1] & ~(
             brk[0, a] | brk[0, a + s] | brk[1, a] | brk[1, a + 1] | brk[2, a] | brk[3, a + 1])
         # ok[k][i, j]: the block may be drawn as one piece, or is empty (outside the face).
@@ -630,9 +698,9 @@ def _seed_samples(sm: _Samples, face: int) -> np.ndarray:
     grid = np.r_[np.arange(0, s, g), s - 1]
     seed[np.ix_(grid, grid)] = True
     flat = seed.reshape(-1)
-    hit = sm.hit[face].reshape(-1)
+    geo = sm.geometry[face].reshape(-1)
     for j, (step, ok) in enumerate(zip(_pair_steps(s), _pair_valid(s))):
-        p = np.flatnonzero(sm.breaks[face, j] | (ok & (hit != np.roll(hit, -step))))
+        p = np.flatnonzero(sm.breaks[face, j] | (ok & (geo != np.roll(geo, -step))))
         flat[p] = True
         flat[p + step] = True
     return seed

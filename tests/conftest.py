@@ -1,27 +1,67 @@
-"""Shared fixtures: the one GL context and the Mitsuba variant, plus image dumps on failure."""
+"""Shared fixtures: the one GL context (its state reset after each test) and the Mitsuba variant.
+
+Image dumps for failed image tests are in `tests.images`, scene builders in `tests.harness.scenes`
+and `tests.ibr.synthetic`: helpers live in modules that are not test modules, so nothing imports one.
+"""
 from __future__ import annotations
 
 import os
-from pathlib import Path
 
-import numpy as np
 import pytest
 
 # llvmpipe uses every core by default; the CI machine has two and pytest is one process.
 os.environ.setdefault("LP_NUM_THREADS", "2")
 
-FAILURES = Path(__file__).resolve().parent / "_failures"
-
 
 @pytest.fixture(scope="session")
 def gl_ctx():
-    """The process's moderngl context (EGL, headless)."""
+    """The process's moderngl context (EGL, headless); `_gl_state` resets it around each test."""
     from ibr.gl import get_context
 
     try:
         return get_context()
     except RuntimeError as e:
         pytest.skip(reason=f"no headless OpenGL context (install libegl1 libgl1-mesa-dri): {e}")
+
+
+def reset_gl_state(ctx) -> None:
+    """Put back OpenGL's initial state (the spec's defaults, as a fresh context has them), as
+    moderngl's own test suite does between tests: no capability enabled, default blending, depth
+    function, rasterizer settings and provoking vertex, and no framebuffer of the test bound."""
+    import moderngl
+
+    ctx.enable_only(moderngl.NOTHING)
+    ctx.blend_func = moderngl.ONE, moderngl.ZERO
+    ctx.blend_equation = moderngl.FUNC_ADD
+    ctx.depth_func = "<"
+    ctx.front_face = "ccw"
+    ctx.cull_face = "back"
+    ctx.wireframe = False
+    ctx.polygon_offset = 0.0, 0.0
+    ctx.point_size = 1.0
+    ctx.line_width = 1.0
+    ctx.provoking_vertex = moderngl.LAST_VERTEX_CONVENTION
+    ctx.detect_framebuffer(0).use()  # the default framebuffer; its viewport is (0, 0, 0, 0) headless
+    ctx.scissor = None
+
+
+@pytest.fixture(autouse=True)
+def _gl_state(request):
+    """For a test using `gl_ctx` (itself or through a fixture): no GL error before or after it, and
+    GL state reset on both sides, so no test sees what another (or a module fixture) left behind."""
+    if "gl_ctx" not in request.fixturenames:
+        yield
+        return
+    ctx = request.getfixturevalue("gl_ctx")
+    before = ctx.error  # reading the error clears it
+    reset_gl_state(ctx)
+    if before != "GL_NO_ERROR":
+        pytest.fail(f"GL error {before} before the test (left by a fixture or an earlier test)")
+    yield
+    after = ctx.error
+    reset_gl_state(ctx)
+    if after != "GL_NO_ERROR":
+        pytest.fail(f"the test left GL error {after}")
 
 
 @pytest.fixture(scope="session")
@@ -32,16 +72,8 @@ def mitsuba_variant():
     return resolve_variant()
 
 
-def dump_images(test_name: str, **images: np.ndarray) -> Path:
-    """Write the images that explain a failed image test to tests/_failures/<test_name>/ as PNG."""
-    import matplotlib.image
-
-    out = FAILURES / test_name
-    out.mkdir(parents=True, exist_ok=True)
-    for name, img in images.items():
-        a = np.nan_to_num(np.asarray(img, dtype=np.float64))
-        if a.ndim == 2:
-            lo, hi = float(a.min()), float(a.max())
-            a = (a - lo) / (hi - lo) if hi > lo else np.zeros_like(a)
-        matplotlib.image.imsave(out / f"{name}.png", np.clip(a, 0, 1) ** (1 / 2.2) if a.ndim == 3 else a)
-    return out
+def pytest_collection_modifyitems(config, items):
+    """Every test that needs the Mitsuba variant (itself or through a fixture) renders: mark it slow."""
+    for item in items:
+        if "mitsuba_variant" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.slow)

@@ -98,6 +98,7 @@ def test_pareto_front_matches_brute_force():
         pareto_front([1, 2], [1])
 
 
+@pytest.mark.slow
 def test_bench_quick_writes_json_and_self_contained_html(tmp_path, capsys, mitsuba_variant, gl_ctx):
     out = tmp_path / "bench"
     rc = main(["bench", "--quick", "--out", str(out), "--cache-dir", str(tmp_path / "cache"),

@@ -18,7 +18,7 @@ from harness.render import effective_settings, effective_spp, render_node, rende
 from harness.spec import load_scene
 from ibr.camera import Camera
 from ibr.node import read_channels, write_exr_atomic
-from tests.harness.test_render import markers_xml, write_scene
+from tests.harness.scenes import markers_xml, write_scene
 
 C = (0.1, 0.2, -0.3)
 
@@ -28,6 +28,7 @@ def spec(tmp_path):
     return load_scene(write_scene(tmp_path / "scene", markers_xml(C), nodes=[C], face_resolution=16, spp=2))
 
 
+@pytest.mark.slow
 def test_second_render_renders_nothing_and_spp_change_misses(spec, tmp_path, mitsuba_variant):
     cache = Cache(tmp_path / "cache")
     first = render_node(spec, 0, variant=mitsuba_variant, cache=cache)
@@ -43,6 +44,7 @@ def test_second_render_renders_nothing_and_spp_change_misses(spec, tmp_path, mit
     assert (changed.stats.hits, changed.stats.misses) == (0, 6)
 
 
+@pytest.mark.slow
 def test_partial_render_faces_are_reused_by_a_full_render(spec, tmp_path, mitsuba_variant):
     cache = Cache(tmp_path / "cache")
     part = render_node(spec, 0, faces=(True, False, True, False, False, True), variant=mitsuba_variant, cache=cache)
@@ -57,6 +59,7 @@ def test_partial_render_faces_are_reused_by_a_full_render(spec, tmp_path, mitsub
     np.testing.assert_array_equal(full.depth, fresh.depth)
 
 
+@pytest.mark.slow
 def test_truth_frames_are_cached_per_camera_and_seed(spec, tmp_path, mitsuba_variant):
     cam = Camera((0.1, 0.2, -0.3), (0.2, 0.1, 1.0), (0, 1, 0), 60.0, 20, 12)
     cache = Cache(tmp_path / "cache")
@@ -69,6 +72,7 @@ def test_truth_frames_are_cached_per_camera_and_seed(spec, tmp_path, mitsuba_var
     np.testing.assert_array_equal(a.color, b.color)
 
 
+@pytest.mark.slow
 def test_temp_files_are_never_read_and_stale_ones_are_swept(spec, tmp_path, mitsuba_variant):
     cache = Cache(tmp_path / "cache")
     node = render_node(spec, 0, faces=(True,) + (False,) * 5, variant=mitsuba_variant, cache=cache)
@@ -170,6 +174,7 @@ NODE_DAMAGE = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", list(NODE_DAMAGE))
 def test_a_node_face_entry_that_fails_its_check_warns_once_and_heals(case, spec, tmp_path, mitsuba_variant):
     damage, message = NODE_DAMAGE[case]
@@ -208,6 +213,7 @@ TRUTH_DAMAGE = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", list(TRUTH_DAMAGE))
 def test_a_truth_entry_that_fails_its_check_warns_once_and_heals(case, spec, tmp_path, mitsuba_variant):
     damage, message = TRUTH_DAMAGE[case]
@@ -239,6 +245,7 @@ NAN_LIGHTS = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("light", list(NAN_LIGHTS))
 def test_a_render_with_a_nan_light_raises_and_stores_nothing(light, tmp_path, mitsuba_variant):
     # A diffuse ball in front of the node, its lit side towards it (the light travels +Z); a second
@@ -257,11 +264,13 @@ def test_a_render_with_a_nan_light_raises_and_stores_nothing(light, tmp_path, mi
 
 # ---- spp as rendered ----------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_effective_spp_is_what_the_sampler_takes(mitsuba_variant):
     got = {n: effective_spp(n, variant=mitsuba_variant) for n in (1, 4, 5, 16, 17, 32, 64, 65)}
     assert got == {1: 4, 4: 4, 5: 16, 16: 16, 17: 64, 32: 64, 64: 64, 65: 256}
 
 
+@pytest.mark.slow
 def test_spp_32_and_64_share_one_entry_and_record_64(spec, tmp_path, mitsuba_variant):
     at = lambda n: dataclasses.replace(spec, render=dataclasses.replace(spec.render, spp=n))
     assert effective_settings(at(32), variant=mitsuba_variant).render.spp == 64

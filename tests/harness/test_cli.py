@@ -12,22 +12,13 @@ import numpy as np
 import pytest
 
 from harness.cache import Cache
-from harness.cli import main
 from ibr.node import read_channels
-from tests.harness.test_render import markers_xml, room_xml, write_scene
+from tests.harness.cli_helpers import run_cli
+from tests.harness.scenes import NODES, PATHS, markers_xml, room_xml, write_scene
+
+pytestmark = pytest.mark.slow  # every test runs an ibr-harness command, most of them render
 
 REPO = Path(__file__).resolve().parents[2]
-PATHS = [{"name": "short", "frames": 3, "fov": 40.0, "resolution": [24, 16],
-          "keys": [((0, 0, 0.5), (0, 0.1, 3)), ((0.3, 0.2, 0.8), (0.5, 0.2, 4))]},
-         {"name": "turn", "frames": 2, "fov": 60.0, "resolution": [24, 16],
-          "keys": [((0, 0, 0), (1, 0, 0)), ((0, 0, 0), (0, 0, 1))]}]
-NODES = [(0.3, -0.2, 0.5), (0.0, 0.1, -0.5)]
-
-
-def run_cli(capsys, *argv):
-    rc = main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return rc, out, err
 
 
 def outputs(folder: Path) -> dict:
@@ -105,7 +96,6 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(case, tmp_path, capsys,
 
 
 def test_scenes_lists_every_builtin(capsys):
-    pytest.importorskip("harness.scenes")
     from harness.spec import builtin_names
 
     rc, out, err = run_cli(capsys, "scenes")

@@ -11,18 +11,13 @@ from pathlib import Path
 
 import pytest
 
-from harness.cli import main
+from tests.harness.cli_helpers import run_cli
 
 REPO = Path(__file__).resolve().parents[2]
 SMALL = ("--face-resolution", "32", "--spp", "4", "--workers", "0")
 
 
-def run_cli(capsys, *argv):
-    rc = main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return rc, out, err
-
-
+@pytest.mark.slow
 def test_run_writes_metrics_and_reports(tmp_path, capsys, mitsuba_variant):
     out = tmp_path / "out"
     rc, stdout, err = run_cli(capsys, "run", "spheres", "--path", "short", "--out", out, "--cache-dir",
@@ -57,6 +52,7 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, message):
     assert not (tmp_path / "cache").exists() or not any((tmp_path / "cache").rglob("*.exr"))
 
 
+@pytest.mark.slow
 def test_committed_baseline_gate_passes(tmp_path, capsys, mitsuba_variant):
     """The CI gate: a change that degrades image quality on this path fails the test suite."""
     baseline = REPO / "reports" / "baselines" / "stonehenge-short.json"
@@ -65,6 +61,7 @@ def test_committed_baseline_gate_passes(tmp_path, capsys, mitsuba_variant):
     assert rc == 0, out + err
 
 
+@pytest.mark.slow
 def test_gate_fails_against_a_baseline_better_than_the_run(tmp_path, capsys, mitsuba_variant):
     base = json.loads((REPO / "reports" / "baselines" / "stonehenge-short.json").read_text())
     base["strategies"]["binary_merge"]["psnr"] += 2.0
@@ -74,6 +71,7 @@ def test_gate_fails_against_a_baseline_better_than_the_run(tmp_path, capsys, mit
     assert rc == 1 and "binary_merge" in out and "psnr" in out
 
 
+@pytest.mark.slow
 def test_ctrl_c_leaves_no_half_written_report(tmp_path, mitsuba_variant):
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "harness.cli", "run", "spheres", "--out", str(out), "--cache-dir",

@@ -5,8 +5,10 @@ import json
 import numpy as np
 import pytest
 
+from harness import metrics
 from harness.cache import Cache
-from harness.evaluate import RunConfig, evaluate
+from harness.evaluate import REFERENCE, RunConfig, ScoreJob, _score, evaluate
+from harness.regions import CLASSES, REGIONS, Regions
 from harness.spec import with_settings
 from harness.errors import UserError
 from harness.gate import Tolerances, compare
@@ -118,3 +120,145 @@ def test_unfold_places_faces_in_a_cross():
     assert cross.shape == (6, 8)
     assert cross[0, 6] == 2 and cross[2, 0] == 0 and cross[2, 2] == 4 and cross[2, 4] == 1
     assert cross[2, 6] == 5 and cross[4, 6] == 3 and np.isnan(cross[0, 0])
+
+
+# Regions, pooled scores, budget, reference row, second node, pixel comparisons, strips (issue 10).
+
+def test_region_scores_match_an_independent_recomputation_on_the_strip_frames(small_run):
+    _, result = small_run
+    assert {s.frame for s in result.strips} >= {0, result.frames // 2, result.frames - 1}
+    for strip in result.strips:
+        assert strip.regions is not None and strip.regions.label.shape == strip.truth.shape[:2]
+        for j, images in enumerate(strip.strategies):
+            frame = result.strategies[j].frames[strip.frame]
+            _, fmap = metrics.flip(strip.truth, images.image)
+            for r in frame.regions:
+                mask = strip.regions.mask(r.name)
+                assert r.pixels == mask.sum()
+                if not mask.any():
+                    assert r.psnr.value is None and "empty" in r.psnr.reason
+                    continue
+                # Same quantities from the pictures: display images, their own FLIP map.
+                expected = metrics.psnr(strip.truth, images.image, data_range=1.0, mask=mask)
+                np.testing.assert_allclose(r.psnr.value, expected.value, rtol=1e-12)
+                np.testing.assert_allclose(r.flip.value, fmap[mask].mean(), rtol=1e-6)  # float32 FLIP map
+
+
+def test_region_fractions_cover_the_frame_and_pooled_psnr_pools_frame_mse(small_run):
+    _, result = small_run
+    for s in result.strategies + result.reference:
+        by = {r.name: r for r in s.regions}
+        assert list(by) == list(REGIONS)
+        np.testing.assert_allclose(sum(by[c].fraction for c in CLASSES), 1.0, rtol=1e-12)
+        np.testing.assert_allclose(by["edges"].fraction + by["interior"].fraction, 1.0, rtol=1e-12)
+        # Every frame has the same pixel count: the pooled MSE is the mean of the frames' MSEs.
+        mse = np.mean([10 ** (-f.psnr.value / 10) for f in s.frames])
+        np.testing.assert_allclose(s.psnr_pooled.value, -10 * np.log10(mse), rtol=1e-9)
+        assert s.psnr_pooled.value <= s.psnr.mean + 1e-9  # pooling weights the worst frames most (Jensen)
+
+
+def test_budget_shares_sum_to_one_and_fixing_a_region_never_loses(small_run):
+    _, result = small_run
+    floor = result.noise_floor
+    assert floor.mse_pooled > 0 and floor.psnr_pooled.value > max(s.psnr_pooled.value for s in result.strategies)
+    for s in result.strategies:
+        b = s.budget
+        assert b.psnr_pooled == s.psnr_pooled and b.noise_mse == floor.mse_pooled
+        for part in (b.classes, b.split):
+            np.testing.assert_allclose(sum(x.share for x in part), 1.0, rtol=1e-9)
+            for x in part:
+                region = next(r for r in s.regions if r.name == x.region)
+                if region.mse is None:
+                    assert x.share == 0 and x.psnr_if_at_floor.value is None
+                else:
+                    assert x.gain_db >= -1e-9 and (x.gain_db > 0) == (region.mse > floor.mse_pooled)
+
+
+def test_reference_row_is_the_nearest_node_alone_with_gap_fill(small_run):
+    spec, result = small_run
+    (ref,) = result.reference
+    assert ref.name == REFERENCE and ref.source.startswith("reference") and ref.second_node is None
+    centres = np.array([n.center for n in result.nodes])
+    for i, (eye, f) in enumerate(zip(result.eyes, ref.frames)):
+        nearest = int(np.argmin(np.linalg.norm(centres - eye, axis=1)))
+        # Its real geometry is exactly that node's own (drawn alone, without gap fill, by render_node).
+        assert f.tear_coverage == result.single_node_tears[nearest][i]
+    assert len(result.eyes) == result.frames == len(result.frame_nodes)
+    np.testing.assert_allclose(result.eyes, [c.eye for c in spec.path("short").cameras()])
+    doc = to_document(result)
+    assert REFERENCE in doc["reference"] and REFERENCE not in doc["strategies"]
+    assert ref.ms_per_frame.mean > 0
+
+
+def test_second_node_pixels_are_where_a_farther_node_coloured(small_run):
+    _, result = small_run
+    for strip in result.strips:
+        for j, images in enumerate(strip.strategies):
+            f = result.strategies[j].frames[strip.frame]
+            mask = np.any(images.contributions[..., 1:] > 0, axis=-1)
+            assert f.second_node.pixels == mask.sum()
+            sq = np.sum((strip.truth - images.image) ** 2, axis=-1)
+            np.testing.assert_allclose(f.second_node.sq_error, sq[mask].sum(), rtol=1e-12)
+    for s in result.strategies:
+        n = sum(f.second_node.pixels for f in s.frames)
+        np.testing.assert_allclose(s.second_node.fraction, n / sum(f.pixels for f in s.frames), rtol=1e-12)
+
+
+def test_strips_picture_the_worst_frames_with_their_reasons(small_run):
+    _, result = small_run
+    reasons = {s.frame: s.reason for s in result.strips}
+    assert "first" in reasons[0] and "last" in reasons[result.frames - 1]
+    assert "middle" in reasons[result.frames // 2]
+    mean = [np.mean([s.frames[i].psnr.value for s in result.strategies]) for i in range(result.frames)]
+    worst = sorted(range(result.frames), key=lambda i: mean[i])[:2]
+    assert reasons[worst[0]].endswith("worst PSNR") and "2nd-worst PSNR" in reasons[worst[1]]
+
+
+def test_score_counts_differing_pixels_and_region_errors_exactly():
+    rng = np.random.default_rng(3)
+    truth = rng.uniform(0, 1, (24, 32, 3))
+    a = truth + 0.1
+    b = a.copy()
+    b[4:10, 5:9] += 0.05  # 24 pixels differ between the two strategies
+    label = np.zeros((24, 32), np.int8)
+    label[12:] = CLASSES.index("seen_many")
+    edges = np.zeros((24, 32), bool)
+    edges[:, :3] = True
+    second = np.zeros((24, 32), bool)
+    second[:2] = True
+    job = ScoreJob(truth=truth, hit=label > 0, images=(a, b, truth), reals=(label > 0,) * 3,
+                   second=(second, None), regions=Regions(label=label, edges=edges), want_maps=False)
+    scored = _score(job)
+    (pair,) = scored.pairs
+    assert pair.pixels == 24
+    np.testing.assert_allclose(pair.sq_error, 24 * 3 * 0.01)
+    np.testing.assert_allclose(pair.sq_error_other, 24 * 3 * 0.15 ** 2)
+    assert scored.strategies[1].score.second_node is None
+    sn = scored.strategies[0].score.second_node
+    assert sn.pixels == 64 and sn.sq_error_other == 0.0  # the reference here is the truth itself
+    regions = {r.name: r for r in scored.strategies[0].score.regions}
+    assert regions["background"].pixels == 12 * 32 and regions["edges"].pixels == 24 * 3
+    assert regions["unseen"].pixels == 0 and regions["unseen"].psnr.value is None
+    np.testing.assert_allclose(regions["seen_many"].psnr.value, 20.0)  # error 0.1 everywhere: 20 dB
+    assert scored.reference.score.psnr.value is None  # identical to the truth
+
+
+def test_metrics_json_holds_regions_budget_second_node_and_pixel_comparisons(small_run):
+    _, result = small_run
+    doc = json.loads(json.dumps(to_document(result, per_frame=False), allow_nan=False))
+    for table in (doc["strategies"], doc["reference"]):
+        for entry in table.values():
+            assert set(entry["regions"]) == set(REGIONS) and entry["psnr_pooled"] is not None
+            for r in entry["regions"].values():
+                assert {"fraction", "psnr", "psnr_pooled", "ssim", "flip"} <= set(r)
+                assert all(r[k] is not None or f"{k}_reason" in r for k in ("psnr", "psnr_pooled", "ssim", "flip"))
+            assert set(entry["budget"]["classes"]) == set(CLASSES)
+            assert set(entry["budget"]["split"]) == {"edges", "interior"}
+    assert set(doc["strategies"]["binary_merge"]["second_node"]) == {"fraction", "psnr_strategy",
+                                                                     "psnr_nearest_alone"}
+    assert doc["reference"][REFERENCE]["second_node"] is None
+    for c in doc["comparisons"]:
+        assert 0.0 <= c["differing_fraction"] <= 1.0
+        assert c["psnr_diff_differing"] is not None or c["psnr_diff_differing_reason"]
+    assert doc["noise_floor"]["mse_pooled"] > 0 and "path_eyes" not in doc
+    assert len(to_document(result)["path_eyes"]) == result.frames

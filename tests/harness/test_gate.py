@@ -17,6 +17,7 @@ from harness import gate
 from harness.cli import build_parser, main
 from harness.errors import UserError
 from harness.outputs import check_file
+from tests.harness.cli_helpers import run_cli
 
 REPO = Path(__file__).resolve().parents[2]
 COMMITTED = sorted((REPO / "reports" / "baselines").glob("*.json"))
@@ -258,12 +259,6 @@ TINY = ("spheres", "--path", "short", "--face-resolution", "16", "--spp", "4", "
         "--strategies", "mesh_layering,positional_weighted")
 
 
-def run_cli(capsys, *argv):
-    rc = main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return rc, out, err
-
-
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory, mitsuba_variant):
     """(baseline file, cache folder, common arguments) of a tiny run written with --update-baseline."""
@@ -286,6 +281,7 @@ def assert_exit_2(rc, err, *words):
     assert all(w in err for w in words), err
 
 
+@pytest.mark.slow
 def test_check_passes_and_writes_verdict_files(tiny, tmp_path, capsys):
     baseline, common = tiny
     rc, out, err = run_cli(capsys, "check", *common, "--baseline", baseline, "--json", tmp_path / "v.json",
@@ -299,6 +295,7 @@ def test_check_passes_and_writes_verdict_files(tiny, tmp_path, capsys):
     assert {c.get("classname") for c in suite.iter("testcase")} == {"mesh_layering", "positional_weighted"}
 
 
+@pytest.mark.slow
 def test_check_regression_is_exit_1_with_failures_in_both_files(tiny, tmp_path, capsys):
     baseline, common = tiny
     better = edited(tmp_path, baseline, lambda d: d["strategies"]["positional_weighted"].update(
@@ -317,6 +314,7 @@ def test_check_regression_is_exit_1_with_failures_in_both_files(tiny, tmp_path, 
     assert [(c.get("classname"), c.get("name")) for c in failed] == [("positional_weighted", "psnr")]
 
 
+@pytest.mark.slow
 def test_check_settings_mismatch_is_exit_2(tiny, capsys):
     baseline, common = tiny
     rc, _, err = run_cli(capsys, "check", *common, "--spp", "16", "--baseline", baseline)  # ldsampler keeps 16
@@ -327,6 +325,7 @@ def no_renders(cache: Path) -> bool:
     return not cache.exists() or not any(cache.rglob("*.exr"))
 
 
+@pytest.mark.slow
 def test_check_against_another_scenes_baseline_is_exit_2_before_any_render(tmp_path, capsys, mitsuba_variant):
     """A committed baseline of checker, with the run's settings otherwise."""
     other = REPO / "reports" / "baselines" / "checker-short.json"
@@ -336,6 +335,7 @@ def test_check_against_another_scenes_baseline_is_exit_2_before_any_render(tmp_p
     assert no_renders(tmp_path / "cache")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("extra, edit, words", [
     (("--strategies", "mesh_layering"), None, ("leaves out: positional_weighted", "--strategies")),
     ((), lambda d: d["strategies"]["mesh_layering"].update(psnr="abc"), ("'strategies.mesh_layering.psnr'",)),
@@ -359,6 +359,7 @@ def test_check_bad_input_is_exit_2_before_any_render(tiny, tmp_path, capsys, ext
     assert no_renders(tmp_path / "cache")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("target", ["{tmp}", "{tmp}/afile/b.json"])
 def test_update_baseline_to_an_unwritable_target_fails_before_any_render(tiny, tmp_path, capsys, target):
     _, common = tiny

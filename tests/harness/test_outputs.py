@@ -14,8 +14,8 @@ import pytest
 from harness.cli import main
 from harness.errors import UserError
 from harness.outputs import OutputDir, check_folder
-from tests.harness.test_cli import NODES, PATHS, run_cli
-from tests.harness.test_render import room_xml, write_scene
+from tests.harness.cli_helpers import run_cli
+from tests.harness.scenes import NODES, PATHS, room_xml, write_scene
 
 REPO = Path(__file__).resolve().parents[2]
 READ_ONLY = Path("/sys/ibr-harness-out")
@@ -35,6 +35,7 @@ def test_output_files_resolve_inside_their_folder(tmp_path):
         out.file("truth", "0000.exr")
 
 
+@pytest.mark.slow
 def test_reused_output_folder_holds_only_the_new_runs_files(tmp_path, capsys, mitsuba_variant):
     common = ("--out", tmp_path / "out", "--cache-dir", tmp_path / "cache", "--variant", mitsuba_variant)
     first = write_scene(tmp_path / "a", room_xml(), nodes=NODES, paths=PATHS, face_resolution=16, spp=4)
@@ -158,6 +159,7 @@ def _alive(pid: int) -> bool:
     return stat.rsplit(")", 1)[1].split()[0] != "Z"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM])
 def test_scoring_workers_end_with_their_parent(sig, tmp_path, mitsuba_variant):
     paths = [dict(PATHS[0], frames=400)]

@@ -1,8 +1,6 @@
 """Mitsuba reference renders against analytic geometry: orientation, planar depth, seams, culling."""
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -15,80 +13,11 @@ from ibr.camera import Camera
 from ibr.cubemap import AXIS, FACE_NAMES, RIGHT, UP, direction_to_face, face_directions
 from ibr.node import read_node, write_node
 from ibr.tol import tol
-from tests.conftest import dump_images
+from tests.harness.scenes import WALL_RADIANCE, emitter, markers_xml, room_depth, room_xml, write_scene, xml_vec
+from tests.ibr.synthetic import cubic_room_node
+from tests.images import dump_images
 
-ROOM = np.array([3.0, 2.0, 4.0])
-"""Half extents of the test room (not a cube, so its edges do not line up with cube-face edges)."""
-WALL_RADIANCE = np.array([[0.9, 0.1, 0.1], [0.1, 0.9, 0.1], [0.1, 0.1, 0.9],
-                          [0.9, 0.9, 0.1], [0.9, 0.1, 0.9], [0.1, 0.9, 0.9]])
-"""Emitted colour of the walls at +X, -X, +Y, -Y, +Z, -Z (same order as the cube faces)."""
-_WALL_UP = [(0, 1, 0), (0, 1, 0), (0, 0, 1), (0, 0, 1), (0, 1, 0), (0, 1, 0)]
-_WALL_SCALE = [(2, 1), (2, 1), (0, 2), (0, 2), (0, 1), (0, 1)]  # room axes that lookat's local x, y map to
-
-
-def _v(x) -> str:
-    return ", ".join(repr(float(a)) for a in x)
-
-
-def emitter(radiance) -> str:
-    """Black BSDF plus an area light: the pixel colour is exactly ``radiance`` (no noise)."""
-    return (f'<bsdf type="diffuse"><rgb name="reflectance" value="0"/></bsdf>'
-            f'<emitter type="area"><rgb name="radiance" value="{_v(radiance)}"/></emitter>')
-
-
-def room_xml(omit=()) -> str:
-    """Six inward-facing emitting walls around the origin (half extents ``ROOM``), minus ``omit``."""
-    out = []
-    for w in range(6):
-        if w in omit:
-            continue
-        a, b = _WALL_SCALE[w]
-        # Oversized a little so no ray slips between walls at the room's edges.
-        sx, sy = ROOM[a] * 1.001, ROOM[b] * 1.001
-        origin = AXIS[w] * ROOM[w // 2]
-        out.append(f'<shape type="rectangle"><transform name="to_world"><scale x="{sx}" y="{sy}"/>'
-                   f'<lookat origin="{_v(origin)}" target="0, 0, 0" up="{_v(_WALL_UP[w])}"/></transform>'
-                   f'{emitter(WALL_RADIANCE[w])}</shape>')
-    return "\n".join(out)
-
-
-def markers_xml(center, radius=0.3, dist=2.0) -> str:
-    """A small emitting sphere on each of the six axes around ``center``, coloured WALL_RADIANCE[k]."""
-    return "\n".join(f'<shape type="sphere"><point name="center" value="{_v(np.asarray(center) + dist * AXIS[k])}"/>'
-                     f'<float name="radius" value="{radius}"/>{emitter(WALL_RADIANCE[k])}</shape>'
-                     for k in range(6))
-
-
-def write_scene(folder: Path, shapes: str, *, nodes, paths=None, face_resolution=16, spp=4,
-                integrator="direct", name="scene"):
-    """Write ``<name>.xml`` and ``<name>.toml`` into ``folder``; returns the TOML path."""
-    folder.mkdir(parents=True, exist_ok=True)
-    (folder / f"{name}.xml").write_text(f'<scene version="3.0.0">\n{shapes}\n</scene>\n')
-    paths = paths or [{"name": "main", "frames": 2, "fov": 60.0, "resolution": [24, 16],
-                       "keys": [((0.2, 0.1, 0.0), (0.2, 0.1, 1.0)), ((0.4, 0.1, 0.3), (1.0, 0.1, 1.0))]}]
-    lines = [f'[scene]\nmitsuba = "{name}.xml"\n',
-             f'[render]\nface_resolution = {face_resolution}\nspp = {spp}\nintegrator = "{integrator}"\n']
-    for c in nodes:
-        lines.append(f"[[node]]\ncenter = [{_v(c)}]\n")
-    for p in paths:
-        keys = ", ".join(f"{{eye = [{_v(e)}], look_at = [{_v(t)}]}}" for e, t in p["keys"])
-        lines.append(f'[[path]]\nname = "{p["name"]}"\nframes = {p["frames"]}\nfov = {p["fov"]}\n'
-                     f'resolution = {list(p["resolution"])}\nkeys = [{keys}]\n')
-    toml = folder / f"{name}.toml"
-    toml.write_text("\n".join(lines))
-    return toml
-
-
-def room_depth(center, dirs) -> tuple[np.ndarray, np.ndarray]:
-    """Analytic distance along ``dirs`` (major component +-1, so it is the planar depth) to the room,
-    and which wall (0..5 in cube-face order) each ray hits."""
-    c = np.asarray(center)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(dirs > 0, (ROOM - c) / dirs, np.where(dirs < 0, (-ROOM - c) / dirs, np.inf))
-    axis = np.argmin(t, axis=-1)
-    wall = 2 * axis + (np.take_along_axis(dirs, axis[..., None], -1)[..., 0] < 0)
-    return t.min(axis=-1), wall
-
+pytestmark = pytest.mark.slow  # every test renders with Mitsuba
 
 CENTER = (0.3, -0.2, 0.5)
 
@@ -189,7 +118,7 @@ def test_oblique_plane_depth_and_background(tmp_path, mitsuba_variant):
     n = np.array([1.0, 2.0, 3.0]) / np.linalg.norm([1.0, 2.0, 3.0])
     c, h, half = np.array([0.2, -0.1, 0.3]), 2.5, 50.0
     shapes = (f'<shape type="rectangle"><transform name="to_world"><scale value="{half}"/>'
-              f'<lookat origin="{_v(c + h * n)}" target="{_v(c)}" up="0, 0, 1"/></transform>'
+              f'<lookat origin="{xml_vec(c + h * n)}" target="{xml_vec(c)}" up="0, 0, 1"/></transform>'
               f'{emitter((0.5, 0.5, 0.5))}</shape>')
     spec = load_scene(write_scene(tmp_path, shapes, nodes=[tuple(c)], face_resolution=24))
     node = render_node(spec, 0, variant=mitsuba_variant, cache=Cache(None))
@@ -227,6 +156,12 @@ def test_truth_frame_orientation_depth_and_round_trip(room, tmp_path, mitsuba_va
     for name in ("color", "depth", "hit", "normal"):
         np.testing.assert_array_equal(getattr(back, name), getattr(frame, name), err_msg=name)
     assert back.meta["spp"] == str(spec.render.spp)
+
+
+def test_a_node_file_is_not_a_frame_and_read_frame_says_so(tmp_path):
+    write_node(tmp_path / "node.exr", cubic_room_node(4))
+    with pytest.raises(UserError, match=r"node.exr: not a ground-truth frame \(missing ibr_eye, ibr_forward"):
+        read_frame(tmp_path / "node.exr")
 
 
 def test_needed_faces_is_conservative_and_skips_faces(tmp_path, mitsuba_variant):

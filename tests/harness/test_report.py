@@ -14,8 +14,9 @@ import pytest
 
 from harness import report
 from harness.metrics import Value
-from harness.results import (FrameScore, NodeSummary, NoiseFloor, Provenance, RunResult, StrategyImages,
-                             StrategyResult, Strip)
+from harness.regions import CLASSES, REGIONS, SPLIT, Regions
+from harness.results import (Budget, BudgetShare, FrameScore, NodeSummary, NoiseFloor, PixelComparison, Provenance,
+                             RegionResult, RegionScore, RunResult, SecondNode, StrategyImages, StrategyResult, Strip)
 from harness.stats import mean_ci, paired
 from ibr.merge import PAPER_STRATEGIES
 
@@ -24,6 +25,68 @@ FRAMES = 5
 SIZE = 32
 UNDEFINED = "identical images on this frame"
 CHROMIUM = Path("/usr/bin/chromium")
+EMPTY_FRAME = "region empty in this frame"
+EMPTY_PATH = "region empty on every frame"
+SHARES = {  # per strategy (and the reference): the four classes' shares, then edges' (interior: the rest)
+    "mesh_layering": (0.0, 0.58, 0.27, 0.15, 0.40),
+    "weighted_blending": (0.0, 0.50, 0.30, 0.20, 0.35),
+    "soft_z": (0.0, 0.45, 0.30, 0.25, 0.30),
+    "nearest_node": (0.0, 0.60, 0.25, 0.15, 0.42),
+}
+SECOND = {  # fraction, PSNR with the second node, PSNR of the nearest node alone on those pixels
+    "weighted_blending": (0.12, 28.5, 28.0),
+    "soft_z": (0.2, 27.0, 28.25),
+}
+REASONS = {0: "first", 4: "last, worst PSNR", 3: "2nd-worst PSNR"}
+EYES = tuple((0.5 * i, 1.7, 0.2 * i) for i in range(FRAMES))  # a path along x and z at eye height
+
+
+def _regions_of(name: str, frames: tuple[FrameScore, ...]) -> tuple[RegionResult, ...]:
+    """Region results with known numbers: background empty everywhere, the others defined."""
+    out = []
+    for k, region in enumerate(REGIONS):
+        if region == "background":
+            empty = mean_ci([])
+            out.append(RegionResult(region, 0.0, 0, empty, Value(None, EMPTY_PATH), empty, empty, 0, None))
+            continue
+        psnrs = [20.0 + k + 0.1 * i for i in range(len(frames))]
+        out.append(RegionResult(region, (0.1, 0.3, 0.6, 0.25, 0.75)[k - 1], len(frames), mean_ci(psnrs),
+                                Value(20.0 + k + 0.05), mean_ci([0.8, 0.82]), mean_ci([0.1, 0.12]), 1000, 0.01))
+    return tuple(out)
+
+
+def _budget_of(name: str) -> Budget:
+    *classes, edges = SHARES[name]
+    def share(region: str, s: float) -> BudgetShare:
+        if s == 0.0:
+            return BudgetShare(region, 0.0, Value(None, EMPTY_PATH), None)
+        return BudgetShare(region, s, Value(30.0 + 4 * s), 4 * s)
+    return Budget(Value(30.0), 1e-4, tuple(share(c, s) for c, s in zip(CLASSES, classes)),
+                  (share("edges", edges), share("interior", 1.0 - edges)))
+
+
+def _frame_regions() -> tuple[RegionScore, ...]:
+    return tuple(RegionScore(r, 0, 0.0, Value(None, EMPTY_FRAME), Value(None, EMPTY_FRAME), Value(None, EMPTY_FRAME))
+                 if r == "background" else RegionScore(r, 200, 2.0, Value(21.0), Value(0.8), Value(0.1))
+                 for r in REGIONS)
+
+
+def _with_regions(s: StrategyResult) -> StrategyResult:
+    """``s`` with the per-region, pooled, budget and second-node numbers of the tables above."""
+    frames = tuple(dataclasses.replace(f, regions=_frame_regions(), pixels=SIZE * SIZE, sq_error=3.0)
+                   for f in s.frames)
+    second = SECOND.get(s.name)
+    return dataclasses.replace(
+        s, frames=frames, psnr_pooled=Value(29.5 + NAMES.index(s.name) if s.name in NAMES else 31.0),
+        regions=_regions_of(s.name, frames), budget=_budget_of(s.name),
+        second_node=None if second is None else SecondNode(second[0], Value(second[1]), Value(second[2])))
+
+
+def _label_map(rng) -> Regions:
+    label = rng.integers(0, len(CLASSES), (SIZE, SIZE)).astype(np.int8)
+    edges = np.zeros((SIZE, SIZE), dtype=bool)
+    edges[10:13, :] = True
+    return Regions(label=label, edges=edges)
 
 
 def _run_result(seed: int = 7) -> RunResult:
@@ -48,6 +111,12 @@ def _run_result(seed: int = 7) -> RunResult:
             ms_per_frame=mean_ci([f.ms_total for f in frames]),
             ms_synthesis=mean_ci([f.ms_synthesis for f in frames])))
     comparisons = tuple(paired(a, psnrs[a], b, psnrs[b]) for i, a in enumerate(NAMES) for b in NAMES[i + 1:])
+    pixel_comparisons = tuple(PixelComparison(c.a, c.b, 0.05 * (k + 1), Value(-0.3 * (k + 1)))
+                              for k, c in enumerate(comparisons))
+    reference = dataclasses.replace(strategies[0], name="nearest_node",
+                                    source="reference: the nearest node alone, gap fill on")
+    strategies = [_with_regions(s) for s in strategies]
+    reference = _with_regions(reference)
 
     def strategy_images(name: str) -> StrategyImages:
         w = rng.uniform(0, 1, (SIZE, SIZE, 2))
@@ -55,8 +124,8 @@ def _run_result(seed: int = 7) -> RunResult:
                               error=rng.uniform(0, 1, (SIZE, SIZE)), tear=rng.uniform(0, 1, (SIZE, SIZE)) < 0.1,
                               contributions=w / w.sum(axis=2, keepdims=True), nodes=(0, 1))
 
-    strips = tuple(Strip(frame=f, truth=rng.uniform(0, 1, (SIZE, SIZE, 3)),
-                         strategies=tuple(strategy_images(n) for n in NAMES)) for f in (0, 4))
+    strips = tuple(Strip(frame=f, truth=rng.uniform(0, 1, (SIZE, SIZE, 3)), reason=REASONS[f], regions=_label_map(rng),
+                         strategies=tuple(strategy_images(n) for n in NAMES)) for f in (0, 3, 4))
     s = 8
     quality = rng.uniform(0, 1, (3 * s, 4 * s))
     quality[:s, :s] = np.nan  # the unfolded cross's empty corner
@@ -71,10 +140,11 @@ def _run_result(seed: int = 7) -> RunResult:
                               created="2026-12-13T20:00:00+00:00"),
         strategies=tuple(strategies), comparisons=comparisons,
         noise_floor=NoiseFloor(psnr=mean_ci([38.0, 38.4]), ssim=mean_ci([0.99, 0.991]),
-                               flip=mean_ci([0.01, 0.012]), frames=(0, 4)),
+                               flip=mean_ci([0.01, 0.012]), frames=(0, 4), psnr_pooled=Value(38.15), mse_pooled=1.5e-4),
         single_node_tears=tuple(tuple(Value(0.2 + 0.05 * j + 0.01 * i) for i in range(FRAMES)) for j in range(2)),
         single_node_nodes=(0, 1), render_ms_per_frame=mean_ci([900.0, 950.0, 1000.0]),
-        strips=strips, nodes=nodes, uploads=2)
+        strips=strips, nodes=nodes, uploads=2, reference=(reference,), pixel_comparisons=pixel_comparisons,
+        eyes=EYES, frame_nodes=tuple((0, 1) for _ in range(FRAMES)))
 
 
 @pytest.fixture(scope="module")
@@ -98,8 +168,9 @@ def test_html_is_self_contained(written):
     assert not re.search(r"""(src|href)\s*=\s*["']?\s*(https?:|//)""", text, re.IGNORECASE)
     assert "<script" not in text.lower() and "<link" not in text.lower()
     imgs = re.findall(r"<img\b[^>]*>", text)
-    # truth + 3 strategies x 4 pictures per strip, 2 strips; curves, tradeoff, 2 node figures
-    assert len(imgs) == 2 * (1 + 3 * 4) + 2 + 2
+    # truth + region map + 3 strategies x 4 pictures per strip, 3 strips; curves, tradeoff, budget, top view,
+    # 2 node figures
+    assert len(imgs) == 3 * (2 + 3 * 4) + 4 + 2
     for tag in imgs:
         assert re.search(r'src="data:image/png;base64,[A-Za-z0-9+/=]{100,}"', tag), tag[:120]
 
@@ -115,8 +186,10 @@ def test_html_names_strategies_and_explains_undefined_values(written):
     assert f"the others are undefined: {UNDEFINED}" in text
     headings = re.findall(r"<h2>(.*?)</h2>", text)
     assert [h.split(". ", 1)[1] for h in headings] == [
-        "Strategies", "Metrics along the path", "Pictures", "Triangle quality (paper Figure 11)",
+        "Strategies", "Comparisons", "Regions", "Error budget", "Does merging help?", "Metrics along the path",
+        "Top view of the nodes and the path", "Pictures", "Triangle quality (paper Figure 11)",
         "Node contributions", "Noise floor", "Run time against error", "Provenance"]
+    assert [h.split(". ", 1)[0] for h in headings] == [str(k) for k in range(1, len(headings) + 1)]
     for field in ("scene_hash", "variant", "gl_renderer", "spp", "face_resolution", "resolution",
                   "triangulation", "package_version", "git_commit", "created", "uploads"):
         assert f">{field}</th>" in text
@@ -149,8 +222,9 @@ def test_summary_names_best_and_respects_uncertainty():
 def test_markdown_has_table_floor_ratio_and_relative_links(written):
     result, _, md = written
     text = md.read_text(encoding="utf-8")
-    table = [line for line in text.splitlines() if line.startswith("| `")]
-    assert [line.split("|")[1].strip(" `") for line in table] == list(NAMES)
+    strategies = text.split("## Regions")[0]
+    table = [line for line in strategies.splitlines() if line.startswith("| `")]
+    assert [line.split("|")[1].strip() for line in table] == [f"`{n}`" for n in NAMES] + ["`nearest_node` (reference)"]
     assert "*noise floor*" in text and "38.20 dB" in text
     ratio = report.headline_ratio(result)
     # 950 ms render over the slowest strategy's ~7.1 ms per frame
@@ -223,14 +297,14 @@ def test_chromium_shows_the_pictures(written, tmp_path):
     cmd = [str(CHROMIUM), "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
            "--disable-background-networking", "--disable-component-update", "--disable-sync",
            "--hide-scrollbars", f"--user-data-dir={tmp_path / 'profile'}", f"--screenshot={shot}",
-           "--window-size=1200,2000", html.resolve().as_uri()]
+           "--window-size=1200,6000", html.resolve().as_uri()]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert shot.exists(), f"chromium wrote no screenshot (rc {proc.returncode}): {proc.stderr[-2000:]}"
     keep = os.environ.get("IBR_REPORT_SHOT")  # to look at the screenshot by hand
     if keep:
         shutil.copy(shot, keep)
     px = matplotlib.image.imread(shot)[..., :3]
-    assert px.shape[:2] == (2000, 1200)
+    assert px.shape[:2] == (6000, 1200)
     flat = (np.round(px * 255).astype(np.int32) @ np.array([65536, 256, 1])).ravel()
     # the random 32x32 pictures and plots give thousands of colours; a blank or text-only page gives few
     assert np.unique(flat).size > 2000
@@ -238,3 +312,174 @@ def test_chromium_shows_the_pictures(written, tmp_path):
     # the metric curves and pictures bring saturated colour that the page's grey CSS does not have
     saturation = px.max(axis=2) - px.min(axis=2)
     assert float(np.mean(saturation > 0.5)) > 0.01
+
+
+def _html(written) -> str:
+    return written[1].read_text(encoding="utf-8")
+
+
+def _section(text: str, title: str) -> str:
+    """The HTML between heading ``title`` and the next h2."""
+    start = re.search(rf"<h2>\d+\. {re.escape(title)}</h2>", text)
+    assert start, title
+    end = text.find("<h2>", start.end())
+    return text[start.end():end if end >= 0 else None]
+
+
+def test_headline_has_pooled_psnr_and_the_reference_row(written):
+    result, _, _ = written
+    rows = report.strategy_rows(result)
+    assert [r.name for r in rows] == [*NAMES, "nearest_node", "noise floor"]
+    assert [r.reference for r in rows] == [False] * len(NAMES) + [True, False]
+    pooled = report.COLUMNS.index("PSNR pooled (dB)")
+    assert pooled == report.COLUMNS.index("PSNR (dB)") + 1
+    assert [r.cells[pooled].text for r in rows] == ["29.50", "30.50", "31.50", "31.00", "38.15"]
+    table = _section(_html(written), "Strategies")
+    # the reference row is marked as such, not as a strategy
+    ref = re.search(r'<tr class="ref"><td class="name">nearest_node<span class="badge"[^>]*>reference</span>', table)
+    assert ref, table[:2000]
+    assert table.count('<tr class="ref">') == 1 and table.count('<tr class="floor">') == 1
+
+
+def test_comparisons_table_has_outcome_and_differing_pixels(written):
+    result, _, _ = written
+    rows = report.comparison_rows(result)
+    assert [(r.a, r.b) for r in rows] == [(c.a, c.b) for c in result.comparisons]
+    for r, c, p in zip(rows, result.comparisons, result.pixel_comparisons):
+        assert r.outcome == c.outcome
+        assert r.differing.text == f"{100 * p.differing_fraction:.2f} %"
+        assert r.diff_differing.text == f"{p.psnr_diff_differing.value:+.2f}"
+        assert r.diff.text == f"{c.diff.mean:+.2f}"
+    assert rows[0].outcome == "soft_z better" or "better" in rows[1].outcome
+    table = _section(_html(written), "Comparisons")
+    for r in rows:
+        assert f'<td class="reading">{r.outcome}</td>' in table
+        assert f">{r.differing.text}</span>" in table and f">{r.diff_differing.text}</span>" in table
+    # the summary still reads the verdict: soft_z beats the others
+    assert "significantly better than" in report.summary(result)
+
+
+def test_region_table_numbers_and_null_reasons(written):
+    result, _, _ = written
+    groups = report.region_groups(result)
+    assert [g.name for g in groups] == [*NAMES, "nearest_node"] and groups[-1].reference
+    col = {c: k for k, c in enumerate(report.REGION_COLUMNS)}
+    for g, s in zip(groups, (*result.strategies, *result.reference)):
+        assert [region for region, _ in g.rows] == list(REGIONS)
+        for (region, cells), r in zip(g.rows, s.regions):
+            assert cells[col["fraction"]].text == f"{100 * r.fraction:.1f} %"
+            if region == "background":
+                # empty on every frame: dashes whose tooltips give the reason
+                assert cells[col["PSNR pooled (dB)"]].text == report.DASH
+                assert cells[col["PSNR pooled (dB)"]].title == EMPTY_PATH
+                assert cells[col["PSNR (dB)"]].title == f"undefined on every frame: {EMPTY_FRAME}"
+                continue
+            assert cells[col["PSNR (dB)"]].text == f"{r.psnr.mean:.2f}"
+            assert cells[col["PSNR pooled (dB)"]].text == f"{r.psnr_pooled.value:.2f}"
+            assert cells[col["SSIM"]].text == f"{r.ssim.mean:.4f}" and cells[col["FLIP"]].text == f"{r.flip.mean:.4f}"
+    table = _section(_html(written), "Regions")
+    assert table.count(f'<span title="{EMPTY_PATH}">{report.DASH}</span>') == len(groups)
+    for region in REGIONS:
+        assert table.count(f"</span>{region}</span>") == len(groups)
+
+
+def test_budget_table_shares_match_and_sum_to_one(written):
+    result, _, _ = written
+    rows = report.budget_rows(result)
+    assert [b.name for b in rows] == [*NAMES, "nearest_node"]
+    section = _section(_html(written), "Error budget")
+    assert 'alt="error budget: share of the squared error per region"' in section
+    for b, s in zip(rows, (*result.strategies, *result.reference)):
+        assert b.shares == s.budget.classes + s.budget.split
+        assert sum(x.share for x in b.shares[:len(CLASSES)]) == pytest.approx(1.0)
+        assert sum(x.share for x in b.shares[len(CLASSES):]) == pytest.approx(1.0)
+        assert [c.text for c in b.cells] == [f"{100 * x.share:.1f} %" for x in b.shares]
+        for c, x in zip(b.cells, b.shares):
+            if x.gain_db is not None:  # the PSNR with that region at the floor, and the gain
+                assert c.ci == f"\u2192 {x.psnr_if_at_floor.value:.2f} dB ({x.gain_db:+.2f})"
+                assert f'<span class="ci">{c.ci}</span>' in section
+            else:
+                assert c.ci == "" and EMPTY_PATH in c.title
+    unseen = rows[0].cells[REGIONS.index("unseen")]
+    assert unseen.text == "58.0 %" and f">{unseen.text}</span>" in section
+
+
+def test_merging_section_reads_help_and_hurt(written):
+    result, _, _ = written
+    rows = report.merge_rows(result)
+    assert [m.name for m in rows] == ["weighted_blending", "soft_z"]  # mesh_layering drew no second node here
+    helps, hurts = rows
+    assert helps.reading == "the second node helps by 0.50 dB on 12.0 % of the pixels"
+    assert hurts.reading == "the second node hurts by 1.25 dB on 20.0 % of the pixels"
+    assert (helps.with_second.text, helps.nearest_alone.text, helps.diff.text) == ("28.50", "28.00", "+0.50")
+    assert helps.pooled_diff.text == "-0.50"  # 30.50 pooled against the reference's 31.00
+    section = _section(_html(written), "Does merging help?")
+    assert helps.reading in section and hurts.reading in section
+    assert report.merge_reading(0.5, Value(None, "no pixels"), Value(20.0)) == "undefined on 50.0 % of the pixels: no pixels"
+
+
+def test_strips_are_labelled_and_show_region_maps_with_a_legend(written):
+    result, _, _ = written
+    section = _section(_html(written), "Pictures")
+    for st in result.strips:
+        assert f'<h3>Frame {st.frame} <span class="reason">&mdash; {st.reason}</span></h3>' in section
+        assert f'alt="region map of frame {st.frame}"' in section
+    legends = re.findall(r'<ul class="legend">(.*?)</ul>', section, re.S)
+    assert len(legends) == len(result.strips)
+    for legend in legends:
+        names = re.findall(r"</span>(\w+) <span", legend)
+        assert names == [*CLASSES, "edges"]
+    # each strategy's row names its PSNR on the frame
+    s = result.strategies[0]
+    assert f"{s.name}<span>{s.frames[4].psnr.value:.2f} dB</span>" in section
+    legend = report.region_legend(result.strips[0].regions)
+    assert [i.name for i in legend] == [*CLASSES, "edges"]
+    assert legend[-1].text.startswith(f"{100 * 3 / SIZE:.1f} %")  # rows 10-12 of 32 are edges
+
+
+def test_region_image_colours_and_hatches_edges():
+    label = np.array([[0, 1], [2, 3]], dtype=np.int8)
+    edges = np.array([[False, False], [True, True]])
+    image = report.region_image(Regions(label=label, edges=edges))
+    np.testing.assert_allclose(image[0, 0], report.REGION_COLOURS["background"])
+    np.testing.assert_allclose(image[0, 1], report.REGION_COLOURS["unseen"])
+    np.testing.assert_allclose(image[1, 0], report.REGION_COLOURS["seen_one"])  # (1 + 0) odd: class colour
+    np.testing.assert_allclose(image[1, 1], report.EDGE_HATCH)  # (1 + 1) even: the hatch
+    assert set(report.REGION_COLOURS) == set(REGIONS)
+
+
+def test_top_view_is_drawn_in_the_plane_of_largest_spread(written):
+    result, _, _ = written
+    section = _section(_html(written), "Top view of the nodes and the path")
+    assert re.search(r'<img class="plot" src="data:image/png;base64,[A-Za-z0-9+/=]{100,}" alt="top view', section)
+    # eyes move along x and z at constant height, nodes at y = 1: x and z, seen from above
+    assert report.top_view_plane(result) == (0, 2) and "here x and z" in section
+    climb = np.array([[0.0, 0.0, 0.0], [0.1, 3.0, 1.0], [0.2, 6.0, 2.0]])
+    assert report.top_view_axes(climb) == (1, 2)
+    assert report.top_view_axes(np.zeros((3, 3))) == (0, 2)  # no spread: x and z
+    bare = dataclasses.replace(result, eyes=(), nodes=())
+    assert report.top_view_figure(bare) is None and report.top_view_plane(bare) is None
+
+
+def test_markdown_has_pooled_psnr_regions_and_budget(written):
+    result, _, md = written
+    text = md.read_text(encoding="utf-8")
+    assert "| PSNR (dB) | PSNR pooled (dB) |" in text
+    regions = text.split("## Regions", 1)[1].split("##", 1)[0]
+    rows = [line for line in regions.splitlines() if line.startswith("| `")]
+    assert len(rows) == len(REGIONS) * (len(NAMES) + 1)
+    first = rows[REGIONS.index("unseen")].split("|")
+    assert first[1].strip() == "`mesh_layering`" and first[2].strip() == "unseen"
+    assert first[3].strip() == "10.0 %" and first[6].strip() == f"{result.strategies[0].regions[1].psnr_pooled.value:.2f}"
+    assert f"— ({EMPTY_PATH})" in regions
+    budget = text.split("## Error budget", 1)[1].split("## Noise floor", 1)[0]
+    line = next(l for l in budget.splitlines() if l.startswith("| `mesh_layering`"))
+    assert "58.0 % \u2192 32.32 dB (+2.32)" in line and "| 30.00 |" in line
+    assert "the second node helps by 0.50 dB on 12.0 % of the pixels" in budget
+    assert "data:image" not in text
+
+
+def test_top_view_ignores_rounding_in_flat_axes():
+    # a level straight path along x whose interpolated eyes carry rounding in y: still drawn from above
+    points = np.array([[-1.5, 1.7, 0.5], [-1.2, 1.7 + 1e-15, 0.5], [1.5, 1.7, 0.5 + 2e-16]])
+    assert report.top_view_axes(points) == (0, 2)

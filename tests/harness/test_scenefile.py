@@ -14,7 +14,7 @@ from harness.render import NEAR_CLIP_REL, referenced_files, scene_bounds, scene_
 from harness.scenefile import FLOAT32_SPACING_REL, PrecisionWarning
 from harness.scenes import _torus_ply
 from harness.spec import load_scene
-from tests.harness.test_render import room_xml, write_scene
+from tests.harness.scenes import room_xml, write_scene
 
 SECRET = "SECRET-CONTENT-1234"
 
@@ -39,6 +39,7 @@ def ply_shape(name: str) -> str:
     return f'<shape type="ply"><string name="filename" value="{name}"/></shape>'
 
 
+@pytest.mark.slow
 def test_hash_follows_a_mesh_named_in_an_included_file(tmp_path, mitsuba_variant):
     (tmp_path / "sub").mkdir()
     (tmp_path / "sub" / "inc.xml").write_text(scene_xml(ply_shape("mesh.ply")))
@@ -70,6 +71,7 @@ def test_hash_is_the_same_for_a_copied_scene_folder(tmp_path):
     assert scene_hash(load_scene(tmp_path / "a" / "scene.toml")) == scene_hash(b)
 
 
+@pytest.mark.slow
 def test_files_are_found_where_mitsuba_finds_them(tmp_path, mitsuba_variant):
     import mitsuba as mi
 
@@ -98,6 +100,7 @@ def test_files_are_found_where_mitsuba_finds_them(tmp_path, mitsuba_variant):
     assert scene_hash(spec) != first
 
 
+@pytest.mark.slow
 def test_path_folders_and_spectrum_files_are_hashed(tmp_path, mitsuba_variant):
     (tmp_path / "res").mkdir()
     (tmp_path / "res" / "r.ply").write_bytes(ply(1.0))
@@ -114,6 +117,7 @@ def test_path_folders_and_spectrum_files_are_hashed(tmp_path, mitsuba_variant):
     assert len({first, second, scene_hash(spec)}) == 3
 
 
+@pytest.mark.slow
 def test_default_parameters_name_files(tmp_path, mitsuba_variant):
     (tmp_path / "mesh.ply").write_bytes(ply(1.0))
     # The longer parameter name wins where one is a prefix of the other, as in Mitsuba.
@@ -140,6 +144,7 @@ def test_missing_include_and_include_cycle_are_user_errors(tmp_path):
         scene_hash(cycle)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("body", [ply_shape("secret.txt"), '<include filename="secret.txt"/>',
                                   '<shape type="sphere"><bsdf type="diffuse">'
                                   '<spectrum name="reflectance" filename="secret.txt"/></bsdf></shape>'],
@@ -154,6 +159,7 @@ def test_load_errors_do_not_echo_referenced_files(tmp_path, mitsuba_variant, bod
     assert str(spec.mitsuba) in msg or "secret.txt" in msg, msg
 
 
+@pytest.mark.slow
 def test_validate_path_finds_eyes_inside_objects(tmp_path, mitsuba_variant):
     box = '<shape type="cube"><transform name="to_world"><scale value="0.5"/></transform></shape>'
     look = lambda e: (e, (e[0], e[1], e[2] + 1.0))
@@ -175,6 +181,7 @@ def test_validate_path_finds_eyes_inside_objects(tmp_path, mitsuba_variant):
         validate_path(spec, spec.path("long"), variant=mitsuba_variant)
 
 
+@pytest.mark.slow
 def test_precision_warning_for_a_scene_far_from_the_origin(tmp_path, mitsuba_variant):
     far = ('<shape type="cube"><transform name="to_world"><translate x="1e7"/></transform></shape>'
            '<shape type="sphere"><transform name="to_world"><translate x="1e7" y="3"/></transform></shape>')

@@ -43,6 +43,7 @@ def quick_run(tmp_path_factory, gl_ctx, mitsuba_variant):
     return rc, buf.getvalue(), out, cases
 
 
+@pytest.mark.slow
 def test_quick_suite_passes_every_case_and_writes_its_report(quick_run):
     rc, printed, out, cases = quick_run
     doc = json.loads((out / "stress.json").read_text())
@@ -60,6 +61,7 @@ def test_quick_suite_passes_every_case_and_writes_its_report(quick_run):
     assert not list(out.glob(".stress.json.*"))  # written atomically: no temporary left behind
 
 
+@pytest.mark.slow
 def test_scale_and_translation_figures_are_within_a_tenth_of_a_db(quick_run):
     moved = [c for c in quick_run[3] if c.name.startswith(("scale_", "translate_"))]
     assert [c.name for c in moved] == CASES[:5]

@@ -1,4 +1,4 @@
-"""Analytic cube maps for the ibr tests: a box room around the node, optionally with a sphere.
+"""Analytic cube maps for the ibr tests and benchmarks: box rooms, spheres, a plane under a sky.
 
 Depth, normals and hit masks are exact ray intersections in float64, so ibr is tested against
 closed-form truth without any renderer (it consumes maps from any source).
@@ -9,7 +9,7 @@ from typing import Callable
 
 import numpy as np
 
-from ibr.cubemap import face_directions
+from ibr.cubemap import AXIS, face_directions
 from ibr.node import Node
 
 
@@ -47,3 +47,74 @@ def room_node(size: int, *, lo, hi, center=(0.0, 0.0, 0.0), sphere: tuple | None
     p = d * t[..., None]
     return Node(np.asarray(center, dtype=np.float64), pattern(p, normal).astype(np.float32), t.astype(np.float32),
                 np.ones(t.shape, dtype=bool), normal.astype(np.float32))
+
+
+# ---- the triangulation tests' scene: an off-centre box room, a sphere, the inside of a sphere ----
+
+OFFCENTRE_LO = np.array([-3.0, -1.5, -4.0])
+OFFCENTRE_HI = np.array([5.0, 2.5, 3.0])
+"""The box room's corners relative to the node centre (off-centre, so most walls are tilted)."""
+OFFCENTRE_SPHERE = ((1.5, 0.3, -1.0), 0.8)
+"""A sphere inside the off-centre room (centre offset, radius), seen by the +X and -Z faces."""
+
+
+def offcentre_room_node(size: int, *, center=(0.0, 0.0, 0.0), sphere: tuple | None = None) -> Node:
+    """The off-centre box room, optionally with a sphere (centre offset, radius), checker-textured."""
+    return room_node(size, lo=OFFCENTRE_LO, hi=OFFCENTRE_HI, center=center, sphere=sphere)
+
+
+def inside_sphere_node(size: int, *, offset=(1.0, 0.5, -0.3), radius: float = 4.0) -> Node:
+    """A node inside a sphere, off its centre: a smooth curved surface everywhere, no creases."""
+    d = face_directions(size)
+    c = np.asarray(offset, dtype=np.float64)
+    a = np.einsum("...i,...i", d, d)
+    b = -2.0 * (d @ c)
+    t = (-b + np.sqrt(b * b - 4 * a * (c @ c - radius * radius))) / (2 * a)
+    normal = (d * t[..., None] - c) / radius
+    color = 0.5 + 0.4 * np.sin(3.0 * d * t[..., None])
+    return Node(np.zeros(3), color, t, np.ones(t.shape, dtype=bool), normal)
+
+
+def centred_cube_node(size: int) -> Node:
+    """A node at the centre of a cube room: every face sees one wall straight on."""
+    d = face_directions(size)
+    t = np.full(d.shape[:3], 2.0)  # planar depth to each wall is the half-size
+    normal = -np.broadcast_to(AXIS[:, None, None, :], d.shape)
+    return Node(np.zeros(3), np.full(d.shape, 0.5), t, np.ones(t.shape, dtype=bool), normal)
+
+
+# ---- the reprojection tests' scene: a near-cubic room with a sphere, smoothly textured ----------
+
+# The centre is off the room's middle on purpose. A near-cube keeps walls from being seen at
+# grazing angles, where neighbouring samples jump in depth enough for the triangulator to call
+# them tears (s = 32: ~6% per step at a box edge).
+CUBIC_LO, CUBIC_HI = np.array([-2.2, -2.3, -2.6]), np.array([2.8, 2.7, 2.4])
+"""The near-cubic room's corners relative to the node centre."""
+CUBIC_SPHERE_C, CUBIC_SPHERE_R = np.array([0.9, -0.3, 1.0]), 0.45
+"""The sphere in the near-cubic room: centre (relative to the node centre) and radius."""
+
+
+def cubic_room_node(s: int, center=(0.0, 0.0, 0.0), *, sphere: bool = True) -> Node:
+    """The near-cubic room with (by default) its sphere, smoothly textured."""
+    return room_node(s, lo=CUBIC_LO, hi=CUBIC_HI, center=center,
+                     sphere=(CUBIC_SPHERE_C, CUBIC_SPHERE_R) if sphere else None, pattern=smooth_pattern)
+
+
+# ---- the merge and navigation tests' scene: the plane z = 0 under an empty sky -------------------
+
+PLANE_FACE = 32
+"""Face size of the plane nodes."""
+RED, GREEN = np.array([0.8, 0.1, 0.1], np.float32), np.array([0.1, 0.7, 0.2], np.float32)
+"""Flat colours that tell two plane nodes apart."""
+
+
+def plane_node(center, rgb) -> Node:
+    """A node of the plane z = 0 (normal +z) in one flat colour, ray-cast exactly; sky elsewhere."""
+    c = np.asarray(center, dtype=np.float64)
+    d = face_directions(PLANE_FACE)  # major component +-1, so the ray parameter is the planar depth
+    with np.errstate(divide="ignore"):
+        t = np.where(d[..., 2] < 0, -c[2] / d[..., 2], np.inf)
+    hit = np.isfinite(t)
+    normal = np.where(hit[..., None], np.array([0.0, 0.0, 1.0], np.float32), 0.0)
+    color = np.broadcast_to(rgb, (6, PLANE_FACE, PLANE_FACE, 3)).copy()
+    return Node(c, color, t.astype(np.float32), hit, normal.astype(np.float32))

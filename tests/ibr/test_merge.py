@@ -7,14 +7,14 @@ import numpy as np
 import pytest
 
 from ibr.camera import Camera
-from ibr.cubemap import face_directions
 from ibr.merge import PAPER_STRATEGIES, STRATEGIES, MergeOptions, Synthesizer
 from ibr.mesh import Mesh, MeshStats
 from ibr.navigate import node_weights
 from ibr.node import Node
 from ibr.reproject import COVERAGE_REAL, GpuNode, render
 from ibr.triangulate import triangulate
-from tests.conftest import dump_images
+from tests.ibr.synthetic import GREEN, PLANE_FACE, RED, plane_node
+from tests.images import dump_images
 
 FACE = 40  # face size of the rendered nodes: small, yet the spheres span many samples
 VIEW = 64  # output size of the synthesized views
@@ -57,6 +57,7 @@ def _real(view) -> np.ndarray:
     return ~view.tear & ~view.background
 
 
+@pytest.mark.slow
 def test_node_centre_is_that_nodes_own_image(gl_ctx, spheres):
     spec, nodes, meshes = spheres
     with Synthesizer(gl_ctx, nodes, meshes) as synth:
@@ -83,6 +84,7 @@ def _coverage(view, truth_hit: np.ndarray) -> float:
     return float(_real(view)[truth_hit].mean())
 
 
+@pytest.mark.slow
 def test_two_nodes_cover_what_each_misses(gl_ctx, mitsuba_variant, spheres):
     from harness.cache import Cache
     from harness.render import render_truth
@@ -113,6 +115,7 @@ def test_two_nodes_cover_what_each_misses(gl_ctx, mitsuba_variant, spheres):
             s.release()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scene", ["spheres", "torus"])
 def test_blends_are_finite_everywhere(gl_ctx, request, scene):
     spec, nodes, meshes = request.getfixturevalue(scene)
@@ -136,20 +139,7 @@ def test_blends_are_finite_everywhere(gl_ctx, request, scene):
 
 # ---- analytic nodes ---------------------------------------------------------------------------
 
-S = 32  # face size of the analytic nodes
-RED, GREEN = np.array([0.8, 0.1, 0.1], np.float32), np.array([0.1, 0.7, 0.2], np.float32)
-
-
-def plane_node(center, rgb) -> Node:
-    """A node of the plane z = 0 (normal +z) in one flat colour, ray-cast exactly; sky elsewhere."""
-    c = np.asarray(center, dtype=np.float64)
-    d = face_directions(S)  # major component +-1, so the ray parameter is the planar depth
-    with np.errstate(divide="ignore"):
-        t = np.where(d[..., 2] < 0, -c[2] / d[..., 2], np.inf)
-    hit = np.isfinite(t)
-    normal = np.where(hit[..., None], np.array([0.0, 0.0, 1.0], np.float32), 0.0)
-    color = np.broadcast_to(rgb, (6, S, S, 3)).copy()
-    return Node(c, color, t.astype(np.float32), hit, normal.astype(np.float32))
+S = PLANE_FACE  # face size of the analytic nodes
 
 
 @pytest.fixture(scope="module")
@@ -231,6 +221,7 @@ def test_zero_quality_everywhere_gives_defined_output(gl_ctx):
 
 # ---- layering's restriction of the secondary node ---------------------------------------------
 
+@pytest.mark.slow
 def test_restricting_the_secondary_node_changes_nothing(gl_ctx, spheres, torus):
     for spec, nodes, meshes in (spheres, torus):
         path = spec.path("default")
@@ -249,6 +240,7 @@ def test_restricting_the_secondary_node_changes_nothing(gl_ctx, spheres, torus):
                 assert b.nodes_skipped == 0
 
 
+@pytest.mark.slow
 def test_a_first_node_without_gaps_skips_the_second(gl_ctx, spheres):
     spec, nodes, meshes = spheres
     # From the top node's centre its own image has no gap: the side node has nothing to add.

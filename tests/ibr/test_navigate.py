@@ -9,7 +9,7 @@ from ibr.merge import MergeOptions, Synthesizer
 from ibr.navigate import WorkingSet, nearest_nodes, node_weights
 from ibr.reproject import GpuNode, render, upload_count
 from ibr.triangulate import triangulate
-from tests.ibr.test_merge import GREEN, RED, plane_node
+from tests.ibr.synthetic import GREEN, RED, plane_node
 
 
 def test_nearest_nodes_orders_by_distance_and_breaks_ties_by_index():

@@ -3,27 +3,15 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scipy.ndimage import binary_erosion
 
 from ibr.camera import Camera
 from ibr.cubemap import AXIS, face_camera, face_directions
 from ibr.mesh import Mesh, MeshStats
 from ibr.node import Node
 from ibr.reproject import COVERAGE_BACKGROUND, COVERAGE_NONE, COVERAGE_REAL, COVERAGE_TEAR, GpuNode, render, upload_count
-from tests.conftest import dump_images
-from tests.ibr import synthetic
-
-# Room and sphere relative to the node centre (the centre is off the room's middle on purpose).
-# A near-cube keeps walls from being seen at grazing angles, where neighbouring samples jump in
-# depth enough for the triangulator to call them tears (s = 32: ~6% per step at a box edge).
-ROOM_LO, ROOM_HI = np.array([-2.2, -2.3, -2.6]), np.array([2.8, 2.7, 2.4])
-SPHERE_C, SPHERE_R = np.array([0.9, -0.3, 1.0]), 0.45
-
-
-def room_node(s: int, center=(0.0, 0.0, 0.0), *, sphere: bool = True) -> Node:
-    """The near-cubic room with (by default) its sphere, smoothly textured."""
-    return synthetic.room_node(s, lo=ROOM_LO, hi=ROOM_HI, center=center,
-                               sphere=(SPHERE_C, SPHERE_R) if sphere else None, pattern=synthetic.smooth_pattern)
+from ibr.triangulate import skirt_samples
+from tests.images import dump_images
+from tests.ibr.synthetic import CUBIC_HI, CUBIC_LO, CUBIC_SPHERE_C, CUBIC_SPHERE_R, cubic_room_node
 
 
 def psnr(a: np.ndarray, b: np.ndarray) -> float:
@@ -39,14 +27,14 @@ def _triangulate(node: Node, method: str) -> Mesh:
 
 @pytest.fixture(scope="module")
 def room():
-    node = room_node(32)
+    node = cubic_room_node(32)
     return node, _triangulate(node, "grid")
 
 
 @pytest.mark.parametrize("method", ["grid", "bottomup", "topdown"])
 def test_node_centre_reproduces_every_face(gl_ctx, method):
     s = 32
-    node = room_node(s)
+    node = cubic_room_node(s)
     mesh = _triangulate(node, method)
     with GpuNode(gl_ctx, mesh, node) as g:
         for k in range(6):
@@ -228,7 +216,7 @@ def test_culling_never_changes_the_image(gl_ctx, room):
 @pytest.mark.parametrize("forward", [(1.0, 1.0, 1.0), (1.0, 0.0, -1.0), (-1.0, -1.0, 1.0)])
 def test_no_cracks_along_cube_edges(gl_ctx, offset, forward):
     s = 64  # grazing wall bands at s = 32 would be tear triangles: keep this a pure seam test
-    node = room_node(s, sphere=False)
+    node = cubic_room_node(s, sphere=False)
     mesh = _triangulate(node, "grid")
     assert not mesh.tear.any()
     cam = Camera(tuple(np.asarray(offset)), forward, (0.0, 1.0, 0.0) if forward[1] == 0 else (0.0, 0.0, 1.0),
@@ -243,7 +231,7 @@ def test_no_cracks_along_cube_edges(gl_ctx, offset, forward):
 
 def test_translation_invariance_far_from_origin(gl_ctx):
     far = np.array([1e6 + 0.3137, -2e6 + 0.771, 3e6 + 0.0551])  # not float32-representable
-    near_node, far_node = room_node(32), room_node(32, center=far)
+    near_node, far_node = cubic_room_node(32), cubic_room_node(32, center=far)
     cam = Camera((0.3, -0.2, 0.25), (1.0, -0.3, 0.6), (0.0, 1.0, 0.0), 80.0, 64, 64)
     moved = Camera(tuple(far + np.asarray(cam.eye)), cam.forward, cam.up, cam.fov, cam.width, cam.height)
     with GpuNode(gl_ctx, _triangulate(near_node, "grid"), near_node) as a, \
@@ -261,10 +249,10 @@ def test_translation_invariance_far_from_origin(gl_ctx):
 
 def test_tear_fill_closes_the_disocclusion_behind_the_sphere(gl_ctx):
     s = 64
-    node = room_node(s)
+    node = cubic_room_node(s)
     mesh = _triangulate(node, "grid")
     eye = np.array([-0.35, 0.25, -0.3])  # sideways of the centre so the wall behind the sphere shows
-    cam = Camera.look_at(tuple(eye), tuple(SPHERE_C), (0, 1, 0), fov=70.0, width=64, height=64)
+    cam = Camera.look_at(tuple(eye), tuple(CUBIC_SPHERE_C), (0, 1, 0), fov=70.0, width=64, height=64)
     with GpuNode(gl_ctx, mesh, node) as g:
         gaps = render(g, cam, fill_gaps=False)
         filled = render(g, cam, fill_gaps=True)
@@ -273,15 +261,15 @@ def test_tear_fill_closes_the_disocclusion_behind_the_sphere(gl_ctx):
     d = cam.pixel_directions()
     d = d / np.linalg.norm(d, axis=-1, keepdims=True)
     safe = np.where(d == 0, 1.0, d)
-    t_wall = np.min(np.where(d > 0, (ROOM_HI - eye) / safe, np.where(d < 0, (ROOM_LO - eye) / safe, np.inf)), -1)
-    oc = eye - SPHERE_C
+    t_wall = np.min(np.where(d > 0, (CUBIC_HI - eye) / safe, np.where(d < 0, (CUBIC_LO - eye) / safe, np.inf)), -1)
+    oc = eye - CUBIC_SPHERE_C
     b = np.einsum("...i,i->...", d, oc)
-    disc = b * b - (oc @ oc - SPHERE_R ** 2)
+    disc = b * b - (oc @ oc - CUBIC_SPHERE_R ** 2)
     sees_sphere = (disc > 0) & (-b - np.sqrt(np.maximum(disc, 0)) > 0)
     wall = eye + t_wall[..., None] * d
     q = wall / np.linalg.norm(wall, axis=-1, keepdims=True)  # centre -> wall point, unit
-    tc = np.einsum("...i,i->...", q, SPHERE_C)
-    hidden = (~sees_sphere) & (tc > 0) & (tc ** 2 - (SPHERE_C @ SPHERE_C - SPHERE_R ** 2) > 0) \
+    tc = np.einsum("...i,i->...", q, CUBIC_SPHERE_C)
+    hidden = (~sees_sphere) & (tc > 0) & (tc ** 2 - (CUBIC_SPHERE_C @ CUBIC_SPHERE_C - CUBIC_SPHERE_R ** 2) > 0) \
         & (tc < np.linalg.norm(wall, axis=-1))
     if not np.any(gaps.coverage[hidden] == COVERAGE_NONE):
         dump_images("tear_fill", gaps=gaps.color, filled=filled.color, hidden=hidden.astype(np.float32))
@@ -321,7 +309,7 @@ def test_views_carry_node_id_quality_and_stretch(gl_ctx, room):
 def test_mismatched_mesh_and_node_are_refused(gl_ctx, room):
     node, mesh = room
     with pytest.raises(ValueError, match="centre"):
-        GpuNode(gl_ctx, mesh, room_node(32, center=(1.0, 0.0, 0.0)))
+        GpuNode(gl_ctx, mesh, cubic_room_node(32, center=(1.0, 0.0, 0.0)))
 
 
 def _hand_mesh(quads: list[np.ndarray], faces: list[int]) -> Mesh:
@@ -363,6 +351,7 @@ def test_depth_test_resolves_close_surfaces_with_the_eye_near_geometry(gl_ctx):
     np.testing.assert_allclose(view.depth, z * (1 - 1e-5), rtol=2e-6)
 
 
+@pytest.mark.slow
 def test_rendered_node_is_reproduced_at_its_centre(gl_ctx, mitsuba_variant):
     """The same exactness on a Mitsuba node of the built-in `spheres` scene (open sky: background)."""
     import dataclasses
@@ -375,27 +364,27 @@ def test_rendered_node_is_reproduced_at_its_centre(gl_ctx, mitsuba_variant):
     spec = dataclasses.replace(spec, render=dataclasses.replace(spec.render, face_resolution=32, spp=4))
     node = render_node(spec, 0, variant=mitsuba_variant, cache=Cache(None))
     mesh = _triangulate(node, "grid")
+    # Sky samples next to a hit (the skirt) carry the silhouette's colour and are drawn as geometry.
+    sky = ~node.hit & ~skirt_samples(node)
     with GpuNode(gl_ctx, mesh, node) as g:
         for k in range(6):
             if not node.hit[k].any():
                 continue
             view = render(g, face_camera(node.center, k, node.size), fill_gaps=True)
             drawn = np.isin(view.coverage, (COVERAGE_REAL, COVERAGE_TEAR))
-            # From the centre, every sky sample is background and nothing is left undrawn.
-            assert np.all(view.coverage[~node.hit[k]] == COVERAGE_BACKGROUND)
+            # From the centre, every pure sky sample is background and nothing is left undrawn.
+            assert np.all(view.coverage[sky[k]] == COVERAGE_BACKGROUND)
             assert np.all(view.coverage != COVERAGE_NONE)
             # Border samples are rendered once per face, with different noise and footprint; like
             # the mesh's vertices, reprojection shows the lower-index face's copy there.
             inside = np.zeros((node.size, node.size), bool)
             inside[1:-1, 1:-1] = True
             p = psnr(view.color[drawn & inside], node.color[k][drawn & inside]) if drawn.any() else 0.0
-            if p < 60.0 or np.any(drawn & ~node.hit[k]):
+            if p < 60.0 or np.any(drawn & sky[k]):
                 dump_images(f"rendered_face{k}", got=view.color, want=node.color[k], drawn=drawn.astype(np.float32))
-            assert not np.any(drawn & ~node.hit[k]), "drew over the background"
-            # Triangles touching the background are dropped, so a hit pixel on the sky's border
-            # may stay open; every hit pixel with hit neighbours all round must be drawn.
-            inner = binary_erosion(node.hit[k], structure=np.ones((3, 3), bool), border_value=1)
-            assert np.all(drawn[inner]), f"face {k}: {int(np.sum(inner & ~drawn))} inner hit pixels open"
+            assert not np.any(drawn & sky[k]), "drew over the pure background"
+            # The skirt closes the band between a silhouette and the sky: every hit pixel is drawn.
+            assert np.all(drawn[node.hit[k]]), f"face {k}: {int(np.sum(node.hit[k] & ~drawn))} hit pixels open"
             assert p >= 60.0, f"face {k}: PSNR {p:.1f} dB"
 
 
@@ -403,7 +392,7 @@ def test_shared_border_samples_come_from_the_lowest_index_face(gl_ctx):
     """Faces painted in different flat colours: on a cube edge every pixel shows the lower-index
     face's copy (the mesh's shared vertices hold that one too), never a float-noise mix of both."""
     s = 32
-    room = room_node(s, sphere=False)
+    room = cubic_room_node(s, sphere=False)
     paint = np.repeat(np.arange(6, dtype=np.float32)[:, None, None, None] / 5.0, 3, axis=-1) * np.ones((6, s, s, 3))
     node = Node(room.center, paint, room.depth, room.hit, room.normal)
     mesh = _triangulate(node, "grid")

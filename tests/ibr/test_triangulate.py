@@ -8,45 +8,11 @@ from ibr.cubemap import AXIS, face_directions
 from ibr.node import Node
 from ibr.tol import tol
 from ibr.triangulate import METHODS, reprojection_scale, triangulate
-from tests.ibr import synthetic
-
-ROOM_LO = np.array([-3.0, -1.5, -4.0])
-ROOM_HI = np.array([5.0, 2.5, 3.0])
-"""The box room's corners relative to the node centre (off-centre, so most walls are tilted)."""
-
-
-def room_node(size: int, *, center=(0.0, 0.0, 0.0), sphere: tuple | None = None) -> Node:
-    """The off-centre box room, optionally with a sphere (centre offset, radius)."""
-    return synthetic.room_node(size, lo=ROOM_LO, hi=ROOM_HI, center=center, sphere=sphere)
-
-
-def inside_sphere_node(size: int, *, offset=(1.0, 0.5, -0.3), radius: float = 4.0) -> Node:
-    """A node inside a sphere, off its centre: a smooth curved surface everywhere, no creases."""
-    d = face_directions(size)
-    c = np.asarray(offset, dtype=np.float64)
-    a = np.einsum("...i,...i", d, d)
-    b = -2.0 * (d @ c)
-    t = (-b + np.sqrt(b * b - 4 * a * (c @ c - radius * radius))) / (2 * a)
-    normal = (d * t[..., None] - c) / radius
-    color = 0.5 + 0.4 * np.sin(3.0 * d * t[..., None])
-    return Node(np.zeros(3), color, t, np.ones(t.shape, dtype=bool), normal)
-
-
-def centred_cube_node(size: int) -> Node:
-    """A node at the centre of a cube room: every face sees one wall straight on."""
-    d = face_directions(size)
-    t = np.full(d.shape[:3], 2.0)  # planar depth to each wall is the half-size
-    normal = -np.broadcast_to(AXIS[:, None, None, :], d.shape)
-    return Node(np.zeros(3), np.full(d.shape, 0.5), t, np.ones(t.shape, dtype=bool), normal)
-
-
-SPHERE = ((1.5, 0.3, -1.0), 0.8)
-"""A sphere inside the room, seen by the +X and -Z faces."""
-
+from tests.ibr.synthetic import OFFCENTRE_SPHERE, centred_cube_node, inside_sphere_node, offcentre_room_node
 
 def on_sphere(points: np.ndarray) -> np.ndarray:
-    """Whether node-relative points lie on SPHERE (float32 vertices: a loose tolerance)."""
-    return np.abs(np.linalg.norm(points - np.asarray(SPHERE[0]), axis=-1) - SPHERE[1]) < 1e-4
+    """Whether node-relative points lie on OFFCENTRE_SPHERE (float32 vertices: a loose tolerance)."""
+    return np.abs(np.linalg.norm(points - np.asarray(OFFCENTRE_SPHERE[0]), axis=-1) - OFFCENTRE_SPHERE[1]) < 1e-4
 
 
 def ray_mesh_inverse_depth(mesh, face: int, dirs: np.ndarray) -> np.ndarray:
@@ -72,7 +38,7 @@ def ray_mesh_inverse_depth(mesh, face: int, dirs: np.ndarray) -> np.ndarray:
 
 
 def test_invalid_options_raise():
-    node = room_node(17)
+    node = offcentre_room_node(17)
     with pytest.raises(ValueError, match="topdown, bottomup, grid"):
         triangulate(node, method="delaunay")
     for bad in (0.0, -1.0, float("nan"), float("inf"), "0.5"):
@@ -86,7 +52,7 @@ def test_invalid_options_raise():
 @pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("bound", [0.2, 1.0])
 def test_measured_error_within_bound_and_true(method, bound):
-    node = room_node(33, sphere=SPHERE)
+    node = offcentre_room_node(33, sphere=OFFCENTRE_SPHERE)
     mesh = triangulate(node, method=method, max_error=bound)
     st = mesh.stats
     assert st.method == method and st.error_unit == "px" and st.uncovered == 0
@@ -112,7 +78,7 @@ def test_measured_error_within_bound_and_true(method, bound):
 
 @pytest.mark.parametrize("method", ["topdown", "bottomup"])
 def test_triangle_count_shrinks_as_bound_loosens(method):
-    node = room_node(33, sphere=SPHERE)
+    node = offcentre_room_node(33, sphere=OFFCENTRE_SPHERE)
     counts = [triangulate(node, method=method, max_error=b).num_triangles for b in (0.02, 0.2, 2.0)]
     assert counts[0] >= counts[1] >= counts[2]
     assert counts[2] < counts[0]
@@ -131,9 +97,9 @@ def test_planar_walls_give_two_triangles_per_face():
 @pytest.mark.parametrize("method", METHODS)
 def test_tears_exactly_at_sphere_silhouette(method):
     s = 33
-    plain = triangulate(room_node(s), method=method, max_error=0.5)
+    plain = triangulate(offcentre_room_node(s), method=method, max_error=0.5)
     assert plain.stats.tear_triangles == 0  # creases and grazing walls are not tears
-    mesh = triangulate(room_node(s, sphere=SPHERE), method=method, max_error=0.5)
+    mesh = triangulate(offcentre_room_node(s, sphere=OFFCENTRE_SPHERE), method=method, max_error=0.5)
     p = mesh.vertices.astype(np.float64)[mesh.triangles]
     sph = on_sphere(p)
     straddles = sph.any(axis=1) & ~sph.all(axis=1)
@@ -143,7 +109,7 @@ def test_tears_exactly_at_sphere_silhouette(method):
     # Every analytic silhouette (a sphere sample next to a wall sample) is covered by a tear:
     # in the grid mesh each such neighbour pair is the edge of a tear triangle.
     if method == "grid":
-        node = room_node(s, sphere=SPHERE)
+        node = offcentre_room_node(s, sphere=OFFCENTRE_SPHERE)
         pts = (face_directions(s) * node.depth[..., None].astype(np.float64)).astype(np.float32)
         on = on_sphere(pts.astype(np.float64))
         key = lambda a, b: frozenset((a.tobytes(), b.tobytes()))
@@ -162,7 +128,7 @@ def test_tears_exactly_at_sphere_silhouette(method):
 
 @pytest.mark.parametrize("method", METHODS)
 def test_seams_share_bit_identical_vertices(method):
-    mesh = triangulate(room_node(33, sphere=SPHERE), method=method, max_error=0.5)
+    mesh = triangulate(offcentre_room_node(33, sphere=OFFCENTRE_SPHERE), method=method, max_error=0.5)
     v = mesh.vertices
     # Shared border samples are one vertex: no two vertices sit at the same position.
     assert np.unique(v, axis=0).shape[0] == v.shape[0]
@@ -190,7 +156,7 @@ def test_quality_is_cosine_to_the_view_ray():
     expected = np.abs(np.einsum("ij,ij->i", AXIS[k], c)) / np.linalg.norm(c, axis=1)
     np.testing.assert_allclose(cube.quality, expected, atol=1e-5)  # float32 quality
     assert cube.quality.max() > 0.9995  # the triangles at a face centre face the node straight on
-    room = triangulate(room_node(33), method="bottomup", max_error=0.5)
+    room = triangulate(offcentre_room_node(33), method="bottomup", max_error=0.5)
     p = room.vertices.astype(np.float64)[room.triangles]
     c = p.mean(axis=1)
     # Analytic wall normal: the axis along which the triangle's vertices are constant.
@@ -205,8 +171,8 @@ def test_quality_is_cosine_to_the_view_ray():
 
 @pytest.mark.parametrize("method", METHODS)
 def test_far_from_origin_keeps_node_relative_vertices(method):
-    near = triangulate(room_node(17, sphere=SPHERE), method=method)
-    far_node = room_node(17, center=(1e6, -2e6, 3e6), sphere=SPHERE)
+    near = triangulate(offcentre_room_node(17, sphere=OFFCENTRE_SPHERE), method=method)
+    far_node = offcentre_room_node(17, center=(1e6, -2e6, 3e6), sphere=OFFCENTRE_SPHERE)
     far = triangulate(far_node, method=method)
     np.testing.assert_array_equal(far.center, far_node.center)
     np.testing.assert_array_equal(far.vertices, near.vertices)
@@ -220,7 +186,7 @@ def test_far_from_origin_keeps_node_relative_vertices(method):
 
 @pytest.mark.parametrize("method", METHODS)
 def test_mesh_layout(method):
-    node = room_node(17, sphere=SPHERE)
+    node = offcentre_room_node(17, sphere=OFFCENTRE_SPHERE)
     mesh = triangulate(node, method=method)
     assert mesh.vertices.dtype == np.float32 and mesh.colors.dtype == np.float32
     assert mesh.triangles.dtype == np.int32 and mesh.face_offsets.dtype == np.int64
@@ -240,12 +206,13 @@ def test_mesh_layout(method):
 
 
 def test_background_triangles_are_dropped():
-    node = room_node(17, sphere=SPHERE)
+    node = offcentre_room_node(17, sphere=OFFCENTRE_SPHERE)
     hit = node.hit.copy()
     hit[0, 5:9, 5:9] = False  # a hole in the +X face
     faces = (True, True, True, True, False, True)  # +Z holds no data
     holed = Node(node.center, node.color, node.depth, hit, node.normal, faces)
-    hole = face_directions(17)[0, 5:9, 5:9].reshape(-1, 3)
+    # The hole's outer ring borders hits: it is the skirt, geometry; its inside is pure background.
+    hole = face_directions(17)[0, 6:8, 6:8].reshape(-1, 3)
     for method in METHODS:
         mesh = triangulate(holed, method=method)
         assert mesh.face_offsets[5] == mesh.face_offsets[4]  # no triangle for +Z
@@ -258,7 +225,7 @@ def test_background_triangles_are_dropped():
 
 @pytest.mark.parametrize("method", ["topdown", "bottomup"])
 def test_budget_is_met_and_error_reported(method):
-    node = room_node(33, sphere=SPHERE)
+    node = offcentre_room_node(33, sphere=OFFCENTRE_SPHERE)
     free = triangulate(node, method=method, max_error=0.05)
     budget = int(free.num_triangles * 0.8)
     capped = triangulate(node, method=method, max_error=0.05, max_triangles=budget)

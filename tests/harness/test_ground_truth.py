@@ -12,7 +12,9 @@ from harness.spec import load_scene
 from ibr.cubemap import direction_to_face
 from ibr.reproject import COVERAGE_REAL, GpuNode, render
 from ibr.triangulate import triangulate
-from tests.conftest import dump_images
+from tests.images import dump_images
+
+pytestmark = pytest.mark.slow  # every test renders nodes and truth frames with Mitsuba
 
 
 def _small(name, face, spp, view):

@@ -1,0 +1,101 @@
+"""Frame regions against exact geometry: analytic ray casts, and Mitsuba renders of the same room."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from harness.cache import Cache
+from harness.regions import CLASSES, REGIONS, classify
+from harness.render import render_node, render_truth
+from harness.spec import load_scene
+from ibr.camera import Camera
+from tests.harness.scenes import emitter, room_xml, write_scene
+from tests.ibr.open_room import BOX, NODE, band, box_node, exactly_visible, truth_points
+
+SIDE_NODE = (0.7, -0.3, 2.4)
+"""A second node, beside the first: together they see some of what either alone misses."""
+CAMERA = Camera.look_at((2.2, -0.1, 3.0), (-0.6, 0.3, -4.0), fov=50.0, width=80, height=56)
+"""Offset sideways from both nodes, looking at the box's shadow and up into the open ceiling."""
+
+
+def _width(face: int, camera: Camera) -> int:
+    """Truth pixels within one node sample of a silhouette (plus one), as in tests/ibr/test_visibility.py."""
+    return int(np.ceil((2 / (face - 1)) / np.radians(camera.fov / camera.width))) + 1
+
+
+def test_classes_partition_the_frame_and_follow_exact_visibility():
+    nodes = [box_node(96), box_node(96, SIDE_NODE)]
+    depth, hit, normal, _, points = truth_points(CAMERA)
+    r = classify(depth, hit, normal, camera=CAMERA, nodes=nodes)
+    masks = np.stack([r.mask(c) for c in CLASSES])
+    np.testing.assert_array_equal(masks.sum(axis=0), 1)  # exclusive and covering
+    np.testing.assert_array_equal(r.mask("edges") ^ r.mask("interior"), True)
+    np.testing.assert_array_equal(r.mask("background"), ~hit)
+    assert (~hit).sum() > 100, "the camera must see the sky through the open ceiling"
+    sees = sum(exactly_visible(c, points).astype(int) for c in (NODE, SIDE_NODE))
+    exact = np.where(hit, np.minimum(sees, 2) + 1, 0)
+    away = ~band(exact, _width(96, CAMERA))
+    for k, name in enumerate(CLASSES):
+        assert (exact[away] == k).sum() > 30, f"the view must hold {name} pixels away from silhouettes"
+    np.testing.assert_array_equal(r.label[away], exact[away])
+
+
+def test_edges_are_the_one_pixel_dilation_of_the_exact_discontinuities():
+    depth, hit, normal, surface, _ = truth_points(CAMERA)
+    r = classify(depth, hit, normal, camera=CAMERA, nodes=[box_node(16)])
+    # Neighbouring pixels on different surfaces (box faces, walls, sky) are the discontinuities: every
+    # wall and box edge is a crease or a depth jump, and no surface here is curved.
+    exact = ndimage.binary_dilation(band(surface, 0), structure=np.ones((3, 3), bool))
+    np.testing.assert_array_equal(r.edges, exact)
+    assert 0.02 < exact.mean() < 0.5
+
+
+def test_regions_reject_a_frame_of_another_size_and_unknown_names():
+    depth, hit, normal, _, _ = truth_points(CAMERA)
+    with pytest.raises(ValueError, match="camera"):
+        classify(depth[:, :-1], hit[:, :-1], normal[:, :-1], camera=CAMERA, nodes=[])
+    r = classify(depth, hit, normal, camera=CAMERA, nodes=[])
+    np.testing.assert_array_equal(r.mask("unseen"), hit)  # no node sees anything
+    assert REGIONS[-2:] == ("edges", "interior")
+    with pytest.raises(ValueError, match="unknown region"):
+        r.mask("sky")
+
+
+def _box_xml() -> str:
+    lo, hi = BOX
+    c, h = (lo + hi) / 2, (hi - lo) / 2
+    return (f'<shape type="cube"><transform name="to_world"><scale x="{h[0]}" y="{h[1]}" z="{h[2]}"/>'
+            f'<translate x="{c[0]}" y="{c[1]}" z="{c[2]}"/></transform>{emitter((0.8, 0.8, 0.8))}</shape>')
+
+
+@pytest.fixture(scope="module")
+def mitsuba_room(tmp_path_factory, mitsuba_variant):
+    """The analytic test room (open ceiling, floating box) rendered by Mitsuba: its node and spec."""
+    spec = load_scene(write_scene(tmp_path_factory.mktemp("regions"), room_xml(omit=(2,)) + _box_xml(),
+                                  nodes=[NODE], face_resolution=32, spp=1))
+    return spec, render_node(spec, 0, variant=mitsuba_variant, cache=Cache(None))
+
+
+def test_mitsuba_frames_classify_as_exact_ray_casts_do(mitsuba_room, mitsuba_variant):
+    spec, node = mitsuba_room
+    frame = render_truth(spec, CAMERA, variant=mitsuba_variant, cache=Cache(None))
+    r = classify(frame.depth, frame.hit, frame.normal, camera=CAMERA, nodes=[node])
+    _, hit, _, _, _ = truth_points(CAMERA)
+    # Mitsuba's walls are oversized by 0.1% (room_xml): pixels on the room's outline may differ.
+    outline = band(hit, 1)
+    np.testing.assert_array_equal(r.mask("background")[~outline], ~hit[~outline])
+    points = np.asarray(CAMERA.eye) + np.where(frame.hit, frame.depth, 0)[..., None] * CAMERA.pixel_directions()
+    exact = np.where(frame.hit, np.where(exactly_visible(NODE, points), 2, 1), 0)
+    away = ~band(exact, _width(32, CAMERA))
+    assert (exact[away] == 1).sum() > 100
+    np.testing.assert_array_equal(r.label[away], exact[away])
+
+
+def test_mitsuba_at_the_node_centre_every_geometry_pixel_is_seen(mitsuba_room, mitsuba_variant):
+    spec, node = mitsuba_room
+    cam = Camera.look_at(NODE, (-0.5, 0.6, -4.0), fov=80.0, width=36, height=30)
+    frame = render_truth(spec, cam, variant=mitsuba_variant, cache=Cache(None))
+    r = classify(frame.depth, frame.hit, frame.normal, camera=cam, nodes=[node])
+    assert frame.hit.any() and (~frame.hit).any()
+    np.testing.assert_array_equal(r.label[frame.hit], CLASSES.index("seen_one"))
