@@ -34,6 +34,7 @@ from tqdm import tqdm
 
 import harness
 from harness import metrics
+from harness.bounds import node_error_bounds
 from harness.cache import Cache
 from harness.errors import UserError
 from harness.spec import with_settings
@@ -62,12 +63,16 @@ class Triangulation:
     method: str
     """Triangulation method (`ibr.triangulate.METHODS`)."""
     max_error: float
-    """Error bound, reprojection pixels."""
+    """Error bound, reprojection pixels of ``error_space``."""
+    error_space: str = "node"
+    """Where ``max_error``'s pixels are (`harness.evaluate.ERROR_SPACES`): the node centre's, or the path's
+    views' (turned into a bound per node by `harness.bounds.node_error_bounds`)."""
 
     @property
     def label(self) -> str:
-        """Short name, e.g. ``256 px bottomup 0.5``."""
-        return f"{self.face_resolution} px {self.method}" + ("" if self.method == "grid" else f" {self.max_error:g}")
+        """Short name, e.g. ``256 px bottomup 0.5`` (node space) or ``256 px bottomup 0.5 view`` (path space)."""
+        bound = "" if self.method == "grid" else f" {self.max_error:g}"
+        return f"{self.face_resolution} px {self.method}{bound}" + (" view" if self.error_space == "path" else "")
 
 
 @dataclass(frozen=True)
@@ -96,7 +101,8 @@ def full_plan() -> BenchPlan:
     paper = Triangulation(256, "topdown", 0.005)
     sweep = (Triangulation(256, "topdown", 0.05), Triangulation(256, "topdown", 0.5),
              Triangulation(256, "bottomup", 0.1), Triangulation(256, "bottomup", 0.5),
-             Triangulation(256, "bottomup", 2.0), Triangulation(256, "grid", 0.5),
+             Triangulation(256, "bottomup", 2.0), Triangulation(256, "bottomup", 0.5, "path"),
+             Triangulation(256, "bottomup", 1.0, "path"), Triangulation(256, "grid", 0.5),
              Triangulation(128, "bottomup", 0.5), Triangulation(512, "bottomup", 0.5))
     return BenchPlan("paper", 10, paper, sweep, None, (),
                      "the bound that gives ~30K triangles for stonehenge's two nodes (the paper's size)")
@@ -105,7 +111,8 @@ def full_plan() -> BenchPlan:
 def quick_plan() -> BenchPlan:
     """A smoke test (well under a minute): the ``short`` path at tiny sizes."""
     return BenchPlan("short", 2, Triangulation(64, "bottomup", 0.5),
-                     (Triangulation(64, "topdown", 0.5), Triangulation(32, "bottomup", 0.5)), 4,
+                     (Triangulation(64, "topdown", 0.5), Triangulation(32, "bottomup", 0.5),
+                      Triangulation(64, "bottomup", 0.5, "path")), 4,
                      ("--path", "short", "--face-resolution", "32", "--spp", "4", "--workers", "0"),
                      "quick mode: small sizes, not the paper's")
 
@@ -185,7 +192,7 @@ class BenchPoint:
     method: str
     """Triangulation method."""
     max_error_px: float | None
-    """Error bound of the triangulation, reprojection pixels (None for ``grid``)."""
+    """Error bound of the triangulation, reprojection pixels of ``error_space`` (None for ``grid``)."""
     label: str
     """Short name of the triangulation (`Triangulation.label`)."""
     nodes: int
@@ -195,7 +202,7 @@ class BenchPoint:
     triangles: int
     """Triangles of all nodes."""
     measured_max_px: float
-    """Largest reprojection error the triangulation measured, pixels."""
+    """Largest reprojection error the triangulation measured, node-centre pixels (in either space)."""
     psnr: float | None
     """Mean PSNR over the sweep frames, dB (None: undefined on every frame)."""
     ssim: float | None
@@ -220,6 +227,8 @@ class BenchPoint:
     """On the front of ms per frame against SSIM."""
     pareto_flip: bool
     """On the front of ms per frame against FLIP."""
+    error_space: str = "node"
+    """Where ``max_error_px``'s pixels are: ``node`` (the node centre's) or ``path`` (the path's views')."""
 
 
 @dataclass(frozen=True)
@@ -396,8 +405,16 @@ def document(result: BenchResult) -> dict:
         "targets_met": h.targets_met, "frames": frames, "render": render,
         "synthesis_vs_render": result.synthesis_vs_render, "timing_note": result.timing_note,
         "memory_peak_rss_bytes": result.memory_peak_rss_bytes, "end_to_end": _with_note(result.end_to_end),
-        "points": [dataclasses.asdict(p) for p in result.points],
+        "points": [_point_document(p) for p in result.points],
     }
+
+
+def _point_document(p: BenchPoint) -> dict:
+    """A point of bench.json: node-space points keep the keys of earlier files; path-space ones add their space."""
+    d = dataclasses.asdict(p)
+    if p.error_space == "node":
+        del d["error_space"]
+    return d
 
 
 # ---- measurement ---------------------------------------------------------------------------
@@ -430,13 +447,18 @@ def _render_nodes(base: SceneSpec, path, tris, *, variant: str, cache: Cache) ->
     return nodes
 
 
-def _triangulate_all(tris, nodes: dict[int, list[Node]]) -> tuple[dict[Triangulation, list[Mesh]],
-                                                                 dict[Triangulation, float]]:
-    """Every node under every triangulation, and the seconds each triangulation took for all nodes."""
+def _triangulate_all(tris, nodes: dict[int, list[Node]], cams) -> tuple[dict[Triangulation, list[Mesh]],
+                                                                       dict[Triangulation, float]]:
+    """Every node under every triangulation, and the seconds each triangulation took for all nodes (a
+    path-space bound's conversion, over every frame of the path ``cams``, included)."""
     meshes, seconds = {}, {}
     for t in tris:
         t0 = time.perf_counter()
-        meshes[t] = [triangulate(n, method=t.method, max_error=t.max_error) for n in nodes[t.face_resolution]]
+        ns = nodes[t.face_resolution]
+        # The sweep draws at most two nodes per view, so two bound the frames that draw a node.
+        bounds = (node_error_bounds(ns, cams, view_error_px=t.max_error, nodes_per_view=2)
+                  if t.error_space == "path" else (t.max_error,) * len(ns))
+        meshes[t] = [triangulate(n, method=t.method, max_error=e) for n, e in zip(ns, bounds)]
         seconds[t] = time.perf_counter() - t0
     return meshes, seconds
 
@@ -527,7 +549,8 @@ def _points(configs: list[_Config], nodes, meshes, tri_s, sweep: _Sweep) -> tupl
             ms_synthesis_only=float(np.median(sweep.ms[:, j, 1])), preprocess_s=tri_s[c.tri],
             triangle_bytes=int(sum(24 * len(m.vertices) + 12 * m.num_triangles for m in ms_)),
             texture_bytes=int(sum(16 * int(sum(n.faces)) * n.size ** 2 for n in ns)),
-            pareto=bool(fronts[0][j]), pareto_ssim=bool(fronts[1][j]), pareto_flip=bool(fronts[2][j])))
+            pareto=bool(fronts[0][j]), pareto_ssim=bool(fronts[1][j]), pareto_flip=bool(fronts[2][j]),
+            error_space=c.tri.error_space))
     return tuple(points)
 
 
@@ -585,7 +608,7 @@ def run_bench(scene: str = "stonehenge", *, quick: bool = False, variant: str, c
     tris = (plan.paper,) + plan.sweep
     nodes = _render_nodes(base, path, tris, variant=variant, cache=cache)
     memory["nodes"] = _peak_rss()
-    meshes, tri_s = _triangulate_all(tris, nodes)
+    meshes, tri_s = _triangulate_all(tris, nodes, cams)
     memory["triangulation"] = _peak_rss()
     configs = _configs(plan)
     with _synthesizers(configs, nodes, meshes) as syns:

@@ -40,6 +40,9 @@ def pareto_figure(points: Sequence[BenchPoint]) -> str:
             ax.scatter(p.ms_per_frame, y, marker=_MARKERS.get(p.face_resolution, "^"),
                        s=60 if on_front else 28, facecolors=c if p.nodes == 2 else "none", edgecolors=c,
                        linewidths=1.5 if on_front else 0.8, zorder=3)
+            if p.error_space == "path":
+                ax.scatter(p.ms_per_frame, y, marker="o", s=170, facecolors="none", edgecolors="k", linewidths=0.8,
+                           zorder=3)
         front = sorted(((p.ms_per_frame, getattr(p, metric), p) for p in points if getattr(p, flag)),
                        key=lambda f: f[:2])
         if front:
@@ -58,6 +61,8 @@ def pareto_figure(points: Sequence[BenchPoint]) -> str:
     handles = [axes[0].scatter([], [], color=colours[i % 10], label=s) for i, s in enumerate(STRATEGIES)]
     handles += [axes[0].scatter([], [], marker=m, color="0.4", label=f"{r} px faces") for r, m in _MARKERS.items()]
     handles.append(axes[0].scatter([], [], facecolors="none", edgecolors="0.4", label="1 node (hollow)"))
+    handles.append(axes[0].scatter([], [], marker="o", s=170, facecolors="none", edgecolors="k",
+                                   label="bound in view px (ringed)"))
     fig.legend(handles=handles, loc="outside upper center", ncols=5, fontsize=8, frameon=False)
     return figure_uri(fig)
 
@@ -125,7 +130,9 @@ img { max-width: 100%; }
 </table>
 <h2>Run time against error</h2>
 <p>One point per configuration; the Pareto front (nothing both faster and better) is joined and, in the
-table, highlighted (PSNR front).</p>
+table, highlighted (PSNR front). Ringed points (labels ending in <em>view</em>) state their bound in the
+path's view pixels, turned into each node's own bound over the frames that draw it (<code>harness.bounds</code>);
+the others in the node centre's face pixels.</p>
 <img src="{{ pareto }}" alt="Pareto plot">
 <table>
 <tr><th class="l">triangulation</th><th>nodes</th><th class="l">strategy</th><th>triangles</th><th>PSNR</th>

@@ -121,7 +121,7 @@ def _add_evaluation(p: argparse.ArgumentParser) -> None:
     """The options of an evaluation; their defaults are `harness.evaluate.RunConfig`'s own."""
     from dataclasses import fields
 
-    from harness.evaluate import RunConfig
+    from harness.evaluate import ERROR_SPACES, RunConfig
     from ibr.triangulate import METHODS
 
     default = {f.name: f.default for f in fields(RunConfig)}
@@ -131,7 +131,10 @@ def _add_evaluation(p: argparse.ArgumentParser) -> None:
     p.add_argument("--method", default=default["method"],
                    help=f"triangulation method: {', '.join(METHODS)} (default %(default)s)")
     p.add_argument("--max-error", type=float, default=default["max_error"],
-                   help="triangulation error bound, pixels (default %(default)s)")
+                   help="triangulation error bound, pixels of --error-space (default %(default)s)")
+    p.add_argument("--error-space", choices=ERROR_SPACES, default=default["error_space"],
+                   help="where --max-error's pixels are: node (the node centre's face pixels) or path (the "
+                        "path's view pixels, turned into a bound per node) (default %(default)s)")
     p.add_argument("--face-resolution", type=int, default=None, help="override the scene's cube face size")
     p.add_argument("--spp", type=int, default=None, help="override the scene's samples per pixel")
     p.add_argument("--workers", type=int, default=default["workers"],
@@ -157,7 +160,7 @@ def _evaluate(args, *, out: Path | None = None):
     path = spec.path(args.path)
     strategies = requested_strategies(args.strategies)
     config = RunConfig(**({"strategies": strategies} if strategies is not None else {}), method=args.method,
-                       max_error=args.max_error, workers=args.workers,
+                       max_error=args.max_error, error_space=args.error_space, workers=args.workers,
                        equivalence_db=args.equivalence_db)
     cache = _cache(args)
     preflight.check(spec, [path], out=out, cache_root=cache.root, writes_renders=False)

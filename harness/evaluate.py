@@ -26,6 +26,7 @@ from tqdm import tqdm
 
 import harness
 from harness import metrics
+from harness.bounds import node_error_bounds
 from harness.cache import Cache
 from harness.errors import UserError
 from harness.metrics import Value
@@ -58,6 +59,10 @@ WORST_REASONS = ("worst PSNR", "2nd-worst PSNR")
 last), worst first: one frame per label."""
 
 
+ERROR_SPACES = ("node", "path")
+"""Where `RunConfig.max_error`'s pixels are: the node centre's face pixels, or the path's view pixels."""
+
+
 METRIC_BOUNDS = {"psnr": UNBOUNDED, "ssim": (-1.0, 1.0), "flip": (0.0, 1.0), "tear_coverage": (0.0, 1.0),
                  "ms": (0.0, math.inf)}
 """Each metric's range: its confidence intervals stay inside it (`harness.stats.mean_ci`)."""
@@ -72,7 +77,11 @@ class RunConfig:
     method: str = "bottomup"
     """Triangulation method (`ibr.triangulate.METHODS`)."""
     max_error: float = 0.5
-    """Triangulation error bound, reprojection pixels."""
+    """Triangulation error bound, reprojection pixels (of the space ``error_space`` names)."""
+    error_space: str = "node"
+    """Where ``max_error``'s pixels are (`ERROR_SPACES`): ``node``, the node centre's face pixels (as
+    `ibr.triangulate.triangulate` takes it); ``path``, the path's view pixels, turned into each node's own
+    bound by `harness.bounds.node_error_bounds` over the frames that draw it."""
     options: MergeOptions = MergeOptions()
     """Merge parameters."""
     noise_frames: int = 12
@@ -96,6 +105,8 @@ class RunConfig:
             raise UserError(f"unknown triangulation method {self.method!r}; choose one of {', '.join(METHODS)}")
         if not self.max_error > 0:
             raise UserError(f"max_error must be > 0 pixels, got {self.max_error}")
+        if self.error_space not in ERROR_SPACES:
+            raise UserError(f"unknown error space {self.error_space!r}; choose one of {', '.join(ERROR_SPACES)}")
         if self.noise_frames < 1 or self.workers < 0 or self.timed_frames < 1:
             raise UserError("noise_frames and timed_frames must be >= 1 and workers >= 0")
         if not (math.isfinite(self.equivalence_db) and self.equivalence_db >= 0):
@@ -330,7 +341,15 @@ def _nodes_and_meshes(run: _Run) -> tuple[list[Node], list[Mesh]]:
     faces = needed_faces(run.spec, run.path, variant=run.variant)
     nodes = [render_node(run.spec, k, faces=f, variant=run.variant, cache=run.cache)
              for k, f in enumerate(run.bar(faces, "nodes", "node"))]
-    return nodes, [triangulate(n, method=run.config.method, max_error=run.config.max_error) for n in nodes]
+    c = run.config
+    if c.error_space == "node":
+        bounds = (c.max_error,) * len(nodes)
+    else:  # every node a view may draw, smooth_knn's k - 1 included where the run scores it
+        per_view = c.options.nodes_per_view
+        if "smooth_knn" in c.strategies:
+            per_view = max(per_view, c.options.knn_k - 1)
+        bounds = node_error_bounds(nodes, run.path.cameras(), view_error_px=c.max_error, nodes_per_view=per_view)
+    return nodes, [triangulate(n, method=c.method, max_error=e) for n, e in zip(nodes, bounds)]
 
 
 @dataclass(frozen=True, eq=False)
@@ -570,9 +589,15 @@ def _provenance(run: _Run) -> Provenance:
     r, c = run.spec.render, run.config
     return Provenance(scene_hash=scene_hash(run.spec), variant=run.variant, gl_renderer=renderer_name(), spp=r.spp,
                       face_resolution=r.face_resolution, resolution=run.path.resolution,
-                      triangulation=f"{c.method} {c.max_error:g} px", package_version=harness.__version__,
+                      triangulation=triangulation_label(c.method, c.max_error, c.error_space), package_version=harness.__version__,
                       git_commit=_git_commit(),
                       created=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"))
+
+
+def triangulation_label(method: str, max_error: float, error_space: str) -> str:
+    """Provenance's ``triangulation``: e.g. ``bottomup 0.5 px`` (node space, as baselines have it) or
+    ``bottomup 0.5 view px`` (path space)."""
+    return f"{method} {max_error:g} {'px' if error_space == 'node' else 'view px'}"
 
 
 def evaluate(spec: SceneSpec, path: PathSpec, *, config: RunConfig = RunConfig(), variant: str,

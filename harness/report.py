@@ -4,6 +4,13 @@
 and tables, embeds every picture as a base64 PNG data URI (the HTML needs no other file, network
 or script) and writes both files atomically: each goes to a temporary file in the output folder
 first and is moved into place with `os.replace`, so an interrupted run leaves the previous report.
+
+report.html: the strategy table (per-frame mean and pooled PSNR, the ``nearest_node`` reference row, the
+noise floor), the paired comparisons (outcome, where the images differ), the region table, the error
+budget (chart and table), "does merging help?", the metric curves, a top view of nodes and path, the
+picture strips (each labelled with why its frame is pictured, with the frame's region map), triangle
+quality, node contributions, noise floor, run time and provenance. report.md: the strategy, region and
+budget tables and the merging readings, without pictures.
 """
 from __future__ import annotations
 

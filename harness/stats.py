@@ -100,17 +100,22 @@ def mean_ci(values, *, confidence: float = 0.95, bounds=UNBOUNDED) -> Estimate:
         return Estimate(m, None, None, 1)
     sem = float(x.std(ddof=1)) / math.sqrt(x.size)
     h = float(stats.t.ppf(0.5 + confidence / 2, x.size - 1)) * sem
+    a, b = _transformed(m, h, lo, hi)
+    return Estimate(m, min(max(a, lo), hi), min(max(b, lo), hi), int(x.size))
+
+
+def _transformed(m: float, h: float, lo: float, hi: float) -> tuple[float, float]:
+    """The t interval ``m +- h`` built on the scale where ``lo`` and ``hi`` lie at infinity (see `mean_ci`)."""
     if (lo, hi) == UNBOUNDED or not lo < m < hi:
-        a, b = m - h, m + h
-    elif math.isfinite(lo) and math.isfinite(hi):
+        return m - h, m + h
+    if math.isfinite(lo) and math.isfinite(hi):
         u = (m - lo) / (hi - lo)
         w = h / ((hi - lo) * u * (1.0 - u))
         a, b = (lo + (hi - lo) * float(special.expit(special.logit(u) + s * w)) for s in (-1.0, 1.0))
-    elif math.isfinite(lo):
-        a, b = lo + (m - lo) * math.exp(-h / (m - lo)), lo + (m - lo) * math.exp(h / (m - lo))
-    else:
-        a, b = hi - (hi - m) * math.exp(h / (hi - m)), hi - (hi - m) * math.exp(-h / (hi - m))
-    return Estimate(m, min(max(a, lo), hi), min(max(b, lo), hi), int(x.size))
+        return a, b
+    if math.isfinite(lo):
+        return lo + (m - lo) * math.exp(-h / (m - lo)), lo + (m - lo) * math.exp(h / (m - lo))
+    return hi - (hi - m) * math.exp(h / (hi - m)), hi - (hi - m) * math.exp(-h / (hi - m))
 
 
 @dataclass(frozen=True)

@@ -24,7 +24,11 @@ Strategies, by name:
 
 A skirt triangle (``Mesh.skirt``: geometry made of the background samples along a silhouette) may
 reach up to a sample past the silhouette: where a nearer node (earlier slot) saw the sky, that sky
-outranks it, so at a node centre no other node's skirt covers the node's own sky.
+outranks it, so at a node centre no other node's skirt covers the node's own sky. So does the sky a
+nearer node fills in behind its own silhouette against the sky (`ibr.reproject`'s background pass):
+without it, the strip beside each silhouette that the eye's parallax reveals went to the farther
+node's gap fill or skirt (stonehenge, short path: two-node strategies 13.7 dB on background pixels
+against 22.6 dB for the nearest node alone).
 
 Every strategy takes any number of nodes, up to `MAX_NODES` per view, and returns a `View`: the
 colour, the tear mask (pixels that no node covered with real geometry, before gap fill) and the
@@ -157,7 +161,7 @@ void main() {
         // A skirt triangle may reach up to a sample past its silhouette: where a nearer node saw
         // the sky in this direction, that node's sky outranks it.
         real[i] = coverage_is(c[i].a, COVERAGE_REAL) && !(sky_before && coverage_skirt(c[i].a));
-        sky_before = sky_before || coverage_is(c[i].a, COVERAGE_BACKGROUND);
+        sky_before = sky_before || coverage_is(c[i].a, COVERAGE_BACKGROUND) || coverage_sky_fill(c[i].a);
         any_real = any_real || real[i];
         any_pref = any_pref || (real[i] && node_w[i] > 0.0);
     }

@@ -57,7 +57,8 @@ background: the node saw nothing in this direction (geometry at infinity or none
 COVERAGE_SKIRT_MARK = 0.25
 """Added to `COVERAGE_REAL` in a node's float target where a skirt triangle (``Mesh.skirt``) drew: still
 real coverage (within half a unit of the code, and rounded away in `NodeView.coverage`), but merging
-lets a nearer node's background outrank it."""
+lets a nearer node's background outrank it. Added to `COVERAGE_TEAR` where the background pass fills
+the gap behind a silhouette against the sky with that sky: merging counts it as that node's sky."""
 
 COVERAGE_GLSL = "".join(f"const float {name} = {float(code)!r};\n" for name, code in (
     ("COVERAGE_NONE", COVERAGE_NONE), ("COVERAGE_REAL", COVERAGE_REAL), ("COVERAGE_TEAR", COVERAGE_TEAR),
@@ -66,6 +67,8 @@ COVERAGE_GLSL = "".join(f"const float {name} = {float(code)!r};\n" for name, cod
 bool coverage_is(float a, float code) { return abs(a - code) < 0.5; }
 // Real coverage drawn by a skirt triangle (the mark is exact in float32).
 bool coverage_skirt(float a) { return coverage_is(a, COVERAGE_REAL) && a > COVERAGE_REAL; }
+// A gap fill with the sky behind a silhouette against the sky (the background pass; same mark).
+bool coverage_sky_fill(float a) { return coverage_is(a, COVERAGE_TEAR) && a > COVERAGE_TEAR; }
 """
 """GLSL that declares the coverage codes, ``coverage_is(a, code)`` and ``coverage_skirt(a)``, for the
 shaders that write or read them."""
@@ -323,7 +326,7 @@ void main() {
         int ks;
         vec2 xys;
         if (!fill || !behind_sky_silhouette(normalize(d), ks, xys)) discard;
-        out_color = vec4(sky_lookup(xys, ks), COVERAGE_TEAR);
+        out_color = vec4(sky_lookup(xys, ks), COVERAGE_TEAR + COVERAGE_SKIRT_MARK);
         out_data = vec4(%BIG%, 0.0, 1.0, node_id);
         return;
     }

@@ -14,7 +14,7 @@ import pytest
 
 from harness import report
 from harness.metrics import Value
-from harness.regions import CLASSES, REGIONS, SPLIT, Regions
+from harness.regions import CLASSES, REGIONS, Regions
 from harness.results import (Budget, BudgetShare, FrameScore, NodeSummary, NoiseFloor, PixelComparison, Provenance,
                              RegionResult, RegionScore, RunResult, SecondNode, StrategyImages, StrategyResult, Strip)
 from harness.stats import mean_ci, paired
