@@ -10,6 +10,16 @@ Writes benchmarks/out/merge_bench.json and prints a table.
 
     .venv/bin/python benchmarks/merge_bench.py [--frames 250] [--max-triangles 15000]
 
+``--shared`` measures instead what rasterizing each node once per frame for every strategy saves
+(`Synthesizer.render_many`, the scoring phase of a run) against rendering each strategy alone
+(`Synthesizer.render`, one rasterization per strategy): the synthesis time of a frame for all six
+strategies, both ways interleaved frame by frame, median over frames and repeats, on
+``--scene``/``--path`` (default stonehenge/short: 256 px faces, 64x64 frames) with the run's default
+triangulation (bottomup, 0.5 px), nodes through the harness's cache (``--cache``). It also checks
+that both ways give the same images. Writes benchmarks/out/merge_shared_bench.json.
+
+    .venv/bin/python benchmarks/merge_bench.py --shared [--cache /tmp/basecache] [--repeats 20]
+
 The nodes come from reports/stonehenge/nodes/ (``ibr-harness render stonehenge --path paper``);
 when missing they are rendered through the harness's cache.
 """
@@ -152,6 +162,80 @@ def run(frames: int | None, node_dir: Path, method: str, max_error: float, max_t
     }
 
 
+def measure_shared(scene: str, path: str, cache_dir: Path | None, repeats: int) -> dict:
+    """Synthesis time per frame for every strategy: shared rasterization against one per strategy."""
+    from harness.cache import Cache
+    from harness.render import needed_faces, render_node
+    from harness.spec import load_scene
+    from harness.variant import resolve_variant
+
+    spec = load_scene(scene)
+    p = spec.path(path)
+    variant = resolve_variant()
+    cache = Cache(cache_dir) if cache_dir is not None else Cache.default()
+    faces = needed_faces(spec, p, variant=variant)
+    nodes = [render_node(spec, k, faces=f, variant=variant, cache=cache) for k, f in enumerate(faces)]
+    meshes = [triangulate(n, method="bottomup", max_error=0.5) for n in nodes]
+    cams = p.cameras()
+    ctx = get_context()
+    wall = {"per_strategy": [], "shared": []}
+    synth = {"per_strategy": [], "shared": []}
+    with Synthesizer(ctx, nodes, meshes) as syn:
+        for cam in cams:  # warm-up, and the two ways give the same images
+            many = syn.render_many(cam, STRATEGIES)
+            for s, v in zip(STRATEGIES, many):
+                a = syn.render(cam, s)
+                if not (np.array_equal(a.color, v.color) and np.array_equal(a.contributions, v.contributions)
+                        and np.array_equal(a.tear, v.tear) and np.array_equal(a.background, v.background)):
+                    raise AssertionError(f"{s}: render_many differs from render")
+        for _ in range(repeats):
+            for cam in cams:
+                t0 = time.perf_counter()
+                views = [syn.render(cam, s) for s in STRATEGIES]
+                t1 = time.perf_counter()
+                shared = syn.render_many(cam, STRATEGIES)
+                t2 = time.perf_counter()
+                wall["per_strategy"].append(t1 - t0)
+                wall["shared"].append(t2 - t1)
+                synth["per_strategy"].append(sum(v.seconds_synthesis for v in views))
+                synth["shared"].append(sum(v.seconds_synthesis for v in shared))
+    med = {k: {w: 1e3 * float(np.median(v[w])) for w in v} for k, v in (("wall_ms", wall), ("synthesis_ms", synth))}
+    return {
+        "benchmark": "merge_shared_rasterization",
+        "scene": scene, "path": path, "frames": len(cams), "repeats": repeats,
+        "output": [cams[0].width, cams[0].height], "face_size": nodes[0].size,
+        "triangles": [m.num_triangles for m in meshes], "strategies": list(STRATEGIES),
+        "median_per_frame": med,
+        "ratio_shared_to_per_strategy": {k: med[k]["shared"] / med[k]["per_strategy"] for k in med},
+        "ratio_median_per_frame": float(np.median(np.asarray(wall["shared"]) / np.asarray(wall["per_strategy"]))),
+        "renderer": renderer_name(),
+        "load_average_1min": os.getloadavg()[0],
+        "lp_num_threads": os.environ.get("LP_NUM_THREADS"),
+        "cpu_count": os.cpu_count(),
+    }
+
+
+def main_shared(args) -> int:
+    res = measure_shared(args.scene, args.path, args.cache, args.repeats)
+    out = args.out if args.out != DEFAULT_OUT else DEFAULT_OUT.with_name("merge_shared_bench.json")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(res, indent=2) + "\n")
+    m = res["median_per_frame"]
+    print(f"{res['scene']}/{res['path']}: {res['frames']} frames x {res['repeats']}, {res['output'][0]}x{res['output'][1]}, "
+          f"{res['face_size']} px faces, triangles {res['triangles']}, {res['renderer']}, load {res['load_average_1min']:.1f}")
+    print(f"all {len(res['strategies'])} strategies, ms per frame (median): "
+          f"per strategy {m['wall_ms']['per_strategy']:.2f} wall / {m['synthesis_ms']['per_strategy']:.2f} synthesis; "
+          f"shared {m['wall_ms']['shared']:.2f} wall / {m['synthesis_ms']['shared']:.2f} synthesis")
+    r = res["ratio_shared_to_per_strategy"]
+    print(f"shared / per strategy: {r['wall_ms']:.3f} wall, {r['synthesis_ms']:.3f} synthesis, "
+          f"{res['ratio_median_per_frame']:.3f} median of per-frame ratios")
+    print(f"wrote {out}")
+    return 0
+
+
+DEFAULT_OUT = ROOT / "benchmarks" / "out" / "merge_bench.json"
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=None, help="first N frames of the path (default all 250)")
@@ -161,8 +245,16 @@ def main() -> int:
                     help="triangulation error bound, px (topdown 0.005 with the budget: ~27K triangles)")
     ap.add_argument("--max-triangles", type=int, default=15000,
                     help="triangle budget per node, 0 for none (2 nodes x 15000 ~ the paper's 30K)")
-    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "out" / "merge_bench.json")
+    ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    ap.add_argument("--shared", action="store_true",
+                    help="measure shared rasterization (render_many) against one per strategy instead")
+    ap.add_argument("--scene", default="stonehenge", help="--shared: the scene (default stonehenge)")
+    ap.add_argument("--path", default="short", help="--shared: the path (default short)")
+    ap.add_argument("--cache", type=Path, default=None, help="--shared: cache folder (default the harness's)")
+    ap.add_argument("--repeats", type=int, default=20, help="--shared: passes over the path's frames")
     args = ap.parse_args()
+    if args.shared:
+        return main_shared(args)
     res = run(args.frames, args.nodes, args.method, args.max_error, args.max_triangles or None)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(res, indent=2) + "\n")

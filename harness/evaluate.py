@@ -373,7 +373,9 @@ def _synthesize_frame(run: _Run, gpu: _Gpu, camera: Camera, want_maps: bool) -> 
     """``camera``'s ground truth and regions, its synthesis by every strategy and the reference, and each
     node's tears alone."""
     truth = run.truth(camera)
-    views = tuple(gpu.syn.render(camera, s) for s in run.config.strategies)
+    # Every node rasterized once for all strategies (their views equal `Synthesizer.render`'s); the
+    # timing phase (`_time_frames`) renders each strategy alone, as the paper's frame rates count.
+    views = gpu.syn.render_many(camera, run.config.strategies)
     ref = gpu.reference.render(camera, REFERENCE_STRATEGY)
     singles = tuple(metrics.tear_coverage(gpu.syn.render_node(k, camera).coverage == COVERAGE_REAL, truth.hit)
                     for k in range(len(gpu.nodes)))
@@ -456,7 +458,9 @@ def _time_frames(run: _Run, gpu: _Gpu, cams: list[Camera]) -> np.ndarray:
     """Synthesis and total milliseconds, (frames, strategies + reference, 2): NaN off the evenly spaced
     timed frames."""
     # Timed apart, once the scoring processes are done, so they do not steal the cores;
-    # strategies interleave frame by frame so their ratios hold on a noisy machine.
+    # strategies interleave frame by frame so their ratios hold on a noisy machine. Each strategy is
+    # rendered alone (`render`: its own rasterization, not the scoring phase's shared one), so its
+    # time is a whole frame's, as the paper's frame rates are.
     renders = [(gpu.syn, s) for s in run.config.strategies] + [(gpu.reference, REFERENCE_STRATEGY)]
     ms = np.full((len(cams), len(renders), 2), np.nan)
     stride = -(-len(cams) // run.config.timed_frames)

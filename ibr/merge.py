@@ -34,6 +34,10 @@ Every strategy takes any number of nodes, up to `MAX_NODES` per view, and return
 colour, the tear mask (pixels that no node covered with real geometry, before gap fill) and the
 per-pixel contribution of each node. Where every weight is zero, a pixel falls back to an even
 average of its close samples; no division is left undefined, so outputs are never NaN.
+
+Only the merge pass differs between strategies: `Synthesizer.render_many` rasterizes each node of a
+frame once and runs every strategy's merge on the same slots, with views equal to `Synthesizer.render`'s
+for each strategy alone (see there for how skipped nodes and timings are kept).
 """
 from __future__ import annotations
 
@@ -260,7 +264,7 @@ def _set_array(uniform, values) -> None:
 
 
 class _Slots:
-    """Per output size: one float framebuffer per node slot, and the merge output."""
+    """Per output size: one float framebuffer per node slot, the merge output, and an empty slot."""
 
     def __init__(self, ctx: moderngl.Context, size: tuple[int, int]) -> None:
         self.slots = []
@@ -272,11 +276,18 @@ class _Slots:
             self.slots.append((ctx.framebuffer(tex, depth), tex, depth))
         self.out_tex = [ctx.renderbuffer(size, 4, dtype="f4") for _ in range(2)]
         self.out = ctx.framebuffer(self.out_tex)
+        # What a cleared slot holds: the merge reads these for a node its strategy skipped.
+        zeros = np.zeros((size[1], size[0], 4), np.float32).tobytes()
+        self.empty = [ctx.texture(size, 4, data=zeros, dtype="f4") for _ in range(2)]
+        for t in self.empty:
+            t.filter = (moderngl.NEAREST, moderngl.NEAREST)
 
     def release(self) -> None:
         for fbo, tex, depth in self.slots:
             release_framebuffer(fbo, depth, *tex)
         release_framebuffer(self.out, *self.out_tex)
+        for t in self.empty:
+            t.release()
 
 
 class Synthesizer:
@@ -292,7 +303,8 @@ class Synthesizer:
         Strategy parameters.
 
     Nodes are uploaded through a `WorkingSet`, so a path that keeps the same nodes uploads each
-    once (see ``uploads``). Release with `release` or use as a context manager.
+    once (see ``uploads``). `render_many` synthesizes several strategies from one rasterization.
+    Release with `release` or use as a context manager.
     """
 
     def __init__(self, ctx: moderngl.Context, nodes: Sequence[Node], meshes: Sequence[Mesh], *,
@@ -319,26 +331,83 @@ class Synthesizer:
         return nearest_nodes(self.working_set.centers, eye, max(k, 1))
 
     def render(self, camera: Camera, strategy: str) -> View:
-        """Synthesize the view of ``camera`` with ``strategy``."""
-        if strategy not in _CODE:
-            raise InputError(f"unknown strategy {strategy!r}; choose one of {', '.join(STRATEGIES)}")
+        """Synthesize the view of ``camera`` with ``strategy`` (`render_many` with that strategy alone:
+        its timings hold the whole rasterization, as the paper's frame rates do)."""
+        return self.render_many(camera, (strategy,))[0]
+
+    def render_many(self, camera: Camera, strategies: Sequence[str]) -> tuple[View, ...]:
+        """Synthesize the view of ``camera`` with each of ``strategies``, rasterizing each node once.
+
+        Strategies that draw the same nodes in the same order (every strategy but ``smooth_knn`` draws
+        the ``nodes_per_view`` nearest; ``smooth_knn`` the ``knn_k - 1`` nearest, the same ones with the
+        default options) share one rasterization: each node is drawn once into its slot under the
+        near and far planes of that node set, then each strategy runs its own merge pass on the slots.
+
+        The views equal what `render` returns for each strategy alone, exactly (colour, masks,
+        contributions, nodes, faces and triangles drawn, ``nodes_skipped``): a node is drawn once when
+        any strategy of the group draws it; a strategy that would have skipped it (it only fills gaps
+        and the nodes before it left none, ``MergeOptions.restrict_secondary``) counts it as skipped,
+        leaves it out of its own later gap tests, and its merge reads an all-zero slot in its place,
+        exactly what a skipped slot holds when drawn alone.
+
+        Timings: ``seconds_synthesis`` is an even share of the group's shared work (node choice,
+        uploads, rasterization, finished) plus the strategy's own merge pass (finished);
+        ``seconds_total`` adds its own readback. So the views' ``seconds_total`` add up to the call's
+        wall time, and for one strategy they are `render`'s.
+
+        Parameters
+        ----------
+        camera : Camera
+            The view; its resolution sets the output size.
+        strategies : sequence of str
+            Names from `STRATEGIES` (a name may repeat).
+
+        Returns
+        -------
+        tuple of View
+            One per strategy, in the order given.
+        """
+        strategies = tuple(strategies)
+        for strategy in strategies:
+            if strategy not in _CODE:
+                raise InputError(f"unknown strategy {strategy!r}; choose one of {', '.join(STRATEGIES)}")
         t0 = time.perf_counter()
-        order, weights = self._nodes_and_weights(camera.eye, strategy)
-        gpu = self.working_set.acquire(order)
+        plans = [self._nodes_and_weights(camera.eye, s) for s in strategies]
+        groups: dict[tuple[int, ...], list[int]] = {}
+        for m, (order, _) in enumerate(plans):
+            groups.setdefault(tuple(int(i) for i in order), []).append(m)
         slots = self._slots_for(camera)
-        faces, tris, skipped = self._draw_nodes(gpu, camera, slots, weights,
-                                                layering=strategy == "mesh_layering")
-        self._merge_pass(slots, len(gpu), strategy, weights)
+        views: list[View | None] = [None] * len(strategies)
+        for order, members in groups.items():
+            gpu = self.working_set.acquire(order)
+            drawn = self._draw_nodes(gpu, camera, slots,
+                                     [(plans[m][1], strategies[m] == "mesh_layering") for m in members])
+            self.ctx.finish()
+            t1 = time.perf_counter()
+            share = (t1 - t0) / len(members)
+            for m, (faces, tris, skipped) in zip(members, drawn):
+                views[m] = self._merge_view(slots, order, strategies[m], plans[m][1], skipped,
+                                            faces=faces, triangles=tris, shared_s=share)
+            t0 = time.perf_counter()
+        return tuple(views)
+
+    def _merge_view(self, slots, order: tuple[int, ...], strategy: str, weights, skipped, *, faces: int,
+                    triangles: int, shared_s: float) -> View:
+        """One strategy's merge pass over drawn slots, read back as a `View` (``shared_s``: its share
+        of the drawing's time)."""
+        tm = time.perf_counter()
+        self._merge_pass(slots, len(order), strategy, weights, skipped)
         self.ctx.finish()
-        t1 = time.perf_counter()
-        rgba = readback(slots.out, attachment=0)
-        wts = readback(slots.out, attachment=1)[..., : len(gpu)]
         t2 = time.perf_counter()
+        rgba = readback(slots.out, attachment=0)
+        wts = readback(slots.out, attachment=1)[..., : len(order)]
+        t3 = time.perf_counter()
         flag = np.rint(rgba[..., 3])
+        synthesis = shared_s + (t2 - tm)
         return View(color=np.ascontiguousarray(rgba[..., :3]), tear=flag == _FLAG_TEAR,
                     background=flag == _FLAG_BACKGROUND, contributions=np.ascontiguousarray(wts),
-                    nodes=tuple(int(i) for i in order), faces_drawn=faces, triangles_drawn=tris,
-                    nodes_skipped=skipped, seconds_synthesis=t1 - t0, seconds_total=t2 - t0)
+                    nodes=order, faces_drawn=faces, triangles_drawn=triangles, nodes_skipped=len(skipped),
+                    seconds_synthesis=synthesis, seconds_total=synthesis + (t3 - t2))
 
     def render_node(self, k: int, camera: Camera) -> NodeView:
         """Draw node ``k`` alone, as `ibr.reproject.render` does (no gap fill, culled), with the upload
@@ -379,32 +448,51 @@ class Synthesizer:
             slots = self._slots[size] = _Slots(self.ctx, size)
         return slots
 
-    def _draw_nodes(self, gpu: list[GpuNode], camera: Camera, slots: _Slots, weights: np.ndarray, *,
-                    layering: bool) -> tuple[int, int, int]:
-        """Draw each node into its slot under one depth mapping; (faces, triangles, nodes skipped)."""
+    def _draw_nodes(self, gpu: list[GpuNode], camera: Camera, slots: _Slots,
+                    plans: Sequence[tuple[np.ndarray, bool]]) -> list[tuple[int, int, frozenset[int]]]:
+        """Draw each node into its slot under one depth mapping, once for every plan (weights,
+        layering) that draws it; per plan (faces, triangles, the slots it skips)."""
         opt = self.options
         planes = shared_near_far(gpu, camera)
-        faces = tris = skipped = 0
+        faces = [0] * len(plans)
+        tris = [0] * len(plans)
+        skipped: list[set[int]] = [set() for _ in plans]
         for i, g in enumerate(gpu):
             fbo, tex, _ = slots.slots[i]
             fbo.use()
             fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
             # A node that only fills gaps (every later node in layering; a zero-weight node in a
-            # blend) is skipped when the earlier nodes that outrank it left no gap.
-            if opt.restrict_secondary and i > 0 and (layering or weights[i] <= 0):
-                masks = [slots.slots[j][1][0] for j in range(i) if layering or weights[j] > 0]
-                if masks and not self._has_gap(masks):
-                    skipped += 1
-                    continue
+            # blend) is skipped when the earlier nodes that outrank it left no gap. A slot a plan
+            # skipped holds nothing for it (its merge reads zeros there), so it covers no gap.
+            gaps: dict[tuple[int, ...], bool] = {}
+            users = []
+            for m, (weights, layering) in enumerate(plans):
+                if opt.restrict_secondary and i > 0 and (layering or weights[i] <= 0):
+                    masks = tuple(j for j in range(i) if (layering or weights[j] > 0) and j not in skipped[m])
+                    if masks:
+                        if masks not in gaps:
+                            gaps[masks] = self._has_gap([slots.slots[j][1][0] for j in masks])
+                        if not gaps[masks]:
+                            skipped[m].add(i)
+                            continue
+                users.append(m)
+            if not users:
+                continue
+            if gaps:  # the probes drew into this slot: back to cleared, whichever plans probed
                 fbo.use()
+                fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
             # Drawn unmasked: the merge ignores what masks would hide, and on llvmpipe a masked
             # draw cost more than a full one (benchmarks/merge_bench.py).
             f, t = draw(g, camera, planes, fill_gaps=opt.fill_gaps)
-            faces, tris = faces + f, tris + t
-        return faces, tris, skipped
+            for m in users:
+                faces[m] += f
+                tris[m] += t
+        return [(faces[m], tris[m], frozenset(skipped[m])) for m in range(len(plans))]
 
-    def _merge_pass(self, slots: _Slots, n: int, strategy: str, weights: np.ndarray) -> None:
-        """Combine the first ``n`` slots into ``slots.out`` with the merge shader."""
+    def _merge_pass(self, slots: _Slots, n: int, strategy: str, weights: np.ndarray,
+                    skipped: frozenset[int] = frozenset()) -> None:
+        """Combine the first ``n`` slots into ``slots.out`` with the merge shader; the ``skipped``
+        slots read as cleared (all zero), as when the strategy's own draw skipped them."""
         opt = self.options
         self.ctx.disable(moderngl.DEPTH_TEST)
         slots.out.use()
@@ -417,8 +505,9 @@ class Synthesizer:
             if name in prog:
                 prog[name].value = value
         for i in range(n):
-            slots.slots[i][1][0].use(2 * i)
-            slots.slots[i][1][1].use(2 * i + 1)
+            tex = slots.empty if i in skipped else slots.slots[i][1]
+            tex[0].use(2 * i)
+            tex[1].use(2 * i + 1)
         vao.render(moderngl.TRIANGLES, vertices=3)
 
     def _merge_program(self, n: int, code: int) -> tuple[moderngl.Program, moderngl.VertexArray]:

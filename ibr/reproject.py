@@ -449,6 +449,21 @@ def release_pipeline(ctx: moderngl.Context) -> None:
         p.release()
 
 
+def _check_upload(mesh: Mesh, node: Node, node_id: int) -> np.ndarray:
+    """The mesh's face offsets, after checking that ``mesh`` belongs to ``node`` and ``node_id`` fits."""
+    center = np.asarray(mesh.center, dtype=np.float64)
+    if not np.array_equal(center, node.center):
+        raise ValueError(f"mesh centre {center.tolist()} differs from node centre {node.center.tolist()}; "
+                         "triangulate this node, or pass the node the mesh was made from")
+    nt = mesh.num_triangles
+    offsets = np.asarray(mesh.face_offsets, dtype=np.int64)
+    if offsets.shape != (7,) or offsets[0] != 0 or offsets[-1] != nt or np.any(np.diff(offsets) < 0):
+        raise ValueError(f"mesh face_offsets must be 7 non-decreasing numbers from 0 to {nt}, got {offsets}")
+    if int(node_id) < 0 or int(node_id) >= 2 ** 24:
+        raise ValueError(f"node_id must be in [0, 2**24) to survive a float32 target, got {node_id}")
+    return offsets
+
+
 class GpuNode:
     """One node's mesh and colour cube map, uploaded once and drawn from any number of cameras.
 
@@ -469,22 +484,22 @@ class GpuNode:
     """
 
     def __init__(self, ctx: moderngl.Context, mesh: Mesh, node: Node, *, node_id: int = 0) -> None:
-        center = np.asarray(mesh.center, dtype=np.float64)
-        if not np.array_equal(center, node.center):
-            raise ValueError(f"mesh centre {center.tolist()} differs from node centre {node.center.tolist()}; "
-                             "triangulate this node, or pass the node the mesh was made from")
-        nt = mesh.num_triangles
-        offsets = np.asarray(mesh.face_offsets, dtype=np.int64)
-        if offsets.shape != (7,) or offsets[0] != 0 or offsets[-1] != nt or np.any(np.diff(offsets) < 0):
-            raise ValueError(f"mesh face_offsets must be 7 non-decreasing numbers from 0 to {nt}, got {offsets}")
-        if int(node_id) < 0 or int(node_id) >= 2 ** 24:
-            raise ValueError(f"node_id must be in [0, 2**24) to survive a float32 target, got {node_id}")
-        self.center = center
+        offsets = _check_upload(mesh, node, node_id)
+        self.center = np.asarray(mesh.center, dtype=np.float64)
         self.node_id = int(node_id)
         self.size = node.size
         self.face_depth_max = np.asarray(mesh.face_depth_max, dtype=np.float64)
-        self.num_triangles = nt
+        self.num_triangles = mesh.num_triangles
+        self.ctx = ctx
+        self._pipe = _pipeline(ctx)
+        self._upload_geometry(mesh, offsets)
+        rgba_bytes, z_bytes = self._upload_textures(node)
+        self.bytes_uploaded = self._vbo.size + self._ibo.size + rgba_bytes + z_bytes
+        self._released = False
+        _UPLOAD_TOTAL[0] += 1
 
+    def _upload_geometry(self, mesh: Mesh, offsets: np.ndarray) -> None:
+        """Vertex and index buffers (triangles sorted by kind, then face) and per-face vertex boxes."""
         face_of = np.repeat(np.arange(6), np.diff(offsets))
         tear = np.asarray(mesh.tear, dtype=bool)
         skirt = np.asarray(mesh.skirt, dtype=bool)
@@ -504,9 +519,8 @@ class GpuNode:
             v = verts[tri[offsets[k]:offsets[k + 1]].ravel()].astype(np.float64)
             self._boxes[k] = v.min(axis=0), v.max(axis=0)
 
+        ctx = self.ctx
         vertex_data = np.hstack([verts, np.asarray(mesh.colors, dtype=np.float32)])
-        self.ctx = ctx
-        self._pipe = _pipeline(ctx)
         self._vbo = ctx.buffer(np.ascontiguousarray(vertex_data).tobytes() or b"\0" * 24)
         self._ibo = ctx.buffer(np.ascontiguousarray(tri[order].astype(np.int32)).tobytes() or b"\0" * 12)
         # Real triangles never show vertex colours (the compiler drops them): skip those bytes.
@@ -514,7 +528,10 @@ class GpuNode:
                                      index_element_size=4)
         self._vao_tear = ctx.vertex_array(self._pipe.tear_program, [(self._vbo, "3f 3f", "in_pos", "in_color")],
                                           self._ibo, index_element_size=4)
-        s = node.size
+
+    def _upload_textures(self, node: Node) -> tuple[int, int]:
+        """The colour (+ known-geometry alpha) and hit-depth texture arrays; returns their byte sizes."""
+        ctx, s = self.ctx, node.size
         self.present = int(sum(1 << k for k, f in enumerate(node.faces) if f))
         # Alpha marks where the node holds geometry (hits and the skirt the mesh draws), or holds no
         # data (a skipped face): everywhere else the node saw nothing, and the background pass may
@@ -533,9 +550,7 @@ class GpuNode:
         self._depths.filter = (moderngl.NEAREST, moderngl.NEAREST)
         self._depths.repeat_x = False
         self._depths.repeat_y = False
-        self.bytes_uploaded = self._vbo.size + self._ibo.size + rgba.nbytes + z.nbytes
-        self._released = False
-        _UPLOAD_TOTAL[0] += 1
+        return rgba.nbytes, z.nbytes
 
     def near_far(self, camera: Camera) -> tuple[float, float] | None:
         """Near and far planes for ``camera`` from the mesh bounds; None when none of it can be in view.

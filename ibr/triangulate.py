@@ -715,6 +715,28 @@ def _delaunay(s: int, vertex: np.ndarray):
     return Delaunay(rc), ids
 
 
+def _worst_per_triangle(sm: _Samples, k: int, vertex: np.ndarray, max_error: float,
+                        all_rc: np.ndarray) -> tuple[tuple | None, int]:
+    """Face ``k``'s worst sample above ``max_error`` in each triangle of its Delaunay mesh over
+    ``vertex`` as (errors, faces, samples), or None; and the number of triangles kept."""
+    dt, ids = _delaunay(sm.size, vertex)
+    tri = ids[dt.simplices]
+    kept = ~_dropped(sm, k, tri)
+    ev = _evaluate(sm, k, tri[kept])
+    hit_own = sm.inv_stored[k].reshape(-1) > 0
+    # Hit samples under a dropped triangle have no surface yet: they come first.
+    err = np.where(hit_own, np.nan_to_num(ev.err.reshape(-1), nan=np.inf), 0.0)
+    err[vertex] = 0.0
+    bad = np.flatnonzero(err > max_error)
+    if bad.size == 0:
+        return None, int(kept.sum())
+    simplex = dt.find_simplex(all_rc[bad])
+    order = np.argsort(-err[bad], kind="stable")
+    _, first = np.unique(simplex[order], return_index=True)
+    pick = bad[order[first]]
+    return (err[pick], np.full(pick.size, k), pick), int(kept.sum())
+
+
 def _topdown(sm: _Samples, max_error: float, max_triangles: int | None) -> list[np.ndarray]:
     s = sm.size
     faces = [k for k in range(6) if sm.present[k]]
@@ -735,23 +757,10 @@ def _topdown(sm: _Samples, max_error: float, max_triangles: int | None) -> list[
     while True:
         cands, total = [], 0
         for k in faces:
-            dt, ids = _delaunay(s, vertex[k])
-            tri = ids[dt.simplices]
-            kept = ~_dropped(sm, k, tri)
-            total += int(kept.sum())
-            ev = _evaluate(sm, k, tri[kept])
-            hit_own = sm.inv_stored[k].reshape(-1) > 0
-            # Hit samples under a dropped triangle have no surface yet: they come first.
-            err = np.where(hit_own, np.nan_to_num(ev.err.reshape(-1), nan=np.inf), 0.0)
-            err[vertex[k]] = 0.0
-            bad = np.flatnonzero(err > max_error)
-            if bad.size == 0:
-                continue
-            simplex = dt.find_simplex(all_rc[bad])
-            order = np.argsort(-err[bad], kind="stable")
-            _, first = np.unique(simplex[order], return_index=True)
-            pick = bad[order[first]]
-            cands.append((err[pick], np.full(pick.size, k), pick))
+            worst, kept = _worst_per_triangle(sm, k, vertex[k], max_error, all_rc)
+            total += kept
+            if worst is not None:
+                cands.append(worst)
         if not cands:
             break
         e = np.concatenate([c[0] for c in cands])

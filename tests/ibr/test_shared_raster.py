@@ -1,0 +1,195 @@
+"""`Synthesizer.render_many`: every node rasterized once per frame for all strategies, each
+strategy's view exactly what `Synthesizer.render` gives it alone (and so the run's metrics)."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from ibr.camera import Camera
+from ibr.errors import InputError
+from ibr.merge import STRATEGIES, MergeOptions, Synthesizer
+from ibr.triangulate import triangulate
+from tests.ibr.synthetic import GREEN, RED, plane_node, room_node, smooth_pattern
+
+ROOM_LO, ROOM_HI = np.array([-3.0, -2.0, -4.0]), np.array([3.0, 2.5, 4.0])
+"""A closed box room (world coordinates) ..."""
+SPHERE = (np.array([0.4, -0.5, 0.3]), 0.7)
+"""... with a sphere in it, which the nodes see from different sides (occlusion, tears)."""
+ROOM_CENTRES = ((-1.2, 0.0, -1.5), (1.3, 0.2, -1.0), (0.0, 0.6, 2.0), (-1.5, -0.3, 1.8))
+
+OPTIONS = {
+    "default": MergeOptions(),
+    "one_node": MergeOptions(nodes_per_view=1),
+    "three_nodes": MergeOptions(nodes_per_view=3),
+    "no_gap_fill": MergeOptions(fill_gaps=False),
+    "knn_4": MergeOptions(knn_k=4),
+    "unrestricted": MergeOptions(restrict_secondary=False),
+}
+"""Option sets: with one and three nodes per view (and knn_k = 4) smooth_knn draws another node set
+than the others; the rest share one."""
+
+
+def _room():
+    nodes = [room_node(24, lo=ROOM_LO - c, hi=ROOM_HI - c, center=c, sphere=(SPHERE[0] - c, SPHERE[1]),
+                       pattern=smooth_pattern) for c in map(np.asarray, ROOM_CENTRES)]
+    return nodes, [triangulate(n, method="bottomup", max_error=0.5) for n in nodes]
+
+
+def _planes():
+    """The plane z = 0 under the sky, from three nodes (background pixels, gaps at the horizon)."""
+    nodes = [plane_node((0.0, 0.0, 3.0), RED), plane_node((4.0, 0.0, 0.8), GREEN),
+             plane_node((-2.0, 3.0, 1.5), np.array([0.2, 0.3, 0.9], np.float32))]
+    return nodes, [triangulate(n, method="grid") for n in nodes]
+
+
+SCENES = {"room": _room, "planes": _planes}
+
+
+@pytest.fixture(scope="module", params=sorted(SCENES))
+def scene(request):
+    return request.param, SCENES[request.param]()
+
+
+def _cameras(nodes, size=(48, 40)) -> list[tuple[str, Camera]]:
+    """At each of two node centres, between them, beyond the first, and off towards a third node."""
+    c = [np.asarray(n.center, dtype=np.float64) for n in nodes]
+    look = np.array([0.3, -0.4, 1.0]) if len(nodes) > 3 else np.array([0.05, 0.1, -1.0])
+    out = []
+    for name, eye, fwd in (("at node 0", c[0], look), ("at node 1", c[1], -look),
+                           ("between", 0.5 * (c[0] + c[1]), np.array([-0.2, -0.3, -1.0])),
+                           ("beyond", c[0] + 0.6 * (c[0] - c[1]), np.array([0.5, 0.1, 1.0])),
+                           ("towards node 2", 0.3 * c[0] + 0.7 * c[2], np.array([1.0, -0.2, 0.1]))):
+        up = (0.0, 1.0, 0.0) if abs(fwd[1]) < 0.9 * np.linalg.norm(fwd) else (1.0, 0.0, 0.0)
+        out.append((name, Camera(tuple(map(float, eye)), tuple(map(float, fwd)), up, 70.0, *size)))
+    return out
+
+
+def assert_views_equal(a, b, what: str) -> None:
+    """Two views equal in every field but their timings."""
+    for f in ("color", "tear", "background", "contributions"):
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f"{what}: {f}")
+        assert getattr(a, f).dtype == getattr(b, f).dtype, f"{what}: {f} dtype"
+    for f in ("nodes", "faces_drawn", "triangles_drawn", "nodes_skipped"):
+        assert getattr(a, f) == getattr(b, f), f"{what}: {f} {getattr(a, f)} != {getattr(b, f)}"
+
+
+@pytest.mark.parametrize("option", sorted(OPTIONS))
+def test_every_strategy_equals_its_own_render(gl_ctx, scene, option):
+    name, (nodes, meshes) = scene
+    skip_differs = 0
+    with Synthesizer(gl_ctx, nodes, meshes, options=OPTIONS[option]) as syn:
+        for where, cam in _cameras(nodes):
+            many = syn.render_many(cam, STRATEGIES)
+            assert len(many) == len(STRATEGIES)
+            alone = [syn.render(cam, s) for s in STRATEGIES]
+            for s, a, b in zip(STRATEGIES, many, alone):
+                assert_views_equal(a, b, f"{name}, {option}, {where}, {s}")
+                assert a.seconds_total >= a.seconds_synthesis > 0
+            # A node one strategy skips and another, drawing the same nodes, draws.
+            same = [v for v in many if v.nodes == many[0].nodes]
+            skip_differs += len({v.nodes_skipped for v in same}) > 1
+    if OPTIONS[option].restrict_secondary and OPTIONS[option].nodes_per_view > 1:
+        assert skip_differs, "no frame where the strategies of one rasterization skip different nodes"
+
+
+def test_order_repeats_and_subsets(gl_ctx):
+    """Views come back in the order asked; a strategy asked twice, or alone, or among others, is the same."""
+    nodes, meshes = _room()
+    with Synthesizer(gl_ctx, nodes, meshes, options=MergeOptions(nodes_per_view=3)) as syn:
+        _, cam = _cameras(nodes)[0]
+        ref = {s: syn.render(cam, s) for s in STRATEGIES}
+        asked = ("smooth_knn", "mesh_layering", "smooth_knn", "soft_z", "positional_weighted")
+        for s, v in zip(asked, syn.render_many(cam, asked)):
+            assert_views_equal(v, ref[s], s)
+        assert syn.render_many(cam, ()) == ()
+        with pytest.raises(InputError, match="unknown strategy"):
+            syn.render_many(cam, ("mesh_layering", "nope"))
+
+
+def test_shared_draw_time_is_split(gl_ctx):
+    """The strategies' times add up to about the call's wall time (each holds a share of the draw)."""
+    import time
+
+    nodes, meshes = _room()
+    with Synthesizer(gl_ctx, nodes, meshes) as syn:
+        _, cam = _cameras(nodes)[2]
+        syn.render_many(cam, STRATEGIES)  # warm-up: shader compilation, uploads
+        t0 = time.perf_counter()
+        views = syn.render_many(cam, STRATEGIES)
+        wall = time.perf_counter() - t0
+    total = sum(v.seconds_total for v in views)
+    assert 0 < total <= wall
+
+
+# ---- the run's metrics: shared rasterization against one rasterization per strategy ------------
+
+_TIMINGS = frozenset({"ms_synthesis", "ms_total", "ms_per_frame", "render_ms_per_frame", "seconds", "created",
+                      "fps", "render_over_synthesis"})
+"""Fields of a run's results (and keys of its metrics.json) that are timings, derived from them, or the
+clock: the two paths may differ there only."""
+
+
+def _assert_same(a, b, where: str) -> None:
+    """``a`` and ``b`` (results: dataclasses, tuples, dicts, arrays, numbers) equal but for `_TIMINGS`."""
+    if dataclasses.is_dataclass(a) and not isinstance(a, type):
+        assert type(a) is type(b), where
+        for f in dataclasses.fields(a):
+            if f.name not in _TIMINGS:
+                _assert_same(getattr(a, f.name), getattr(b, f.name), f"{where}.{f.name}")
+    elif isinstance(a, (tuple, list)):
+        assert isinstance(b, (tuple, list)) and len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b)):
+            _assert_same(x, y, f"{where}[{i}]")
+    elif isinstance(a, dict):
+        assert isinstance(b, dict) and a.keys() == b.keys(), where
+        for k in a:
+            if k not in _TIMINGS:
+                _assert_same(a[k], b[k], f"{where}[{k!r}]")
+    elif isinstance(a, np.ndarray):
+        np.testing.assert_array_equal(a, b, err_msg=where)
+    elif isinstance(a, float) and np.isnan(a):
+        assert isinstance(b, float) and np.isnan(b), where
+    else:
+        assert a == b, f"{where}: {a!r} != {b!r}"
+
+
+@pytest.mark.slow
+def test_run_metrics_equal_the_per_strategy_path(gl_ctx, mitsuba_variant, tmp_path, monkeypatch):
+    """harness.evaluate on spheres/short, shared rasterization against `render` per strategy: every
+    metric, image and count per strategy identical, timings aside."""
+    from harness.cache import Cache
+    from harness.evaluate import RunConfig, evaluate
+    from harness.spec import load_scene, with_settings
+    from harness.store import to_document
+
+    spec = with_settings(load_scene("spheres"), face_resolution=16, spp=4)
+    cache = Cache(tmp_path / "cache")
+    config = RunConfig(noise_frames=2, workers=0)
+
+    def run():
+        return evaluate(spec, spec.path("short"), config=config, variant=mitsuba_variant, cache=cache,
+                        progress=False)
+
+    shared_calls = []
+    render_many = Synthesizer.render_many
+
+    def counted(self, camera, strategies):
+        shared_calls.append(len(strategies))
+        return render_many(self, camera, strategies)
+
+    monkeypatch.setattr(Synthesizer, "render_many", counted)
+    shared = run()
+    assert max(shared_calls) == len(STRATEGIES)  # the scoring phase took the shared path
+
+    # The per-strategy path: one rasterization per strategy, as `render` does.
+    monkeypatch.setattr(Synthesizer, "render_many",
+                        lambda self, camera, strategies: tuple(render_many(self, camera, (s,))[0]
+                                                               for s in strategies))
+    alone = run()
+    assert [s.name for s in shared.strategies] == list(STRATEGIES)
+    for a, b in zip(shared.strategies, alone.strategies):
+        _assert_same(a, b, a.name)
+    _assert_same(shared, alone, "run")
+    _assert_same(to_document(shared), to_document(alone), "metrics.json")
