@@ -358,8 +358,11 @@ def _one_line(message: str) -> int:
 
 def main(argv=None) -> int:
     """Run the command line; returns the exit status (`EXIT_CODES`)."""
-    from ibr.errors import InputError
+    from harness.workers import quiet_openmp
+
+    quiet_openmp()  # before anything loads the OpenMP runtime (FLIP)
     from harness.outputs import ENVIRONMENT_ERRNOS
+    from ibr.errors import InputError
 
     args = build_parser().parse_args(argv)
     previous = signal.signal(signal.SIGTERM, _terminated)

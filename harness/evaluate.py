@@ -242,12 +242,17 @@ def _region_scores(sq: np.ndarray, smap: np.ndarray | None, fmap: np.ndarray, re
     return tuple(out)
 
 
-def _score_image(job: ScoreJob, image: np.ndarray, real: np.ndarray, sq: np.ndarray) -> Scored:
-    """One synthesized display image against the truth display image (``sq``: its squared error per pixel)."""
+REUSE_MAPS = True
+"""Whether `_score` reuses SSIM and FLIP maps across a frame's images (`metrics.score_maps_reusing`); the
+results equal full scoring to rounding, and tests switch it off to check that."""
+
+
+def _score_image(job: ScoreJob, image: np.ndarray, real: np.ndarray, sq: np.ndarray, maps: metrics.Maps) -> Scored:
+    """One synthesized display image against the truth display image (``sq``: its squared error per pixel;
+    ``maps``: its SSIM and FLIP maps, from `metrics.score_maps_reusing`)."""
     truth, hit = job.truth, job.hit
-    fl, fmap = metrics.flip(truth, image)
-    mean, smap = metrics.ssim_map(truth, image, data_range=1.0)
-    whole, geometry = (metrics.ssim_masked(mean, smap, m) for m in (None, hit))
+    fl, fmap, smap = maps.flip_mean, maps.flip, maps.ssim
+    whole, geometry = (metrics.ssim_masked(maps.ssim_mean, smap, m) for m in (None, hit))
     flip_geometry = Value(float(fmap[hit].mean())) if hit.any() else Value(None, "ground truth sees no geometry")
     score = FrameScore(psnr=metrics.psnr(truth, image, data_range=1.0), ssim=whole, flip=fl,
                        psnr_geometry=metrics.psnr(truth, image, data_range=1.0, mask=hit), ssim_geometry=geometry,
@@ -266,7 +271,8 @@ def _pixel_error(mask: np.ndarray, sq: np.ndarray, sq_other: np.ndarray) -> Pixe
 def _score(job: ScoreJob) -> FrameScores:
     """Every image of one frame scored (a worker's job)."""
     sq = [np.sum((job.truth - image) ** 2, axis=-1, dtype=np.float64) for image in job.images]
-    scored = [_score_image(job, image, real, e) for image, real, e in zip(job.images, job.reals, sq)]
+    maps = metrics.score_maps_reusing(job.truth, job.images, data_range=1.0, reuse=REUSE_MAPS)
+    scored = [_score_image(job, image, real, e, m) for image, real, e, m in zip(job.images, job.reals, sq, maps)]
     n = len(job.second)
     strategies = tuple(dataclasses.replace(sc, score=dataclasses.replace(
         sc.score, second_node=None if m is None else _pixel_error(m, sq[j], sq[n])))

@@ -159,3 +159,184 @@ def tear_coverage(real: np.ndarray, truth_hit: np.ndarray) -> Value:
     if n == 0:
         return Value(None, "ground truth sees no geometry")
     return Value(float(np.count_nonzero(truth_hit & ~real)) / n)
+
+
+SSIM_RADIUS = SSIM_WIN // 2
+"""A pixel's SSIM depends on the truth and test pixels within this Chebyshev distance (the 11x11 window)."""
+FLIP_RADIUS = 10
+"""A pixel's LDR-FLIP (67 pixels per degree) depends on the pixels within this Chebyshev distance: the CSF
+filters' radius is ceil(3 * sqrt(0.04 / (2 pi^2)) * 67) = 10 and the feature filters' ceil(3 * 0.5 * 0.082 * 67)
+= 9, each applied once to the inputs, followed by per-pixel operations only (measured: flipping one pixel changes
+the map in exactly the 21x21 square around it; clamp-to-edge at the image border)."""
+REUSE_TILE = 16
+"""Side of the tiles `score_maps_reusing` recomputes."""
+_PAD_MODE = {"ssim": "symmetric", "flip": "edge"}
+"""numpy padding that reproduces each filter's border: scipy.ndimage's 'reflect' (scikit-image's SSIM) is
+numpy's 'symmetric'; flip-evaluator clamps to the edge."""
+
+
+@dataclass(frozen=True, eq=False)
+class Maps:
+    """One display image's SSIM and FLIP maps against the truth, and their whole-frame means."""
+
+    ssim: np.ndarray | None
+    """SSIM averaged over channels, (H, W) float64; None for images smaller than the SSIM window."""
+    flip: np.ndarray
+    """LDR-FLIP error, (H, W) float64 (flip-evaluator's float32 values)."""
+    ssim_mean: Value
+    """`ssim` of the whole image: the map's mean away from the window-radius border (scikit-image's crop)."""
+    flip_mean: Value
+    """The FLIP map's mean."""
+
+
+def _ssim_full_map(truth: np.ndarray, image: np.ndarray, *, data_range: float) -> np.ndarray:
+    kw = dict(data_range=data_range, gaussian_weights=True, sigma=SSIM_SIGMA, use_sample_covariance=False,
+              channel_axis=-1, full=True)
+    return structural_similarity(truth, image, **kw)[1].mean(axis=-1)
+
+
+def _flip_full_map(truth32: np.ndarray, image32: np.ndarray) -> np.ndarray:
+    import flip_evaluator
+
+    fmap, _, _ = flip_evaluator.evaluate(np.ascontiguousarray(truth32), np.ascontiguousarray(image32), "LDR",
+                                         inputsRGB=True, applyMagma=False)
+    return np.asarray(fmap, dtype=np.float64).reshape(truth32.shape[:2])
+
+
+def _boxes(diff: np.ndarray, radius: int, tile: int) -> list[tuple[int, int, int, int]]:
+    """Bounding boxes (y0, y1, x0, x1) of the 8-connected groups of ``tile``-sided tiles holding a pixel
+    within ``radius`` of a ``diff`` pixel: every pixel whose map value may differ lies in one."""
+    h, w = diff.shape
+    affected = diff.view(np.uint8)  # the square dilation, separably
+    for axis in (0, 1):
+        affected = ndimage.maximum_filter1d(affected, 2 * radius + 1, axis=axis, mode="constant")
+    ty, tx = -(-h // tile), -(-w // tile)
+    padded = np.zeros((ty * tile, tx * tile), dtype=bool)
+    padded[:h, :w] = affected > 0
+    tiles = padded.reshape(ty, tile, tx, tile).any(axis=(1, 3))
+    groups, _ = ndimage.label(tiles, structure=np.ones((3, 3)))
+    return [(s[0].start * tile, min(s[0].stop * tile, h), s[1].start * tile, min(s[1].stop * tile, w))
+            for s in ndimage.find_objects(groups)]
+
+
+def _mosaic_maps(pairs, radius: int, compute) -> list[np.ndarray]:
+    """``compute(truth, image)``'s map of each (padded truth, padded image, box) in ``pairs``, in one call.
+
+    Each pair's images are padded by ``radius`` with the filter's own border rule, so a box's pixels see exactly
+    the support they have in the whole image; the crops (box grown by ``radius``) are packed in shelves into one
+    mosaic (filler between them lies outside every kept pixel's support) and the boxes cut back out of its map."""
+    crops = [(t[y0:y1 + 2 * radius, x0:x1 + 2 * radius], i[y0:y1 + 2 * radius, x0:x1 + 2 * radius])
+             for t, i, (y0, y1, x0, x1) in pairs]
+    width = max(pairs[0][0].shape[1], max(c[0].shape[1] for c in crops))
+    at, x, y, shelf = [None] * len(crops), 0, 0, 0
+    for k in sorted(range(len(crops)), key=lambda k: -crops[k][0].shape[0]):
+        ch, cw = crops[k][0].shape[:2]
+        if x + cw > width:
+            x, y, shelf = 0, y + shelf, 0
+        at[k], x, shelf = (y, x), x + cw, max(shelf, ch)
+    height = y + shelf
+    mt, mi = (np.zeros((height, width, 3), dtype=pairs[0][0].dtype) for _ in range(2))
+    for (t, i), (cy, cx) in zip(crops, at):
+        mt[cy:cy + t.shape[0], cx:cx + t.shape[1]] = t
+        mi[cy:cy + t.shape[0], cx:cx + t.shape[1]] = i
+    fmap = compute(mt, mi)
+    return [fmap[cy + radius:cy + radius + y1 - y0, cx + radius:cx + radius + x1 - x0]
+            for (cy, cx), (_, _, (y0, y1, x0, x1)) in zip(at, pairs)]
+
+
+def _worth(boxes, h: int, w: int, radius: int) -> list[tuple[int, int, int, int]]:
+    """``boxes``, or the whole image where their crops (grown by ``radius``) hold more pixels than it: it is
+    then scored directly, unpadded."""
+    area = sum((y1 - y0 + 2 * radius) * (x1 - x0 + 2 * radius) for y0, y1, x0, x1 in boxes)
+    return boxes if area < h * w else [(0, h, 0, w)]
+
+
+def _maps(smap: np.ndarray | None, fmap: np.ndarray) -> Maps:
+    if smap is None:
+        ssim_mean = Value(None, f"image smaller than the {SSIM_WIN}-pixel SSIM window")
+    else:
+        r = SSIM_RADIUS
+        ssim_mean = Value(float(np.mean(smap[r:-r, r:-r], dtype=np.float64)))
+    return Maps(ssim=smap, flip=fmap, ssim_mean=ssim_mean, flip_mean=Value(float(np.mean(fmap, dtype=np.float64))))
+
+
+def score_maps_reusing(truth: np.ndarray, images, *, data_range: float, reuse: bool = True,
+                       tile: int = REUSE_TILE) -> list[Maps]:
+    """SSIM (`ssim_map`'s) and FLIP (`flip`'s) maps of each display image against ``truth``, with their means.
+
+    With ``reuse``, the first image is scored in full; each other image starts from the maps of the earlier
+    image it differs from in the fewest pixels (an identical one shares its maps outright) and recomputes only
+    the tiles within each filter's support (`SSIM_RADIUS`, `FLIP_RADIUS`) of a differing pixel, on crops padded
+    by that support; the crops of the frame go through one SSIM and one FLIP evaluation (a mosaic), and an image
+    whose crops would cost more than itself is scored in full, unpadded. SSIM and FLIP are local filters followed by
+    per-pixel arithmetic, so the maps equal full scoring to rounding (float64 SSIM, float32 FLIP; in practice
+    bit for bit). Without ``reuse`` every image is scored in full, one call each.
+    """
+    t64 = np.asarray(truth, dtype=np.float64)
+    if t64.ndim != 3 or t64.shape[2] != 3:
+        raise ValueError(f"FLIP needs HxWx3 images, got {t64.shape}")
+    ims = [np.asarray(im, dtype=np.float64) for im in images]
+    for im in ims:
+        _check_pair(t64, im, None)
+    h, w = t64.shape[:2]
+    small = min(h, w) < SSIM_WIN
+    t32 = np.clip(t64, 0, 1).astype(np.float32)
+    i32 = [np.clip(im, 0, 1).astype(np.float32) for im in ims]
+    if not reuse:
+        return [_maps(None if small else _ssim_full_map(t64, im, data_range=data_range), _flip_full_map(t32, f))
+                for im, f in zip(ims, i32)]
+    # Plan: per image, the earlier image it starts from (None: scored in full) and the boxes to recompute.
+    plan: list[tuple[int | None, dict[str, list]]] = []
+    distinct: list[int] = []
+    for j, im in enumerate(ims):
+        if not distinct:
+            whole = [(0, h, 0, w)]
+            plan.append((None, {"ssim": [] if small else whole, "flip": whole}))
+            distinct.append(j)
+            continue
+        diffs = [np.any(im != ims[k], axis=-1) for k in distinct]
+        n = [int(np.count_nonzero(d)) for d in diffs]
+        b = int(np.argmin(n))
+        if n[b] == 0:
+            plan.append((distinct[b], {}))
+            continue
+        plan.append((distinct[b], {
+            "ssim": [] if small else _worth(_boxes(diffs[b], SSIM_RADIUS, tile), h, w, SSIM_RADIUS),
+            "flip": _worth(_boxes(diffs[b], FLIP_RADIUS, tile), h, w, FLIP_RADIUS)}))
+        distinct.append(j)
+    inputs = {"ssim": (SSIM_RADIUS, t64, ims, lambda t, i: _ssim_full_map(t, i, data_range=data_range)),
+              "flip": (FLIP_RADIUS, t32, i32, _flip_full_map)}
+    whole = [(0, h, 0, w)]
+    crops: dict = {}
+    for name, (r, t, per_image, compute) in inputs.items():
+        # An image recomputed in full is scored directly (no padding); the partial ones share one mosaic.
+        pad = ((r, r), (r, r), (0, 0))
+        tp = np.pad(t, pad, mode=_PAD_MODE[name])
+        pairs, full = [], {}
+        for j, ((_, boxes), im) in enumerate(zip(plan, per_image)):
+            if boxes.get(name) == whole:
+                full[j] = compute(t, im)
+            elif boxes.get(name):
+                ip = np.pad(im, pad, mode=_PAD_MODE[name])
+                pairs += [(tp, ip, box) for box in boxes[name]]
+        crops[name] = _mosaic_maps(pairs, r, compute)[::-1] if pairs else []
+        crops[name + "_full"] = full
+    out: list[Maps] = []
+    for base, boxes in plan:
+        if base is not None and not boxes:
+            out.append(out[base])
+            continue
+        maps = {}
+        for name in ("ssim", "flip"):
+            if name == "ssim" and small:
+                maps[name] = None
+                continue
+            if boxes[name] == whole:
+                maps[name] = crops[name + "_full"][len(out)]
+                continue
+            m = getattr(out[base], name).copy()
+            for y0, y1, x0, x1 in boxes[name]:
+                m[y0:y1, x0:x1] = crops[name].pop()
+            maps[name] = m
+        out.append(_maps(maps["ssim"], maps["flip"]))
+    return out

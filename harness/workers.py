@@ -17,6 +17,16 @@ PR_SET_PDEATHSIG = 1
 """Linux prctl(2) option: the signal this process gets when its parent dies."""
 WATCH_INTERVAL_S = 0.5
 """Where prctl is missing, how often a worker checks that its parent is alive."""
+OMP_ENV = {"OMP_WAIT_POLICY": "PASSIVE"}
+"""OpenMP settings for processes that score: FLIP's OpenMP threads otherwise spin between calls and
+starve llvmpipe and each other (measured on 2 cores: warm stonehenge/paper 4:52 -> 3:47, same numbers).
+Set before the OpenMP runtime loads; a value the user set wins."""
+
+
+def quiet_openmp() -> None:
+    """Apply `OMP_ENV` to this process (and the processes it starts), unless the user set them."""
+    for k, v in OMP_ENV.items():
+        os.environ.setdefault(k, v)
 
 
 def _watch(parent: int) -> None:
@@ -26,7 +36,9 @@ def _watch(parent: int) -> None:
 
 
 def _tie_to_parent(parent: int) -> None:
-    """Pool initializer: make the kernel (or, off Linux, a watchdog thread) end this worker with ``parent``."""
+    """Pool initializer: make the kernel (or, off Linux, a watchdog thread) end this worker with ``parent``,
+    and keep its OpenMP threads from spinning (`quiet_openmp`)."""
+    quiet_openmp()
     try:
         tied = ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL) == 0
     except (OSError, AttributeError):
