@@ -37,9 +37,8 @@ from harness import metrics
 from harness.bounds import node_error_bounds
 from harness.cache import Cache
 from harness.errors import UserError
-from harness.spec import with_settings
 from harness.report import PAPER_FPS
-from harness.spec import SceneSpec, load_scene
+from harness.spec import SceneSpec, load_scene, with_settings
 from ibr.merge import PAPER_STRATEGIES, STRATEGIES, MergeOptions, Synthesizer
 from ibr.mesh import Mesh
 from ibr.node import Node

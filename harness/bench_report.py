@@ -164,7 +164,6 @@ End to end: <code>{{ d.end_to_end.command }}</code>; {{ d.end_to_end.note }}.</p
 """)
 
 
-
 def _headline_rows(h: Headline) -> list[tuple[str, str, str, str]]:
     """(measure, ours, target, met) of the headline table."""
     met = h.targets_met

@@ -37,6 +37,17 @@ def _cache(args):
     return Cache.default(args.cache_dir, enabled=not args.no_cache)
 
 
+def _checked_cache(args, out: Path):
+    """`check_folder` on ``out`` (``--out``) and the cache folder, before any work; returns the cache."""
+    from harness.outputs import check_folder
+
+    check_folder(out, "--out")
+    cache = _cache(args)
+    if cache.root is not None:
+        check_folder(cache.root, "--cache-dir")
+    return cache
+
+
 # ---- scenes -------------------------------------------------------------------------------
 
 def cmd_scenes(args) -> int:
@@ -144,8 +155,9 @@ def _add_evaluation(p: argparse.ArgumentParser) -> None:
     _add_common(p)
 
 
-def _evaluate(args, *, out: Path | None = None):
-    """Load, check and evaluate what ``args`` asks for; returns (spec, path, result).
+def _evaluate(args, named, *, out: Path | None = None):
+    """Check and evaluate what ``args`` asks for of ``named`` (the loaded ``args.scene``); returns
+    (spec, path, result).
 
     ``out``: the output folder, checked with the cache folder before any work.
     """
@@ -153,10 +165,10 @@ def _evaluate(args, *, out: Path | None = None):
     from harness.evaluate import RunConfig, evaluate
     from harness.gate import requested_strategies
     from harness.render import effective_settings
-    from harness.spec import load_scene, with_settings
+    from harness.spec import with_settings
     from harness.variant import resolve_variant
 
-    spec = with_settings(load_scene(args.scene), face_resolution=args.face_resolution, spp=args.spp)
+    spec = with_settings(named, face_resolution=args.face_resolution, spp=args.spp)
     path = spec.path(args.path)
     strategies = requested_strategies(args.strategies)
     config = RunConfig(**({"strategies": strategies} if strategies is not None else {}), method=args.method,
@@ -184,7 +196,7 @@ def cmd_run(args) -> int:
 
     named = load_scene(args.scene)
     out = OutputDir(_out_dir(args, named, named.path(args.path)))
-    spec, path, result = _evaluate(args, out=out.root)
+    spec, path, result = _evaluate(args, named, out=out.root)
     write_json(out.file("metrics.json"), to_document(result))
     html, _ = write_report(result, out.root)
     best = max(result.strategies, key=lambda s: -1e300 if s.psnr.mean is None else s.psnr.mean)
@@ -224,13 +236,15 @@ def cmd_check(args) -> int:
                            ("--junit", args.junit)):
         if target:
             check_file(target, option)
-    if not args.update_baseline:
+    if args.update_baseline:
+        named = load_scene(args.scene)
+    else:
         baseline = gate.load_baseline(args.baseline)
         named = load_scene(args.scene)
         gate.check_identity(baseline, scene=named.name, path=named.path(args.path).name,
                             scene_hash=scene_hash(named))
         gate.check_strategies(baseline, gate.requested_strategies(args.strategies) or RunConfig.strategies)
-    spec, path, result = _evaluate(args)
+    spec, path, result = _evaluate(args, named)
     doc = to_document(result, per_frame=False)
     if args.update_baseline:
         write_json(args.baseline, doc)
@@ -264,16 +278,12 @@ def cmd_bench(args) -> int:
     """Time every configuration against its error and write bench.json and bench.html."""
     from harness.bench import run_bench
     from harness.bench_report import write_bench
-    from harness.outputs import check_folder
     from harness.spec import load_scene
     from harness.variant import resolve_variant
 
     spec = load_scene(args.scene)
     out = args.out or REPO_ROOT / "reports" / spec.name / "bench"
-    check_folder(out, "--out")
-    cache = _cache(args)
-    if cache.root is not None:
-        check_folder(cache.root, "--cache-dir")
+    cache = _checked_cache(args, out)
     result = run_bench(args.scene, quick=args.quick, variant=resolve_variant(args.variant), cache=cache)
     _, html = write_bench(result, out)
     h = result.headline
@@ -298,16 +308,12 @@ def _add_bench(sub) -> None:
 def cmd_stress(args) -> int:
     """Run the numerical stress cases; write stress.json and stress.md; exit 1 if any case fails."""
     from harness import stress
-    from harness.outputs import check_folder
     from harness.store import write_json
-    from ibr.atomic import write_text_atomic
     from harness.variant import resolve_variant
+    from ibr.atomic import write_text_atomic
 
     out = args.out or REPO_ROOT / "reports" / "stress"
-    check_folder(out, "--out")
-    cache = _cache(args)
-    if cache.root is not None:
-        check_folder(cache.root, "--cache-dir")
+    cache = _checked_cache(args, out)
     variant = resolve_variant(args.variant)
     cases = stress.run_all(quick=args.quick, variant=variant, cache=cache)
     doc = stress.document(cases, variant=variant, quick=args.quick)

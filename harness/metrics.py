@@ -285,12 +285,22 @@ def score_maps_reusing(truth: np.ndarray, images, *, data_range: float, reuse: b
     if not reuse:
         return [_maps(None if small else _ssim_full_map(t64, im, data_range=data_range), _flip_full_map(t32, f))
                 for im, f in zip(ims, i32)]
-    # Plan: per image, the earlier image it starts from (None: scored in full) and the boxes to recompute.
+    plan = _reuse_plan(ims, small=small, tile=tile)
+    inputs = {"ssim": (SSIM_RADIUS, t64, ims, lambda t, i: _ssim_full_map(t, i, data_range=data_range)),
+              "flip": (FLIP_RADIUS, t32, i32, _flip_full_map)}
+    crops = {name: _recompute(plan, name, *args) for name, args in inputs.items()}
+    return _assemble(plan, crops, small=small, shape=(h, w))
+
+
+def _reuse_plan(ims: list[np.ndarray], *, small: bool, tile: int) -> list[tuple[int | None, dict[str, list]]]:
+    """Per image, the earlier image its maps start from (None: scored in full) and, per map, the boxes
+    to recompute (none at all: it shares the earlier image's maps)."""
+    h, w = ims[0].shape[:2]
+    whole = [(0, h, 0, w)]
     plan: list[tuple[int | None, dict[str, list]]] = []
     distinct: list[int] = []
     for j, im in enumerate(ims):
         if not distinct:
-            whole = [(0, h, 0, w)]
             plan.append((None, {"ssim": [] if small else whole, "flip": whole}))
             distinct.append(j)
             continue
@@ -304,23 +314,28 @@ def score_maps_reusing(truth: np.ndarray, images, *, data_range: float, reuse: b
             "ssim": [] if small else _worth(_boxes(diffs[b], SSIM_RADIUS, tile), h, w, SSIM_RADIUS),
             "flip": _worth(_boxes(diffs[b], FLIP_RADIUS, tile), h, w, FLIP_RADIUS)}))
         distinct.append(j)
-    inputs = {"ssim": (SSIM_RADIUS, t64, ims, lambda t, i: _ssim_full_map(t, i, data_range=data_range)),
-              "flip": (FLIP_RADIUS, t32, i32, _flip_full_map)}
-    whole = [(0, h, 0, w)]
-    crops: dict = {}
-    for name, (r, t, per_image, compute) in inputs.items():
-        # An image recomputed in full is scored directly (no padding); the partial ones share one mosaic.
-        pad = ((r, r), (r, r), (0, 0))
-        tp = np.pad(t, pad, mode=_PAD_MODE[name])
-        pairs, full = [], {}
-        for j, ((_, boxes), im) in enumerate(zip(plan, per_image)):
-            if boxes.get(name) == whole:
-                full[j] = compute(t, im)
-            elif boxes.get(name):
-                ip = np.pad(im, pad, mode=_PAD_MODE[name])
-                pairs += [(tp, ip, box) for box in boxes[name]]
-        crops[name] = _mosaic_maps(pairs, r, compute)[::-1] if pairs else []
-        crops[name + "_full"] = full
+    return plan
+
+
+def _recompute(plan, name: str, r: int, t: np.ndarray, per_image, compute) -> tuple[list, dict[int, np.ndarray]]:
+    """Map ``name``'s recomputed crops (in the order `_assemble` pops them) and its full maps by image."""
+    # An image recomputed in full is scored directly (no padding); the partial ones share one mosaic.
+    h, w = t.shape[:2]
+    pad = ((r, r), (r, r), (0, 0))
+    tp = np.pad(t, pad, mode=_PAD_MODE[name])
+    pairs, full = [], {}
+    for j, ((_, boxes), im) in enumerate(zip(plan, per_image)):
+        if boxes.get(name) == [(0, h, 0, w)]:
+            full[j] = compute(t, im)
+        elif boxes.get(name):
+            ip = np.pad(im, pad, mode=_PAD_MODE[name])
+            pairs += [(tp, ip, box) for box in boxes[name]]
+    return (_mosaic_maps(pairs, r, compute)[::-1] if pairs else []), full
+
+
+def _assemble(plan, crops: dict, *, small: bool, shape: tuple[int, int]) -> list[Maps]:
+    """Each image's `Maps`: shared, scored in full, or its base image's maps with the recomputed boxes pasted in."""
+    whole = [(0, shape[0], 0, shape[1])]
     out: list[Maps] = []
     for base, boxes in plan:
         if base is not None and not boxes:
@@ -328,15 +343,15 @@ def score_maps_reusing(truth: np.ndarray, images, *, data_range: float, reuse: b
             continue
         maps = {}
         for name in ("ssim", "flip"):
+            partial, full = crops[name]
             if name == "ssim" and small:
                 maps[name] = None
-                continue
-            if boxes[name] == whole:
-                maps[name] = crops[name + "_full"][len(out)]
-                continue
-            m = getattr(out[base], name).copy()
-            for y0, y1, x0, x1 in boxes[name]:
-                m[y0:y1, x0:x1] = crops[name].pop()
-            maps[name] = m
+            elif boxes[name] == whole:
+                maps[name] = full[len(out)]
+            else:
+                m = getattr(out[base], name).copy()
+                for y0, y1, x0, x1 in boxes[name]:
+                    m[y0:y1, x0:x1] = partial.pop()
+                maps[name] = m
         out.append(_maps(maps["ssim"], maps["flip"]))
     return out

@@ -398,9 +398,8 @@ class Rendered:
 
 def rendered_spheres(sizes: Sizes, *, variant: str, cache) -> Rendered:
     """The spheres scene rendered small (``sizes``) through the render cache."""
-    from harness.spec import with_settings
     from harness.render import render_node, render_truth
-    from harness.spec import load_scene
+    from harness.spec import load_scene, with_settings
 
     spec = with_settings(load_scene("spheres"), face_resolution=sizes.face, spp=sizes.spp)
     path = dataclasses.replace(spec.path("default"), frames=sizes.frames, resolution=(sizes.view, sizes.view))

@@ -54,7 +54,8 @@ from ibr.gl import readback, release_framebuffer
 from ibr.mesh import Mesh
 from ibr.navigate import STRATEGIES, WorkingSet, nearest_nodes, node_weights
 from ibr.node import Node
-from ibr.reproject import COVERAGE_GLSL, FULLSCREEN_VERTEX_SHADER, GpuNode, NodeView, draw, render, shared_near_far
+from ibr.reproject import (COVERAGE_GLSL, FULLSCREEN_VERTEX_SHADER, GpuNode, NodeView, draw, glsl_constants, render,
+                           shared_near_far)
 from ibr.tol import tol
 
 PAPER_STRATEGIES = STRATEGIES[:4]
@@ -236,8 +237,8 @@ void main() {
 _MERGE_FS = (_MERGE_FS.replace("%EPS%", repr(tol.weight_eps))
              .replace("%SOFT_FLOOR%", repr(float(tol.soft_weight_floor)))
              .replace("%COVERAGE%", COVERAGE_GLSL)
-             .replace("%FLAGS%", "".join(f"const float {name} = {float(v)!r};\n" for name, v in (
-                 ("FLAG_REAL", _FLAG_REAL), ("FLAG_TEAR", _FLAG_TEAR), ("FLAG_BACKGROUND", _FLAG_BACKGROUND)))))
+             .replace("%FLAGS%", glsl_constants(FLAG_REAL=_FLAG_REAL, FLAG_TEAR=_FLAG_TEAR,
+                                                FLAG_BACKGROUND=_FLAG_BACKGROUND)))
 
 
 # The paper's stencil as an occlusion query: which pixels did the earlier nodes leave without real geometry?
@@ -459,8 +460,7 @@ class Synthesizer:
         skipped: list[set[int]] = [set() for _ in plans]
         for i, g in enumerate(gpu):
             fbo, tex, _ = slots.slots[i]
-            fbo.use()
-            fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+            fbo.use()  # the probes' target: they count samples and leave nothing the merge reads
             # A node that only fills gaps (every later node in layering; a zero-weight node in a
             # blend) is skipped when the earlier nodes that outrank it left no gap. A slot a plan
             # skipped holds nothing for it (its merge reads zeros there), so it covers no gap.
@@ -478,9 +478,8 @@ class Synthesizer:
                 users.append(m)
             if not users:
                 continue
-            if gaps:  # the probes drew into this slot: back to cleared, whichever plans probed
-                fbo.use()
-                fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+            # Cleared only for a node some plan draws: a slot every plan skipped is never read.
+            fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
             # Drawn unmasked: the merge ignores what masks would hide, and on llvmpipe a masked
             # draw cost more than a full one (benchmarks/merge_bench.py).
             f, t = draw(g, camera, planes, fill_gaps=opt.fill_gaps)

@@ -60,9 +60,15 @@ real coverage (within half a unit of the code, and rounded away in `NodeView.cov
 lets a nearer node's background outrank it. Added to `COVERAGE_TEAR` where the background pass fills
 the gap behind a silhouette against the sky with that sky: merging counts it as that node's sky."""
 
-COVERAGE_GLSL = "".join(f"const float {name} = {float(code)!r};\n" for name, code in (
-    ("COVERAGE_NONE", COVERAGE_NONE), ("COVERAGE_REAL", COVERAGE_REAL), ("COVERAGE_TEAR", COVERAGE_TEAR),
-    ("COVERAGE_BACKGROUND", COVERAGE_BACKGROUND), ("COVERAGE_SKIRT_MARK", COVERAGE_SKIRT_MARK))) + """\
+
+def glsl_constants(**values: float) -> str:
+    """GLSL ``const float`` declarations of ``values``, exact (``repr`` of each float)."""
+    return "".join(f"const float {name} = {float(v)!r};\n" for name, v in values.items())
+
+
+COVERAGE_GLSL = glsl_constants(
+    COVERAGE_NONE=COVERAGE_NONE, COVERAGE_REAL=COVERAGE_REAL, COVERAGE_TEAR=COVERAGE_TEAR,
+    COVERAGE_BACKGROUND=COVERAGE_BACKGROUND, COVERAGE_SKIRT_MARK=COVERAGE_SKIRT_MARK) + """\
 // A code travels as an exact small whole number in a float target: half a unit tells codes apart.
 bool coverage_is(float a, float code) { return abs(a - code) < 0.5; }
 // Real coverage drawn by a skirt triangle (the mark is exact in float32).

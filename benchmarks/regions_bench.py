@@ -1,0 +1,58 @@
+"""Cost of classifying a frame's regions (`harness.regions.classify`), the per-frame work regions add.
+
+Nodes and truth frames come through the render cache (warm it with ``ibr-harness render``); every
+``--stride``-th frame of the path is classified once against all the path's nodes. Writes JSON
+(atomically) and prints the median::
+
+    .venv/bin/python benchmarks/regions_bench.py [--scene stonehenge] [--path paper] [--stride 25] \\
+        [--cache-dir DIR] [--out benchmarks/out/regions_bench.json]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from harness.cache import Cache
+from harness.regions import classify
+from harness.render import needed_faces, render_node, render_truth
+from harness.spec import load_scene
+from harness.variant import resolve_variant
+from ibr.atomic import write_text_atomic
+
+
+def main(argv=None) -> int:
+    """Time `classify` on the path's frames and write the JSON."""
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--scene", default="stonehenge")
+    p.add_argument("--path", default="paper")
+    p.add_argument("--stride", type=int, default=25)
+    p.add_argument("--cache-dir", type=Path, default=None)
+    p.add_argument("--out", type=Path, default=Path(__file__).parent / "out" / "regions_bench.json")
+    args = p.parse_args(argv)
+    variant = resolve_variant()
+    spec = load_scene(args.scene)
+    path = spec.path(args.path)
+    cache = Cache.default(args.cache_dir)
+    nodes = [render_node(spec, k, faces=f, variant=variant, cache=cache)
+             for k, f in enumerate(needed_faces(spec, path, variant=variant))]
+    ms = []
+    for i in range(0, path.frames, args.stride):
+        cam = path.camera(i)
+        truth = render_truth(spec, cam, variant=variant, cache=cache)
+        t0 = time.perf_counter()
+        classify(truth.depth, truth.hit, truth.normal, camera=cam, nodes=nodes)
+        ms.append((time.perf_counter() - t0) * 1e3)
+    doc = {"scene": spec.name, "path": path.name, "resolution": list(path.resolution), "nodes": len(nodes),
+           "face_resolution": spec.render.face_resolution, "frames": len(ms), "classify_ms": ms,
+           "median_ms": float(np.median(ms))}
+    write_text_atomic(args.out, json.dumps(doc, indent=1) + "\n")
+    print(f"{spec.name}/{path.name}: classify {doc['median_ms']:.1f} ms per frame (median of {len(ms)}); {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
