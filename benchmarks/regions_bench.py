@@ -1,8 +1,10 @@
-"""Cost of classifying a frame's regions (`harness.regions.classify`), the per-frame work regions add.
+"""Cost of classifying a frame's regions (`harness.regions.classify`), the per-frame work regions add, against
+reading them back from the render cache as a warm run does.
 
 Nodes and truth frames come through the render cache (warm it with ``ibr-harness render``); every
-``--stride``-th frame of the path is classified once against all the path's nodes. Writes JSON
-(atomically) and prints the median::
+``--stride``-th frame of the path is classified once against all the path's nodes, stored in a temporary
+cache and read back (`harness.cache.Cache.get`, checked, as `harness.evaluate` reads them). Writes JSON
+(atomically) and prints the medians::
 
     .venv/bin/python benchmarks/regions_bench.py [--scene stonehenge] [--path paper] [--stride 25] \\
         [--cache-dir DIR] [--out benchmarks/out/regions_bench.json]
@@ -11,12 +13,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-from harness.cache import Cache
+from harness import regions as rg
+from harness.cache import Cache, Expect, cache_key
 from harness.regions import classify
 from harness.render import needed_faces, render_node, render_truth
 from harness.spec import load_scene
@@ -39,18 +43,29 @@ def main(argv=None) -> int:
     cache = Cache.default(args.cache_dir)
     nodes = [render_node(spec, k, faces=f, variant=variant, cache=cache)
              for k, f in enumerate(needed_faces(spec, path, variant=variant))]
-    ms = []
-    for i in range(0, path.frames, args.stride):
-        cam = path.camera(i)
-        truth = render_truth(spec, cam, variant=variant, cache=cache)
-        t0 = time.perf_counter()
-        classify(truth.depth, truth.hit, truth.normal, camera=cam, nodes=nodes)
-        ms.append((time.perf_counter() - t0) * 1e3)
+    ms, read_ms = [], []
+    digests = [rg.node_digest(n) for n in nodes]
+    with tempfile.TemporaryDirectory() as tmp:
+        store = Cache(tmp)
+        for i in range(0, path.frames, args.stride):
+            cam = path.camera(i)
+            truth = render_truth(spec, cam, variant=variant, cache=cache)
+            t0 = time.perf_counter()
+            regions = classify(truth.depth, truth.hit, truth.normal, camera=cam, nodes=nodes)
+            ms.append((time.perf_counter() - t0) * 1e3)
+            key = cache_key(**rg.cache_parts(f"frame {i}", digests))
+            expect = Expect("regions", truth.hit.shape, channels=rg.CACHE_CHANNELS, check=rg.channels_defect)
+            store.put(key, expect.header(), rg.to_channels(regions))
+            t0 = time.perf_counter()
+            rg.from_channels(store.get(key, expect=expect)[1])
+            read_ms.append((time.perf_counter() - t0) * 1e3)
     doc = {"scene": spec.name, "path": path.name, "resolution": list(path.resolution), "nodes": len(nodes),
            "face_resolution": spec.render.face_resolution, "frames": len(ms), "classify_ms": ms,
-           "median_ms": float(np.median(ms))}
+           "median_ms": float(np.median(ms)), "cached_read_ms": read_ms,
+           "cached_read_median_ms": float(np.median(read_ms))}
     write_text_atomic(args.out, json.dumps(doc, indent=1) + "\n")
-    print(f"{spec.name}/{path.name}: classify {doc['median_ms']:.1f} ms per frame (median of {len(ms)}); {args.out}")
+    print(f"{spec.name}/{path.name}: classify {doc['median_ms']:.1f} ms per frame, read from the cache "
+          f"{doc['cached_read_median_ms']:.1f} ms (medians of {len(ms)}); {args.out}")
     return 0
 
 

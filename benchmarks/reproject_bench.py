@@ -1,8 +1,10 @@
 """Reprojection speed: one node's ~30K-triangle mesh drawn along a camera path, readback included.
 
 Compares `ibr.reproject.render` (projective cube-map texturing, two RGBA32F targets, culling)
-with the floor: the same triangles drawn untextured into one RGBA32F target in one pass and read
-back. Writes benchmarks/out/reproject_bench.json and prints a table.
+with the floor (`harness.floor.FloorDraw`): the same triangles from the same buffers drawn
+untextured into one RGBA32F target in one pass and read back. Writes
+benchmarks/out/reproject_bench.json and prints a table; ``/floor`` is the bench's
+``reprojection_vs_floor`` for this node (`harness.floor.measure_floor` times its own analytic one).
 
     .venv/bin/python benchmarks/reproject_bench.py [--node FILE.exr] [--frames 200]
 
@@ -21,78 +23,17 @@ from pathlib import Path
 
 os.environ.setdefault("LP_NUM_THREADS", str(os.cpu_count() or 2))
 
-import moderngl  # noqa: E402
 import numpy as np  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from harness.floor import FloorDraw, interleaved_times, path_cameras  # noqa: E402
 from ibr.camera import Camera  # noqa: E402
-from ibr.gl import get_context, readback, renderer_name  # noqa: E402
+from ibr.gl import get_context, renderer_name  # noqa: E402
 from ibr.node import read_node  # noqa: E402
 from ibr.reproject import GpuNode, render  # noqa: E402
 from ibr.triangulate import triangulate  # noqa: E402
-
-_FLOOR_VS = """
-#version 330
-uniform mat4 mvp;
-in vec3 in_pos;
-void main() { gl_Position = mvp * vec4(in_pos, 1.0); }
-"""
-_FLOOR_FS = """
-#version 330
-out vec4 color;
-void main() { color = vec4(1.0); }
-"""
-
-
-def path_cameras(n: int, size: int, radius: float) -> list[Camera]:
-    """A smooth loop around the node centre, looking around (every face gets its turn)."""
-    t = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
-    eyes = radius * np.stack([np.cos(t), 0.3 * np.sin(2 * t), np.sin(t)], 1)
-    fwd = np.stack([np.cos(1.5 * t + 1.0), 0.4 * np.sin(t), np.sin(1.5 * t + 1.0)], 1)
-    return [Camera(tuple(e), tuple(f), (0.0, 1.0, 0.0), 75.0, size, size) for e, f in zip(eyes, fwd)]
-
-
-def time_interleaved(fns: dict, cams) -> dict:
-    """Per-frame wall times of each variant, the variants interleaved frame by frame so that load
-    from other processes on a shared machine hits them alike."""
-    for cam in cams[:5]:  # warm-up: shader compilation, framebuffer allocation
-        for fn in fns.values():
-            fn(cam)
-    out = {name: [] for name in fns}
-    for cam in cams:
-        for name, fn in fns.items():
-            t0 = time.perf_counter()
-            fn(cam)
-            out[name].append(time.perf_counter() - t0)
-    return {name: np.asarray(t) for name, t in out.items()}
-
-
-def floor_renderer(ctx: moderngl.Context, mesh, size: int):
-    """The same triangles, untextured, one target, one draw call, one readback per frame."""
-    prog = ctx.program(vertex_shader=_FLOOR_VS, fragment_shader=_FLOOR_FS)
-    vbo = ctx.buffer(np.ascontiguousarray(mesh.vertices, dtype=np.float32).tobytes())
-    ibo = ctx.buffer(np.ascontiguousarray(mesh.triangles, dtype=np.int32).tobytes())
-    vao = ctx.vertex_array(prog, [(vbo, "3f", "in_pos")], ibo, index_element_size=4)
-    target, depth = ctx.renderbuffer((size, size), 4, dtype="f4"), ctx.depth_renderbuffer((size, size))
-    fbo = ctx.framebuffer([target], depth)
-    radius = float(np.max(np.linalg.norm(mesh.vertices, axis=1)))
-
-    def draw(cam: Camera) -> np.ndarray:
-        mvp = cam.projection_matrix(1e-3 * radius, 4.0 * radius) @ cam.view_matrix(mesh.center)
-        prog["mvp"].write(mvp.T.astype(np.float32).tobytes())
-        fbo.use()
-        fbo.clear(depth=1.0)
-        ctx.enable_only(moderngl.DEPTH_TEST)
-        vao.render()
-        return readback(fbo)
-
-    def release() -> None:
-        for obj in (vao, ibo, vbo, prog, fbo, target, depth):
-            obj.release()
-
-    return draw, release
 
 
 def load_node(path: Path | None):
@@ -104,21 +45,20 @@ def load_node(path: Path | None):
 
 
 def time_sizes(node, mesh, frames: int) -> list[dict]:
-    """Per output size: `time_interleaved`'s times of each variant, and the mean faces drawn."""
+    """Per output size: each variant's frame times (`harness.floor.interleaved_times`), and the mean
+    faces drawn."""
     ctx = get_context()
     radius = 0.3 * float(np.median(node.depth[node.hit]))
     rows = []
     with GpuNode(ctx, mesh, node) as g:
         for size in (256, 512):
-            cams = path_cameras(frames, size, radius)
-            draw, release = floor_renderer(ctx, mesh, size)
-            try:
-                row = time_interleaved({"render_cull": lambda c: render(g, c, cull=True),
-                                        "render_nocull": lambda c: render(g, c, cull=False),
-                                        "render_fill_gaps": lambda c: render(g, c, fill_gaps=True),
-                                        "floor": draw}, cams)
-            finally:
-                release()
+            cams = [Camera(tuple(node.center + np.asarray(c.eye)), c.forward, c.up, c.fov, size, size)
+                    for c in path_cameras(frames, size, radius)]
+            with FloorDraw(g, size) as floor:
+                fns = {"render_cull": lambda c: render(g, c, cull=True),
+                       "render_nocull": lambda c: render(g, c, cull=False),
+                       "render_fill_gaps": lambda c: render(g, c, fill_gaps=True), "floor": floor}
+                row = dict(zip(fns, interleaved_times(list(fns.values()), cams, warmup=5)))
             row["size"] = size
             faces = [render(g, c).faces_drawn for c in cams[:50]]
             row["mean_faces_drawn"] = float(np.mean(faces))

@@ -1,14 +1,19 @@
-"""Scoring time per frame, SSIM/FLIP map reuse across strategies (`metrics.score_maps_reusing`) against full
-scoring of every image.
+"""Scoring time per frame: `harness.evaluate.score_frame` with SSIM/FLIP map reuse across strategies
+(`metrics.score_maps_reusing`) and without, and the metric implementations against the ones they replace.
 
 Each frame of ``--scene``/``--path`` (default stonehenge/short) is synthesized as `harness.evaluate` does
 (`Synthesizer.render_many` for the run's strategies, plus the one-node reference; nodes and truth through the
-harness's cache ``--cache``), then scored by evaluate's `_score` (6 strategies + reference) with
-``REUSE_MAPS`` on and off, interleaved frame by frame, best of ``--repeats``. Also checks that both give the
-same scores and reports the fraction of pixels identical to the first strategy. Writes
-benchmarks/out/scoring_bench.json.
+harness's cache ``--cache``), then:
 
-    .venv/bin/python benchmarks/scoring_bench.py [--cache /tmp/basecache] [--repeats 3] [--frames N]
+- scored by evaluate's `score_frame` (6 strategies + reference) with ``REUSE_MAPS`` on and off, interleaved
+  frame by frame, best of ``--repeats``; both must give the same scores;
+- every image's maps computed in full by scikit-image's `structural_similarity` and NVIDIA's flip-evaluator
+  (what scoring used before) and by `metrics.ssim_full_map` and `harness.flip` (the reference image's half once
+  per frame), best of ``--repeats`` per frame; it reports the largest map differences too.
+
+Also reports the fraction of pixels identical to the first strategy. Writes benchmarks/out/scoring_bench.json.
+
+    .venv/bin/python benchmarks/scoring_bench.py [--cache /tmp/basecache] [--repeats 3] [--frames N] [--step K]
 """
 from __future__ import annotations
 
@@ -21,39 +26,43 @@ import time
 from pathlib import Path
 
 os.environ.setdefault("LP_NUM_THREADS", str(os.cpu_count() or 2))
-
-import numpy as np  # noqa: E402
-
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from harness.workers import quiet_openmp  # noqa: E402
+
+quiet_openmp()  # the scoring processes' thread settings, before numpy loads
+
+import numpy as np  # noqa: E402
+
 from harness import evaluate as ev  # noqa: E402
-from harness import metrics  # noqa: E402
+from harness import flip, metrics  # noqa: E402
 from harness.cache import Cache  # noqa: E402
+from harness.regions import node_digest  # noqa: E402
 from harness.spec import load_scene  # noqa: E402
 from harness.variant import resolve_variant  # noqa: E402
 from ibr.gl import get_context  # noqa: E402
 from ibr.merge import Synthesizer  # noqa: E402
 
 
-def jobs(scene: str, path: str, cache: Path, frames: int | None) -> tuple[list[ev.ScoreJob], ev.RunConfig]:
+def jobs(scene: str, path: str, cache: Path, frames: int | None, step: int) -> tuple[list[ev.ScoreJob], ev.RunConfig]:
     spec = load_scene(scene)
     p = spec.path(path)
     config = ev.RunConfig(workers=0)
     run = ev._Run(spec=spec, path=p, config=config, variant=resolve_variant(None), cache=Cache(cache), quiet=True)
     nodes, meshes = ev._nodes_and_meshes(run)
-    cams = p.cameras()[:frames]
+    cams = p.cameras()[::step][:frames]
     ctx = get_context()
     with Synthesizer(ctx, nodes, meshes, options=config.options) as syn, \
             Synthesizer(ctx, nodes, meshes, options=dataclasses.replace(config.options, nodes_per_view=1)) as ref:
-        gpu = ev._Gpu(nodes=tuple(nodes), syn=syn, reference=ref)
+        gpu = ev._Gpu(nodes=tuple(nodes), syn=syn, reference=ref, digests=tuple(node_digest(n) for n in nodes))
         return [ev._synthesize_frame(run, gpu, c, want_maps=False).job for c in cams], config
 
 
 def timed(job: ev.ScoreJob, reuse: bool) -> tuple[float, ev.FrameScores]:
     ev.REUSE_MAPS = reuse
     t = time.perf_counter()
-    out = ev._score(job)
+    out = ev.score_frame(job)
     return time.perf_counter() - t, out
 
 
@@ -72,6 +81,46 @@ def _recomputed(images) -> float:
     return area / (h * w * len(images))
 
 
+def _best(fn, repeats: int) -> tuple[float, object]:
+    """Best wall seconds of ``fn()`` over ``repeats`` calls, and its result."""
+    best, out = np.inf, None
+    for _ in range(repeats):
+        t = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t)
+    return best, out
+
+
+def implementations(job: ev.ScoreJob, repeats: int) -> dict[str, float]:
+    """Seconds to compute every image's SSIM and FLIP maps of one frame in full: with scikit-image and
+    flip-evaluator per image, and with this harness's implementations (the truth's halves once); and the
+    largest map differences between the two."""
+    import flip_evaluator
+    from skimage.metrics import structural_similarity
+
+    t32 = np.clip(job.truth, 0, 1).astype(np.float32)
+    i32 = [np.clip(im, 0, 1).astype(np.float32) for im in job.images]
+    kw = dict(data_range=1.0, gaussian_weights=True, sigma=1.5, use_sample_covariance=False, channel_axis=-1, full=True)
+
+    def old():
+        return ([structural_similarity(job.truth, im, **kw)[1].mean(axis=-1) for im in job.images],
+                [flip_evaluator.evaluate(t32, i, "LDR", inputsRGB=True, applyMagma=False)[0].reshape(t32.shape[:2])
+                 for i in i32])
+
+    def new():
+        st, ft = metrics.ssim_truth(job.truth), flip.prepare(t32)
+        return ([metrics.ssim_full_map(st, im, data_range=1.0) for im in job.images],
+                [flip.flip_map(ft, flip.prepare(i)) for i in i32])
+
+    s_old, (ssim_old, flip_old) = _best(old, repeats)
+    s_new, (ssim_new, flip_new) = _best(new, repeats)
+    return {"old_s": s_old, "new_s": s_new,
+            "ssim_max_diff": max(float(np.abs(a - b).max()) for a, b in zip(ssim_old, ssim_new)),
+            "flip_max_diff": max(float(np.abs(a - b).max()) for a, b in zip(flip_old, flip_new)),
+            "flip_mean_max_diff": max(abs(float(a.mean(dtype=np.float64)) - float(b.mean(dtype=np.float64)))
+                                      for a, b in zip(flip_old, flip_new))}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scene", default="stonehenge")
@@ -79,10 +128,12 @@ def main() -> None:
     ap.add_argument("--cache", type=Path, default=Path("/tmp/basecache"))
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--frames", type=int, default=None)
+    ap.add_argument("--step", type=int, default=1, help="every step-th frame of the path (then --frames of them)")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "out" / "scoring_bench.json")
     a = ap.parse_args()
-    js, config = jobs(a.scene, a.path, a.cache, a.frames)
+    js, config = jobs(a.scene, a.path, a.cache, a.frames, a.step)
     full_s, reuse_s, worst, same_px, recomputed = [], [], 0.0, [], []
+    impl = [implementations(job, a.repeats) for job in js]
     for job in js:
         best = {True: np.inf, False: np.inf}
         for _ in range(a.repeats):
@@ -110,7 +161,7 @@ def main() -> None:
         same_px.append(float(np.mean([np.mean(np.all(im == first, axis=-1)) for im in job.images[1:]])))
     ev.REUSE_MAPS = True
     h, w = js[0].truth.shape[:2]
-    out = dict(scene=a.scene, path=a.path, frames=len(js), size=[w, h], images_per_frame=len(js[0].images),
+    out = dict(scene=a.scene, path=a.path, frames=len(js), step=a.step, size=[w, h], images_per_frame=len(js[0].images),
                strategies=list(config.strategies), repeats=a.repeats, tile=metrics.REUSE_TILE,
                ssim_radius=metrics.SSIM_RADIUS, flip_radius=metrics.FLIP_RADIUS,
                full_ms_per_frame_median=1e3 * float(np.median(full_s)),
@@ -120,7 +171,14 @@ def main() -> None:
                ratio_reuse_over_full=float(np.sum(reuse_s) / np.sum(full_s)),
                identical_to_first_fraction=float(np.mean(same_px)),
                flip_recomputed_fraction=float(np.mean(recomputed)),
-               max_abs_metric_difference=worst, cpu_count=os.cpu_count())
+               max_abs_metric_difference=worst,
+               maps_ms_per_frame_skimage_and_flip_evaluator_median=1e3 * float(np.median([i["old_s"] for i in impl])),
+               maps_ms_per_frame_harness_median=1e3 * float(np.median([i["new_s"] for i in impl])),
+               maps_ssim_max_abs_difference=max(i["ssim_max_diff"] for i in impl),
+               maps_flip_max_abs_difference=max(i["flip_max_diff"] for i in impl),
+               maps_flip_mean_max_abs_difference=max(i["flip_mean_max_diff"] for i in impl),
+               cpu_count=os.cpu_count(), load_average=os.getloadavg()[0],
+               openblas_num_threads=os.environ.get("OPENBLAS_NUM_THREADS"))
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(json.dumps(out, indent=2) + "\n")
     print(json.dumps(out, indent=2))

@@ -6,8 +6,13 @@ machine):
 - every configuration of a sweep (cube face resolution x triangulation method and bound x nodes
   per view x strategy) on a subsample of the path's frames: mean PSNR, SSIM and FLIP against a
   ground truth that Mitsuba renders afresh for each frame, its time timed beside the syntheses;
+- on each sweep frame, the paper configuration's images scored as ``ibr-harness run`` scores a frame
+  (``scoring_ms_per_frame``), between the syntheses;
 - the paper's four strategies over every frame of the path at the paper's sizes, for its fps table;
-- then, as subprocesses, ``ibr-harness run`` cold (a fresh empty cache) and warm (the same again).
+- one node's reprojection against the plain draw of its triangles (`harness.floor`, the paper's sizes
+  in either mode: ``reprojection_vs_floor``);
+- then, as subprocesses, ``ibr-harness run`` cold (a fresh empty cache) and warm (the same again): the
+  full default run, or in ``--quick`` mode a tiny one.
 
 `run_bench` returns a `BenchResult` and `document` its bench.json; `harness.bench_report` draws
 the figures and writes bench.json and bench.html.
@@ -37,19 +42,19 @@ from harness import metrics
 from harness.bounds import node_error_bounds
 from harness.cache import Cache
 from harness.errors import UserError
-from harness.report import PAPER_FPS
+from harness.floor import FloorTiming, measure_floor
 from harness.spec import SceneSpec, load_scene, with_settings
 from ibr.merge import PAPER_STRATEGIES, STRATEGIES, MergeOptions, Synthesizer
+from ibr.strategies import PAPER_FPS, registered
 from ibr.mesh import Mesh
 from ibr.node import Node
 from ibr.triangulate import triangulate
 
-TARGETS = {"synthesis_vs_render": 100.0, "warm_run_s": 60.0, "cold_run_s": 900.0}
-"""Targets on the 2-core reference machine: synthesis >= 100x faster than Mitsuba; warm and cold
-``ibr-harness run`` on the default scene under 60 s and 15 min."""
-SWEEP_STRATEGIES = ("mesh_layering", "positional_weighted")
-"""Strategies every configuration of the sweep is scored with (the fastest paper strategy and its
-most elaborate blend); the paper configuration is scored with all of them."""
+TARGETS = {"synthesis_vs_render": 100.0, "warm_run_s": 40.0, "cold_run_s": 120.0, "reprojection_vs_floor": 1.5}
+"""Targets on the 2-core reference machine: synthesis >= 100x faster than Mitsuba; the default ``ibr-harness run``
+within 40 s warm and 120 s cold (an empty render cache, Dr.Jit's kernels cached, as ``make demo`` from a fresh
+clone); one node's reprojection within 1.5x the plain draw of its triangles (`harness.floor`). The first is a
+floor, the others ceilings."""
 BENCH_FORMAT = 1
 
 
@@ -89,7 +94,7 @@ class BenchPlan:
     spp: int | None
     """Override of the scene's samples per pixel (None: the scene's, at which its noise floor is measured)."""
     run_args: tuple[str, ...]
-    """Extra arguments of the end-to-end ``ibr-harness run`` (none: the default run)."""
+    """Extra arguments of the end-to-end ``ibr-harness run`` besides ``--path`` (``path``): none, the default run."""
     paper_note: str
     """Why ``paper`` is the triangulation it is."""
 
@@ -112,7 +117,7 @@ def quick_plan() -> BenchPlan:
     return BenchPlan("short", 2, Triangulation(64, "bottomup", 0.5),
                      (Triangulation(64, "topdown", 0.5), Triangulation(32, "bottomup", 0.5),
                       Triangulation(64, "bottomup", 0.5, "path")), 4,
-                     ("--path", "short", "--face-resolution", "32", "--spp", "4", "--workers", "0"),
+                     ("--face-resolution", "32", "--spp", "4", "--workers", "0"),
                      "quick mode: small sizes, not the paper's")
 
 
@@ -129,8 +134,10 @@ class _Config:
 
 
 def _configs(plan: BenchPlan) -> list[_Config]:
+    """Every registered strategy on the paper's triangulation; the rest of the sweep with the strategies
+    marked ``Strategy.bench_sweep`` (the fastest paper strategy and its most elaborate blend)."""
     out = [_Config(plan.paper, 2, s) for s in STRATEGIES]
-    out += [_Config(t, 2, s) for t in plan.sweep for s in SWEEP_STRATEGIES]
+    out += [_Config(t, 2, s.name) for t in plan.sweep for s in registered() if s.bench_sweep]
     # One node per view: every strategy draws the same single node, so one of them stands for all.
     out += [_Config(t, 1, "mesh_layering") for t in (plan.paper,) + plan.sweep]
     return out
@@ -247,7 +254,7 @@ class Headline:
     fps_of_median_frame: dict[str, float]
     """1 / median frame time per paper strategy."""
     paper_fps: dict[str, float]
-    """The paper's fps (`harness.report.PAPER_FPS`)."""
+    """The paper's fps (``Strategy.paper_fps``, `ibr.strategies.PAPER_FPS`)."""
     paper_triangles: int
     """Triangles of the paper configuration's nodes."""
     paper_triangulation: Triangulation
@@ -256,6 +263,12 @@ class Headline:
     """Wall time of ``ibr-harness run`` with a warm cache, s."""
     cold_run_s: float
     """Wall time of ``ibr-harness run`` with an empty cache, s."""
+    reprojection_vs_floor: float
+    """One node's reprojection over the plain draw of the same triangles, median times, readback included
+    (`harness.floor.measure_floor`: 30K triangles at 256 x 256)."""
+    scoring_ms_per_frame: float
+    """Median ms to score one frame as ``ibr-harness run`` does (`harness.evaluate.score_frame`: every strategy
+    and the reference; PSNR, SSIM and FLIP, whole and per region), in this process, over the sweep frames."""
 
     @property
     def targets_met(self) -> dict[str, bool]:
@@ -320,8 +333,10 @@ class RenderTiming:
     ms_per_frame_each: tuple[float, ...]
     """ms of each sweep frame."""
 
-    note: ClassVar[str] = ("Mitsuba colour at the scene's spp (where its noise floor is measured) plus the 1-spp "
-                           "geometry pass, rendered afresh for each sweep frame between the syntheses")
+    note: ClassVar[str] = ("Mitsuba's wall time for a frame's colour pass at the scene's spp (where its noise floor "
+                           "is measured) and its 1-spp geometry pass, as harness.render.render_truth records it "
+                           "(render_seconds) and ibr-harness run reports it; rendered afresh for each sweep frame "
+                           "between the syntheses, as the run renders its frames before it synthesizes any")
 
 
 @dataclass(frozen=True)
@@ -360,6 +375,8 @@ class BenchResult:
     """Mitsuba's time per frame."""
     end_to_end: EndToEnd
     """``ibr-harness run`` cold and warm."""
+    floor: FloorTiming
+    """One node's reprojection against the plain draw of its triangles (`harness.floor`)."""
     memory_peak_rss_bytes: dict[str, int]
     """Peak RSS of this process after each phase, bytes."""
     headline: Headline
@@ -404,7 +421,7 @@ def document(result: BenchResult) -> dict:
         "targets_met": h.targets_met, "frames": frames, "render": render,
         "synthesis_vs_render": result.synthesis_vs_render, "timing_note": result.timing_note,
         "memory_peak_rss_bytes": result.memory_peak_rss_bytes, "end_to_end": _with_note(result.end_to_end),
-        "points": [_point_document(p) for p in result.points],
+        "floor": dataclasses.asdict(result.floor), "points": [_point_document(p) for p in result.points],
     }
 
 
@@ -422,7 +439,7 @@ def _end_to_end(scene: str, plan: BenchPlan, variant: str) -> EndToEnd:
     """Wall time of ``ibr-harness run`` as a subprocess, cold (fresh empty cache) then warm."""
     with tempfile.TemporaryDirectory(prefix="ibr-bench-") as tmp:
         argv = [sys.executable, "-m", "harness.cli", "run", scene, "--cache-dir", str(Path(tmp) / "cache"),
-                "--out", str(Path(tmp) / "out"), "--variant", variant, *plan.run_args]
+                "--out", str(Path(tmp) / "out"), "--variant", variant, "--path", plan.path, *plan.run_args]
         times = {}
         for label in ("cold", "warm"):
             t0 = time.perf_counter()
@@ -490,10 +507,27 @@ class _Sweep:
     """(frames, configs, 3): PSNR, SSIM, FLIP (NaN where undefined)."""
     render_ms: tuple[float, ...]
     """Mitsuba's ms of each frame."""
+    scoring_ms: tuple[float, ...]
+    """ms to score each frame as the run does (`_scoring_ms`)."""
 
 
-def _sweep(base: SceneSpec, path, cams, picks, configs: list[_Config], syns, *, variant: str) -> _Sweep:
-    """Every configuration on the ``picks`` frames of ``cams``, each frame's truth rendered afresh in between."""
+def _scoring_ms(truth, camera, views, reference, nodes) -> float:
+    """ms of `harness.evaluate.score_frame` on the frame's strategies' ``views`` and the ``reference`` view (its
+    regions classified with ``nodes`` beforehand, untimed)."""
+    from harness.evaluate import frame_nodes, score_frame, score_job
+    from harness.regions import classify
+
+    used = frame_nodes(views)
+    regions = classify(truth.depth, truth.hit, truth.normal, camera=camera, nodes=[nodes[k] for k in used])
+    job = score_job(truth, views, reference, regions, want_maps=False)
+    t0 = time.perf_counter()
+    score_frame(job)
+    return (time.perf_counter() - t0) * 1e3
+
+
+def _sweep(base: SceneSpec, path, cams, picks, configs: list[_Config], syns, nodes, *, variant: str) -> _Sweep:
+    """Every configuration on the ``picks`` frames of ``cams``, each frame's truth rendered afresh in between;
+    the paper configuration's views scored as the run scores them (``nodes``: its nodes)."""
     from harness.render import render_truth
 
     # Warm-up, untimed: shader compilation, framebuffers, first uploads, Mitsuba's kernels.
@@ -502,21 +536,26 @@ def _sweep(base: SceneSpec, path, cams, picks, configs: list[_Config], syns, *, 
         syns[c.tri, c.nodes].render(cams[0], c.strategy)
     ms = np.zeros((len(picks), len(configs), 2))
     scores = np.zeros((len(picks), len(configs), 3))
-    render_ms = []
+    render_ms, scoring_ms = [], []
+    # The run's images: every strategy on the paper configuration (first in `_configs`), and its one-node view.
+    run_views = [*range(len(STRATEGIES)), configs.index(_Config(configs[0].tri, 1, "mesh_layering"))]
     for i, f in enumerate(tqdm(picks, desc=f"bench {base.name}/{path.name}", unit="frame", disable=None)):
-        t0 = time.perf_counter()
         truth = render_truth(base, cams[f], variant=variant, cache=Cache(None))
-        render_ms.append((time.perf_counter() - t0) * 1e3)
+        render_ms.append(truth.meta["render_seconds"] * 1e3)
         t_disp = metrics.to_display(truth.color)
+        views = {}
         for j, c in enumerate(configs):
             v = syns[c.tri, c.nodes].render(cams[f], c.strategy)
+            if j in run_views:
+                views[j] = v
             ms[i, j] = v.seconds_total * 1e3, v.seconds_synthesis * 1e3
             img = metrics.to_display(v.color)
             # Scored in-process between syntheses, so no scoring competes with a timed synthesis.
             scores[i, j] = [x.value if x.value is not None else np.nan for x in (
                 metrics.psnr(t_disp, img, data_range=1.0), metrics.ssim(t_disp, img, data_range=1.0),
                 metrics.flip(t_disp, img)[0])]
-    return _Sweep(ms=ms, scores=scores, render_ms=tuple(render_ms))
+        scoring_ms.append(_scoring_ms(truth, cams[f], [views[j] for j in run_views[:-1]], views[run_views[-1]], nodes))
+    return _Sweep(ms=ms, scores=scores, render_ms=tuple(render_ms), scoring_ms=tuple(scoring_ms))
 
 
 def _fps_table(syn: Synthesizer, cams) -> dict[str, list[float]]:
@@ -553,8 +592,11 @@ def _points(configs: list[_Config], nodes, meshes, tri_s, sweep: _Sweep) -> tupl
     return tuple(points)
 
 
-def _headline(plan: BenchPlan, points, render_ms: float, fps_s: dict[str, list[float]], e2e: EndToEnd) -> Headline:
-    """The headline: the slowest paper strategy against Mitsuba (a bound every strategy meets), the fps."""
+def _headline(plan: BenchPlan, points, sweep: _Sweep, fps_s: dict[str, list[float]], e2e: EndToEnd,
+              floor: FloorTiming) -> Headline:
+    """The headline: the slowest paper strategy against Mitsuba (a bound every strategy meets), the fps, the
+    end-to-end runs, reprojection against its floor and the run's scoring time."""
+    render_ms = float(np.median(sweep.render_ms))
     paper_points = {p.strategy: p for p in points[:len(STRATEGIES)]}
     slowest = max(paper_points.values(), key=lambda p: p.ms_per_frame)
     return Headline(
@@ -563,7 +605,8 @@ def _headline(plan: BenchPlan, points, render_ms: float, fps_s: dict[str, list[f
         fps={s: len(t) / sum(t) for s, t in fps_s.items()},
         fps_of_median_frame={s: 1.0 / float(np.median(t)) for s, t in fps_s.items()},
         paper_fps=dict(PAPER_FPS), paper_triangles=paper_points["mesh_layering"].triangles,
-        paper_triangulation=plan.paper, warm_run_s=e2e.warm_run_s, cold_run_s=e2e.cold_run_s)
+        paper_triangulation=plan.paper, warm_run_s=e2e.warm_run_s, cold_run_s=e2e.cold_run_s,
+        reprojection_vs_floor=floor.ratio, scoring_ms_per_frame=float(np.median(sweep.scoring_ms)))
 
 
 def _machine(variant: str, load_start: float) -> Machine:
@@ -575,7 +618,17 @@ def _machine(variant: str, load_start: float) -> Machine:
                    load_average_start=load_start, load_average_end=os.getloadavg()[0])
 
 
-def run_bench(scene: str = "stonehenge", *, quick: bool = False, variant: str, cache: Cache) -> BenchResult:
+def on_path(plan: BenchPlan, spec: SceneSpec, path: str | None) -> BenchPlan:
+    """``plan`` on the path named ``path`` of ``spec``; None: the plan's own where the scene has a path of
+    that name (``paper``, ``short``), else the scene's first."""
+    names = [p.name for p in spec.paths]
+    name = path if path is not None else plan.path if plan.path in names else names[0]
+    spec.path(name)  # UserError naming the scene's paths if it has none of that name
+    return dataclasses.replace(plan, path=name)
+
+
+def run_bench(scene: str = "stonehenge", *, quick: bool = False, path: str | None = None, variant: str,
+              cache: Cache) -> BenchResult:
     """Measure everything bench.json holds.
 
     Parameters
@@ -584,6 +637,8 @@ def run_bench(scene: str = "stonehenge", *, quick: bool = False, variant: str, c
         Built-in scene name or scene TOML.
     quick : bool
         `quick_plan` instead of `full_plan`.
+    path : str or None
+        The camera path (`on_path`; None: ``paper``, or ``short`` with ``quick``, else the scene's first).
     variant : str
         Mitsuba variant (`harness.variant.resolve_variant`).
     cache : Cache
@@ -599,6 +654,7 @@ def run_bench(scene: str = "stonehenge", *, quick: bool = False, variant: str, c
     load_start = os.getloadavg()[0]  # other processes on the machine: read the timings in its light
     plan = quick_plan() if quick else full_plan()
     base = with_settings(load_scene(scene), spp=plan.spp)
+    plan = on_path(plan, base, path)
     path = base.path(plan.path)
     validate_nodes(base, variant=variant)
     cams = path.cameras()
@@ -611,12 +667,12 @@ def run_bench(scene: str = "stonehenge", *, quick: bool = False, variant: str, c
     memory["triangulation"] = _peak_rss()
     configs = _configs(plan)
     with _synthesizers(configs, nodes, meshes) as syns:
-        sweep = _sweep(base, path, cams, picks, configs, syns, variant=variant)
+        sweep = _sweep(base, path, cams, picks, configs, syns, nodes[plan.paper.face_resolution], variant=variant)
         memory["sweep"] = _peak_rss()
         fps_s = _fps_table(syns[plan.paper, 2], cams)
         memory["fps_table"] = _peak_rss()
     points = _points(configs, nodes, meshes, tri_s, sweep)
-    render_ms = float(np.median(sweep.render_ms))
+    floor = measure_floor()  # the paper's sizes in either mode: a few seconds
     e2e = _end_to_end(scene, plan, variant)
     memory["end"] = _peak_rss()
     return BenchResult(
@@ -625,7 +681,7 @@ def run_bench(scene: str = "stonehenge", *, quick: bool = False, variant: str, c
         package_version=harness.__version__, plan=plan, machine=_machine(variant, load_start),
         frames=Frames(path=path.name, path_frames=len(cams), step=plan.frame_step, sweep_frames=picks,
                       resolution=tuple(path.resolution)),
-        render=RenderTiming(spp=base.render.spp, integrator=base.render.integrator, ms_per_frame=render_ms,
-                            ms_per_frame_each=sweep.render_ms),
-        end_to_end=e2e, memory_peak_rss_bytes=memory, headline=_headline(plan, points, render_ms, fps_s, e2e),
-        points=points)
+        render=RenderTiming(spp=base.render.spp, integrator=base.render.integrator,
+                            ms_per_frame=float(np.median(sweep.render_ms)), ms_per_frame_each=sweep.render_ms),
+        end_to_end=e2e, floor=floor, memory_peak_rss_bytes=memory,
+        headline=_headline(plan, points, sweep, fps_s, e2e, floor), points=points)

@@ -14,7 +14,7 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter
 
 from harness.bench import TARGETS, BenchPoint, BenchResult, Headline, document
-from harness.html import ENV, figure_uri, num
+from harness.html import ENV, figure_uri, num, place_labels
 from harness.outputs import check_folder
 from harness.store import write_json
 from ibr.atomic import write_text_atomic
@@ -29,6 +29,7 @@ def pareto_figure(points: Sequence[BenchPoint]) -> str:
     fig = Figure(figsize=(15, 5), layout="constrained")
     axes = fig.subplots(1, 3)
     colours = colormaps["tab10"].colors
+    fronts = []
     for ax, (metric, flag, label) in zip(axes, (("psnr", "pareto", "mean PSNR (dB) \u2191"),
                                                ("ssim", "pareto_ssim", "mean SSIM \u2191"),
                                                ("flip", "pareto_flip", "mean FLIP \u2193"))):
@@ -48,9 +49,6 @@ def pareto_figure(points: Sequence[BenchPoint]) -> str:
         if front:
             ax.step([f[0] for f in front], [f[1] for f in front], where="post", color="0.3", lw=1.2, ls="--",
                     zorder=2)
-            for x, y, p in front:
-                ax.annotate(f"{p.label}, {p.nodes}n", (x, y), textcoords="offset points", xytext=(5, 3),
-                            fontsize=7)
         ax.set_xscale("log")
         for axis in (ax.xaxis.set_major_formatter, ax.xaxis.set_minor_formatter):
             axis(_PLAIN)
@@ -58,12 +56,16 @@ def pareto_figure(points: Sequence[BenchPoint]) -> str:
         ax.set_xlabel("ms per synthesized frame (log) \u2190 faster")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3, which="both")
+        fronts.append((ax, front))
     handles = [axes[0].scatter([], [], color=colours[i % 10], label=s) for i, s in enumerate(STRATEGIES)]
     handles += [axes[0].scatter([], [], marker=m, color="0.4", label=f"{r} px faces") for r, m in _MARKERS.items()]
     handles.append(axes[0].scatter([], [], facecolors="none", edgecolors="0.4", label="1 node (hollow)"))
     handles.append(axes[0].scatter([], [], marker="o", s=170, facecolors="none", edgecolors="k",
                                    label="bound in view px (ringed)"))
     fig.legend(handles=handles, loc="outside upper center", ncols=5, fontsize=8, frameon=False)
+    for ax, front in fronts:  # once every axis is drawn: the labels are placed in the final layout
+        if front:
+            place_labels(ax, [(x, y) for x, y, _ in front], [f"{p.label}, {p.nodes}n" for *_, p in front], fontsize=7)
     return figure_uri(fig)
 
 
@@ -164,15 +166,19 @@ End to end: <code>{{ d.end_to_end.command }}</code>; {{ d.end_to_end.note }}.</p
 """)
 
 
-def _headline_rows(h: Headline) -> list[tuple[str, str, str, str]]:
-    """(measure, ours, target, met) of the headline table."""
+def _headline_rows(h: Headline, *, quick: bool) -> list[tuple[str, str, str, str]]:
+    """(measure, ours, target, met) of the headline table; ``quick``: the targets are not measured (tiny sizes)."""
     met = h.targets_met
-    yes = lambda k: "yes" if met[k] else "NO"
+    at_size = lambda k: "yes" if met[k] else "NO"
+    yes = lambda k: "not measured (--quick)" if quick else at_size(k)
     return [
         (f"synthesis vs render ({h.synthesis_vs_render_strategy}, slowest)", f"{h.synthesis_vs_render:.1f}x",
          f">= {TARGETS['synthesis_vs_render']:g}x", yes("synthesis_vs_render")),
-        ("warm ibr-harness run", num(h.warm_run_s, 1) + " s", f"< {TARGETS['warm_run_s']:g} s", yes("warm_run_s")),
-        ("cold ibr-harness run", num(h.cold_run_s, 1) + " s", f"< {TARGETS['cold_run_s']:g} s", yes("cold_run_s")),
+        ("warm ibr-harness run", num(h.warm_run_s, 1) + " s", f"<= {TARGETS['warm_run_s']:g} s", yes("warm_run_s")),
+        ("cold ibr-harness run", num(h.cold_run_s, 1) + " s", f"<= {TARGETS['cold_run_s']:g} s", yes("cold_run_s")),
+        ("reprojection vs the plain draw (one node, 30K triangles, 256\u00b2)", f"{h.reprojection_vs_floor:.2f}x",
+         f"<= {TARGETS['reprojection_vs_floor']:g}x", at_size("reprojection_vs_floor")),  # the paper's sizes in either mode
+        ("scoring, ms per frame (every strategy and the reference)", num(h.scoring_ms_per_frame, 1), "", ""),
     ] + [(f"fps {s}", f"{h.fps[s]:.1f}", f"paper {h.paper_fps[s]}", "") for s in PAPER_STRATEGIES]
 
 
@@ -180,7 +186,7 @@ def render_bench_html(result: BenchResult) -> str:
     """The self-contained bench.html of ``result``."""
     h = result.headline
     fps_rows = [(s, h.paper_fps[s], h.fps[s]) for s in PAPER_STRATEGIES]
-    return _HTML.render(d=result, headline=_headline_rows(h), fps_rows=fps_rows, pareto=pareto_figure(result.points),
+    return _HTML.render(d=result, headline=_headline_rows(h, quick=result.quick), fps_rows=fps_rows, pareto=pareto_figure(result.points),
                         fps=fps_figure(h), times=time_figure(result))
 
 

@@ -123,7 +123,7 @@ def node_error_bounds(nodes: Sequence[Node], cameras: Sequence[Camera], *, view_
         One ``max_error`` for `ibr.triangulate.triangulate` per node; ``ceiling_px`` for a node no view draws.
     """
     if not (np.isfinite(view_error_px) and view_error_px > 0):
-        raise InputError(f"view_error_px must be a finite number of pixels > 0, got {view_error_px!r}")
+        raise InputError(f"view_error_px must be a finite number of pixels > 0, got {view_error_px}")
     if not 0 < floor_px <= ceiling_px:
         raise InputError(f"need 0 < floor_px <= ceiling_px, got {floor_px} and {ceiling_px}")
     centers = np.array([n.center for n in nodes], dtype=np.float64).reshape(-1, 3)

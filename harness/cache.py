@@ -1,4 +1,5 @@
-"""A content-addressed cache of rendered images: one EXR per node face and per truth frame.
+"""A content-addressed cache of rendered images: one EXR per node face and per truth frame, and per frame's
+regions (`harness.regions`, derived from the frame and its nodes, kept beside them).
 
 The key is a sha256 over everything that changes the pixels (see `cache_key`). Entries are
 written through a temporary file and renamed into place, so a killed run leaves either a whole
@@ -27,11 +28,19 @@ from ibr.exr import CHANNELS, read_channels, write_exr_atomic
 CACHE_FORMAT = 1
 """Bump when the meaning of an entry changes, so old entries stop matching."""
 ENV_VAR = "IBR_HARNESS_CACHE"
-DEFAULT_DIR = Path(__file__).resolve().parent.parent / ".cache" / "ibr-harness"
+"""The environment variable naming the cache folder (``--cache-dir`` wins over it)."""
 TEMP_SUFFIX = ".tmp.exr"
 """Suffix `ibr.exr.write_exr_atomic` gives its temporary files."""
 STALE_TEMP_S = 600.0
 """Age after which a temporary file belongs to a dead writer (a write takes milliseconds)."""
+
+
+def default_dir() -> Path:
+    """``$XDG_CACHE_HOME/ibr-harness``, else ``~/.cache/ibr-harness``: the user's cache folder (XDG base
+    directories), shared by every checkout and working folder."""
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    # The XDG spec: a relative XDG_CACHE_HOME is invalid and is ignored.
+    return (Path(xdg) if xdg and Path(xdg).is_absolute() else Path.home() / ".cache") / "ibr-harness"
 
 
 class CacheWarning(UserWarning):
@@ -45,7 +54,7 @@ class CacheStats:
     hits: int = 0
     """Entries read from the cache."""
     misses: int = 0
-    """Entries rendered (and stored, if the cache is enabled)."""
+    """Entries rendered or computed (and stored, if the cache is enabled)."""
 
 
 @dataclass(frozen=True)
@@ -105,10 +114,10 @@ class Cache:
 
     @classmethod
     def default(cls, cache_dir: Path | str | None = None, *, enabled: bool = True) -> "Cache":
-        """The cache at ``cache_dir``, else ``$IBR_HARNESS_CACHE``, else ``.cache/ibr-harness`` in the repo."""
+        """The cache at ``cache_dir``, else ``$IBR_HARNESS_CACHE``, else the user's cache folder (`default_dir`)."""
         if not enabled:
             return cls(None)
-        return cls(cache_dir or os.environ.get(ENV_VAR) or DEFAULT_DIR)
+        return cls(cache_dir or os.environ.get(ENV_VAR) or default_dir())
 
     def path(self, key: str) -> Path:
         """Where the entry for ``key`` lives (whether or not it exists)."""
@@ -138,6 +147,10 @@ class Cache:
                           CacheWarning, stacklevel=2)
         self.stats = replace(self.stats, misses=self.stats.misses + 1)
         return None
+
+    def holds(self, key: str) -> bool:
+        """Whether an entry file exists for ``key`` (unchecked and uncounted: `get` checks what it reads)."""
+        return self.root is not None and self.path(key).is_file()
 
     def put(self, key: str, header: dict, channels: dict) -> None:
         """Store an entry atomically (nothing happens for a disabled cache)."""

@@ -1,12 +1,14 @@
 """Score every strategy against ground truth along a path: the harness's main job.
 
 The chain, once per run: render or take from the cache the nodes (only the faces the path can
-see) and the ground-truth frames; triangulate each node once; synthesize every frame with every
-strategy, and with the nearest node alone (the reference row), on the GPU; classify each frame's
-regions from geometry once (`harness.regions`: what the frame's nodes saw, and its edges); score each
-synthesis against its frame on display-referred images, whole and per region, from one SSIM and one
-FLIP map per image (in worker processes, while the GPU goes on); render a second ground truth with
-another seed on a subset of frames for the noise floor; aggregate with confidence intervals, pooled
+see); triangulate each node once; render every ground-truth frame the cache lacks, the noise
+floor's second-seed frames beside theirs, in one pass before anything else works (so each frame's
+render time is Mitsuba's alone, as the bench measures it); synthesize every frame with every
+strategy, and with the nearest node alone (the reference row), on the GPU; take each frame's
+regions from the cache or classify them from geometry once (`harness.regions`: what the frame's
+nodes saw, and its edges); score each synthesis against its frame on display-referred images,
+whole and per region, from one SSIM and one FLIP map per image (in worker processes, while the
+GPU goes on); compare the noise floor's two seeds; aggregate with confidence intervals, pooled
 PSNRs and each strategy's error budget over the regions.
 """
 from __future__ import annotations
@@ -27,11 +29,13 @@ from tqdm import tqdm
 import harness
 from harness import metrics
 from harness.bounds import node_error_bounds
-from harness.cache import Cache
+from harness.cache import Cache, Expect, cache_key
 from harness.errors import UserError
+from harness.images import ImageWriter, face_wireframe
 from harness.metrics import Value
-from harness.regions import CLASSES, REGIONS, SPLIT, Regions, classify
-from harness.render import Frame, needed_faces, render_node, render_truth, scene_hash
+from harness.regions import (CACHE_CHANNELS, CLASSES, REGIONS, SPLIT, Regions, cache_parts, channels_defect, classify,
+                             from_channels, node_digest, to_channels)
+from harness.render import Frame, needed_faces, render_node, render_truth, scene_hash, truth_slot
 from harness.results import (Budget, BudgetShare, FrameScore, NodeSummary, NoiseFloor, PixelComparison, PixelError,
                              Provenance, RegionResult, RegionScore, RunResult, SecondNode, StrategyImages,
                              StrategyResult, Strip)
@@ -45,6 +49,7 @@ from ibr.merge import SOURCES, STRATEGIES, MergeOptions, Synthesizer, View
 from ibr.mesh import Mesh
 from ibr.node import Node
 from ibr.reproject import COVERAGE_REAL
+from ibr.strategies import get as get_strategy
 from ibr.triangulate import METHODS, triangulate
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -86,10 +91,11 @@ class RunConfig:
     """Merge parameters."""
     noise_frames: int = 12
     """Frames rendered a second time (another seed) for the noise floor."""
-    workers: int = 1
-    """Processes scoring frames while the GPU synthesizes the next ones (0: score in-process). One
-    is fastest on 2 cores, where llvmpipe and FLIP each use both: warm stonehenge/paper took 121 s
-    with 1, 132 s with 2."""
+    workers: int = 2
+    """Processes scoring frames while the GPU synthesizes the next ones (0: score in-process). Each scores on
+    one thread (`harness.workers.OMP_ENV`), so on 2 cores two keep both busy while the synthesis waits for
+    them: warm stonehenge/paper took 210 and 229 s with 2 against 218 and 296 s with 1, runs interleaved on the
+    shared machine at load 4.5 to 8."""
     timed_frames: int = 50
     """Frames (evenly spaced) timed again on an idle machine; the others' times are NaN."""
     equivalence_db: float = EQUIVALENCE_DB
@@ -130,6 +136,8 @@ class _Run:
     """Render cache."""
     quiet: bool | None
     """tqdm's ``disable``: None hides the progress bars only off a terminal."""
+    images: ImageWriter | None = None
+    """Writes every frame's images as it is synthesized (``--save-images``); None writes none."""
 
     def bar(self, items, desc: str, unit: str) -> tqdm:
         """``items`` with this run's progress bar."""
@@ -196,6 +204,8 @@ class FrameSynthesis:
     """Each node's tear coverage when it alone draws the frame, in node order."""
     render_ms: float
     """Mitsuba's time to render the frame's ground truth, milliseconds (NaN if not recorded)."""
+    truth: Frame
+    """The ground-truth render (linear colour, geometry, camera), for `harness.images.ImageWriter`."""
 
 
 @dataclass(frozen=True)
@@ -243,21 +253,25 @@ def _region_scores(sq: np.ndarray, smap: np.ndarray | None, fmap: np.ndarray, re
 
 
 REUSE_MAPS = True
-"""Whether `_score` reuses SSIM and FLIP maps across a frame's images (`metrics.score_maps_reusing`); the
+"""Whether `score_frame` reuses SSIM and FLIP maps across a frame's images (`metrics.score_maps_reusing`); the
 results equal full scoring to rounding, and tests switch it off to check that."""
 
 
-def _score_image(job: ScoreJob, image: np.ndarray, real: np.ndarray, sq: np.ndarray, maps: metrics.Maps) -> Scored:
+def _score_image(job: ScoreJob, real: np.ndarray, sq: np.ndarray, maps: metrics.Maps, interior: np.ndarray) -> Scored:
     """One synthesized display image against the truth display image (``sq``: its squared error per pixel;
-    ``maps``: its SSIM and FLIP maps, from `metrics.score_maps_reusing`)."""
-    truth, hit = job.truth, job.hit
+    ``maps``: its SSIM and FLIP maps, from `metrics.score_maps_reusing`; ``interior``: the truth's geometry
+    mask eroded by the SSIM window, `metrics.ssim_interior`)."""
+    hit = job.hit
     fl, fmap, smap = maps.flip_mean, maps.flip, maps.ssim
-    whole, geometry = (metrics.ssim_masked(maps.ssim_mean, smap, m) for m in (None, hit))
-    flip_geometry = Value(float(fmap[hit].mean())) if hit.any() else Value(None, "ground truth sees no geometry")
-    score = FrameScore(psnr=metrics.psnr(truth, image, data_range=1.0), ssim=whole, flip=fl,
-                       psnr_geometry=metrics.psnr(truth, image, data_range=1.0, mask=hit), ssim_geometry=geometry,
+    n_hit = int(np.count_nonzero(hit))
+    flip_geometry = Value(float(fmap[hit].mean())) if n_hit else Value(None, "ground truth sees no geometry")
+    total = float(sq.sum())
+    # PSNRs from the squared errors already summed per pixel: metrics.psnr's, pooled over the three channels.
+    score = FrameScore(psnr=_pooled(total, sq.size, "empty mask"), ssim=maps.ssim_mean, flip=fl,
+                       psnr_geometry=_pooled(float(sq[hit].sum()), n_hit, "empty mask"),
+                       ssim_geometry=metrics.ssim_over(maps.ssim_mean, smap, interior),
                        flip_geometry=flip_geometry, tear_coverage=metrics.tear_coverage(real, hit),
-                       ms_synthesis=math.nan, ms_total=math.nan, pixels=int(hit.size), sq_error=float(sq.sum()),
+                       ms_synthesis=math.nan, ms_total=math.nan, pixels=int(hit.size), sq_error=total,
                        regions=_region_scores(sq, smap, fmap, job.regions))
     return Scored(score=score, error=fmap.astype(np.float32) if job.want_maps else None)
 
@@ -268,16 +282,24 @@ def _pixel_error(mask: np.ndarray, sq: np.ndarray, sq_other: np.ndarray) -> Pixe
                       sq_error_other=float(sq_other[mask].sum()))
 
 
-def _score(job: ScoreJob) -> FrameScores:
-    """Every image of one frame scored (a worker's job)."""
-    sq = [np.sum((job.truth - image) ** 2, axis=-1, dtype=np.float64) for image in job.images]
+def score_frame(job: ScoreJob) -> FrameScores:
+    """Every image of one frame scored (a worker's job; the bench times it as ``scoring_ms_per_frame``)."""
+    errors: dict[int, np.ndarray] = {}  # images that are one array (identical views) share their errors
+    for image in job.images:
+        if id(image) not in errors:
+            d = job.truth - image
+            d *= d
+            errors[id(image)] = metrics.channel_sum(d)
+    sq = [errors[id(image)] for image in job.images]
     maps = metrics.score_maps_reusing(job.truth, job.images, data_range=1.0, reuse=REUSE_MAPS)
-    scored = [_score_image(job, image, real, e, m) for image, real, e, m in zip(job.images, job.reals, sq, maps)]
+    interior = metrics.ssim_interior(job.hit)
+    scored = [_score_image(job, real, e, m, interior) for real, e, m in zip(job.reals, sq, maps)]
     n = len(job.second)
     strategies = tuple(dataclasses.replace(sc, score=dataclasses.replace(
         sc.score, second_node=None if m is None else _pixel_error(m, sq[j], sq[n])))
         for j, (sc, m) in enumerate(zip(scored[:n], job.second)))
-    pairs = tuple(_pixel_error(np.any(job.images[i] != job.images[j], axis=-1), sq[i], sq[j])
+    pairs = tuple(_pixel_error(np.zeros(job.hit.shape, bool) if job.images[i] is job.images[j]
+                               else metrics.differs(job.images[i], job.images[j]), sq[i], sq[j])
                   for i, j in itertools.combinations(range(n), 2))
     return FrameScores(strategies=strategies, reference=scored[n], pairs=pairs)
 
@@ -301,9 +323,9 @@ class _Scorer:
     def submit(self, job: ScoreJob) -> None:
         """Score ``job`` now, or queue it for the workers."""
         if self._pool is None:
-            self._scored.append(_score(job))
+            self._scored.append(score_frame(job))
             return
-        self._pending.append(self._pool.submit(_score, job))
+        self._pending.append(self._pool.submit(score_frame, job))
         self._collect(block=False)
 
     def finish(self) -> tuple[FrameScores, ...]:
@@ -338,6 +360,7 @@ def _node_summary(k: int, node: Node, mesh: Mesh, syn: Synthesizer) -> NodeSumma
     st = mesh.stats
     return NodeSummary(index=k, center=tuple(float(x) for x in node.center), triangles=st.triangles,
                        tear_triangles=st.tear_triangles, error_px_max=float(st.measured_max),
+                       faces=tuple(bool(f) for f in node.faces), wireframe=face_wireframe(mesh, node.size),
                        seconds=float(st.seconds), quality_image=unfold(quality),
                        color_image=np.nan_to_num(unfold(color)))
 
@@ -350,10 +373,8 @@ def _nodes_and_meshes(run: _Run) -> tuple[list[Node], list[Mesh]]:
     c = run.config
     if c.error_space == "node":
         bounds = (c.max_error,) * len(nodes)
-    else:  # every node a view may draw, smooth_knn's k - 1 included where the run scores it
-        per_view = c.options.nodes_per_view
-        if "smooth_knn" in c.strategies:
-            per_view = max(per_view, c.options.knn_k - 1)
+    else:  # every node a view may draw: as many as the run's strategies draw (smooth_knn: k - 1)
+        per_view = max([c.options.nodes_per_view] + [get_strategy(s).node_count(c.options) for s in c.strategies])
         bounds = node_error_bounds(nodes, run.path.cameras(), view_error_px=c.max_error, nodes_per_view=per_view)
     return nodes, [triangulate(n, method=c.method, max_error=e) for n, e in zip(nodes, bounds)]
 
@@ -368,11 +389,72 @@ class _Gpu:
     """Synthesizes the strategies (``RunConfig.options``)."""
     reference: Synthesizer
     """Synthesizes the reference: the same options with one node per view."""
+    digests: tuple[str, ...]
+    """Each node's content digest (`harness.regions.node_digest`), which keys its frames' cached regions."""
 
 
 def _second(view: View) -> np.ndarray | None:
     """Where a node other than the nearest supplied colour to ``view``; None if it drew one node."""
     return np.any(view.contributions[..., 1:] > 0, axis=-1) if len(view.nodes) > 1 else None
+
+
+def _frame_regions(run: _Run, gpu: _Gpu, camera: Camera, truth: Frame, used: tuple[int, ...]) -> Regions:
+    """The frame's regions with the nodes ``used``: from the render cache, else classified and stored there."""
+    key = cache_key(**cache_parts(truth_slot(run.spec, camera, variant=run.variant).key,
+                                  [gpu.digests[k] for k in used]))
+    expect = Expect("regions", (camera.height, camera.width), channels=CACHE_CHANNELS, check=channels_defect)
+    entry = run.cache.get(key, expect=expect)
+    if entry is not None:
+        return from_channels(entry[1])
+    regions = classify(truth.depth, truth.hit, truth.normal, camera=camera, nodes=[gpu.nodes[k] for k in used])
+    run.cache.put(key, expect.header(), to_channels(regions))
+    return regions
+
+
+def _single_node_tears(gpu: _Gpu, camera: Camera, truth: Frame, ref: View) -> tuple[Value, ...]:
+    """Each node's tear coverage when it alone draws the frame (`Synthesizer.render_node`, no gap fill).
+
+    The nearest node's is the reference view's: it draws that node alone under the node's own depth range,
+    and gap fills lie behind all of a node's real geometry, so its real pixels are `render_node`'s exactly.
+    """
+    def real(k: int) -> np.ndarray:
+        if k == ref.nodes[0]:
+            return ~ref.tear & ~ref.background
+        return gpu.syn.render_node(k, camera).coverage == COVERAGE_REAL
+
+    return tuple(metrics.tear_coverage(real(k), truth.hit) for k in range(len(gpu.nodes)))
+
+
+def _display_images(views) -> tuple[np.ndarray, ...]:
+    """Each view's display image (`metrics.to_display`). The transfer is per pixel, so a view is converted only
+    where its colour differs from the first view's and takes the first's display values elsewhere (bit for bit
+    what converting it whole gives); a view of identical colour shares the first's array, which the scorer then
+    scores once."""
+    first = metrics.to_display(views[0].color)
+    out = [first]
+    for v in views[1:]:
+        changed = metrics.differs(v.color, views[0].color)
+        if not changed.any():
+            out.append(first)
+            continue
+        image = first.copy()
+        image[changed] = metrics.to_display(v.color[changed][None])[0]
+        out.append(image)
+    return tuple(out)
+
+
+def frame_nodes(views) -> tuple[int, ...]:
+    """The nodes some view of a frame drew, ascending: those its regions are classified with."""
+    return tuple(sorted(set().union(*(v.nodes for v in views))))
+
+
+def score_job(truth: Frame, views, reference: View, regions: Regions, *, want_maps: bool) -> ScoreJob:
+    """The `ScoreJob` of a frame: its truth, each strategy's view (in strategy order), the reference's view and
+    the frame's regions (`harness.regions.classify` with `frame_nodes`)."""
+    views = tuple(views)
+    return ScoreJob(truth=metrics.to_display(truth.color), hit=truth.hit, images=_display_images(views + (reference,)),
+                    reals=tuple(~v.tear & ~v.background for v in views + (reference,)),
+                    second=tuple(_second(v) for v in views), regions=regions, want_maps=want_maps)
 
 
 def _synthesize_frame(run: _Run, gpu: _Gpu, camera: Camera, want_maps: bool) -> FrameSynthesis:
@@ -383,16 +465,11 @@ def _synthesize_frame(run: _Run, gpu: _Gpu, camera: Camera, want_maps: bool) -> 
     # timing phase (`_time_frames`) renders each strategy alone, as the paper's frame rates count.
     views = gpu.syn.render_many(camera, run.config.strategies)
     ref = gpu.reference.render(camera, REFERENCE_STRATEGY)
-    singles = tuple(metrics.tear_coverage(gpu.syn.render_node(k, camera).coverage == COVERAGE_REAL, truth.hit)
-                    for k in range(len(gpu.nodes)))
-    used = tuple(sorted(set().union(*(v.nodes for v in views))))
-    regions = classify(truth.depth, truth.hit, truth.normal, camera=camera, nodes=[gpu.nodes[k] for k in used])
-    job = ScoreJob(truth=metrics.to_display(truth.color), hit=truth.hit,
-                   images=tuple(metrics.to_display(v.color) for v in views + (ref,)),
-                   reals=tuple(~v.tear & ~v.background for v in views + (ref,)),
-                   second=tuple(_second(v) for v in views), regions=regions, want_maps=want_maps)
-    return FrameSynthesis(job=job, views=views, nodes=used, single_node_tears=singles,
-                          render_ms=float(truth.meta.get("render_seconds", float("nan"))) * 1e3)
+    used = frame_nodes(views)
+    job = score_job(truth, views, ref, _frame_regions(run, gpu, camera, truth, used), want_maps=want_maps)
+    return FrameSynthesis(job=job, views=views, nodes=used,
+                          single_node_tears=_single_node_tears(gpu, camera, truth, ref),
+                          render_ms=float(truth.meta.get("render_seconds", float("nan"))) * 1e3, truth=truth)
 
 
 def _strip(frame: int, synthesis: FrameSynthesis, scored: FrameScores, strategies: tuple[str, ...],
@@ -433,6 +510,8 @@ def _synthesize_and_score(run: _Run, gpu: _Gpu, cams: list[Camera]) -> Synthesis
         for i, cam in enumerate(run.bar(cams, f"{run.spec.name}/{run.path.name}", "frame")):
             frame = _synthesize_frame(run, gpu, cam, want_maps=i in reasons)
             scorer.submit(frame.job)
+            if run.images is not None:  # --save-images (harness.images)
+                run.images.write(i, frame)
             singles.append(frame.single_node_tears)
             render_ms.append(frame.render_ms)
             used.append(frame.nodes)
@@ -456,7 +535,7 @@ def _strips(run: _Run, gpu: _Gpu, cams: list[Camera], synthesis: Synthesis) -> t
             strips[i] = dataclasses.replace(strips[i], reason=f"{strips[i].reason}, {why}")
             continue
         frame = _synthesize_frame(run, gpu, cams[i], want_maps=True)
-        strips[i] = _strip(i, frame, _score(frame.job), run.config.strategies, why)
+        strips[i] = _strip(i, frame, score_frame(frame.job), run.config.strategies, why)
     return tuple(strips[i] for i in sorted(strips))
 
 
@@ -477,10 +556,35 @@ def _time_frames(run: _Run, gpu: _Gpu, cams: list[Camera]) -> np.ndarray:
     return ms
 
 
+def noise_frame_indices(frames: int, count: int) -> list[int]:
+    """The frames of ``frames`` that the noise floor renders a second time: ``count`` evenly spaced ones
+    (fewer where they round to the same frame)."""
+    return sorted(set(np.linspace(0, frames - 1, min(count, frames)).round().astype(int).tolist()))
+
+
+def _render_truths(run: _Run, cams: list[Camera]) -> None:
+    """Every ground-truth frame the run reads and the cache lacks, the noise floor's second seeds beside their
+    frames, rendered into the cache before anything else of the run works.
+
+    One pass of Mitsuba over the path, with no synthesis or scoring beside it: each frame's render time
+    (`harness.render.render_truth`'s ``render_seconds``) is then Mitsuba's alone, as the bench measures it.
+    Without a cache folder nothing is kept, and each frame is rendered where it is read.
+    """
+    if run.cache.root is None:
+        return
+    noise = set(noise_frame_indices(len(cams), run.config.noise_frames))
+    seeds = [(cam, seed) for i, cam in enumerate(cams)
+             for seed in ((None, run.spec.render.seed + 1) if i in noise else (None,))]
+    # Presence only: reading each entry here would read every entry twice; `render_truth` checks it when read.
+    missing = [(cam, seed) for cam, seed in seeds
+               if not run.cache.holds(truth_slot(run.spec, cam, variant=run.variant, seed=seed).key)]
+    for cam, seed in run.bar(missing, "truth frames", "frame"):
+        run.truth(cam, seed)
+
+
 def _noise_floor(run: _Run, cams: list[Camera]) -> NoiseFloor:
     """Ground truth against a second render with another seed, on evenly spaced frames."""
-    n = len(cams)
-    picks = sorted(set(np.linspace(0, n - 1, min(run.config.noise_frames, n)).round().astype(int)))
+    picks = noise_frame_indices(len(cams), run.config.noise_frames)
     psnr, ssim, flip = [], [], []
     sq_error, values = 0.0, 0
     for i in run.bar(picks, "noise floor", "frame"):
@@ -611,7 +715,7 @@ def triangulation_label(method: str, max_error: float, error_space: str) -> str:
 
 
 def evaluate(spec: SceneSpec, path: PathSpec, *, config: RunConfig = RunConfig(), variant: str,
-             cache: Cache, progress: bool | None = None) -> RunResult:
+             cache: Cache, progress: bool | None = None, images: ImageWriter | None = None) -> RunResult:
     """Render, synthesize and score ``path`` of ``spec`` with every strategy of ``config``.
 
     Parameters
@@ -626,16 +730,19 @@ def evaluate(spec: SceneSpec, path: PathSpec, *, config: RunConfig = RunConfig()
         Render cache.
     progress : bool or None
         Progress bars (None: only on a terminal).
+    images : ImageWriter or None
+        Writes every frame's truth, syntheses, error and region maps (`harness.images`); None: no files.
     """
     run = _Run(spec=spec, path=path, config=config, variant=variant, cache=cache,
-               quiet=None if progress is None else not progress)
+               quiet=None if progress is None else not progress, images=images)
     nodes, meshes = _nodes_and_meshes(run)
     cams = path.cameras()
     ctx = get_context()
     with Synthesizer(ctx, nodes, meshes, options=config.options) as syn, \
             Synthesizer(ctx, nodes, meshes, options=dataclasses.replace(config.options, nodes_per_view=1)) as ref:
-        gpu = _Gpu(nodes=tuple(nodes), syn=syn, reference=ref)
+        gpu = _Gpu(nodes=tuple(nodes), syn=syn, reference=ref, digests=tuple(node_digest(n) for n in nodes))
         summaries = tuple(_node_summary(k, n, m, syn) for k, (n, m) in enumerate(zip(nodes, meshes)))
+        _render_truths(run, cams)
         synthesis = _synthesize_and_score(run, gpu, cams)
         strips = _strips(run, gpu, cams, synthesis)
         ms = _time_frames(run, gpu, cams)
@@ -649,4 +756,4 @@ def evaluate(spec: SceneSpec, path: PathSpec, *, config: RunConfig = RunConfig()
                      render_ms_per_frame=mean_ci(list(synthesis.render_ms), bounds=METRIC_BOUNDS["ms"]), strips=strips,
                      nodes=summaries, uploads=uploads, reference=(reference,),
                      pixel_comparisons=_pixel_comparisons(config.strategies, synthesis.scored),
-                     eyes=tuple(tuple(float(x) for x in c.eye) for c in cams), frame_nodes=synthesis.frame_nodes)
+                     cameras=tuple(cams), frame_nodes=synthesis.frame_nodes)

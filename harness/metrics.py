@@ -1,23 +1,32 @@
 """Image metrics on display-referred images: PSNR, SSIM (Wang et al.), FLIP and tear coverage.
 
 Every metric compares *display* images: linear renders go through `to_display` (exposure, clip to
-[0, 1], then the sRGB transfer curve), the same for ground truth and synthesis, so the numbers are
-what a person sees on an sRGB screen. Metrics are in the scikit-image manner: images positional,
-options keyword-only, explicit ``data_range``, float64 accumulation.
+[0, 1], then the sRGB transfer curve; `ibr.display` holds it), the same for ground truth and
+synthesis, so the numbers are what a person sees on an sRGB screen. Metrics are in the scikit-image
+manner: images positional, options keyword-only, explicit ``data_range``, float64 accumulation.
+
+SSIM is scikit-image's `structural_similarity` with Wang et al.'s settings, bit for bit; FLIP is NVIDIA's
+LDR-FLIP (`harness.flip`, equal to flip-evaluator to float32 rounding). A frame's images are scored against
+one truth, whose half of each metric `score_maps_reusing` computes once.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 from scipy import ndimage
-from skimage.metrics import structural_similarity
+
+from harness import flip as ldr_flip
+from ibr.display import display_values
 
 SSIM_SIGMA = 1.5
 """Gaussian window of Wang et al. (2004)."""
 SSIM_WIN = 11
 """Window size that scikit-image derives from sigma 1.5 (2 * int(3.5 * sigma + 0.5) + 1)."""
+SSIM_RADIUS = SSIM_WIN // 2
+"""A pixel's SSIM depends on the truth and test pixels within this Chebyshev distance (the 11x11 window)."""
 
 
 @dataclass(frozen=True)
@@ -35,28 +44,27 @@ class Value:
         return cls(float(x)) if math.isfinite(x) else cls(None, why_not_finite)
 
 
-def srgb_encode(linear: np.ndarray) -> np.ndarray:
-    """The sRGB transfer curve (IEC 61966-2-1) of values in [0, 1], float64."""
-    x = np.clip(np.asarray(linear, dtype=np.float64), 0.0, 1.0)
-    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+to_display = display_values
+"""Display-referred float image in [0, 1] (`ibr.display.display_values`, the one home of the transfer):
+what every metric compares and every harness picture shows."""
 
 
-def to_display(linear: np.ndarray, *, exposure: float = 1.0) -> np.ndarray:
-    """Display-referred image: ``linear * exposure``, clipped to [0, 1], sRGB-encoded; NaN -> 0.
+def channel_sum(a: np.ndarray) -> np.ndarray:
+    """``a.sum(axis=-1)`` of an (H, W, C) array, bit for bit (channels added left to right, as numpy does), without
+    numpy's per-pixel reduction loop: ten times faster for three channels."""
+    out = a[..., 0].copy() if a.shape[-1] == 1 else a[..., 0] + a[..., 1]
+    for c in range(2, a.shape[-1]):
+        out += a[..., c]
+    return out
 
-    Parameters
-    ----------
-    linear : ndarray, shape (H, W, 3)
-        Linear scene-referred radiance.
-    exposure : float, keyword-only
-        Scale applied before clipping; the built-in scenes are lit to stay within [0, 1] at 1.
-    """
-    a = np.asarray(linear, dtype=np.float64)
-    if a.ndim != 3 or a.shape[2] != 3:
-        raise ValueError(f"expected an HxWx3 image, got shape {a.shape}; drop alpha or add channels")
-    if not (exposure > 0 and math.isfinite(exposure)):
-        raise ValueError(f"exposure must be a positive finite number, got {exposure}")
-    return srgb_encode(np.nan_to_num(a * exposure, nan=0.0, posinf=1.0, neginf=0.0))
+
+def differs(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Where two (H, W, C) images differ in any channel, bool (H, W) (`channel_sum`'s speed for ``np.any``)."""
+    ne = a != b
+    out = ne[..., 0].copy()
+    for c in range(1, ne.shape[-1]):
+        out |= ne[..., c]
+    return out
 
 
 def _check_pair(ref: np.ndarray, test: np.ndarray, mask) -> np.ndarray | None:
@@ -99,6 +107,85 @@ def ssim(ref: np.ndarray, test: np.ndarray, *, data_range: float, mask=None) -> 
     return ssim_means(ref, test, data_range=data_range, masks=(mask,))[0]
 
 
+_K1, _K2 = 0.01, 0.03
+"""Wang et al.'s SSIM constants (scikit-image's defaults): C1 = (K1 R)^2, C2 = (K2 R)^2."""
+
+
+def _gaussian(planes: np.ndarray) -> np.ndarray:
+    """scikit-image's SSIM window on each of (C, H, W) planes: the same ndimage filter, line for line, bit for bit."""
+    return ndimage.gaussian_filter(planes, sigma=(0, SSIM_SIGMA, SSIM_SIGMA), truncate=3.5, mode="reflect")
+
+
+def _planes(image: np.ndarray) -> np.ndarray:
+    """An (H, W) or (H, W, C) image as contiguous float64 planes (C, H, W): per-pixel arithmetic then runs over
+    whole planes rather than three values at a time."""
+    a = np.asarray(image, dtype=np.float64)
+    return np.ascontiguousarray(a[None] if a.ndim == 2 else np.moveaxis(a, -1, 0))
+
+
+@dataclass(frozen=True, eq=False)
+class SsimTruth:
+    """The reference image's half of SSIM (its windowed mean and variance), computed once per frame."""
+
+    image: np.ndarray
+    """The image as planes, float64 (C, H, W)."""
+    mean: np.ndarray
+    """Its windowed mean per channel, float64 (C, H, W)."""
+    mean_sq: np.ndarray
+    """The mean squared, float64 (C, H, W)."""
+    variance: np.ndarray
+    """Its windowed variance per channel (population), float64 (C, H, W)."""
+
+
+def ssim_truth(ref: np.ndarray) -> SsimTruth:
+    """The `SsimTruth` of ``ref``, (H, W) or (H, W, C)."""
+    x = _planes(ref)
+    ux = _gaussian(x)
+    mean_sq = ux * ux
+    return SsimTruth(image=x, mean=ux, mean_sq=mean_sq, variance=_gaussian(x * x) - mean_sq)
+
+
+def ssim_full_map(truth: SsimTruth, test: np.ndarray, *, data_range: float) -> np.ndarray:
+    """SSIM map of ``test`` against ``truth``, averaged over channels, float64 (H, W).
+
+    scikit-image's `structural_similarity` (Gaussian weights, sigma 1.5, population covariance, ``full=True``)
+    with the reference's half shared: the same filters and the same arithmetic, in the same order (doubling
+    and squaring are exact, so they may move), so the map equals scikit-image's bit for bit
+    (tests/harness/test_metrics.py).
+    """
+    return _ssim_map(truth.mean, truth.mean_sq, truth.variance, truth.image, _planes(test), data_range=data_range,
+                     margin=0)
+
+
+def _ssim_map(ux, ux2, vx, x, y, *, data_range: float, margin: int) -> np.ndarray:
+    """The SSIM map from the truth's half (``ux``, ``ux2``, ``vx``: planes of the output's size) and the planes
+    ``x`` (truth) and ``y`` (test), which extend ``margin`` pixels beyond the output on every side."""
+    c = x.shape[0]
+    f = _gaussian(np.concatenate([y, y * y, x * y]))
+    if margin:
+        f = f[:, margin:-margin, margin:-margin]
+    uy, uyy, uxy = f[:c], f[c:2 * c], f[2 * c:]
+    c1, c2 = (_K1 * data_range) ** 2, (_K2 * data_range) ** 2
+    # In place, in scikit-image's order: A1 = 2 ux uy + C1, A2 = 2 vxy + C2, B1 = ux^2 + uy^2 + C1,
+    # B2 = vx + vy + C2, S = A1 A2 / (B1 B2).
+    a1 = ux * uy
+    uxy -= a1
+    a1 *= 2
+    a1 += c1
+    uxy *= 2
+    uxy += c2
+    uy2 = uy * uy
+    uyy -= uy2
+    b1 = ux2 + uy2
+    b1 += c1
+    b2 = vx + uyy
+    b2 += c2
+    a1 *= uxy
+    b1 *= b2
+    a1 /= b1
+    return channel_sum(np.moveaxis(a1, 0, -1)) / c  # the channels' mean, as ``mean(axis=-1)`` computes it
+
+
 def ssim_map(ref: np.ndarray, test: np.ndarray, *, data_range: float) -> tuple[Value, np.ndarray | None]:
     """Whole-image mean SSIM (`ssim`) and the SSIM map averaged over channels, (H, W) float64.
 
@@ -106,22 +193,37 @@ def ssim_map(ref: np.ndarray, test: np.ndarray, *, data_range: float) -> tuple[V
     """
     if min(ref.shape[:2]) < SSIM_WIN:
         return Value(None, f"image smaller than the {SSIM_WIN}-pixel SSIM window"), None
-    kw = dict(data_range=data_range, gaussian_weights=True, sigma=SSIM_SIGMA, use_sample_covariance=False)
-    if ref.ndim == 3:
-        kw["channel_axis"] = -1
-    mean, smap = structural_similarity(np.asarray(ref, dtype=np.float64), np.asarray(test, dtype=np.float64),
-                                       full=True, **kw)
-    return Value(float(mean)), smap.mean(axis=-1) if smap.ndim == 3 else smap
+    smap = ssim_full_map(ssim_truth(ref), test, data_range=data_range)
+    return _ssim_mean(smap), smap
+
+
+def _ssim_mean(smap: np.ndarray) -> Value:
+    """The whole image's SSIM: the map's mean away from the window-radius border (scikit-image's crop)."""
+    r = SSIM_RADIUS
+    return Value(float(np.mean(smap[r:-r, r:-r], dtype=np.float64)))
+
+
+def ssim_interior(mask) -> np.ndarray:
+    """The pixels of ``mask`` whose whole SSIM window lies in it (the mask eroded by the window, outside the
+    image counting as outside the mask), bool (H, W)."""
+    inner = np.asarray(mask, bool).view(np.uint8)
+    for axis in (0, 1):  # a square's erosion, one side at a time
+        inner = ndimage.minimum_filter1d(inner, SSIM_WIN, axis=axis, mode="constant", cval=0)
+    return inner > 0
+
+
+def ssim_over(mean: Value, smap: np.ndarray | None, interior: np.ndarray | None) -> Value:
+    """`ssim_masked` with the mask's `ssim_interior` already computed (None: the whole image's ``mean``)."""
+    if interior is None or smap is None:
+        return mean
+    return Value(float(np.mean(smap[interior], dtype=np.float64))) if interior.any() \
+        else Value(None, "mask too thin for the SSIM window")
 
 
 def ssim_masked(mean: Value, smap: np.ndarray | None, mask) -> Value:
     """`ssim` over ``mask`` (None: the whole image) from `ssim_map`'s results: the map's mean over the
     mask eroded by the window."""
-    if mask is None or smap is None:
-        return mean
-    inner = ndimage.binary_erosion(np.asarray(mask, bool), structure=np.ones((SSIM_WIN, SSIM_WIN)), border_value=0)
-    return Value(float(np.mean(smap[inner], dtype=np.float64))) if inner.any() \
-        else Value(None, "mask too thin for the SSIM window")
+    return ssim_over(mean, smap, None if mask is None or smap is None else ssim_interior(mask))
 
 
 def ssim_means(ref: np.ndarray, test: np.ndarray, *, data_range: float, masks) -> list[Value]:
@@ -132,19 +234,22 @@ def ssim_means(ref: np.ndarray, test: np.ndarray, *, data_range: float, masks) -
     return [ssim_masked(mean, smap, m) for m in masks]
 
 
-def flip(ref: np.ndarray, test: np.ndarray, *, mask=None) -> tuple[Value, np.ndarray]:
-    """Mean LDR-FLIP (NVIDIA, flip-evaluator) of sRGB display images in [0, 1], and its error map."""
-    import flip_evaluator
+def _flip_image(a: np.ndarray) -> np.ndarray:
+    """A display image as FLIP takes it: float32 (H, W, 3), clipped to [0, 1]."""
+    a = np.asarray(a)
+    if a.ndim != 3 or a.shape[2] != 3:
+        raise ValueError(f"FLIP needs HxWx3 images, got {a.shape}")
+    return np.clip(a.astype(np.float32), 0, 1)  # the same values as clipping first: 0 and 1 are exact in both
 
+
+def flip(ref: np.ndarray, test: np.ndarray, *, mask=None) -> tuple[Value, np.ndarray]:
+    """Mean LDR-FLIP (`harness.flip`: NVIDIA's algorithm) of sRGB display images in [0, 1], and its error
+    map, float64 (H, W) of float32 values."""
     m = _check_pair(ref, test, mask)
-    r, t = (np.ascontiguousarray(np.clip(a, 0, 1), dtype=np.float32) for a in (ref, test))
-    if r.ndim != 3 or r.shape[2] != 3:
-        # flip-evaluator calls sys.exit on bad arguments: validate here instead.
-        raise ValueError(f"FLIP needs HxWx3 images, got {r.shape}")
-    fmap, mean, _ = flip_evaluator.evaluate(r, t, "LDR", inputsRGB=True, applyMagma=False)
-    fmap = np.asarray(fmap, dtype=np.float64).reshape(r.shape[:2])
+    r, t = (ldr_flip.prepare(_flip_image(a)) for a in (ref, test))
+    fmap = ldr_flip.flip_map(r, t).astype(np.float64)
     if m is None:
-        return Value(float(mean)), fmap
+        return Value(float(np.mean(fmap))), fmap
     if not m.any():
         return Value(None, "empty mask"), fmap
     return Value(float(np.mean(fmap[m], dtype=np.float64))), fmap
@@ -161,18 +266,16 @@ def tear_coverage(real: np.ndarray, truth_hit: np.ndarray) -> Value:
     return Value(float(np.count_nonzero(truth_hit & ~real)) / n)
 
 
-SSIM_RADIUS = SSIM_WIN // 2
-"""A pixel's SSIM depends on the truth and test pixels within this Chebyshev distance (the 11x11 window)."""
 FLIP_RADIUS = 10
 """A pixel's LDR-FLIP (67 pixels per degree) depends on the pixels within this Chebyshev distance: the CSF
 filters' radius is ceil(3 * sqrt(0.04 / (2 pi^2)) * 67) = 10 and the feature filters' ceil(3 * 0.5 * 0.082 * 67)
-= 9, each applied once to the inputs, followed by per-pixel operations only (measured: flipping one pixel changes
-the map in exactly the 21x21 square around it; clamp-to-edge at the image border)."""
+= 9, each applied once to the inputs, followed by per-pixel operations only (measured with flip-evaluator: flipping
+one pixel changes the map in exactly the 21x21 square around it; clamp-to-edge at the image border)."""
 REUSE_TILE = 16
 """Side of the tiles `score_maps_reusing` recomputes."""
 _PAD_MODE = {"ssim": "symmetric", "flip": "edge"}
 """numpy padding that reproduces each filter's border: scipy.ndimage's 'reflect' (scikit-image's SSIM) is
-numpy's 'symmetric'; flip-evaluator clamps to the edge."""
+numpy's 'symmetric'; FLIP clamps to the edge."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -182,25 +285,54 @@ class Maps:
     ssim: np.ndarray | None
     """SSIM averaged over channels, (H, W) float64; None for images smaller than the SSIM window."""
     flip: np.ndarray
-    """LDR-FLIP error, (H, W) float64 (flip-evaluator's float32 values)."""
+    """LDR-FLIP error, (H, W) float64 (`harness.flip`'s float32 values)."""
     ssim_mean: Value
     """`ssim` of the whole image: the map's mean away from the window-radius border (scikit-image's crop)."""
     flip_mean: Value
     """The FLIP map's mean."""
 
 
-def _ssim_full_map(truth: np.ndarray, image: np.ndarray, *, data_range: float) -> np.ndarray:
-    kw = dict(data_range=data_range, gaussian_weights=True, sigma=SSIM_SIGMA, use_sample_covariance=False,
-              channel_axis=-1, full=True)
-    return structural_similarity(truth, image, **kw)[1].mean(axis=-1)
+@dataclass(frozen=True, eq=False)
+class _Metric:
+    """What `score_maps_reusing` needs of SSIM or FLIP for one frame: its reach, and the maps of a whole image
+    and of a box of one, both against the truth's half computed once."""
+
+    radius: int
+    """Reach of the filters (`SSIM_RADIUS`, `FLIP_RADIUS`)."""
+    images: list
+    """Each image in the metric's input form (float64 for SSIM, float32 for FLIP)."""
+    whole: Callable[[np.ndarray], np.ndarray]
+    """``whole(image)``: the image's map."""
+    box: Callable[[np.ndarray, tuple], np.ndarray]
+    """``box(padded, (y0, y1, x0, x1))``: the map over the box, from the image padded by ``radius`` with the
+    filter's own border rule (`_PAD_MODE`): the box's pixels see exactly the support they have in the whole image."""
 
 
-def _flip_full_map(truth32: np.ndarray, image32: np.ndarray) -> np.ndarray:
-    import flip_evaluator
+def _flip_metric(t32: np.ndarray, images: list[np.ndarray]) -> _Metric:
+    """FLIP's `_Metric` against the truth ``t32`` (float32), its half prepared once."""
+    truth, r = ldr_flip.prepare(t32), FLIP_RADIUS
 
-    fmap, _, _ = flip_evaluator.evaluate(np.ascontiguousarray(truth32), np.ascontiguousarray(image32), "LDR",
-                                         inputsRGB=True, applyMagma=False)
-    return np.asarray(fmap, dtype=np.float64).reshape(truth32.shape[:2])
+    def box(padded, b):
+        y0, y1, x0, x1 = b
+        test = ldr_flip.prepare(padded[y0:y1 + 2 * r, x0:x1 + 2 * r]).window(slice(r, -r), slice(r, -r))
+        return ldr_flip.flip_map(truth.window(slice(y0, y1), slice(x0, x1)), test).astype(np.float64)
+
+    return _Metric(r, images, lambda im: ldr_flip.flip_map(truth, ldr_flip.prepare(im)).astype(np.float64), box)
+
+
+def _ssim_metric(t64: np.ndarray, images: list[np.ndarray], *, data_range: float) -> _Metric:
+    """SSIM's `_Metric` against the truth ``t64``, its half (`ssim_truth`) computed once."""
+    truth, r = ssim_truth(t64), SSIM_RADIUS
+    tp = np.pad(truth.image, ((0, 0), (r, r), (r, r)), mode=_PAD_MODE["ssim"])
+
+    def box(padded, b):
+        y0, y1, x0, x1 = b
+        inner = (slice(None), slice(y0, y1), slice(x0, x1))
+        return _ssim_map(truth.mean[inner], truth.mean_sq[inner], truth.variance[inner],
+                         tp[:, y0:y1 + 2 * r, x0:x1 + 2 * r], _planes(padded[y0:y1 + 2 * r, x0:x1 + 2 * r]),
+                         data_range=data_range, margin=r)
+
+    return _Metric(r, images, lambda im: ssim_full_map(truth, im, data_range=data_range), box)
 
 
 def _boxes(diff: np.ndarray, radius: int, tile: int) -> list[tuple[int, int, int, int]]:
@@ -219,31 +351,6 @@ def _boxes(diff: np.ndarray, radius: int, tile: int) -> list[tuple[int, int, int
             for s in ndimage.find_objects(groups)]
 
 
-def _mosaic_maps(pairs, radius: int, compute) -> list[np.ndarray]:
-    """``compute(truth, image)``'s map of each (padded truth, padded image, box) in ``pairs``, in one call.
-
-    Each pair's images are padded by ``radius`` with the filter's own border rule, so a box's pixels see exactly
-    the support they have in the whole image; the crops (box grown by ``radius``) are packed in shelves into one
-    mosaic (filler between them lies outside every kept pixel's support) and the boxes cut back out of its map."""
-    crops = [(t[y0:y1 + 2 * radius, x0:x1 + 2 * radius], i[y0:y1 + 2 * radius, x0:x1 + 2 * radius])
-             for t, i, (y0, y1, x0, x1) in pairs]
-    width = max(pairs[0][0].shape[1], max(c[0].shape[1] for c in crops))
-    at, x, y, shelf = [None] * len(crops), 0, 0, 0
-    for k in sorted(range(len(crops)), key=lambda k: -crops[k][0].shape[0]):
-        ch, cw = crops[k][0].shape[:2]
-        if x + cw > width:
-            x, y, shelf = 0, y + shelf, 0
-        at[k], x, shelf = (y, x), x + cw, max(shelf, ch)
-    height = y + shelf
-    mt, mi = (np.zeros((height, width, 3), dtype=pairs[0][0].dtype) for _ in range(2))
-    for (t, i), (cy, cx) in zip(crops, at):
-        mt[cy:cy + t.shape[0], cx:cx + t.shape[1]] = t
-        mi[cy:cy + t.shape[0], cx:cx + t.shape[1]] = i
-    fmap = compute(mt, mi)
-    return [fmap[cy + radius:cy + radius + y1 - y0, cx + radius:cx + radius + x1 - x0]
-            for (cy, cx), (_, _, (y0, y1, x0, x1)) in zip(at, pairs)]
-
-
 def _worth(boxes, h: int, w: int, radius: int) -> list[tuple[int, int, int, int]]:
     """``boxes``, or the whole image where their crops (grown by ``radius``) hold more pixels than it: it is
     then scored directly, unpadded."""
@@ -252,11 +359,8 @@ def _worth(boxes, h: int, w: int, radius: int) -> list[tuple[int, int, int, int]
 
 
 def _maps(smap: np.ndarray | None, fmap: np.ndarray) -> Maps:
-    if smap is None:
-        ssim_mean = Value(None, f"image smaller than the {SSIM_WIN}-pixel SSIM window")
-    else:
-        r = SSIM_RADIUS
-        ssim_mean = Value(float(np.mean(smap[r:-r, r:-r], dtype=np.float64)))
+    ssim_mean = Value(None, f"image smaller than the {SSIM_WIN}-pixel SSIM window") if smap is None \
+        else _ssim_mean(smap)
     return Maps(ssim=smap, flip=fmap, ssim_mean=ssim_mean, flip_mean=Value(float(np.mean(fmap, dtype=np.float64))))
 
 
@@ -264,13 +368,14 @@ def score_maps_reusing(truth: np.ndarray, images, *, data_range: float, reuse: b
                        tile: int = REUSE_TILE) -> list[Maps]:
     """SSIM (`ssim_map`'s) and FLIP (`flip`'s) maps of each display image against ``truth``, with their means.
 
+    The truth's half of each metric (`ssim_truth`, `harness.flip.prepare`) is computed once for all images.
     With ``reuse``, the first image is scored in full; each other image starts from the maps of the earlier
     image it differs from in the fewest pixels (an identical one shares its maps outright) and recomputes only
-    the tiles within each filter's support (`SSIM_RADIUS`, `FLIP_RADIUS`) of a differing pixel, on crops padded
-    by that support; the crops of the frame go through one SSIM and one FLIP evaluation (a mosaic), and an image
-    whose crops would cost more than itself is scored in full, unpadded. SSIM and FLIP are local filters followed by
-    per-pixel arithmetic, so the maps equal full scoring to rounding (float64 SSIM, float32 FLIP; in practice
-    bit for bit). Without ``reuse`` every image is scored in full, one call each.
+    the boxes of tiles within each filter's support (`SSIM_RADIUS`, `FLIP_RADIUS`) of a differing pixel, its own
+    half on the box grown by that support (the image padded with the filter's border rule) and the truth's cut
+    from the whole; an image whose grown boxes would hold more pixels than it is scored in full. SSIM and FLIP
+    are local filters followed by per-pixel arithmetic, so the maps equal full scoring to rounding (float64
+    SSIM, float32 FLIP; in practice bit for bit). Without ``reuse`` every image is scored in full.
     """
     t64 = np.asarray(truth, dtype=np.float64)
     if t64.ndim != 3 or t64.shape[2] != 3:
@@ -280,16 +385,15 @@ def score_maps_reusing(truth: np.ndarray, images, *, data_range: float, reuse: b
         _check_pair(t64, im, None)
     h, w = t64.shape[:2]
     small = min(h, w) < SSIM_WIN
-    t32 = np.clip(t64, 0, 1).astype(np.float32)
-    i32 = [np.clip(im, 0, 1).astype(np.float32) for im in ims]
+    metrics = {"flip": _flip_metric(_flip_image(t64), [_flip_image(im) for im in ims])}
+    if not small:
+        metrics["ssim"] = _ssim_metric(t64, ims, data_range=data_range)
     if not reuse:
-        return [_maps(None if small else _ssim_full_map(t64, im, data_range=data_range), _flip_full_map(t32, f))
-                for im, f in zip(ims, i32)]
+        return [_maps(None if small else metrics["ssim"].whole(im), metrics["flip"].whole(f))
+                for im, f in zip(ims, metrics["flip"].images)]
     plan = _reuse_plan(ims, small=small, tile=tile)
-    inputs = {"ssim": (SSIM_RADIUS, t64, ims, lambda t, i: _ssim_full_map(t, i, data_range=data_range)),
-              "flip": (FLIP_RADIUS, t32, i32, _flip_full_map)}
-    crops = {name: _recompute(plan, name, *args) for name, args in inputs.items()}
-    return _assemble(plan, crops, small=small, shape=(h, w))
+    crops = {name: _recompute(plan, name, m, (h, w)) for name, m in metrics.items()}
+    return _assemble(plan, crops, shape=(h, w))
 
 
 def _reuse_plan(ims: list[np.ndarray], *, small: bool, tile: int) -> list[tuple[int | None, dict[str, list]]]:
@@ -304,7 +408,11 @@ def _reuse_plan(ims: list[np.ndarray], *, small: bool, tile: int) -> list[tuple[
             plan.append((None, {"ssim": [] if small else whole, "flip": whole}))
             distinct.append(j)
             continue
-        diffs = [np.any(im != ims[k], axis=-1) for k in distinct]
+        shared = next((k for k in distinct if ims[k] is im), None)
+        if shared is not None:  # the very same array (the caller's views of identical colour)
+            plan.append((shared, {}))
+            continue
+        diffs = [differs(im, ims[k]) for k in distinct]
         n = [int(np.count_nonzero(d)) for d in diffs]
         b = int(np.argmin(n))
         if n[b] == 0:
@@ -317,41 +425,39 @@ def _reuse_plan(ims: list[np.ndarray], *, small: bool, tile: int) -> list[tuple[
     return plan
 
 
-def _recompute(plan, name: str, r: int, t: np.ndarray, per_image, compute) -> tuple[list, dict[int, np.ndarray]]:
-    """Map ``name``'s recomputed crops (in the order `_assemble` pops them) and its full maps by image."""
-    # An image recomputed in full is scored directly (no padding); the partial ones share one mosaic.
-    h, w = t.shape[:2]
-    pad = ((r, r), (r, r), (0, 0))
-    tp = np.pad(t, pad, mode=_PAD_MODE[name])
-    pairs, full = [], {}
-    for j, ((_, boxes), im) in enumerate(zip(plan, per_image)):
+def _recompute(plan, name: str, metric: _Metric, shape: tuple[int, int]) -> tuple[dict, dict]:
+    """Map ``name``'s recomputed boxes and its full maps, each by image."""
+    r, (h, w) = metric.radius, shape
+    partial, full = {}, {}
+    for j, ((_, boxes), im) in enumerate(zip(plan, metric.images)):
         if boxes.get(name) == [(0, h, 0, w)]:
-            full[j] = compute(t, im)
+            full[j] = metric.whole(im)
         elif boxes.get(name):
-            ip = np.pad(im, pad, mode=_PAD_MODE[name])
-            pairs += [(tp, ip, box) for box in boxes[name]]
-    return (_mosaic_maps(pairs, r, compute)[::-1] if pairs else []), full
+            padded = np.pad(im, ((r, r), (r, r), (0, 0)), mode=_PAD_MODE[name])
+            partial[j] = [metric.box(padded, b) for b in boxes[name]]
+    return partial, full
 
 
-def _assemble(plan, crops: dict, *, small: bool, shape: tuple[int, int]) -> list[Maps]:
+def _assemble(plan, crops: dict, *, shape: tuple[int, int]) -> list[Maps]:
     """Each image's `Maps`: shared, scored in full, or its base image's maps with the recomputed boxes pasted in."""
     whole = [(0, shape[0], 0, shape[1])]
     out: list[Maps] = []
-    for base, boxes in plan:
+    for j, (base, boxes) in enumerate(plan):
         if base is not None and not boxes:
             out.append(out[base])
             continue
         maps = {}
         for name in ("ssim", "flip"):
-            partial, full = crops[name]
-            if name == "ssim" and small:
+            if name not in crops:  # SSIM of an image smaller than its window
                 maps[name] = None
-            elif boxes[name] == whole:
-                maps[name] = full[len(out)]
+                continue
+            partial, full = crops[name]
+            if boxes[name] == whole:
+                maps[name] = full[j]
             else:
                 m = getattr(out[base], name).copy()
-                for y0, y1, x0, x1 in boxes[name]:
-                    m[y0:y1, x0:x1] = partial.pop()
+                for (y0, y1, x0, x1), values in zip(boxes[name], partial[j]):
+                    m[y0:y1, x0:x1] = values
                 maps[name] = m
         out.append(_maps(maps["ssim"], maps["flip"]))
     return out

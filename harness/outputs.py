@@ -18,6 +18,16 @@ from harness.errors import UserError
 ENVIRONMENT_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM,
                                 errno.ENOTDIR, errno.EISDIR, errno.ENAMETOOLONG, errno.ELOOP})
 """OSError codes that mean "this folder cannot take the files" (the environment), not a bug of ours."""
+REPORTS = "reports"
+"""The folder, under the current one, that outputs go to without ``--out`` (`default_out`)."""
+COMMITTED_BASELINES = Path(__file__).resolve().parent.parent / REPORTS / "baselines"
+"""The built-in scenes' baselines, committed in the project's checkout (what CI's ``check`` compares with)."""
+
+
+def default_out(*parts: str) -> Path:
+    """``./reports/<parts>`` under the current folder (e.g. ``reports/stonehenge/paper``): where a command
+    writes without ``--out``, so outputs land where the user works, not next to the code."""
+    return Path.cwd() / REPORTS / Path(*parts)
 
 
 def _existing_ancestor(folder: Path) -> Path:
@@ -114,7 +124,7 @@ class OutputDir:
     def finish(self, subfolders: tuple[str, ...], suffix: str) -> list[Path]:
         """Remove files ending in ``suffix`` under ``subfolders`` that this run did not write.
 
-        Returns the files removed; folders left empty are removed too.
+        Returns the files removed; folders left empty are removed too, ``subfolders`` themselves included.
         """
         removed = []
         for sub in subfolders:
@@ -125,7 +135,7 @@ class OutputDir:
                 if p.is_file() and p.resolve() not in self.written:
                     p.unlink()
                     removed.append(p)
-            for d in sorted((d for d in top.rglob("*") if d.is_dir()), reverse=True):
+            for d in [*sorted((d for d in top.rglob("*") if d.is_dir()), reverse=True), top]:
                 if not any(d.iterdir()):
                     d.rmdir()
         return removed

@@ -15,9 +15,13 @@ strategies had to work with, independent of how they merged it.
 Orthogonally, ``edges`` are the pixels within 1 px (8-neighbourhood) of a discontinuity of the truth:
 a depth jump (`EDGE_DEPTH_REL`), a crease (`EDGE_NORMAL_DEG`) or a silhouette (hit next to miss);
 the rest is ``interior``. `REGIONS` lists all six region names in the order reports use.
+
+Regions depend on the frame's geometry and its nodes' alone, so a run keeps them in the render cache
+beside the frame (`cache_parts`, `to_channels`, `from_channels`): a warm run classifies nothing.
 """
 from __future__ import annotations
 
+import hashlib
 import math
 from dataclasses import dataclass
 from typing import Sequence
@@ -27,6 +31,7 @@ from scipy import ndimage
 
 from ibr.camera import Camera
 from ibr.node import Node
+from ibr.tol import tol
 from ibr.visibility import seen_by
 
 CLASSES = ("background", "unseen", "seen_one", "seen_many")
@@ -43,6 +48,11 @@ gives about 2e-4; a jump of 1% between surfaces is an edge."""
 EDGE_NORMAL_DEG = 30.0
 """A crease: neighbouring pixels' normals differ by more than this angle (a sphere sampled at 256 px,
 10 radii away, turns by 2 degrees per pixel; the scenes' box edges turn by 90)."""
+REGIONS_FORMAT = 1
+"""Version of the classification: bump it when `classify` or `ibr.visibility.seen_by` changes its answers,
+so cached regions stop matching."""
+CACHE_CHANNELS = ("label", "edges")
+"""The channels of a cached `Regions`: the class code and the edge flag, as float32."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -132,3 +142,42 @@ def classify(depth: np.ndarray, hit: np.ndarray, normal: np.ndarray, *, camera: 
     label[hit] = np.minimum(count, 2) + 1  # unseen 1, seen_one 2, seen_many 3
     edges = ndimage.binary_dilation(discontinuities(depth, hit, normal), structure=np.ones((3, 3), bool))
     return Regions(label=label, edges=edges)
+
+
+def node_digest(node: Node) -> str:
+    """sha256 of what `classify` reads of ``node``: its centre, rendered faces, depth, hit mask and normals."""
+    h = hashlib.sha256(np.asarray(node.center, dtype=np.float64).tobytes())
+    h.update(np.asarray(node.faces, dtype=bool).tobytes())
+    for a in (node.depth, node.hit, node.normal):
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
+
+
+def cache_parts(truth_key: str, node_digests: Sequence[str]) -> dict:
+    """Everything a frame's `Regions` depend on, for `harness.cache.cache_key`: the truth frame (its render cache
+    key), its nodes' contents (`node_digest`, in `classify`'s order), and the classification's version and
+    thresholds."""
+    return {"kind": "regions", "truth": truth_key, "nodes": tuple(node_digests), "regions_format": REGIONS_FORMAT,
+            "edges": (EDGE_DEPTH_REL, EDGE_NORMAL_DEG),
+            "seen": (tol.seen_rounding_rel, tol.seen_cell_spacings, tol.normal_min)}
+
+
+def to_channels(regions: Regions) -> dict:
+    """The `CACHE_CHANNELS` of ``regions``, float32 (H, W) each, for a cache entry."""
+    return {"label": regions.label.astype(np.float32), "edges": regions.edges.astype(np.float32)}
+
+
+def channels_defect(ch: dict) -> str | None:
+    """What makes cached channels no `Regions` (a phrase), or None: a class code outside `CLASSES`, an edge flag
+    neither 0 nor 1."""
+    label, edges = ch["label"], ch["edges"]
+    if not np.isin(label, np.arange(len(CLASSES))).all():
+        return f"label holds values outside 0..{len(CLASSES) - 1}"
+    if not np.isin(edges, (0.0, 1.0)).all():
+        return "edges holds values other than 0 and 1"
+    return None
+
+
+def from_channels(ch: dict) -> Regions:
+    """The `Regions` of channels that passed `channels_defect`."""
+    return Regions(label=ch["label"].astype(np.int8), edges=ch["edges"] > 0.5)

@@ -249,11 +249,12 @@ def validate_nodes(spec: SceneSpec, *, variant: str) -> None:
     centres = np.asarray(spec.nodes, dtype=np.float64).reshape(-1, 3)
     for k, c in enumerate(centres):
         if np.any(c < loaded.lo) or np.any(c > loaded.hi):
-            raise UserError(f"{spec.source}: node {k} centre {tuple(c)} is outside the scene bounds "
-                            f"{tuple(np.round(loaded.lo, 6))}..{tuple(np.round(loaded.hi, 6))}; move it inside")
+            raise UserError(f"{spec.source}: node {k} centre {tuple(c.tolist())} is outside the scene bounds "
+                            f"{tuple(np.round(loaded.lo, 6).tolist())}..{tuple(np.round(loaded.hi, 6).tolist())}; "
+                            "move it inside")
     back = _back_faces(loaded, centres)
     for k in np.nonzero(back > len(_INSIDE_DIRS) / 2)[0]:
-        raise UserError(f"{spec.source}: node {k} centre {tuple(centres[k])} is inside an object "
+        raise UserError(f"{spec.source}: node {k} centre {tuple(centres[k].tolist())} is inside an object "
                         f"({int(back[k])} of {len(_INSIDE_DIRS)} rays hit a back face); move it into free space")
     _VALIDATED.add(key)
 
@@ -446,7 +447,7 @@ def render_node(spec: SceneSpec, k: int, *, faces=None, variant: str, cache: Cac
         raise UserError(f"scene {spec.name!r} has nodes 0..{len(spec.nodes) - 1}, asked for {k}")
     faces = (True,) * 6 if faces is None else tuple(bool(f) for f in faces)
     if len(faces) != 6:
-        raise UserError(f"faces must list 6 flags (+X, -X, +Y, -Y, +Z, -Z), got {faces!r}")
+        raise UserError(f"faces must list 6 flags (+X, -X, +Y, -Y, +Z, -Z), got {[bool(f) for f in faces]}")
     spec = effective_settings(spec, variant=variant)
     loaded = _load(spec, variant)
     validate_nodes(spec, variant=variant)
@@ -560,3 +561,44 @@ def skipped_names(faces) -> str:
     """Names of the faces that are off, e.g. "-Y, +Y"."""
     return ", ".join(FACE_NAMES[f] for f in range(6) if not faces[f])
 
+
+
+# ---- renders made elsewhere (`harness.cluster`) --------------------------------------------
+
+@dataclass(frozen=True)
+class Slot:
+    """Where an image rendered in another process goes: the entry `render_node` or `render_truth` reads."""
+
+    key: str
+    """The cache key."""
+    expect: Expect
+    """What the entry must hold."""
+    what: str
+    """The image, for messages (``node 0 face +X``)."""
+
+
+def node_face_slot(spec: SceneSpec, k: int, face: int, *, variant: str) -> Slot:
+    """The slot of face ``face`` of node ``k`` (spp as rendered: `effective_settings`)."""
+    spec = effective_settings(spec, variant=variant)
+    s = spec.render.face_resolution
+    camera = face_camera(np.asarray(spec.nodes[k], dtype=np.float64), face, s)
+    return Slot(key=_key(spec, camera, "node-face", variant, spec.render.seed),
+                expect=_expect("node-face", (s, s), face), what=f"node {k} face {FACE_NAMES[face]}")
+
+
+def truth_slot(spec: SceneSpec, camera: Camera, *, variant: str, seed: int | None = None) -> Slot:
+    """The slot of the truth frame of ``camera`` (``seed`` None: the scene's own)."""
+    spec = effective_settings(spec, variant=variant)
+    seed = spec.render.seed if seed is None else int(seed)
+    eye = tuple(round(float(v), 6) for v in camera.eye)
+    return Slot(key=_key(spec, camera, "truth", variant, seed), expect=_expect("truth", (camera.height, camera.width)),
+                what=f"the truth frame from eye {eye}")
+
+
+def store_render(spec: SceneSpec, slot: Slot, cache: Cache, color, depth, hit, normal, *,
+                 seconds: float | None = None) -> None:
+    """Store an image rendered elsewhere in its slot, checked as a fresh render here is: UserError, and
+    nothing stored, if it is unusable. ``seconds``: Mitsuba's time for a truth frame."""
+    _require_usable(spec, slot.what, color, depth, hit, normal)
+    header = slot.expect.header() | ({} if seconds is None else {"ibr_render_seconds": repr(float(seconds))})
+    cache.put(slot.key, header, pack_channels(color, depth, hit, normal))

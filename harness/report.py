@@ -1,16 +1,17 @@
 """The report of an evaluation run: a self-contained report.html and a short report.md.
 
 `write_report` turns a `RunResult` into pictures (matplotlib, Agg, without pyplot's global state)
-and tables, embeds every picture as a base64 PNG data URI (the HTML needs no other file, network
-or script) and writes both files atomically: each goes to a temporary file in the output folder
-first and is moved into place with `os.replace`, so an interrupted run leaves the previous report.
+and tables, embeds every picture as a base64 PNG data URI (the HTML needs no other file and no network;
+its one script is inline) and writes both files atomically: each goes to a temporary file in the output
+folder first and is moved into place with `os.replace`, so an interrupted run leaves the previous report.
 
-report.html: the strategy table (per-frame mean and pooled PSNR, the ``nearest_node`` reference row, the
-noise floor), the paired comparisons (outcome, where the images differ), the region table, the error
-budget (chart and table), "does merging help?", the metric curves, a top view of nodes and path, the
-picture strips (each labelled with why its frame is pictured, with the frame's region map), triangle
-quality, node contributions, noise floor, run time and provenance. report.md: the strategy, region and
-budget tables and the merging readings, without pictures.
+report.html: a table of contents (`SECTIONS`, each heading an anchor; frames and nodes too), the strategy
+table (per-frame mean and pooled PSNR, the ``nearest_node`` reference row, the noise floor), the paired
+comparisons (outcome, where the images differ), the region table, the error budget (chart and table), "does
+merging help?", the metric curves, a top view of nodes and path, the picture strips (each labelled with why
+its frame is pictured, with the frame's region map and a slider over truth and synthesis), triangle quality
+(cube faces named, skipped faces marked, a face's wireframe), node contributions, noise floor, run time and
+provenance. report.md: the strategy, region and budget tables and the merging readings, without pictures.
 """
 from __future__ import annotations
 
@@ -23,22 +24,17 @@ import matplotlib.image
 import numpy as np
 from matplotlib import colormaps
 from matplotlib.figure import Figure
+from matplotlib.patches import Rectangle
 from matplotlib.ticker import MaxNLocator
 
-from harness.html import DASH, ENV, figure_uri, num, percent, png_data_uri, signed
+from harness.html import DASH, ENV, figure_uri, num, percent, place_labels, png_data_uri, signed
 from harness.metrics import Value
 from harness.regions import CLASSES, REGIONS, SPLIT, Regions
 from harness.results import BudgetShare, NodeSummary, RunResult, StrategyImages, StrategyResult, Strip
 from harness.stats import Comparison, Estimate
 from ibr.atomic import write_text_atomic
-
-PAPER_FPS = {
-    "mesh_layering": 9.59,
-    "binary_merge": 4.27,
-    "weighted_blending": 3.58,
-    "positional_weighted": 3.53,
-}
-"""Frames per second the paper reports (SGI R10000 / Infinite Reality, 256 px cube faces)."""
+from ibr.cubemap import FACE_NAMES, unfold
+from ibr.strategies import PAPER_FPS  # the registry's view of each Strategy.paper_fps
 
 NODE_COLOURS = np.array([[1.0, 0.15, 0.1], [0.15, 1.0, 0.1], [0.2, 0.35, 1.0], [1.0, 0.9, 0.1]])
 """Colour of each node slot in the contribution images (red, green, blue, yellow)."""
@@ -99,6 +95,23 @@ class Row:
     reference: bool = False
     """Whether this is a reference row (``RunResult.reference``), not a strategy."""
 
+
+SECTIONS = (
+    ("strategies", "Strategies"),
+    ("comparisons", "Comparisons"),
+    ("regions", "Regions"),
+    ("budget", "Error budget"),
+    ("merging", "Does merging help?"),
+    ("curves", "Metrics along the path"),
+    ("top-view", "Top view of the nodes and the path"),
+    ("pictures", "Pictures"),
+    ("triangles", "Triangle quality (paper Figure 11)"),
+    ("contributions", "Node contributions"),
+    ("noise-floor", "Noise floor"),
+    ("run-time", "Run time against error"),
+    ("provenance", "Provenance"),
+)
+"""The report's sections in order: (anchor, title); each heading is numbered and listed in the table of contents."""
 
 COLUMNS = ("PSNR (dB)", "PSNR pooled (dB)", "SSIM", "FLIP", "tears", "ms / frame", "ms synthesis", "fps", "paper fps")
 """Headings of the numeric columns of the strategy table."""
@@ -706,16 +719,8 @@ def top_view_figure(result: RunResult) -> str | None:
             fig.colorbar(dots, ax=ax, label=f"PSNR of {best.name} (dB)", shrink=0.85)
         else:
             ax.scatter(eyes[:, a], eyes[:, b], color="0.4", s=30, zorder=2)
-        labels = {st.frame: f"f{st.frame}" for st in result.strips if 0 <= st.frame < len(eyes)}
-        labels[0] = f"{labels[0]} (start)" if 0 in labels else "start"
-        for k, (i, text) in enumerate(sorted(labels.items())):  # below and above in turn: neighbours overlap less
-            ax.annotate(text, (eyes[i, a], eyes[i, b]), textcoords="offset points", xytext=(-6, -12 if k % 2 == 0 else 7),
-                        fontsize=7, color="0.3")
     ax.scatter(centers[:, a], centers[:, b], marker="^", s=110, color="white", edgecolors="black", lw=1.4,
                zorder=3, label="node centre")
-    for n, c in zip(result.nodes, centers):
-        ax.annotate(f"node {n.index}", (c[a], c[b]), textcoords="offset points", xytext=(8, 6), fontsize=9,
-                    fontweight="bold")
     ax.set_aspect("equal", adjustable="datalim")
     ax.margins(0.12)
     ax.set_xlabel(AXIS_NAMES[a])
@@ -724,13 +729,65 @@ def top_view_figure(result: RunResult) -> str | None:
         ax.invert_yaxis()  # x right and z down: seen from +y, the built-in scenes' up
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="best")
+    place_labels(ax, [(c[a], c[b]) for c in centers], [f"node {n.index}" for n in result.nodes], fontsize=9,
+                 fontweight="bold")
+    if len(eyes):
+        labels = {st.frame: f"f{st.frame}" for st in result.strips if 0 <= st.frame < len(eyes)}
+        labels[0] = f"{labels[0]} (start)" if 0 in labels else "start"
+        place_labels(ax, [(eyes[i, a], eyes[i, b]) for i in sorted(labels)], [labels[i] for i in sorted(labels)],
+                     fontsize=7, color="0.3")
     return figure_uri(fig)
 
 
+def face_tiles(size: int) -> dict[int, tuple[int, int]]:
+    """Where each face lies in `ibr.cubemap.unfold`'s cross of ``size`` px faces: face -> (top row, left column)."""
+    cross = unfold(np.arange(6, dtype=np.float64).reshape(6, 1, 1))  # one pixel per face: its index
+    return {int(cross[r, c]): (r * size, c * size) for r, c in zip(*np.nonzero(np.isfinite(cross)))}
+
+
+SKIPPED_HATCH = "////"
+"""Hatching of a face that was not rendered (no frame of the path sees it) in the node figures."""
+
+
+def _label_faces(ax, node: NodeSummary, size: int) -> None:
+    """Each face's name (+X .. -Z) on an unfolded cube map; skipped faces hatched and marked so."""
+    for f, (r, c) in face_tiles(size).items():
+        skipped = not node.faces[f]
+        if skipped:
+            ax.add_patch(Rectangle((c - 0.5, r - 0.5), size, size, facecolor="0.55", edgecolor="0.85",
+                                   hatch=SKIPPED_HATCH, lw=0.0))
+        ax.text(c + size / 2 - 0.5, r + size / 2 - 0.5, FACE_NAMES[f] + ("\nskipped" if skipped else ""),
+                ha="center", va="center", fontsize=8, color="black", fontweight="bold",
+                bbox=dict(boxstyle="round,pad=0.15", facecolor="white", alpha=0.7, lw=0))
+
+
+def _wireframe_panel(ax, node: NodeSummary, size: int) -> None:
+    """The face of ``node.wireframe`` with its triangles drawn over it (tears in red)."""
+    w = node.wireframe
+    ax.set_xticks([])
+    ax.set_yticks([])
+    if w is None:
+        ax.set_title("no triangles", fontsize=10)
+        ax.set_axis_off()
+        return
+    r, c = face_tiles(size)[w.face]
+    ax.imshow(np.clip(np.nan_to_num(node.color_image[r:r + size, c:c + size]), 0, 1), interpolation="nearest")
+    x, y = w.points[:, 0], w.points[:, 1]
+    for tear, colour, lw in ((False, "white", 0.3), (True, "red", 0.5)):
+        tris = w.triangles[w.tear == tear]
+        if len(tris):
+            ax.triplot(x, y, tris, color=colour, lw=lw, alpha=0.8)
+    ax.set_xlim(-0.5, size - 0.5)
+    ax.set_ylim(size - 0.5, -0.5)
+    ax.set_title(f"{FACE_NAMES[w.face]}: {len(w.triangles):,} triangles (red: tears)", fontsize=10)
+
+
 def node_figure(node: NodeSummary) -> str:
-    """The unfolded colour cube map next to its |N.V| map with a colour bar (data URI)."""
-    fig = Figure(figsize=(9, 3.2), layout="constrained")
-    left, right = fig.subplots(1, 2)
+    """The unfolded colour cube map and its |N.V| map, faces named (skipped ones marked), with a colour bar;
+    then the face with the most triangles under its wireframe (data URI)."""
+    size = node.color_image.shape[0] // 3
+    fig = Figure(figsize=(13, 3.3), layout="constrained")
+    left, right, wire = fig.subplots(1, 3, width_ratios=(4, 4, 3))
     left.imshow(np.clip(np.nan_to_num(node.color_image), 0, 1), interpolation="nearest")
     left.set_title("colour", fontsize=10)
     cmap = colormaps["viridis"].with_extremes(bad="black")
@@ -740,7 +797,9 @@ def node_figure(node: NodeSummary) -> str:
     for ax in (left, right):
         ax.set_xticks([])
         ax.set_yticks([])
+        _label_faces(ax, node, size)
     fig.colorbar(im, ax=right, shrink=0.9, label="|N\u00b7V|")
+    _wireframe_panel(wire, node, size)
     return figure_uri(fig)
 
 
@@ -749,6 +808,7 @@ def tradeoff_figure(result: RunResult) -> str:
     fig = Figure(figsize=(7, 4.5), layout="constrained")
     ax = fig.subplots()
     colours = colormaps["tab10"].colors
+    labelled = []
     for i, s in enumerate(result.strategies):
         x, y = s.ms_per_frame, s.psnr
         if x.mean is None or y.mean is None:
@@ -757,7 +817,7 @@ def tradeoff_figure(result: RunResult) -> str:
         yerr = None if y.lo is None else [[y.mean - y.lo], [y.hi - y.mean]]
         ax.errorbar([x.mean], [y.mean], xerr=xerr, yerr=yerr, fmt="o", capsize=3,
                     color=colours[i % 10], label=s.name)
-        ax.annotate(s.name, (x.mean, y.mean), textcoords="offset points", xytext=(6, 4), fontsize=8)
+        labelled.append(((x.mean, y.mean), s.name))
     for s in result.reference:
         if s.ms_per_frame.mean is not None and s.psnr.mean is not None:
             ax.plot([s.ms_per_frame.mean], [s.psnr.mean], marker="D", ms=6, color="0.45", ls="none",
@@ -769,6 +829,8 @@ def tradeoff_figure(result: RunResult) -> str:
     ax.set_ylabel("mean PSNR (dB) \u2191")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
+    if labelled:
+        place_labels(ax, *zip(*labelled), fontsize=8)
     return figure_uri(fig)
 
 
@@ -823,6 +885,15 @@ div.strip-row { display: flex; flex-wrap: wrap; align-items: flex-start; gap: 0.
 div.strip-row h4 { width: 13em; overflow-wrap: anywhere; flex: none; margin: 0.4em 0; font: 0.9em ui-monospace, monospace; }
 details { margin: 0.6em 0; }
 .muted { color: #666; }
+nav.toc { background: #f4f4f1; border: 1px solid #e4e4e0; padding: 0.5em 1em; display: inline-block; }
+nav.toc ol { margin: 0.2em 0; padding-left: 1.6em; }
+nav.toc ol.sub { font-size: 0.88em; columns: 2; }
+div.compare { position: relative; line-height: 0; flex: none; margin: 0 0.5em 0.6em 0; }
+div.compare div.over { position: absolute; top: 0; left: 0; bottom: 0; width: 50%; overflow: hidden;
+                       border-right: 2px solid #fff; box-shadow: 1px 0 0 #000; }
+div.compare div.over img { max-width: none; }
+div.compare input[type=range] { position: absolute; left: 0; right: 0; bottom: 4px; width: 100%; margin: 0; }
+label.compare-with { align-self: center; font-size: 0.85em; margin-left: 0.6em; }
 {% endblock %}
 {% block body %}
 <h1>{{ r.scene }} <span class="muted">/</span> {{ r.path }}</h1>
@@ -830,8 +901,19 @@ details { margin: 0.6em 0; }
 {{ r.provenance.resolution[0] }}&times;{{ r.provenance.resolution[1] }} px, faces {{ r.provenance.face_resolution }} px,
 {{ r.provenance.spp }} spp ground truth.</p>
 <p class="summary">{{ summary }}</p>
+{% macro h2(key) %}<h2 id="{{ key }}">{{ section_number[key] }}. {{ section_title[key] }}</h2>{% endmacro %}
+<nav class="toc" aria-label="contents"><b>Contents</b>
+<ol>
+{% for key, title in sections %}
+<li><a href="#{{ key }}">{{ title }}</a>{% if key == "pictures" and strips %}
+<ol class="sub">{% for st in strips %}<li><a href="#frame-{{ st.frame }}">frame {{ st.frame }}</a>{% if st.reason %} <span class="muted">{{ st.reason }}</span>{% endif %}</li>{% endfor %}</ol>
+{% elif key == "triangles" and nodes %}
+<ol class="sub">{% for n in nodes %}<li><a href="#node-{{ n.summary.index }}">node {{ n.summary.index }}</a></li>{% endfor %}</ol>
+{% endif %}</li>
+{% endfor %}
+</ol></nav>
 
-<h2>1. Strategies</h2>
+{{ h2("strategies") }}
 <table>
 <tr><th class="name">strategy</th><th class="name">source</th>{% for c in columns %}<th>{{ c }}</th>{% endfor %}</tr>
 {% for row in rows %}
@@ -847,7 +929,7 @@ gap fill: what merging has to beat, not a strategy. Tears: the share of ground-t
 no node covered with real geometry. Paper fps: SGI R10000 / Infinite Reality at 256 px faces; ours is this
 machine. Hover a number for how many frames entered it, or why it is undefined.</p>
 
-<h2>2. Comparisons</h2>
+{{ h2("comparisons") }}
 {% if comparisons %}
 <table>
 <tr><th class="name">a</th><th class="name">b</th><th>PSNR a &minus; b (dB)</th><th class="name">outcome</th><th>margin</th><th>pixels that differ</th><th>PSNR a &minus; b there (dB)</th></tr>
@@ -867,7 +949,7 @@ say where they differ at all and by how much there.</p>
 <p class="muted">Only one strategy: nothing to compare.</p>
 {% endif %}
 
-<h2>3. Regions</h2>
+{{ h2("regions") }}
 {% if region_groups %}
 <table>
 <tr><th class="name">strategy</th><th class="name">region</th>{% for c in region_columns %}<th>{{ c }}</th>{% endfor %}</tr>
@@ -890,7 +972,7 @@ region is not empty (an empty region counts for nothing in a frame: a dash, with
 <p class="muted">This run measured no regions.</p>
 {% endif %}
 
-<h2>4. Error budget</h2>
+{{ h2("budget") }}
 {% if budget_rows %}
 <img class="plot" src="{{ budget_chart }}" alt="error budget: share of the squared error per region">
 <table>
@@ -909,7 +991,7 @@ noise floor's ({{ floor_pooled }}), with the gain in dB: what fixing the region 
 <p class="muted">This run measured no error budget.</p>
 {% endif %}
 
-<h2>5. Does merging help?</h2>
+{{ h2("merging") }}
 {% if merge_rows %}
 <table>
 <tr><th class="name">strategy</th><th>second node's pixels</th><th>PSNR with it (dB)</th><th>nearest node alone (dB)</th><th>difference (dB)</th><th class="name">reading</th><th>PSNR pooled, whole path</th><th>vs. nearest node alone</th></tr>
@@ -927,7 +1009,7 @@ the whole path with the reference row.</p>
 <p class="muted">No strategy of this run drew a second node.</p>
 {% endif %}
 
-<h2>6. Metrics along the path</h2>
+{{ h2("curves") }}
 <img class="plot" src="{{ curves }}" alt="metric curves">
 <p class="muted">Dashed: each node's tear coverage alone; the gap between a dashed line and the strategies
 is what merging filled. Grey band: the noise floor of PSNR.</p>
@@ -943,7 +1025,7 @@ is what merging filled. Grey band: the noise floor of PSNR.</p>
 {% endfor %}
 </details>
 
-<h2>7. Top view of the nodes and the path</h2>
+{{ h2("top-view") }}
 {% if top_view %}
 <img class="plot" src="{{ top_view }}" alt="top view of the nodes and the path">
 <p class="muted">Node centres (triangles) and the eye of every frame (dots, coloured by the per-frame PSNR of the
@@ -955,30 +1037,41 @@ is drawn in the vertical plane it spans.</p>
 <p class="muted">This run recorded no eye positions or nodes.</p>
 {% endif %}
 
-<h2>8. Pictures</h2>
-{% macro fig(p, alt) %}<figure style="width: {{ p.width }}px"><img class="{{ 'px' if p.pixelated else '' }}" width="{{ p.width }}" src="{{ p.uri }}" alt="{{ alt }}"><figcaption>{{ p.caption }}</figcaption></figure>{% endmacro %}
+{{ h2("pictures") }}
+{% macro fig(p, alt, id="") %}<figure style="width: {{ p.width }}px"><img class="{{ 'px' if p.pixelated else '' }}" width="{{ p.width }}" src="{{ p.uri }}" alt="{{ alt }}"{% if id %} id="{{ id }}"{% endif %}><figcaption>{{ p.caption }}</figcaption></figure>{% endmacro %}
 <p class="muted">The first, middle and last frames and the frames of lowest mean PSNR across strategies, each
 labelled with why it is pictured. Next to the ground truth, the frame's region map; below, each strategy's
 synthesis, FLIP error map, tears and node contributions.</p>
 {% for st in strips %}
-<h3>Frame {{ st.frame }}{% if st.reason %} <span class="reason">&mdash; {{ st.reason }}</span>{% endif %}</h3>
+<h3 id="frame-{{ st.frame }}">Frame {{ st.frame }}{% if st.reason %} <span class="reason">&mdash; {{ st.reason }}</span>{% endif %}</h3>
 <div class="strip-row"><h4>ground truth</h4>
 {{ fig(st.truth, "ground truth") }}
 {% if st.regions %}{{ fig(st.regions, "region map of frame " ~ st.frame) }}
 <ul class="legend">{% for item in st.legend %}<li title="{{ item.title }}"><span class="swatch" style="background: {{ item.css }}"></span>{{ item.name }} <span class="muted">{{ item.text }}</span></li>{% endfor %}</ul>{% endif %}
 </div>
+{% if st.rows %}
+{% set synth = st.rows[0][2][0] %}
+<div class="strip-row"><h4>truth | synthesis<span>drag the slider</span></h4>
+<div class="compare" id="compare-{{ st.frame }}" style="width: {{ synth.width }}px">
+<img class="under {{ 'px' if synth.pixelated else '' }}" width="{{ synth.width }}" src="{{ synth.uri }}" alt="synthesis under the slider">
+<div class="over"><img class="{{ 'px' if st.truth.pixelated else '' }}" width="{{ st.truth.width }}" src="{{ st.truth.uri }}" alt="ground truth over the slider"></div>
+<input type="range" min="0" max="100" value="50" aria-label="share of the ground truth shown, from the left">
+</div>
+<label class="compare-with">synthesis of <select data-compare="compare-{{ st.frame }}">{% for name, psnr, pics in st.rows %}<option value="{{ synth_id(st.frame, name) }}">{{ name }}</option>{% endfor %}</select></label>
+</div>
+{% endif %}
 {% for name, psnr, pics in st.rows %}
 <div class="strip-row"><h4>{{ name }}{% if psnr %}<span>{{ psnr }}</span>{% endif %}</h4>
-{% for p in pics %}{{ fig(p, name ~ ": " ~ p.caption) }}
+{% for p in pics %}{{ fig(p, name ~ ": " ~ p.caption, synth_id(st.frame, name) if loop.first else "") }}
 {% endfor %}</div>
 {% endfor %}
 {% else %}
 <p class="muted">No picture strips in this run.</p>
 {% endfor %}
 
-<h2>9. Triangle quality (paper Figure 11)</h2>
+{{ h2("triangles") }}
 {% for n in nodes %}
-<h3>Node {{ n.summary.index }} at ({{ n.summary.center|map('round', 3)|join(', ') }})</h3>
+<h3 id="node-{{ n.summary.index }}">Node {{ n.summary.index }} at ({{ n.summary.center|map('round', 3)|join(', ') }})</h3>
 <img class="plot" src="{{ n.figure }}" alt="node {{ n.summary.index }} triangle quality">
 <p>{{ "{:,}".format(n.summary.triangles) }} triangles, {{ "{:,}".format(n.summary.tear_triangles) }} tear triangles,
 measured reprojection error up to {{ "%.3f"|format(n.summary.error_px_max) }} px,
@@ -990,20 +1083,20 @@ triangulated in {{ "%.2f"|format(n.summary.seconds) }} s.</p>
 near 1 the triangle faces the node and its texels are sharp; near 0 it is seen edge-on, stretched, and a
 merge should prefer another node there.</p>
 
-<h2>10. Node contributions</h2>
+{{ h2("contributions") }}
 <p>The last picture of each strategy's row shows how much each node contributed to every pixel:
 the weight of the first node used is drawn in red, the second in green, the third in blue (a fourth in
 yellow), so mixed colours are blends. Mesh layering and binary merge pick one node per pixel and show
 pure colours with hard borders; the blending strategies show gradients where two nodes overlap.
 Black pixels got no real geometry from any node (compare the tear mask).</p>
 
-<h2>11. Noise floor</h2>
+{{ h2("noise-floor") }}
 <p>Ground truth against a second ground-truth render with another seed (frames {{ floor_frames }}):
 PSNR {{ floor.psnr }} (pooled {{ floor_pooled }}), SSIM {{ floor.ssim }}, FLIP {{ floor.flip }}.
 No strategy can be measured more precisely than this: differences in PSNR near this value are
 Monte Carlo noise of the reference, not differences between strategies.</p>
 
-<h2>12. Run time against error</h2>
+{{ h2("run-time") }}
 <img class="plot" src="{{ tradeoff }}" alt="run time against error">
 <p>{{ ratio }}</p>
 <table>
@@ -1013,13 +1106,25 @@ Monte Carlo noise of the reference, not differences between strategies.</p>
 <tr class="floor"><td class="name">Mitsuba render</td><td>{{ render_ms }}</td><td>1&times;</td></tr>
 </table>
 
-<h2>13. Provenance</h2>
+{{ h2("provenance") }}
 <table>
 {% for k, v in provenance %}<tr><th class="name">{{ k }}</th><td class="name">{{ v }}</td></tr>
 {% endfor %}
 <tr><th class="name">uploads</th><td class="name">{{ r.uploads }}</td></tr>
 </table>
 <p class="muted">uploads: node uploads to the GPU along the path (a path that keeps its nodes uploads each once).</p>
+<script>
+// Comparison sliders (section Pictures): the range sets how much of the truth, from the left, covers the
+// synthesis; the select puts another strategy's synthesis (an image of the strip, by id) under it.
+document.addEventListener("input", function (e) {
+  var box = e.target.closest("div.compare");
+  if (box && e.target.type === "range") box.querySelector("div.over").style.width = e.target.value + "%";
+});
+document.addEventListener("change", function (e) {
+  var id = e.target.dataset ? e.target.dataset.compare : null;
+  if (id) document.getElementById(id).querySelector("img.under").src = document.getElementById(e.target.value).src;
+});
+</script>
 {% endblock %}
 """)
 
@@ -1059,6 +1164,11 @@ def _new_sections(result: RunResult) -> dict:
         top_plane=DASH if (plane := top_view_plane(result)) is None else " and ".join(AXIS_NAMES[k] for k in plane))
 
 
+def synth_id(frame: int, strategy: str) -> str:
+    """The HTML id of a strategy's synthesized picture in a frame's strip (the slider's select names it)."""
+    return f"synth-{frame}-{strategy}"
+
+
 def render_html(result: RunResult) -> str:
     """The report as one self-contained HTML document."""
     nf = result.noise_floor
@@ -1071,7 +1181,8 @@ def render_html(result: RunResult) -> str:
         floor=_FloorText(_ci_text(nf.psnr, 2, " dB"), _ci_text(nf.ssim, 4), _ci_text(nf.flip, 4)),
         floor_frames=_frames(nf.frames), tradeoff=tradeoff_figure(result), ratio=_ratio_text(result),
         speedups=_speedups(result), render_ms=num(result.render_ms_per_frame.mean, 1),
-        provenance=provenance_items(result), **_new_sections(result),
+        provenance=provenance_items(result), sections=SECTIONS, section_title=dict(SECTIONS),
+        section_number={key: k + 1 for k, (key, _) in enumerate(SECTIONS)}, synth_id=synth_id, **_new_sections(result),
     )
 
 

@@ -13,6 +13,7 @@ import numpy as np
 from harness.metrics import Value
 from harness.regions import Regions
 from harness.stats import Comparison, Estimate
+from ibr.camera import Camera
 
 NOT_MEASURED = Value(None, "not measured by this run")
 """What a field holds where the code that filled the record did not measure it (hand-made records)."""
@@ -243,6 +244,20 @@ class Strip:
     """The frame's region label map and edges (`harness.regions`), to draw next to the error maps."""
 
 
+@dataclass(frozen=True, eq=False)
+class FaceWireframe:
+    """A node's triangles on one cube face, in that face's pixel coordinates (the report draws it over the face)."""
+
+    face: int
+    """Face index, in `ibr.cubemap.FACE_NAMES` order."""
+    points: np.ndarray
+    """Vertex positions on the face, float32 (V, 2): column and row, 0 at the first sample's centre."""
+    triangles: np.ndarray
+    """Vertex indices into ``points``, int32 (T, 3)."""
+    tear: np.ndarray
+    """True for tear triangles (they span a depth discontinuity), bool (T,)."""
+
+
 @dataclass(frozen=True)
 class NodeSummary:
     """A node's triangulation, for the report (paper Figure 11: triangle quality)."""
@@ -263,6 +278,10 @@ class NodeSummary:
     """The unfolded cube map coloured by triangle quality |N.V|, (3s, 4s) in [0, 1], NaN where empty."""
     color_image: np.ndarray
     """The unfolded cube map's colour, sRGB display values (3s, 4s, 3)."""
+    faces: tuple[bool, ...] = (True,) * 6
+    """Which faces were rendered (`ibr.node.Node.faces`); a skipped one is empty in both images."""
+    wireframe: FaceWireframe | None = None
+    """The triangles of the face with the most (`harness.images.face_wireframe`); None without triangles."""
 
 
 @dataclass(frozen=True)
@@ -326,7 +345,12 @@ class RunResult:
     node alone with gap fill."""
     pixel_comparisons: tuple[PixelComparison, ...] = ()
     """Per pair of ``comparisons`` (same order): where the two images differ, and by how much there."""
-    eyes: tuple[tuple[float, float, float], ...] = ()
-    """The camera's eye per frame, for a top view of the path over the nodes' centres (``nodes``)."""
+    cameras: tuple[Camera, ...] = ()
+    """The camera of every frame, in frame order: its pose (eye, forward, up) for metrics.json and frames.csv."""
     frame_nodes: tuple[tuple[int, ...], ...] = ()
     """Per frame, the nodes its strategies drew (the nodes its regions are classified with)."""
+
+    @property
+    def eyes(self) -> tuple[tuple[float, float, float], ...]:
+        """The camera's eye per frame, for a top view of the path over the nodes' centres (``nodes``)."""
+        return tuple(c.eye for c in self.cameras)

@@ -74,11 +74,35 @@ def scene_files(xml: Path) -> SceneFiles:
         A file is malformed XML, missing, or names an undefined ``$parameter``; an include cycle.
     """
     xml = Path(os.path.abspath(xml))
+    memo = _WALKS.get(xml)
+    if memo is not None and memo[0] == _stamps(memo[1].all()):
+        return memo[1]
     walk = _Walk(xml)
     walk.file(xml, (xml.parent,), ())
     roots = (*reversed(walk.path_folders), xml.parent)
     data = [_find_data(name, source, roots, xml) for name, source in walk.names]
-    return SceneFiles(xml, tuple(dict.fromkeys(walk.includes)), tuple(dict.fromkeys(data)))
+    files = SceneFiles(xml, tuple(dict.fromkeys(walk.includes)), tuple(dict.fromkeys(data)))
+    _WALKS[xml] = (_stamps(files.all()), files)
+    return files
+
+
+def _stamps(paths) -> tuple:
+    """(mtime, size) of each file, None for one that is gone."""
+    out = []
+    for p in paths:
+        try:
+            st = p.stat()
+        except OSError:
+            out.append(None)
+        else:
+            out.append((st.st_mtime_ns, st.st_size))
+    return tuple(out)
+
+
+_WALKS: dict[Path, tuple[tuple, SceneFiles]] = {}
+"""Each scene's files by its main file, with the `_stamps` of every file listed: every cache key needs the scene
+hash, and a scene is walked again only when one of its files changed or went (a file that appears later where
+Mitsuba would look first is seen once one of them changes)."""
 
 
 class _Walk:

@@ -160,7 +160,7 @@ _KEY_REQUIRED = tuple(f.name for f in fields(Key) if f.default is MISSING)
 def _unit(v: np.ndarray) -> np.ndarray:
     n = np.linalg.norm(v)
     if n == 0 or not np.isfinite(n):
-        raise UserError(f"path key has a zero or non-finite direction {tuple(v)}; make look_at differ from eye")
+        raise UserError(f"path key has a zero or non-finite direction {tuple(v.tolist())}; make look_at differ from eye")
     return v / n
 
 
@@ -182,9 +182,13 @@ def _slerp(a: np.ndarray, b: np.ndarray, t: float) -> np.ndarray:
     return (math.sin((1 - t) * om) * a + math.sin(t * om) * b) / math.sin(om)
 
 
+BUILTIN_SUITE = SCENES_DIR / "suite.toml"
+"""The suite of the built-in scenes (`harness.suite`): in ``scenes/``, but not a scene."""
+
+
 def builtin_names() -> list[str]:
-    """Names of the built-in scenes (the TOML files in ``scenes/``)."""
-    return sorted(p.stem for p in SCENES_DIR.glob("*.toml"))
+    """Names of the built-in scenes (the TOML files in ``scenes/`` but `BUILTIN_SUITE`)."""
+    return sorted(p.stem for p in SCENES_DIR.glob("*.toml") if p.name != BUILTIN_SUITE.name)
 
 
 def load_scene(name_or_path: str | Path) -> SceneSpec:
@@ -195,13 +199,17 @@ def load_scene(name_or_path: str | Path) -> SceneSpec:
             raise UserError(f"unknown scene {str(name_or_path)!r}: give a scene TOML file or one of "
                             + ", ".join(builtin_names()))
         p = SCENES_DIR / f"{name_or_path}.toml"
+    return parse_scene(read_toml(p, "scene file"), p)
+
+
+def read_toml(p: Path, what: str) -> dict:
+    """The TOML document in ``p`` (``what`` it is, for the message); UserError if it is missing or malformed."""
     if not p.is_file():
-        raise UserError(f"scene file {p} does not exist; check the path")
+        raise UserError(f"{what} {p} does not exist; check the path")
     try:
-        data = tomllib.loads(p.read_text())
+        return tomllib.loads(p.read_text())
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise UserError(f"{p}: malformed TOML ({e}); fix the syntax") from None
-    return parse_scene(data, p)
 
 
 def plain_name(name: object, what: str) -> str:

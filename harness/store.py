@@ -1,4 +1,4 @@
-"""metrics.json: a run's numbers as JSON (non-finite values become null with a reason), and baselines.
+"""metrics.json: a run's numbers as JSON (non-finite values become null with a reason), baselines, frames.csv.
 
 A baseline is the same document without per-frame data; `harness.gate` compares runs with it.
 
@@ -16,6 +16,9 @@ e.g. ``nearest_node``: the nearest node alone with gap fill, which the gate neve
 - ``second_node``: over the pixels where a node other than the nearest supplied colour, ``fraction`` of
   all pixels, ``psnr_strategy`` and ``psnr_nearest_alone`` (pooled); null with ``second_node_reason``
   for a strategy that draws one node.
+- ``per_frame`` (metrics.json only, not in baselines): per frame its index ``frame``, the camera pose
+  ``eye``, ``forward``, ``up``, the frame's scores and times. frames.csv (`frames_csv`) holds the same
+  rows flat, one per frame and strategy.
 
 Each comparison adds ``differing_fraction`` (share of pixels where the two images differ at all) and
 ``psnr_diff_differing`` (pooled PSNR of a minus b over those pixels). Every undefined number is null
@@ -23,18 +26,28 @@ with a ``<key>_reason``, never NaN.
 """
 from __future__ import annotations
 
+import csv
+import io
 import json
 import math
 from pathlib import Path
 
 from harness.errors import UserError
 from harness.metrics import Value
+from harness.outputs import COMMITTED_BASELINES
 from harness.results import Budget, BudgetShare, FrameScore, RegionResult, RunResult, SecondNode, StrategyResult
 from harness.stats import Estimate
+from ibr.camera import Camera
 from ibr.atomic import write_text_atomic
 
 FORMAT = 1
 _FRAME_FIELDS = ("psnr", "ssim", "flip", "tear_coverage", "psnr_geometry", "ssim_geometry", "flip_geometry")
+POSE = ("eye", "forward", "up")
+"""The camera fields each frame's entry carries (3 numbers each; forward and up as the path gives them)."""
+CSV_COLUMNS = ("frame", "strategy", *_FRAME_FIELDS, "ms_synthesis", "ms_total",
+               *(f"{v}_{axis}" for v in POSE for axis in "xyz"))
+"""The columns of frames.csv: one row per frame and strategy (the reference rows included); an undefined
+number is an empty cell (metrics.json gives its reason)."""
 
 
 def _num(x) -> float | None:
@@ -55,9 +68,14 @@ def _put_estimate(d: dict, key: str, e: Estimate, *, ci: bool = True) -> None:
         d[f"{key}_ci95"] = [_num(e.lo), _num(e.hi)]
 
 
-def _frame_doc(f: FrameScore) -> dict:
-    """One frame's entry of a strategy's ``per_frame`` list."""
-    d: dict = {}
+def _pose(camera: Camera | None) -> dict:
+    """A frame's camera pose (`POSE`), or nothing where the run recorded no cameras."""
+    return {} if camera is None else {k: list(getattr(camera, k)) for k in POSE}
+
+
+def _frame_doc(i: int, f: FrameScore, camera: Camera | None) -> dict:
+    """Frame ``i``'s entry of a strategy's ``per_frame`` list: its index, camera pose and scores."""
+    d: dict = {"frame": i, **_pose(camera)}
     for key in _FRAME_FIELDS:
         _put_value(d, key, getattr(f, key))
     d["ms_synthesis"], d["ms_total"] = _num(f.ms_synthesis), _num(f.ms_total)
@@ -107,8 +125,9 @@ def _second_node_doc(d: dict, s: SecondNode | None) -> None:
     _put_value(d["second_node"], "psnr_nearest_alone", s.psnr_nearest_alone)
 
 
-def _strategy_doc(s: StrategyResult, render_ms: float | None, *, per_frame: bool) -> dict:
-    """A strategy's entry of ``strategies`` (``render_ms``: Mitsuba's mean time per frame, for the ratio)."""
+def _strategy_doc(s: StrategyResult, render_ms: float | None, cameras: tuple[Camera, ...], *, per_frame: bool) -> dict:
+    """A strategy's entry of ``strategies`` (``render_ms``: Mitsuba's mean time per frame, for the ratio;
+    ``cameras``: each frame's, or none)."""
     d: dict = {"source": s.source}
     for key in ("psnr", "ssim", "flip", "tear_coverage"):
         _put_estimate(d, key, getattr(s, key))
@@ -122,7 +141,7 @@ def _strategy_doc(s: StrategyResult, render_ms: float | None, *, per_frame: bool
     d["budget"] = None if s.budget is None else _budget_doc(s.budget)
     _second_node_doc(d, s.second_node)
     if per_frame:
-        d["per_frame"] = [_frame_doc(f) for f in s.frames]
+        d["per_frame"] = [_frame_doc(i, f, cameras[i] if cameras else None) for i, f in enumerate(s.frames)]
     return d
 
 
@@ -158,14 +177,29 @@ def to_document(result: RunResult, *, per_frame: bool = True) -> dict:
     doc["noise_floor"] = nf
     render_ms = result.render_ms_per_frame.mean
     doc["render_ms_per_frame"] = _num(render_ms)
-    doc["strategies"] = {s.name: _strategy_doc(s, render_ms, per_frame=per_frame) for s in result.strategies}
-    doc["reference"] = {s.name: _strategy_doc(s, render_ms, per_frame=per_frame) for s in result.reference}
+    cams = result.cameras
+    doc["strategies"] = {s.name: _strategy_doc(s, render_ms, cams, per_frame=per_frame) for s in result.strategies}
+    doc["reference"] = {s.name: _strategy_doc(s, render_ms, cams, per_frame=per_frame) for s in result.reference}
     doc["comparisons"] = _comparison_docs(result)
     doc["single_node_tear_coverage"] = {
         str(k): [_num(v.value) for v in vals] for k, vals in zip(result.single_node_nodes, result.single_node_tears)}
     if per_frame:
         doc["path_eyes"] = [list(e) for e in result.eyes]
     return doc
+
+
+def frames_csv(result: RunResult) -> str:
+    """frames.csv (`CSV_COLUMNS`): every strategy's, then the reference's, scores frame by frame with the pose."""
+    buf = io.StringIO()
+    out = csv.writer(buf, lineterminator="\n")
+    out.writerow(CSV_COLUMNS)
+    cell = lambda x: "" if x is None or not math.isfinite(x) else repr(float(x))
+    for s in result.strategies + result.reference:
+        for i, f in enumerate(s.frames):
+            pose = [cell(x) for k in POSE for x in getattr(result.cameras[i], k)] if result.cameras else [""] * 9
+            out.writerow([i, s.name, *(cell(getattr(f, k).value) for k in _FRAME_FIELDS), cell(f.ms_synthesis),
+                          cell(f.ms_total), *pose])
+    return buf.getvalue()
 
 
 def write_json(path: Path, doc: dict) -> None:
@@ -179,7 +213,10 @@ def read_json(path: Path, what: str = "baseline") -> dict:
     try:
         doc = json.loads(path.read_text())
     except FileNotFoundError:
-        raise UserError(f"{what} {path} does not exist; create it with --update-baseline") from None
+        committed = COMMITTED_BASELINES / path.name
+        hint = f" (the committed baseline of that name is {committed})" if committed.is_file() else ""
+        raise UserError(f"{what} {path} does not exist{hint}; pass its path, or create it with "
+                        "--update-baseline") from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as e:  # nesting too deep
         raise UserError(f"{what} {path} is not readable JSON ({e}); fix it or rewrite it with --update-baseline") \
             from None

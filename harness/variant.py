@@ -1,17 +1,31 @@
-"""Choosing the Mitsuba variant: ``llvm_ad_rgb`` when it really renders here, else ``scalar_rgb``."""
+"""Choosing the Mitsuba variant: ``cuda_ad_rgb`` where a GPU renders, else ``llvm_ad_rgb`` where it
+really renders here, else ``scalar_rgb``.
+
+The same probe serves a Dask worker (`harness.cluster`): each worker checks, once per process, that
+it renders the run's variant before it takes a task.
+"""
 from __future__ import annotations
 
+import ctypes.util
+import os
 import subprocess
 import sys
 import warnings
 
 from harness.errors import UserError
 
+GPU = "cuda_ad_rgb"
+"""The variant chosen first, where a CUDA GPU renders it."""
 PREFERRED = "llvm_ad_rgb"
+"""The CPU variant chosen where no GPU renders."""
 FALLBACK = "scalar_rgb"
+"""The variant left where neither renders (slow)."""
+ORDER = (GPU, PREFERRED)
+"""The variants `resolve_variant` tries, best first, before `FALLBACK`."""
 
-# A bad libLLVM aborts the process on the first render (not a Python exception), so the probe
-# renders a tiny scene in a child process and only its exit status is trusted.
+# A bad libLLVM aborts the process on the first render (not a Python exception), and a missing GPU
+# fails inside Dr.Jit's start-up, so the probe renders a tiny scene in a child process and only its
+# exit status is trusted.
 _PROBE = """
 import sys, mitsuba as mi
 mi.set_variant(sys.argv[1])
@@ -28,14 +42,34 @@ _warned: list[str] = []
 """Variants whose fallback warning was already given (warn once per process)."""
 
 
-def _probe(variant: str) -> bool:
+def _may_have_cuda() -> bool:
+    """Whether a CUDA driver may be here: the library Dr.Jit loads (``libcuda``, or the one
+    ``DRJIT_LIBCUDA_PATH`` names) or NVIDIA's device node; without either the CUDA probe cannot
+    succeed, so it is not started (it would cost every command a second)."""
+    return (bool(os.environ.get("DRJIT_LIBCUDA_PATH")) or os.path.exists("/dev/nvidiactl")
+            or ctypes.util.find_library("cuda") is not None)
+
+
+def renders(variant: str) -> bool:
+    """Whether Mitsuba renders with ``variant`` in this environment (a probe render in a child process,
+    once per process and variant)."""
     if variant not in _probed:
+        if variant.startswith("cuda") and not _may_have_cuda():
+            _probed[variant] = False
+            return False
         try:
             r = subprocess.run([sys.executable, "-c", _PROBE, variant], capture_output=True, timeout=300)
             _probed[variant] = r.returncode == 0
         except subprocess.TimeoutExpired:
             _probed[variant] = False
     return _probed[variant]
+
+
+def best_variant() -> str:
+    """The first of `ORDER` that Mitsuba ships and `renders` here, else `FALLBACK`; activates nothing."""
+    import mitsuba as mi
+
+    return next((v for v in ORDER if v in mi.variants() and renders(v)), FALLBACK)
 
 
 def resolve_variant(requested: str | None = None) -> str:
@@ -45,8 +79,8 @@ def resolve_variant(requested: str | None = None) -> str:
     ----------
     requested : str or None
         A variant name (the CLI's ``--variant``); used as given, without the fallback.
-        None picks ``llvm_ad_rgb`` if a probe render in a subprocess succeeds, else
-        ``scalar_rgb`` with a warning.
+        None picks `best_variant`: ``cuda_ad_rgb`` where its probe renders, else ``llvm_ad_rgb``
+        where its probe renders, else ``scalar_rgb`` with a warning.
     """
     import mitsuba as mi
 
@@ -59,7 +93,7 @@ def resolve_variant(requested: str | None = None) -> str:
             raise UserError(f"Mitsuba variant {requested!r} is not usable here ({e}); choose one of: "
                             + ", ".join(mi.variants())) from None
         return requested
-    variant = PREFERRED if PREFERRED in mi.variants() and _probe(PREFERRED) else FALLBACK
+    variant = best_variant()
     if variant == FALLBACK and PREFERRED not in _warned:
         _warned.append(PREFERRED)
         warnings.warn(f"Mitsuba variant {PREFERRED} does not render here (bad or missing libLLVM); "

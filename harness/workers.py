@@ -17,10 +17,12 @@ PR_SET_PDEATHSIG = 1
 """Linux prctl(2) option: the signal this process gets when its parent dies."""
 WATCH_INTERVAL_S = 0.5
 """Where prctl is missing, how often a worker checks that its parent is alive."""
-OMP_ENV = {"OMP_WAIT_POLICY": "PASSIVE"}
-"""OpenMP settings for processes that score: FLIP's OpenMP threads otherwise spin between calls and
-starve llvmpipe and each other (measured on 2 cores: warm stonehenge/paper 4:52 -> 3:47, same numbers).
-Set before the OpenMP runtime loads; a value the user set wins."""
+OMP_ENV = {"OMP_WAIT_POLICY": "PASSIVE", "OPENBLAS_NUM_THREADS": "1"}
+"""Thread settings for processes that score: OpenMP threads (the SciPy stack's) otherwise spin between calls
+and starve llvmpipe and each other (measured on 2 cores: warm stonehenge/paper 4:52 -> 3:47, same numbers);
+OpenBLAS's threads, which `harness.flip`'s filters run on, spin-wait the same way: on the shared 2-core
+machine one 256 x 256 filter pass took 7 ms with two threads, 0.6 ms with one. Set before the runtimes load
+(the command line does it first thing); a value the user set wins."""
 
 
 def quiet_openmp() -> None:

@@ -15,7 +15,7 @@ Vec3 = tuple[float, float, float]
 def _unit(v: np.ndarray, what: str) -> np.ndarray:
     n = float(np.linalg.norm(v))
     if not math.isfinite(n) or n < tol.unit:
-        raise InputError(f"{what} must be a finite non-zero vector, got {tuple(v)}; give a direction")
+        raise InputError(f"{what} must be a finite non-zero vector, got {tuple(v.tolist())}; give a direction")
     return v / n
 
 
@@ -40,7 +40,7 @@ class Camera:
         for name in ("eye", "forward", "up"):
             v = np.asarray(getattr(self, name), dtype=np.float64)
             if v.shape != (3,) or not np.all(np.isfinite(v)):
-                raise InputError(f"camera {name} must be 3 finite numbers, got {getattr(self, name)!r}")
+                raise InputError(f"camera {name} must be 3 finite numbers, got {v.tolist()}")
             object.__setattr__(self, name, tuple(float(x) for x in v))
         if not (0.0 < float(self.fov) < 180.0):
             raise InputError(f"camera fov must be in (0, 180) degrees, got {self.fov}")

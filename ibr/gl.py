@@ -39,7 +39,7 @@ def renderer_name() -> str:
 
 
 def readback(fbo: moderngl.Framebuffer, *, attachment: int = 0, components: int = 4,
-             dtype: str = "f4") -> np.ndarray:
+             dtype: str = "f4", out: np.ndarray | None = None) -> np.ndarray:
     """Read one attachment of ``fbo`` as a top-down H x W x C numpy array.
 
     Parameters
@@ -50,14 +50,18 @@ def readback(fbo: moderngl.Framebuffer, *, attachment: int = 0, components: int 
         Colour attachment index, or -1 for the depth attachment (then ``components`` must be 1
         and ``dtype`` ``"f4"``; values are the depth buffer's [0, 1] window depth).
     components : int
-        Channels to read, 1 to 4.
+        Channels to read, 1 to 4 (the first ones of the attachment).
     dtype : str
         moderngl dtype: ``"f4"``, ``"u1"``, ``"i4"`` or ``"u4"``.
+    out : numpy.ndarray, optional
+        A C-contiguous (H, W, components) array of that dtype to read into, kept between frames:
+        a frame's fresh arrays cost page faults (at 512 x 512 they were most of a view's readback).
+        The result is then a top-down view of ``out``, valid until its next use.
 
     Returns
     -------
     numpy.ndarray, shape (H, W, components)
-        Row 0 is the top of the image.
+        Row 0 is the top of the image; writable and C-ordered unless ``out`` was given.
     """
     if dtype not in _DTYPES:
         raise ValueError(f"readback dtype must be one of {sorted(_DTYPES)}, got {dtype!r}")
@@ -66,9 +70,15 @@ def readback(fbo: moderngl.Framebuffer, *, attachment: int = 0, components: int 
     if attachment == -1 and (components != 1 or dtype != "f4"):
         raise ValueError("depth readback (attachment=-1) needs components=1 and dtype='f4'")
     w, h = fbo.size
-    raw = fbo.read(attachment=attachment, components=components, dtype=dtype)
-    # Copied so callers get a writable, C-ordered array independent of moderngl's buffer.
-    return np.ascontiguousarray(np.frombuffer(raw, dtype=_DTYPES[dtype]).reshape(h, w, components)[::-1])
+    if out is None:
+        raw = fbo.read(attachment=attachment, components=components, dtype=dtype)
+        # Copied so callers get a writable, C-ordered array independent of moderngl's buffer.
+        return np.ascontiguousarray(np.frombuffer(raw, dtype=_DTYPES[dtype]).reshape(h, w, components)[::-1])
+    if out.shape != (h, w, components) or out.dtype != _DTYPES[dtype] or not out.flags.c_contiguous:
+        raise ValueError(f"readback out must be a C-contiguous {(h, w, components)} {np.dtype(_DTYPES[dtype])} "
+                         f"array, got {out.shape} {out.dtype}")
+    fbo.read_into(out, components=components, attachment=attachment, dtype=dtype)
+    return out[::-1]
 
 
 def release_framebuffer(fbo: moderngl.Framebuffer, *attachments) -> None:

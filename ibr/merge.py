@@ -1,6 +1,6 @@
 """Combining nodes into one view: the paper's four strategies (section 6) and two later ones.
 
-Strategies, by name:
+The built-in strategies (`ibr.strategies.BUILTINS`; plugins register more), by name:
 
 - ``mesh_layering`` (paper 6.1): the nearest node first; each next node only fills what the
   nodes before it left without real geometry (z-buffered within a node). An occlusion query on
@@ -35,6 +35,8 @@ colour, the tear mask (pixels that no node covered with real geometry, before ga
 per-pixel contribution of each node. Where every weight is zero, a pixel falls back to an even
 average of its close samples; no division is left undefined, so outputs are never NaN.
 
+Each strategy is a record of `ibr.strategies` (its node count, node weights and GLSL merge function);
+its merge shader is generated from the record, so a plugin's strategy runs exactly as a built-in does.
 Only the merge pass differs between strategies: `Synthesizer.render_many` rasterizes each node of a
 frame once and runs every strategy's merge on the same slots, with views equal to `Synthesizer.render`'s
 for each strategy alone (see there for how skipped nodes and timings are kept).
@@ -52,27 +54,15 @@ from ibr.camera import Camera
 from ibr.errors import InputError
 from ibr.gl import readback, release_framebuffer
 from ibr.mesh import Mesh
-from ibr.navigate import STRATEGIES, WorkingSet, nearest_nodes, node_weights
+from ibr.navigate import WorkingSet, nearest_nodes
 from ibr.node import Node
-from ibr.reproject import (COVERAGE_GLSL, FULLSCREEN_VERTEX_SHADER, GpuNode, NodeView, draw, glsl_constants, render,
+from ibr.reproject import (COVERAGE_GLSL, FULLSCREEN_VERTEX_SHADER, GpuNode, NodeView, Targets, draw, render,
                            shared_near_far)
+# The registry's views keep their old names here: STRATEGIES, PAPER_STRATEGIES and SOURCES.
+from ibr.strategies import (FLAG_BACKGROUND, FLAG_TEAR, MAX_NODES, PAPER_STRATEGIES, SOURCES, STRATEGIES,  # noqa: F401
+                            Strategy, WeightParams, compile_merge, registered)
+from ibr.strategies import get as get_strategy
 from ibr.tol import tol
-
-PAPER_STRATEGIES = STRATEGIES[:4]
-"""The four strategies of the paper's section 6, in its order."""
-SOURCES = {
-    "mesh_layering": "Darsa et al. 1997, section 6.1",
-    "binary_merge": "Darsa et al. 1997, section 6.2",
-    "weighted_blending": "Darsa et al. 1997, section 6.3",
-    "positional_weighted": "Darsa et al. 1997, section 6.4",
-    "soft_z": "MPEG RVS (Fachada et al., ICIP 2018) / TMIV blending weights",
-    "smooth_knn": "Unstructured Lumigraph Rendering (Buehler et al., SIGGRAPH 2001)",
-}
-MAX_NODES = 4
-"""Most nodes one view combines (the merge shader's texture slots)."""
-_CODE = {name: i for i, name in enumerate(STRATEGIES)}
-_FLAG_REAL, _FLAG_TEAR, _FLAG_BACKGROUND = 0, 1, 2
-"""What the merge shader says of each output pixel: real geometry, a visibility gap, the background."""
 
 
 @dataclass(frozen=True)
@@ -135,112 +125,6 @@ class View:
     """Wall time including readback."""
 
 
-_MERGE_FS = """
-#version 430
-uniform sampler2D col[4];   // rgb, coverage (ibr.reproject's codes)
-uniform sampler2D dat[4];   // planar depth, quality, stretch, node id
-// Compile-time constants (one program per node count and strategy): llvmpipe then unrolls the
-// loops and keeps the per-slot arrays in registers, where uniforms made it index memory.
-const int n = %N%;
-const int strategy = %STRATEGY%;
-uniform float node_w[4];
-uniform float depth_tol;
-uniform float soft_sigma;
-uniform vec3 soft_exp;
-layout(location = 0) out vec4 out_color;   // rgb, output flag
-layout(location = 1) out vec4 out_weight;  // weight of each slot
-const float BIG = 3.0e38;
-%COVERAGE%
-%FLAGS%
-void main() {
-    ivec2 p = ivec2(gl_FragCoord.xy);
-    vec4 c[4];
-    vec4 d[4];
-    for (int i = 0; i < n; ++i) { c[i] = texelFetch(col[i], p, 0); d[i] = texelFetch(dat[i], p, 0); }
-    // Nodes with zero view weight only fill gaps: find whether any preferred node covers the pixel.
-    bool real[4];
-    bool any_pref = false;
-    bool any_real = false;
-    bool sky_before = false;
-    for (int i = 0; i < n; ++i) {
-        // A skirt triangle may reach up to a sample past its silhouette: where a nearer node saw
-        // the sky in this direction, that node's sky outranks it.
-        real[i] = coverage_is(c[i].a, COVERAGE_REAL) && !(sky_before && coverage_skirt(c[i].a));
-        sky_before = sky_before || coverage_is(c[i].a, COVERAGE_BACKGROUND) || coverage_sky_fill(c[i].a);
-        any_real = any_real || real[i];
-        any_pref = any_pref || (real[i] && node_w[i] > 0.0);
-    }
-    float w[4] = float[4](0.0, 0.0, 0.0, 0.0);
-    float flag = FLAG_REAL;
-    if (!any_real) {
-        // No real geometry: the nearest node's own word for the pixel, a gap fill (it lies between
-        // two surfaces that node saw) or its sky; the sky of a farther node is seen along the
-        // direction from there, not from this eye, so it does not outrank a nearer node's gap.
-        flag = FLAG_TEAR;
-        for (int i = 0; i < n; ++i) {
-            bool sky = coverage_is(c[i].a, COVERAGE_BACKGROUND);
-            if (sky || coverage_is(c[i].a, COVERAGE_TEAR)) {
-                w[i] = 1.0;
-                flag = sky ? FLAG_BACKGROUND : FLAG_TEAR;
-                break;
-            }
-        }
-    } else if (strategy == 0) {
-        // Layering: the first node (nearest first) with real geometry.
-        for (int i = 0; i < n; ++i)
-            if (real[i]) { w[i] = 1.0; break; }
-    } else {
-        bool use[4];
-        float zmin = BIG;
-        for (int i = 0; i < n; ++i) {
-            use[i] = real[i] && (!any_pref || node_w[i] > 0.0);
-            if (use[i]) zmin = min(zmin, d[i].x);
-        }
-        float lim = zmin * (1.0 + depth_tol);
-        if (strategy == 1) {
-            int best = -1;
-            float qb = -1.0;
-            for (int i = 0; i < n; ++i)
-                if (use[i] && d[i].x <= lim && d[i].y > qb) { qb = d[i].y; best = i; }
-            w[best] = 1.0;
-        } else {
-            float sum = 0.0;
-            for (int i = 0; i < n; ++i) {
-                if (!use[i]) continue;
-                float wi;
-                if (strategy == 4) {
-                    float r = (d[i].x - zmin) / (soft_sigma * zmin);
-                    wi = exp(-r * r) * pow(max(d[i].z * d[i].y, %SOFT_FLOOR%), soft_exp.x)
-                       * pow(zmin / d[i].x, soft_exp.y) * node_w[i];
-                } else {
-                    wi = d[i].x <= lim ? d[i].y * (strategy == 2 ? 1.0 : node_w[i]) : 0.0;
-                }
-                w[i] = wi;
-                sum += wi;
-            }
-            if (sum > %EPS%) {
-                for (int i = 0; i < n; ++i) w[i] /= sum;
-            } else {
-                // Every weight vanished (grazing triangles, q = 0): an even average of the close samples.
-                float m = 0.0;
-                for (int i = 0; i < n; ++i) { w[i] = (use[i] && d[i].x <= lim) ? 1.0 : 0.0; m += w[i]; }
-                for (int i = 0; i < n; ++i) w[i] /= m;
-            }
-        }
-    }
-    vec3 rgb = vec3(0.0);
-    for (int i = 0; i < n; ++i) rgb += w[i] * c[i].rgb;
-    out_color = vec4(rgb, flag);
-    out_weight = vec4(w[0], w[1], w[2], w[3]);
-}
-"""
-_MERGE_FS = (_MERGE_FS.replace("%EPS%", repr(tol.weight_eps))
-             .replace("%SOFT_FLOOR%", repr(float(tol.soft_weight_floor)))
-             .replace("%COVERAGE%", COVERAGE_GLSL)
-             .replace("%FLAGS%", glsl_constants(FLAG_REAL=_FLAG_REAL, FLAG_TEAR=_FLAG_TEAR,
-                                                FLAG_BACKGROUND=_FLAG_BACKGROUND)))
-
-
 # The paper's stencil as an occlusion query: which pixels did the earlier nodes leave without real geometry?
 _PROBE_FS = """
 #version 430
@@ -265,16 +149,14 @@ def _set_array(uniform, values) -> None:
 
 
 class _Slots:
-    """Per output size: one float framebuffer per node slot, the merge output, and an empty slot."""
+    """Per output size: the render targets of each node slot (`ibr.reproject.Targets`; entries are
+    (framebuffer, (colour, data) textures, targets)), the merge output, and an empty slot."""
 
     def __init__(self, ctx: moderngl.Context, size: tuple[int, int]) -> None:
         self.slots = []
         for _ in range(MAX_NODES):
-            tex = [ctx.texture(size, 4, dtype="f4") for _ in range(2)]
-            for t in tex:
-                t.filter = (moderngl.NEAREST, moderngl.NEAREST)
-            depth = ctx.depth_renderbuffer(size)
-            self.slots.append((ctx.framebuffer(tex, depth), tex, depth))
+            targets = Targets(ctx, size)
+            self.slots.append((targets.framebuffer, (targets.color, targets.data), targets))
         self.out_tex = [ctx.renderbuffer(size, 4, dtype="f4") for _ in range(2)]
         self.out = ctx.framebuffer(self.out_tex)
         # What a cleared slot holds: the merge reads these for a node its strategy skipped.
@@ -284,8 +166,8 @@ class _Slots:
             t.filter = (moderngl.NEAREST, moderngl.NEAREST)
 
     def release(self) -> None:
-        for fbo, tex, depth in self.slots:
-            release_framebuffer(fbo, depth, *tex)
+        for _, _, targets in self.slots:
+            targets.release()
         release_framebuffer(self.out, *self.out_tex)
         for t in self.empty:
             t.release()
@@ -313,8 +195,8 @@ class Synthesizer:
         self.ctx = ctx
         self.options = options
         self.working_set = WorkingSet(ctx, nodes, meshes,
-                                      capacity=max(options.nodes_per_view, options.knn_k - 1))
-        self._merge: dict[tuple[int, int], tuple[moderngl.Program, moderngl.VertexArray]] = {}
+                                      capacity=max(s.node_count(options) for s in registered()))
+        self._merge: dict[tuple[Strategy, int], tuple[moderngl.Program, moderngl.VertexArray]] = {}
         self.probe = ctx.program(vertex_shader=FULLSCREEN_VERTEX_SHADER, fragment_shader=_PROBE_FS)
         self.probe["masks"].value = (1, 2, 3)
         self.probe_vao = ctx.vertex_array(self.probe, [])
@@ -328,8 +210,7 @@ class Synthesizer:
 
     def select(self, eye, strategy: str) -> np.ndarray:
         """Indices of the nodes a view from ``eye`` combines with ``strategy``, nearest first."""
-        k = self.options.knn_k - 1 if strategy == "smooth_knn" else self.options.nodes_per_view
-        return nearest_nodes(self.working_set.centers, eye, max(k, 1))
+        return nearest_nodes(self.working_set.centers, eye, get_strategy(strategy).node_count(self.options))
 
     def render(self, camera: Camera, strategy: str) -> View:
         """Synthesize the view of ``camera`` with ``strategy`` (`render_many` with that strategy alone:
@@ -339,10 +220,10 @@ class Synthesizer:
     def render_many(self, camera: Camera, strategies: Sequence[str]) -> tuple[View, ...]:
         """Synthesize the view of ``camera`` with each of ``strategies``, rasterizing each node once.
 
-        Strategies that draw the same nodes in the same order (every strategy but ``smooth_knn`` draws
-        the ``nodes_per_view`` nearest; ``smooth_knn`` the ``knn_k - 1`` nearest, the same ones with the
-        default options) share one rasterization: each node is drawn once into its slot under the
-        near and far planes of that node set, then each strategy runs its own merge pass on the slots.
+        Strategies that draw the same nodes in the same order (``Strategy.nodes``: every built-in but
+        ``smooth_knn`` draws the ``nodes_per_view`` nearest; ``smooth_knn`` the ``knn_k - 1`` nearest, the
+        same ones with the default options) share one rasterization: each node is drawn once into its slot
+        under the near and far planes of that node set, then each strategy runs its own merge pass on the slots.
 
         The views equal what `render` returns for each strategy alone, exactly (colour, masks,
         contributions, nodes, faces and triangles drawn, ``nodes_skipped``): a node is drawn once when
@@ -361,7 +242,7 @@ class Synthesizer:
         camera : Camera
             The view; its resolution sets the output size.
         strategies : sequence of str
-            Names from `STRATEGIES` (a name may repeat).
+            Registered strategy names (`ibr.strategies.names`; a name may repeat).
 
         Returns
         -------
@@ -369,9 +250,7 @@ class Synthesizer:
             One per strategy, in the order given.
         """
         strategies = tuple(strategies)
-        for strategy in strategies:
-            if strategy not in _CODE:
-                raise InputError(f"unknown strategy {strategy!r}; choose one of {', '.join(STRATEGIES)}")
+        records = [get_strategy(s) for s in strategies]
         t0 = time.perf_counter()
         plans = [self._nodes_and_weights(camera.eye, s) for s in strategies]
         groups: dict[tuple[int, ...], list[int]] = {}
@@ -380,9 +259,9 @@ class Synthesizer:
         slots = self._slots_for(camera)
         views: list[View | None] = [None] * len(strategies)
         for order, members in groups.items():
+            self.working_set.reserve(len(order))  # a strategy registered after this synthesizer was made
             gpu = self.working_set.acquire(order)
-            drawn = self._draw_nodes(gpu, camera, slots,
-                                     [(plans[m][1], strategies[m] == "mesh_layering") for m in members])
+            drawn = self._draw_nodes(gpu, camera, slots, [(plans[m][1], records[m].layered) for m in members])
             self.ctx.finish()
             t1 = time.perf_counter()
             share = (t1 - t0) / len(members)
@@ -405,8 +284,8 @@ class Synthesizer:
         t3 = time.perf_counter()
         flag = np.rint(rgba[..., 3])
         synthesis = shared_s + (t2 - tm)
-        return View(color=np.ascontiguousarray(rgba[..., :3]), tear=flag == _FLAG_TEAR,
-                    background=flag == _FLAG_BACKGROUND, contributions=np.ascontiguousarray(wts),
+        return View(color=np.ascontiguousarray(rgba[..., :3]), tear=flag == FLAG_TEAR,
+                    background=flag == FLAG_BACKGROUND, contributions=np.ascontiguousarray(wts),
                     nodes=order, faces_drawn=faces, triangles_drawn=triangles, nodes_skipped=len(skipped),
                     seconds_synthesis=synthesis, seconds_total=synthesis + (t3 - t2))
 
@@ -432,13 +311,13 @@ class Synthesizer:
         return render(g, camera)
 
     def _nodes_and_weights(self, eye, strategy: str) -> tuple[np.ndarray, np.ndarray]:
-        """The nodes a view from ``eye`` draws (nearest first) and their `node_weights`."""
+        """The nodes a view from ``eye`` draws (nearest first) and their weights (``Strategy.weights``)."""
         opt = self.options
         order = self.select(eye, strategy)
         # smooth_knn weights need the k-th node's distance, which is not drawn.
-        ring = nearest_nodes(self.working_set.centers, eye, opt.knn_k)
-        weights = node_weights(self.working_set.centers[ring], eye, strategy, knn_k=opt.knn_k,
-                               cam_exponent=opt.soft_exponents[2])[: len(order)]
+        ring = nearest_nodes(self.working_set.centers, eye, max(opt.knn_k, len(order)))
+        params = WeightParams(knn_k=opt.knn_k, cam_exponent=opt.soft_exponents[2])
+        weights = get_strategy(strategy).node_weights(self.working_set.centers[ring], eye, params)[: len(order)]
         return order, weights
 
     def _slots_for(self, camera: Camera) -> _Slots:
@@ -459,7 +338,7 @@ class Synthesizer:
         tris = [0] * len(plans)
         skipped: list[set[int]] = [set() for _ in plans]
         for i, g in enumerate(gpu):
-            fbo, tex, _ = slots.slots[i]
+            fbo, _, targets = slots.slots[i]
             fbo.use()  # the probes' target: they count samples and leave nothing the merge reads
             # A node that only fills gaps (every later node in layering; a zero-weight node in a
             # blend) is skipped when the earlier nodes that outrank it left no gap. A slot a plan
@@ -482,7 +361,7 @@ class Synthesizer:
             fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
             # Drawn unmasked: the merge ignores what masks would hide, and on llvmpipe a masked
             # draw cost more than a full one (benchmarks/merge_bench.py).
-            f, t = draw(g, camera, planes, fill_gaps=opt.fill_gaps)
+            f, t = draw(g, camera, planes, targets, fill_gaps=opt.fill_gaps)
             for m in users:
                 faces[m] += f
                 tris[m] += t
@@ -495,7 +374,7 @@ class Synthesizer:
         opt = self.options
         self.ctx.disable(moderngl.DEPTH_TEST)
         slots.out.use()
-        prog, vao = self._merge_program(n, _CODE[strategy])
+        prog, vao = self._merge_program(get_strategy(strategy), n)
         # The compiler drops the uniforms (and trailing array slots) a strategy does not read.
         if "node_w" in prog:
             _set_array(prog["node_w"], [float(x) for x in weights])
@@ -509,16 +388,16 @@ class Synthesizer:
             tex[1].use(2 * i + 1)
         vao.render(moderngl.TRIANGLES, vertices=3)
 
-    def _merge_program(self, n: int, code: int) -> tuple[moderngl.Program, moderngl.VertexArray]:
-        """The merge program for ``n`` nodes and strategy number ``code`` (compiled on first use)."""
-        entry = self._merge.get((n, code))
+    def _merge_program(self, strategy: Strategy, n: int) -> tuple[moderngl.Program, moderngl.VertexArray]:
+        """The merge program of ``strategy`` for ``n`` nodes (compiled on first use; `InputError` if it
+        does not compile)."""
+        entry = self._merge.get((strategy, n))
         if entry is None:
-            src = _MERGE_FS.replace("%N%", str(n)).replace("%STRATEGY%", str(code))
-            prog = self.ctx.program(vertex_shader=FULLSCREEN_VERTEX_SHADER, fragment_shader=src)
+            prog = compile_merge(self.ctx, strategy, n)
             for name, first in (("col", 0), ("dat", 1)):
                 if name in prog:
                     _set_array(prog[name], range(first, 2 * MAX_NODES, 2))
-            entry = self._merge[(n, code)] = (prog, self.ctx.vertex_array(prog, []))
+            entry = self._merge[(strategy, n)] = (prog, self.ctx.vertex_array(prog, []))
         return entry
 
     def _has_gap(self, masks) -> bool:

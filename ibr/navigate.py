@@ -12,11 +12,7 @@ from ibr.errors import InputError
 from ibr.mesh import Mesh
 from ibr.node import Node
 from ibr.reproject import GpuNode
-from ibr.tol import tol
-
-STRATEGIES = ("mesh_layering", "binary_merge", "weighted_blending", "positional_weighted", "soft_z",
-              "smooth_knn")
-"""Names of the merge strategies (`ibr.merge` describes them), in the merge shader's numbering."""
+from ibr.strategies import WeightParams, get
 
 
 def nearest_nodes(centers: np.ndarray, eye, k: int) -> np.ndarray:
@@ -30,7 +26,8 @@ def nearest_nodes(centers: np.ndarray, eye, k: int) -> np.ndarray:
 
 def node_weights(centers: np.ndarray, eye, strategy: str, *, knn_k: int = 3,
                  cam_exponent: float = 1.0) -> np.ndarray:
-    """The view-dependent (per node, not per pixel) weights of a strategy for the given nodes.
+    """The view-dependent (per node, not per pixel) weights of a strategy for the given nodes
+    (its ``Strategy.weights``).
 
     Parameters
     ----------
@@ -39,7 +36,7 @@ def node_weights(centers: np.ndarray, eye, strategy: str, *, knn_k: int = 3,
     eye : array_like, shape (3,)
         The observer.
     strategy : str
-        One of `STRATEGIES`.
+        A registered strategy's name (`ibr.strategies.names`).
     knn_k : int, keyword-only
         smooth_knn's k: the weight reaches zero at the distance of the k-th nearest node.
     cam_exponent : float, keyword-only
@@ -48,32 +45,9 @@ def node_weights(centers: np.ndarray, eye, strategy: str, *, knn_k: int = 3,
     Returns
     -------
     ndarray, shape (n,)
-        Non-negative weights; they sum to 1 (positional, smooth_knn, soft_z) or are all 1.
+        Non-negative weights; for the built-ins they sum to 1 (positional, smooth_knn, soft_z) or are all 1.
     """
-    c = np.asarray(centers, dtype=np.float64).reshape(-1, 3)
-    d = np.linalg.norm(c - np.asarray(eye, dtype=np.float64), axis=1)
-    n = len(d)
-    if strategy in ("mesh_layering", "binary_merge", "weighted_blending"):
-        return np.ones(n)
-    scale = max(float(d.max()), 1.0) * tol.at_node_rel
-    if strategy == "positional_weighted":
-        at = d <= scale
-        if at.any():  # at a node centre: that node alone (two nodes at one centre share equally)
-            return at / at.sum()
-        w = 1.0 / d
-        return w / w.sum()
-    if strategy == "soft_z":
-        w = 1.0 / np.maximum(d, scale) ** cam_exponent
-        return w / w.sum()
-    if strategy == "smooth_knn":
-        # Weights fall to zero at the k-th nearest node's distance (beyond the last node: twice its
-        # distance), so a node entering or leaving the k-set does so with weight 0.
-        thr = d[knn_k - 1] if n >= knn_k else 2.0 * float(d.max()) + scale
-        w = np.clip(1.0 - d / max(thr, scale), 0.0, None)
-        if w.sum() <= 0:
-            w = (d <= d.min() + scale).astype(np.float64)
-        return w / w.sum()
-    raise InputError(f"unknown strategy {strategy!r}; choose one of {', '.join(STRATEGIES)}")
+    return get(strategy).node_weights(centers, eye, WeightParams(knn_k=knn_k, cam_exponent=cam_exponent))
 
 
 class WorkingSet:
@@ -103,6 +77,10 @@ class WorkingSet:
         self.uploads = 0
         """Number of node uploads so far (a path that keeps its nodes uploads each once)."""
         self._live: OrderedDict[int, GpuNode] = OrderedDict()
+
+    def reserve(self, k: int) -> None:
+        """Hold at least ``k`` nodes from now on."""
+        self.capacity = max(self.capacity, int(k))
 
     def acquire(self, indices: Sequence[int]) -> list[GpuNode]:
         """The uploaded nodes for ``indices`` (in that order), uploading only the ones missing."""

@@ -44,7 +44,7 @@ class Node:
     def __post_init__(self) -> None:
         c = np.asarray(self.center, dtype=np.float64)
         if c.shape != (3,) or not np.all(np.isfinite(c)):
-            raise InputError(f"node centre must be 3 finite numbers, got {self.center!r}")
+            raise InputError(f"node centre must be 3 finite numbers, got {c.tolist()}")
         object.__setattr__(self, "center", c)
         color = np.asarray(self.color, dtype=np.float32)
         if color.ndim != 4 or color.shape[0] != 6 or color.shape[1] != color.shape[2] or color.shape[3] != 3:

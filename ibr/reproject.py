@@ -19,11 +19,19 @@ derivatives of the position (the triangle's exact plane). Fetching per-triangle 
 ``gl_PrimitiveID`` cost ~1 ms per 30K-triangle frame on llvmpipe; duplicating vertices, more.
 
 Depth: moderngl only offers a 24-bit fixed-point depth buffer (no float depth, no clip control for
-reversed Z), so the shader writes a logarithmic depth, ``log(z / near) / log(far / near)``, into
+reversed Z; llvmpipe has both extensions, moderngl 5.13 exposes neither), so the shader writes a logarithmic depth, ``log(z / near) / log(far / near)``, into
 ``gl_FragDepth``: its resolution is a constant *relative* step, ``log(far / near) / 2**24``
 (8e-7 for far / near = 1e6), at every distance and scene scale, where the hardware's hyperbolic
 depth loses everything far from the near plane and a linear one everything close to the eye.
 The ``depth`` output is the linear planar view depth in float32, written to a colour target.
+
+Cost (llvmpipe, 2 cores, one node of 30K triangles at 256 x 256, `harness.floor`): about 3x the
+plain untextured draw of the same triangles, nearly all of it in the fragment shader's texturing
+(the lookup with a per-pixel mip level, ~2 ms CPU, and the face, sample and mip arithmetic around
+it, ~4 ms), then the second float target (~1 ms) and the readback (~1 ms). ``gl_FragDepth`` and the
+geometry shader cost little there (little overdraw; few tears), and culling saves no time on
+llvmpipe, only triangles. Shading once per pixel after a geometry pass instead (deferred) measured
+the same: the per-pixel work, not the triangles' partly covered pixel blocks, is what costs.
 
 Numerics: vertices stay relative to the node centre (float32-safe); the model-view matrix is
 built in float64 from the camera relative to the centre and cast to float32 afterwards, so a
@@ -103,17 +111,14 @@ const vec3 AXIS[6] = vec3[6](%AXIS%);
 // On (or within float noise of) a cube edge the lowest-index face that holds data wins: x, then
 // y, then z, the face whose copy of a shared border sample the mesh's vertices hold too. Both
 // faces store the same ray there, but a renderer's two copies differ by noise and footprint.
+// Selects, not a loop with early returns: llvmpipe runs every lane through every branch.
 int cube_face(vec3 d) {
     vec3 a = abs(d);
-    float tie = max(a.x, max(a.y, a.z)) * (1.0 - %TIE%);
-    int major = -1;
-    for (int i = 0; i < 3; ++i) {
-        if (a[i] < tie) continue;
-        int k = 2 * i + (d[i] >= 0.0 ? 0 : 1);
-        if (((present >> k) & 1) != 0) return k;
-        if (major < 0) major = k;
-    }
-    return major;
+    bvec3 major = greaterThanEqual(a, vec3(max(a.x, max(a.y, a.z)) * (1.0 - %TIE%)));
+    ivec3 k = ivec3(0, 2, 4) + ivec3(not(greaterThanEqual(d, vec3(0.0))));
+    bvec3 held = notEqual((ivec3(present) >> k) & 1, ivec3(0));
+    bvec3 both = bvec3(major.x && held.x, major.y && held.y, major.z && held.z);
+    return both.x ? k.x : both.y ? k.y : both.z ? k.z : major.x ? k.x : major.y ? k.y : k.z;
 }
 // Continuous (column, row) sample index of direction d on face k.
 vec2 cube_xy(vec3 d, int k) {
@@ -402,8 +407,41 @@ class NodeView:
     """Wall time of `render`, culling, drawing and readback included."""
 
 
+class Targets:
+    """The render targets of one node's view at one size: ``color`` (rgb, coverage) and ``data``
+    (planar depth, quality, stretch, node id), float32 textures with nearest filtering that the merge
+    pass reads, and a depth buffer; `framebuffer` holds the three.
+
+    Parameters
+    ----------
+    ctx : moderngl.Context
+        The context.
+    size : tuple of int
+        (width, height) in pixels.
+    """
+
+    def __init__(self, ctx: moderngl.Context, size: tuple[int, int]) -> None:
+        self.color, self.data = (ctx.texture(size, 4, dtype="f4") for _ in range(2))
+        for tex in (self.color, self.data):
+            tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
+        self._depth = ctx.depth_renderbuffer(size)
+        self.framebuffer = ctx.framebuffer([self.color, self.data], self._depth)
+        # Readback memory kept between frames (`ibr.gl.readback`'s ``out``).
+        self._rgba = np.empty((size[1], size[0], 4), np.float32)
+        self._rgb = np.empty((size[1], size[0], 3), np.float32)
+
+    def clear(self) -> None:
+        """Empty the view (colour, data and coverage 0, depth 1) and bind `framebuffer`."""
+        self.framebuffer.use()
+        self.framebuffer.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+
+    def release(self) -> None:
+        """Free the framebuffer and its attachments."""
+        release_framebuffer(self.framebuffer, self.color, self.data, self._depth)
+
+
 class _Pipeline:
-    """The shader program and the framebuffers (one per output size) shared by all nodes of a context."""
+    """The shader programs and the render targets (one set per output size) shared by all nodes of a context."""
 
     def __init__(self, ctx: moderngl.Context) -> None:
         self.ctx = ctx
@@ -414,25 +452,21 @@ class _Pipeline:
             prog["faces"].value = 0
         self.background["depths"].value = 1
         self.background_vao = ctx.vertex_array(self.background, [])
-        self.framebuffers: dict[tuple[int, int], moderngl.Framebuffer] = {}
+        self._targets: dict[tuple[int, int], Targets] = {}
 
-    def framebuffer(self, width: int, height: int) -> moderngl.Framebuffer:
-        fbo = self.framebuffers.get((width, height))
-        if fbo is None:
-            size = (width, height)
-            attachments = [self.ctx.renderbuffer(size, 4, dtype="f4") for _ in range(2)]
-            fbo = self.ctx.framebuffer(attachments, self.ctx.depth_renderbuffer(size))
-            self.framebuffers[(width, height)] = fbo
-        return fbo
+    def targets(self, width: int, height: int) -> Targets:
+        """The targets `render` draws into at this size (made on first use)."""
+        t = self._targets.get((width, height))
+        if t is None:
+            t = self._targets[(width, height)] = Targets(self.ctx, (width, height))
+        return t
 
     def release(self) -> None:
-        for fbo in self.framebuffers.values():
-            release_framebuffer(fbo, *fbo.color_attachments, fbo.depth_attachment)
-        self.framebuffers.clear()
-        self.background_vao.release()
-        self.background.release()
-        self.program.release()
-        self.tear_program.release()
+        for t in self._targets.values():
+            t.release()
+        self._targets.clear()
+        for obj in (self.background_vao, self.background, self.program, self.tear_program):
+            obj.release()
 
 
 _CORNERS = np.stack(np.meshgrid([0, 1], [0, 1], [0, 1], indexing="ij"), -1).reshape(8, 3)
@@ -603,6 +637,11 @@ class GpuNode:
                     ranges.append((first, count, *flags))
         return ranges, nonempty
 
+    def vertex_array(self, program: moderngl.Program, position: str) -> moderngl.VertexArray:
+        """A vertex array of ``program`` over this node's own vertex and index buffers, with the
+        positions (centre-relative) in its attribute ``position`` (for measurements: `harness.floor`)."""
+        return self.ctx.vertex_array(program, [(self._vbo, "3f 12x", position)], self._ibo, index_element_size=4)
+
     def check_live(self) -> None:
         """Raise ValueError if this node was released (its GPU objects are gone)."""
         if self._released:
@@ -632,9 +671,9 @@ def shared_near_far(gpu_nodes, camera: Camera) -> tuple[float, float] | None:
     return max(min(p[0] for p in planes), NEAR_FLOOR * far), far
 
 
-def draw(gpu_node: GpuNode, camera: Camera, planes: tuple[float, float] | None, *, fill_gaps: bool = False,
-         cull: bool = True) -> tuple[int, int]:
-    """Draw ``gpu_node`` into the bound framebuffer (the two float targets of `render`, with depth).
+def draw(gpu_node: GpuNode, camera: Camera, planes: tuple[float, float] | None, targets: Targets, *,
+         fill_gaps: bool = False, cull: bool = True) -> tuple[int, int]:
+    """Draw ``gpu_node`` into ``targets``, cleared beforehand (`Targets.clear`).
 
     First the triangles, then the background (directions where the node saw nothing) where they
     left the depth buffer clear.
@@ -643,6 +682,7 @@ def draw(gpu_node: GpuNode, camera: Camera, planes: tuple[float, float] | None, 
     Returns (faces drawn, triangles drawn).
     """
     gpu_node.check_live()
+    targets.framebuffer.use()
     gpu_node.ctx.enable_only(moderngl.DEPTH_TEST)
     gpu_node._texture.use(0)
     faces = gpu_node._has_face.copy()
@@ -704,17 +744,22 @@ def _draw_triangles(gpu_node: GpuNode, camera: Camera, planes: tuple[float, floa
                                                                first=3 * first)
 
 
-def to_view(rgba: np.ndarray, data: np.ndarray, faces_drawn: int, triangles_drawn: int,
-            seconds: float) -> NodeView:
-    """A `NodeView` from the two targets read back top-down."""
-    coverage = np.rint(rgba[..., 3]).astype(np.uint8)  # rounds the skirt mark away
+def _read_view(targets: Targets, node_id: int, faces_drawn: int, triangles_drawn: int, t0: float) -> NodeView:
+    """A `NodeView` of drawn ``targets`` (``t0``: when `render` began). GL picks the channels: it
+    converts them far faster than numpy copies strided ones (4 ms at 512 x 512)."""
+    fbo = targets.framebuffer
+    # Codes and marks are exact small floats (c or c + 0.25): truncation rounds the skirt mark away.
+    coverage = readback(fbo, attachment=0, out=targets._rgba)[..., 3].astype(np.uint8)
+    color = np.ascontiguousarray(readback(fbo, attachment=0, components=3, out=targets._rgb))
+    data = readback(fbo, attachment=1, components=3, out=targets._rgb)
     empty = coverage == COVERAGE_NONE
-    depth = np.where(empty | (coverage == COVERAGE_BACKGROUND), np.float32(np.inf), data[..., 0])
-    node_id = np.where(empty, -1, np.rint(data[..., 3])).astype(np.int32)
-    return NodeView(color=np.ascontiguousarray(rgba[..., :3]), depth=depth, coverage=coverage,
-                    quality=np.ascontiguousarray(data[..., 1]), stretch=np.ascontiguousarray(data[..., 2]),
-                    node_id=node_id, faces_drawn=faces_drawn, triangles_drawn=triangles_drawn,
-                    seconds=seconds)
+    depth = np.ascontiguousarray(data[..., 0])
+    depth[empty | (coverage == COVERAGE_BACKGROUND)] = np.inf
+    ids = np.full(coverage.shape, node_id, dtype=np.int32)
+    ids[empty] = -1
+    return NodeView(color=color, depth=depth, coverage=coverage, quality=np.ascontiguousarray(data[..., 1]),
+                    stretch=np.ascontiguousarray(data[..., 2]), node_id=ids, faces_drawn=faces_drawn,
+                    triangles_drawn=triangles_drawn, seconds=time.perf_counter() - t0)
 
 
 def render(gpu_node: GpuNode, camera: Camera, *, fill_gaps: bool = False, cull: bool = True) -> NodeView:
@@ -738,10 +783,7 @@ def render(gpu_node: GpuNode, camera: Camera, *, fill_gaps: bool = False, cull: 
     """
     gpu_node.check_live()
     t0 = time.perf_counter()
-    fbo = gpu_node._pipe.framebuffer(camera.width, camera.height)
-    fbo.use()
-    fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
-    faces_drawn, tris = draw(gpu_node, camera, gpu_node.near_far(camera), fill_gaps=fill_gaps, cull=cull)
-    rgba = readback(fbo, attachment=0)
-    data = readback(fbo, attachment=1)
-    return to_view(rgba, data, faces_drawn, tris, time.perf_counter() - t0)
+    targets = gpu_node._pipe.targets(camera.width, camera.height)
+    targets.clear()
+    faces_drawn, tris = draw(gpu_node, camera, gpu_node.near_far(camera), targets, fill_gaps=fill_gaps, cull=cull)
+    return _read_view(targets, gpu_node.node_id, faces_drawn, tris, t0)

@@ -95,3 +95,43 @@ PATHS = [{"name": "short", "frames": 3, "fov": 40.0, "resolution": [24, 16],
 """Two short paths inside the room, as `write_scene` takes them."""
 NODES = [(0.3, -0.2, 0.5), (0.0, 0.1, -0.5)]
 """Two node centres inside the room (`room_xml`)."""
+
+
+# ---- node placement's scenes: boxes beside a walk, and a wall the path walks around -------------
+
+def box_xml(lo, hi, radiance=(0.5, 0.5, 0.5)) -> str:
+    """A closed emitting box (Mitsuba's ``cube``) spanning corners ``lo`` and ``hi``."""
+    lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+    half, mid = (hi - lo) / 2, (hi + lo) / 2
+    return (f'<shape type="cube"><transform name="to_world"><scale value="{xml_vec(half)}"/>'
+            f'<translate value="{xml_vec(mid)}"/></transform>{emitter(radiance)}</shape>')
+
+
+BESIDE_BOXES = [((x - 0.3, -0.6, 0.32), (x + 0.3, 0.6, 0.8)) for x in (-1.5, 0.0, 1.5)]
+"""Boxes (lo, hi) behind `BESIDE_PATH`'s cameras (out of view, so the scene scale is the room's), where
+candidates offset from the walk by a tenth of the scale fall."""
+BESIDE_PATH = {"name": "walk", "frames": 8, "fov": 60.0, "resolution": [24, 16],
+               "keys": [((-2.0, 0.0, 0.0), (-2.0, -0.2, -4.0)), ((2.0, 0.0, 0.0), (2.0, -0.2, -4.0))]}
+"""A straight walk along x between the boxes, looking at the room's -Z wall."""
+
+WALL_BOX = ((-1.5, -2.0, -0.1), (1.5, 0.6, 0.1))
+"""A wall across the room (lo, hi): floor to above the eyes, open at both ends."""
+BEHIND = ((-0.4, -1.3, -1.8), (0.4, -0.5, -1.0))
+"""A box behind the wall (lo, hi): what the path sees only once it has walked around the wall."""
+AROUND_PATH = {"name": "around", "frames": 9, "fov": 60.0, "resolution": [24, 16],
+               "keys": [((0.0, -0.5, 2.6), (0.0, -0.9, -1.4)), ((2.4, -0.5, 0.0), (0.0, -0.9, -1.4)),
+                        ((1.2, -0.5, -2.6), (0.0, -0.9, -1.4))]}
+"""From in front of the wall, around its +x end, to behind it, always facing the box behind it."""
+
+
+def beside_boxes_scene(folder: Path, **kwargs) -> Path:
+    """The room with `BESIDE_BOXES` and `BESIDE_PATH` (one node at the path's start); returns the TOML."""
+    shapes = room_xml() + "\n" + "\n".join(box_xml(lo, hi) for lo, hi in BESIDE_BOXES)
+    return write_scene(folder, shapes, nodes=[(-2.0, 0.0, 0.0)], paths=[BESIDE_PATH], name="beside", **kwargs)
+
+
+def around_wall_scene(folder: Path, **kwargs) -> Path:
+    """The room with `WALL_BOX`, the box `BEHIND` it and `AROUND_PATH`; returns the TOML."""
+    shapes = "\n".join([room_xml(), box_xml(*WALL_BOX, radiance=(0.2, 0.2, 0.6)),
+                        box_xml(*BEHIND, radiance=(0.9, 0.6, 0.1))])
+    return write_scene(folder, shapes, nodes=[(0.0, -0.5, 2.6)], paths=[AROUND_PATH], name="around", **kwargs)

@@ -10,6 +10,7 @@ import pytest
 from harness import bench, bench_report
 from harness.bench import pareto_front
 from harness.cli import main
+from harness.floor import FloorTiming
 from harness.report import PAPER_FPS
 from ibr.merge import PAPER_STRATEGIES, STRATEGIES
 
@@ -19,10 +20,10 @@ POINT_KEYS = ["face_resolution", "method", "max_error_px", "label", "nodes", "st
 """bench.json's keys of a point, in order: what consumers of earlier bench.json files read."""
 HEADLINE_KEYS = ["synthesis_vs_render", "synthesis_vs_render_strategy", "render_ms_per_frame",
                  "synthesis_ms_per_frame", "fps", "fps_of_median_frame", "paper_fps", "paper_triangles",
-                 "paper_triangulation", "warm_run_s", "cold_run_s"]
+                 "paper_triangulation", "warm_run_s", "cold_run_s", "reprojection_vs_floor", "scoring_ms_per_frame"]
 DOCUMENT_KEYS = ["format", "benchmark", "quick", "scene", "created", "package_version", "machine", "headline",
                  "targets", "targets_met", "frames", "render", "synthesis_vs_render", "timing_note",
-                 "memory_peak_rss_bytes", "end_to_end", "points"]
+                 "memory_peak_rss_bytes", "end_to_end", "floor", "points"]
 
 
 def _point(j: int, strategy: str, nodes: int = 2) -> bench.BenchPoint:
@@ -45,6 +46,8 @@ def _result() -> bench.BenchResult:
         frames=bench.Frames(path="short", path_frames=6, step=2, sweep_frames=(0, 2, 4), resolution=(64, 48)),
         render=bench.RenderTiming(spp=4, integrator="path", ms_per_frame=400.0, ms_per_frame_each=(390.0, 400.0, 410.0)),
         end_to_end=bench.EndToEnd(command="ibr-harness run stonehenge", cold_run_s=20.0, warm_run_s=70.0),
+        floor=FloorTiming(reprojection_ms=4.0, floor_ms=2.0, ratio=2.0, triangles=30000, size=256, repeats=40,
+                          renderer="llvmpipe"),
         memory_peak_rss_bytes={"start": 10**8, "end": 2 * 10**8},
         headline=bench.Headline(
             synthesis_vs_render=400.0 / points[len(STRATEGIES) - 1].ms_per_frame,
@@ -52,7 +55,8 @@ def _result() -> bench.BenchResult:
             synthesis_ms_per_frame=points[len(STRATEGIES) - 1].ms_per_frame,
             fps={s: 100.0 + k for k, s in enumerate(PAPER_STRATEGIES)},
             fps_of_median_frame={s: 101.0 + k for k, s in enumerate(PAPER_STRATEGIES)}, paper_fps=dict(PAPER_FPS),
-            paper_triangles=points[0].triangles, paper_triangulation=plan.paper, warm_run_s=70.0, cold_run_s=20.0),
+            paper_triangles=points[0].triangles, paper_triangulation=plan.paper, warm_run_s=70.0, cold_run_s=20.0,
+            reprojection_vs_floor=2.0, scoring_ms_per_frame=120.0),
         points=points)
 
 
@@ -63,7 +67,11 @@ def test_document_keeps_the_bench_json_keys():
     assert list(doc["headline"]) == HEADLINE_KEYS and all(list(p) == POINT_KEYS for p in doc["points"])
     assert doc["headline"]["paper_triangulation"] == {"method": "bottomup", "max_error_px": 0.5,
                                                       "face_resolution": 64, "why": result.plan.paper_note}
-    assert doc["targets_met"] == {"synthesis_vs_render": False, "warm_run_s": False, "cold_run_s": True}
+    assert doc["targets"] == {"synthesis_vs_render": 100.0, "warm_run_s": 40.0, "cold_run_s": 120.0,
+                              "reprojection_vs_floor": 1.5}
+    assert doc["targets_met"] == {"synthesis_vs_render": False, "warm_run_s": False, "cold_run_s": True,
+                                  "reprojection_vs_floor": False}
+    assert doc["floor"]["ratio"] == 2.0 and doc["floor"]["triangles"] == 30000
     assert list(doc["synthesis_vs_render"]) == list(STRATEGIES)
     assert doc["synthesis_vs_render"]["mesh_layering"] == pytest.approx(400.0 / 2.0)
     assert doc["frames"]["sweep_frames"] == [0, 2, 4] and doc["frames"]["resolution"] == [64, 48]
@@ -116,6 +124,11 @@ def test_bench_quick_writes_json_and_self_contained_html(tmp_path, capsys, mitsu
     assert set(h["fps"]) == set(PAPER_STRATEGIES) and all(v > 0 for v in h["fps"].values())
     assert h["paper_fps"]["mesh_layering"] == 9.59 and h["paper_fps"]["positional_weighted"] == 3.53
     assert 0 < h["warm_run_s"] and 0 < h["cold_run_s"]
+    # The floor is measured at the paper's sizes even in quick mode; scoring as the run scores a frame.
+    assert h["reprojection_vs_floor"] == doc["floor"]["ratio"] > 0 and doc["floor"]["size"] == 256
+    assert 25_000 <= doc["floor"]["triangles"] <= 35_000
+    assert h["scoring_ms_per_frame"] > 0
+    assert h["render_ms_per_frame"] == pytest.approx(np.median(doc["render"]["ms_per_frame_each"]))
     assert doc["quick"] is True and doc["frames"]["path"] == "short" and doc["frames"]["step"] >= 1
 
     points = doc["points"]

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from harness.cache import Cache
+from harness.cli import main
 from ibr.node import read_channels
 from tests.harness.cli_helpers import run_cli
 from tests.harness.scenes import NODES, PATHS, markers_xml, room_xml, write_scene
@@ -91,7 +92,7 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(case, tmp_path, capsys,
     assert rc == 2
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("ibr-harness: error: "), err
-    assert "Traceback" not in err
+    assert "Traceback" not in err and "np." not in err  # numbers plain, never np.float64(...)
     assert not (tmp_path / "out").exists() and not (tmp_path / "cache").exists()
 
 
@@ -156,3 +157,69 @@ def test_ctrl_c_exits_130_with_only_whole_files(slow_scene, tmp_path, mitsuba_va
         if p.is_file():
             assert not p.name.endswith(".tmp.exr"), p
             read_channels(p)  # every file left is a whole EXR
+
+
+def test_version_and_verbosity_options(capsys):
+    import harness
+
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0 and capsys.readouterr().out.strip() == f"ibr-harness {harness.__version__}"
+    for argv in (["-q", "scenes"], ["scenes", "-q"], ["-v", "scenes"], ["scenes", "-vv"]):
+        assert main(argv) == 0, argv
+    with pytest.raises(SystemExit) as e:
+        main(["-q", "-v", "scenes"])
+    assert e.value.code == 2 and "not allowed with" in capsys.readouterr().err
+
+
+def test_mitsuba_warnings_only_with_verbose(capfd, mitsuba_variant):
+    """Mitsuba's own log (C++, not Python's warnings): the sampler's spp rounding shows with -v only."""
+    import mitsuba as mi
+
+    def rounding_warning(*argv) -> str:
+        assert main([*argv, "scenes"]) == 0
+        capfd.readouterr()
+        mi.load_dict({"type": "ldsampler", "sample_count": 5})  # rounds 5 up to 16, with a warning
+        out, err = capfd.readouterr()
+        return out + err
+
+    assert "LowDiscrepancySampler" not in rounding_warning()
+    assert "LowDiscrepancySampler" in rounding_warning("-v")
+    assert "LowDiscrepancySampler" not in rounding_warning("-q")
+
+
+def test_help_names_the_strategies_and_defaults(capsys):
+    from ibr.merge import STRATEGIES
+
+    with pytest.raises(SystemExit):
+        main(["run", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert all(s in text for s in STRATEGIES) and "(default: all of them)" in text
+    assert "(default bottomup" in text and "the paper's is topdown" in text
+    with pytest.raises(SystemExit):
+        main(["scenes", "--help"])
+    text = capsys.readouterr().out
+    assert "--variant" not in text and "--cache-dir" not in text  # scenes renders nothing
+
+
+def test_top_level_help_loads_no_subcommand_module():
+    """``ibr-harness --help`` only lists the subcommands: their options' modules stay unimported (fast help)."""
+    code = ("import sys; from harness.cli import main\ntry:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
+            "print(sorted(m for m in sys.modules if m.startswith(('harness.', 'ibr.', 'mitsuba', 'scipy'))))")
+    proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert "usage: ibr-harness" in proc.stdout and "bench" in proc.stdout
+    assert proc.stdout.strip().splitlines()[-1] == "['harness.cli', 'harness.workers']"
+
+
+def test_bench_takes_any_path_of_the_scene(tmp_path, capsys):
+    from harness.bench import full_plan, on_path, quick_plan
+    from harness.spec import load_scene
+
+    spheres = load_scene("spheres")
+    assert on_path(full_plan(), spheres, None).path == spheres.paths[0].name  # it has no path named paper
+    assert on_path(quick_plan(), spheres, None).path == "short"
+    assert on_path(full_plan(), spheres, "short").path == "short"
+    rc, _, err = run_cli(capsys, "bench", "spheres", "--path", "nowhere", "--out", tmp_path / "out", "--cache-dir",
+                         tmp_path / "cache")
+    assert rc == 2 and "has no path 'nowhere'" in err

@@ -90,3 +90,21 @@ def test_ctrl_c_leaves_no_half_written_report(tmp_path, mitsuba_variant):
             assert p.stat().st_size > 0 and (name != "metrics.json" or json.loads(p.read_text()))
     leftovers = list(out.rglob(".*")) if out.exists() else []
     assert not leftovers, f"temporary files left behind: {leftovers}"
+
+
+@pytest.mark.slow
+def test_run_started_elsewhere_writes_under_that_folder(tmp_path, mitsuba_variant):
+    """Without --out and --cache-dir: the report under ./reports/<scene>/<path>, renders in the user's cache."""
+    env = {k: v for k, v in os.environ.items() if k != "IBR_HARNESS_CACHE"}
+    env.update(XDG_CACHE_HOME=str(tmp_path / "xdg"), PYTHONPATH=str(REPO))
+    work = tmp_path / "work"
+    work.mkdir()
+    proc = subprocess.run([sys.executable, "-m", "harness.cli", "-q", "run", "spheres", "--path", "short",
+                           "--strategies", "mesh_layering", "--variant", mitsuba_variant, *SMALL],
+                          cwd=work, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    out = work / "reports" / "spheres" / "short"
+    assert sorted(p.name for p in out.iterdir()) == ["frames.csv", "metrics.json", "report.html", "report.md"]
+    assert str(out / "report.html") in proc.stdout
+    assert any((tmp_path / "xdg" / "ibr-harness").rglob("*.exr"))  # the renders went to $XDG_CACHE_HOME
+    assert [p.name for p in work.iterdir()] == ["reports"]

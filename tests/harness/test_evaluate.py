@@ -7,7 +7,7 @@ import pytest
 
 from harness import metrics
 from harness.cache import Cache
-from harness.evaluate import REFERENCE, RunConfig, ScoreJob, _score, evaluate
+from harness.evaluate import REFERENCE, RunConfig, ScoreJob, evaluate, score_frame
 from harness.regions import CLASSES, REGIONS, Regions
 from harness.spec import with_settings
 from harness.errors import UserError
@@ -181,13 +181,74 @@ def test_reference_row_is_the_nearest_node_alone_with_gap_fill(small_run):
     centres = np.array([n.center for n in result.nodes])
     for i, (eye, f) in enumerate(zip(result.eyes, ref.frames)):
         nearest = int(np.argmin(np.linalg.norm(centres - eye, axis=1)))
-        # Its real geometry is exactly that node's own (drawn alone, without gap fill, by render_node).
+        # Its real geometry is exactly that node's own (drawn alone, without gap fill, by render_node:
+        # test_single_node_tears_are_each_node_drawn_alone).
         assert f.tear_coverage == result.single_node_tears[nearest][i]
     assert len(result.eyes) == result.frames == len(result.frame_nodes)
     np.testing.assert_allclose(result.eyes, [c.eye for c in spec.path("short").cameras()])
     doc = to_document(result)
     assert REFERENCE in doc["reference"] and REFERENCE not in doc["strategies"]
     assert ref.ms_per_frame.mean > 0
+
+
+def test_single_node_tears_are_each_node_drawn_alone(small_run, mitsuba_variant):
+    """The nearest node's tears come from the reference view (one node, gap fill on): frame by frame and node by
+    node they equal `Synthesizer.render_node`'s (that node alone, no gap fill), as for the other nodes."""
+    import dataclasses
+
+    from harness import evaluate as ev
+    from harness.render import needed_faces, render_node, render_truth
+    from ibr.gl import get_context
+    from ibr.merge import MergeOptions, Synthesizer
+    from ibr.reproject import COVERAGE_REAL
+    from ibr.triangulate import triangulate
+
+    spec, result = small_run
+    cache = Cache(None)
+    faces = needed_faces(spec, spec.path("short"), variant=mitsuba_variant)
+    nodes = [render_node(spec, k, faces=f, variant=mitsuba_variant, cache=cache) for k, f in enumerate(faces)]
+    meshes = [triangulate(n, method="bottomup", max_error=0.5) for n in nodes]
+    options = MergeOptions()
+    with Synthesizer(get_context(), nodes, meshes, options=options) as syn, \
+            Synthesizer(get_context(), nodes, meshes, options=dataclasses.replace(options, nodes_per_view=1)) as ref:
+        gpu = ev._Gpu(nodes=tuple(nodes), syn=syn, reference=ref, digests=())
+        for i, cam in enumerate(spec.path("short").cameras()):
+            truth = render_truth(spec, cam, variant=mitsuba_variant, cache=cache)
+            got = ev._single_node_tears(gpu, cam, truth, ref.render(cam, ev.REFERENCE_STRATEGY))
+            want = tuple(metrics.tear_coverage(syn.render_node(k, cam).coverage == COVERAGE_REAL, truth.hit)
+                         for k in range(len(nodes)))
+            assert got == want, i
+            assert got == tuple(t[i] for t in result.single_node_tears), i
+
+
+def test_a_warm_run_takes_its_regions_and_truth_frames_from_the_cache(mitsuba_variant, tmp_path, monkeypatch):
+    """The first run renders every truth frame (and the noise floor's second seeds) in its truth pass and
+    classifies every frame; a second run on that cache renders and classifies nothing, with equal results."""
+    from harness import evaluate as ev
+    from harness import render as rn
+
+    spec = with_settings(load_scene("spheres"), face_resolution=16, spp=4)
+    cache = Cache(tmp_path / "cache")
+    classified, rendered = [], []
+    classify, truth = ev.classify, rn._geometry
+    monkeypatch.setattr(ev, "classify", lambda *a, **k: classified.append(1) or classify(*a, **k))
+    monkeypatch.setattr(rn, "_geometry", lambda loaded, cams: rendered.append(len(cams)) or truth(loaded, cams))
+    config = RunConfig(noise_frames=2, workers=0)
+    runs = []
+    for _ in range(2):
+        classified.clear()
+        rendered.clear()
+        runs.append(evaluate(spec, spec.path("short"), config=config, variant=mitsuba_variant, cache=cache,
+                             progress=False))
+        counts = (len(classified), len(rendered))
+        if len(runs) == 1:
+            frames = spec.path("short").frames
+            # Every frame classified once (the worst frames' strips read the cache); nodes' faces aside, every
+            # frame and the two second seeds rendered once, one camera each.
+            assert counts[0] == frames and rendered.count(1) == frames + 2
+    assert counts == (0, 0)
+    for a, b in zip(runs[0].strategies, runs[1].strategies):
+        assert [r.psnr for r in a.regions] == [r.psnr for r in b.regions] and a.psnr == b.psnr
 
 
 def test_second_node_pixels_are_where_a_farther_node_coloured(small_run):
@@ -228,7 +289,7 @@ def test_score_counts_differing_pixels_and_region_errors_exactly():
     second[:2] = True
     job = ScoreJob(truth=truth, hit=label > 0, images=(a, b, truth), reals=(label > 0,) * 3,
                    second=(second, None), regions=Regions(label=label, edges=edges), want_maps=False)
-    scored = _score(job)
+    scored = score_frame(job)
     (pair,) = scored.pairs
     assert pair.pixels == 24
     np.testing.assert_allclose(pair.sq_error, 24 * 3 * 0.01)

@@ -1,4 +1,5 @@
-"""Metrics agree with scikit-image and flip-evaluator called directly on the same arrays."""
+"""Metrics agree with scikit-image and flip-evaluator called directly on the same arrays (`harness.flip`'s own
+tests compare the FLIP maps)."""
 import numpy as np
 import pytest
 from skimage.metrics import peak_signal_noise_ratio, structural_similarity
@@ -26,6 +27,31 @@ def test_ssim_matches_scikit_image_wang_settings(pair):
     want = structural_similarity(ref, test, channel_axis=-1, gaussian_weights=True, sigma=1.5,
                                  use_sample_covariance=False, data_range=1.0)
     assert metrics.ssim(ref, test, data_range=1.0).value == pytest.approx(want, abs=1e-12)
+
+
+def test_ssim_map_is_scikit_images_bit_for_bit(pair):
+    """The reference's half computed once (`metrics.ssim_truth`) and shared: the same map, not just close."""
+    ref, test = pair
+    truth = metrics.ssim_truth(ref)
+    for t in (test, np.clip(test[..., ::-1] * 0.9, 0, 1)):
+        _, want = structural_similarity(ref, t, channel_axis=-1, gaussian_weights=True, sigma=1.5,
+                                        use_sample_covariance=False, data_range=1.0, full=True)
+        np.testing.assert_array_equal(metrics.ssim_full_map(truth, t, data_range=1.0), want.mean(axis=-1))
+    _, want = structural_similarity(ref[..., 0], test[..., 0], gaussian_weights=True, sigma=1.5,
+                                    use_sample_covariance=False, data_range=1.0, full=True)
+    np.testing.assert_array_equal(metrics.ssim_full_map(metrics.ssim_truth(ref[..., 0]), test[..., 0],
+                                                        data_range=1.0), want)
+
+
+@pytest.mark.parametrize("shape", [(64, 80), (7, 30), (40, 41)])
+def test_ssim_interior_is_the_erosion_by_the_window(shape):
+    from scipy import ndimage
+
+    rng = np.random.default_rng(shape[0])
+    mask = ndimage.binary_opening(rng.random(shape) > 0.3, iterations=2) | (rng.random(shape) > 0.99)
+    mask[:, :3] = True  # touching the border: outside the image is outside the mask
+    want = ndimage.binary_erosion(mask, structure=np.ones((metrics.SSIM_WIN, metrics.SSIM_WIN)), border_value=0)
+    np.testing.assert_array_equal(metrics.ssim_interior(mask), want)
 
 
 def test_flip_matches_flip_evaluator(pair):

@@ -2,7 +2,6 @@
 exit statuses, and worker processes that end with their parent."""
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
@@ -13,7 +12,8 @@ import pytest
 
 from harness.cli import main
 from harness.errors import UserError
-from harness.outputs import OutputDir, check_folder
+from harness.cache import ENV_VAR, Cache
+from harness.outputs import COMMITTED_BASELINES, OutputDir, check_folder, default_out
 from tests.harness.cli_helpers import run_cli
 from tests.harness.scenes import NODES, PATHS, room_xml, write_scene
 
@@ -186,3 +186,29 @@ def test_scoring_workers_end_with_their_parent(sig, tmp_path, mitsuba_variant):
     while time.time() < deadline and any(_alive(k) for k in kids):
         time.sleep(0.1)
     assert not [k for k in kids if _alive(k)], "processes outlived the killed run"
+
+
+def test_default_output_folder_is_under_the_current_folder(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert default_out("stonehenge", "paper") == tmp_path / "reports" / "stonehenge" / "paper"
+
+
+def test_default_cache_is_the_users_cache_folder(tmp_path, monkeypatch):
+    monkeypatch.delenv(ENV_VAR, raising=False)
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert Cache.default().root == tmp_path / "xdg" / "ibr-harness"
+    for unset in ("", "relative/cache"):  # unset, or relative: the XDG spec says to ignore it
+        monkeypatch.setenv("XDG_CACHE_HOME", unset)
+        assert Cache.default().root == tmp_path / "home" / ".cache" / "ibr-harness"
+    monkeypatch.setenv(ENV_VAR, str(tmp_path / "env"))
+    assert Cache.default().root == tmp_path / "env"
+    assert Cache.default(tmp_path / "arg").root == tmp_path / "arg"
+
+
+def test_a_missing_baseline_points_to_the_committed_one_of_that_name(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # elsewhere, the checkout's relative path reaches nothing
+    rc, _, err = run_cli(capsys, "check", "stonehenge", "--path", "short", "--baseline",
+                         "reports/baselines/stonehenge-short.json")
+    assert rc == 2 and "does not exist" in err
+    assert str(COMMITTED_BASELINES / "stonehenge-short.json") in err, err

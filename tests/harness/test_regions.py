@@ -62,6 +62,33 @@ def test_regions_reject_a_frame_of_another_size_and_unknown_names():
         r.mask("sky")
 
 
+def test_regions_survive_the_cache_and_damage_is_named(tmp_path):
+    """A frame's regions through a cache entry come back equal; an entry whose codes are not classes fails its
+    check (re-classified, not used); the key follows the nodes' contents."""
+    from harness import regions as rc
+    from harness.cache import Expect, cache_key
+
+    nodes = [box_node(64), box_node(64, SIDE_NODE)]
+    depth, hit, normal, _, _ = truth_points(CAMERA)
+    r = classify(depth, hit, normal, camera=CAMERA, nodes=nodes)
+    cache = Cache(tmp_path)
+    key = cache_key(**rc.cache_parts("truth-key", [rc.node_digest(n) for n in nodes]))
+    expect = Expect("regions", hit.shape, channels=rc.CACHE_CHANNELS, check=rc.channels_defect)
+    cache.put(key, expect.header(), rc.to_channels(r))
+    back = rc.from_channels(cache.get(key, expect=expect)[1])
+    np.testing.assert_array_equal(back.label, r.label)
+    np.testing.assert_array_equal(back.edges, r.edges)
+    assert back.label.dtype == r.label.dtype and back.edges.dtype == bool
+    bad = rc.to_channels(r)
+    bad["label"][0, 0] = 7.0
+    assert "label" in rc.channels_defect(bad)
+    bad = rc.to_channels(r)
+    bad["edges"][0, 0] = 0.5
+    assert "edges" in rc.channels_defect(bad)
+    moved = box_node(64, (0.7, -0.3, 2.5))
+    assert rc.node_digest(moved) != rc.node_digest(nodes[1]) and rc.node_digest(box_node(64)) == rc.node_digest(nodes[0])
+
+
 def _box_xml() -> str:
     lo, hi = BOX
     c, h = (lo + hi) / 2, (hi - lo) / 2

@@ -5,26 +5,27 @@ import dataclasses
 import os
 import re
 import shutil
-import subprocess
 from pathlib import Path
 
-import matplotlib.image
 import numpy as np
 import pytest
 
 from harness import report
 from harness.metrics import Value
 from harness.regions import CLASSES, REGIONS, Regions
-from harness.results import (Budget, BudgetShare, FrameScore, NodeSummary, NoiseFloor, PixelComparison, Provenance,
-                             RegionResult, RegionScore, RunResult, SecondNode, StrategyImages, StrategyResult, Strip)
+from harness.results import (Budget, BudgetShare, FaceWireframe, FrameScore, NodeSummary, NoiseFloor, PixelComparison,
+                             Provenance, RegionResult, RegionScore, RunResult, SecondNode, StrategyImages,
+                             StrategyResult, Strip)
 from harness.stats import mean_ci, paired
+from ibr.camera import Camera
+from ibr.cubemap import FACE_NAMES, unfold
 from ibr.merge import PAPER_STRATEGIES
+from tests.harness.browser import CHROMIUM, MISSING, screenshot
 
 NAMES = ("mesh_layering", "weighted_blending", "soft_z")
 FRAMES = 5
 SIZE = 32
 UNDEFINED = "identical images on this frame"
-CHROMIUM = Path("/usr/bin/chromium")
 EMPTY_FRAME = "region empty in this frame"
 EMPTY_PATH = "region empty on every frame"
 SHARES = {  # per strategy (and the reference): the four classes' shares, then edges' (interior: the rest)
@@ -39,6 +40,8 @@ SECOND = {  # fraction, PSNR with the second node, PSNR of the nearest node alon
 }
 REASONS = {0: "first", 4: "last, worst PSNR", 3: "2nd-worst PSNR"}
 EYES = tuple((0.5 * i, 1.7, 0.2 * i) for i in range(FRAMES))  # a path along x and z at eye height
+CAMERAS = tuple(Camera(eye, (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), 60.0, SIZE, SIZE) for eye in EYES)
+SKIPPED = (True, True, True, True, True, False)  # node 1 skipped -Z
 
 
 def _regions_of(name: str, frames: tuple[FrameScore, ...]) -> tuple[RegionResult, ...]:
@@ -129,9 +132,13 @@ def _run_result(seed: int = 7) -> RunResult:
     s = 8
     quality = rng.uniform(0, 1, (3 * s, 4 * s))
     quality[:s, :s] = np.nan  # the unfolded cross's empty corner
+    # one face's wireframe: two triangles over the face's four corners, the second a tear
+    wire = FaceWireframe(face=4, points=np.array([[0, 0], [s - 1, 0], [0, s - 1], [s - 1, s - 1]], dtype=np.float32),
+                         triangles=np.array([[0, 1, 2], [1, 3, 2]], dtype=np.int32), tear=np.array([False, True]))
     nodes = tuple(NodeSummary(index=k, center=(float(k), 1.0, 0.5), triangles=1200 + k, tear_triangles=30,
                               error_px_max=0.45, seconds=0.8, quality_image=quality,
-                              color_image=rng.uniform(0, 1, (3 * s, 4 * s, 3))) for k in range(2))
+                              color_image=rng.uniform(0, 1, (3 * s, 4 * s, 3)), faces=SKIPPED if k else (True,) * 6,
+                              wireframe=wire if k == 0 else None) for k in range(2))
     return RunResult(
         scene="spheres", path="orbit", frames=FRAMES,
         provenance=Provenance(scene_hash="abc123", variant="llvm_ad_rgb", gl_renderer="llvmpipe (LLVM 19)",
@@ -144,7 +151,7 @@ def _run_result(seed: int = 7) -> RunResult:
         single_node_tears=tuple(tuple(Value(0.2 + 0.05 * j + 0.01 * i) for i in range(FRAMES)) for j in range(2)),
         single_node_nodes=(0, 1), render_ms_per_frame=mean_ci([900.0, 950.0, 1000.0]),
         strips=strips, nodes=nodes, uploads=2, reference=(reference,), pixel_comparisons=pixel_comparisons,
-        eyes=EYES, frame_nodes=tuple((0, 1) for _ in range(FRAMES)))
+        cameras=CAMERAS, frame_nodes=tuple((0, 1) for _ in range(FRAMES)))
 
 
 @pytest.fixture(scope="module")
@@ -166,11 +173,13 @@ def test_html_is_self_contained(written):
     _, html, _ = written
     text = html.read_text(encoding="utf-8")
     assert not re.search(r"""(src|href)\s*=\s*["']?\s*(https?:|//)""", text, re.IGNORECASE)
-    assert "<script" not in text.lower() and "<link" not in text.lower()
+    assert "<link" not in text.lower() and "@import" not in text and "url(" not in text
+    scripts = re.findall(r"<script\b([^>]*)>", text, re.IGNORECASE)
+    assert scripts == [""]  # one inline script (the sliders), nothing loaded
     imgs = re.findall(r"<img\b[^>]*>", text)
-    # truth + region map + 3 strategies x 4 pictures per strip, 3 strips; curves, tradeoff, budget, top view,
-    # 2 node figures
-    assert len(imgs) == 3 * (2 + 3 * 4) + 4 + 2
+    # truth + region map + slider (synthesis, truth) + 3 strategies x 4 pictures per strip, 3 strips; curves,
+    # tradeoff, budget, top view, 2 node figures
+    assert len(imgs) == 3 * (2 + 2 + 3 * 4) + 4 + 2
     for tag in imgs:
         assert re.search(r'src="data:image/png;base64,[A-Za-z0-9+/=]{100,}"', tag), tag[:120]
 
@@ -184,7 +193,7 @@ def test_html_names_strategies_and_explains_undefined_values(written):
     assert f'<span title="{UNDEFINED}">{report.DASH}</span>' in text
     # the strategy table says the mean left that frame out, and why
     assert f"the others are undefined: {UNDEFINED}" in text
-    headings = re.findall(r"<h2>(.*?)</h2>", text)
+    headings = re.findall(r'<h2 id="[\w-]+">(.*?)</h2>', text)
     assert [h.split(". ", 1)[1] for h in headings] == [
         "Strategies", "Comparisons", "Regions", "Error budget", "Does merging help?", "Metrics along the path",
         "Top view of the nodes and the path", "Pictures", "Triangle quality (paper Figure 11)",
@@ -290,20 +299,14 @@ def test_picture_helpers():
         report.contribution_image(np.ones((1, 1, 5)))
 
 
-@pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Debian's chromium: apt-get install chromium")
+@pytest.mark.skipif(CHROMIUM is None, reason=MISSING)
 def test_chromium_shows_the_pictures(written, tmp_path):
     _, html, _ = written
     shot = tmp_path / "shot.png"
-    cmd = [str(CHROMIUM), "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-           "--disable-background-networking", "--disable-component-update", "--disable-sync",
-           "--hide-scrollbars", f"--user-data-dir={tmp_path / 'profile'}", f"--screenshot={shot}",
-           "--window-size=1200,6000", html.resolve().as_uri()]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
-    assert shot.exists(), f"chromium wrote no screenshot (rc {proc.returncode}): {proc.stderr[-2000:]}"
+    px = screenshot(html, shot, width=1200, height=6000)
     keep = os.environ.get("IBR_REPORT_SHOT")  # to look at the screenshot by hand
     if keep:
         shutil.copy(shot, keep)
-    px = matplotlib.image.imread(shot)[..., :3]
     assert px.shape[:2] == (6000, 1200)
     flat = (np.round(px * 255).astype(np.int32) @ np.array([65536, 256, 1])).ravel()
     # the random 32x32 pictures and plots give thousands of colours; a blank or text-only page gives few
@@ -320,9 +323,9 @@ def _html(written) -> str:
 
 def _section(text: str, title: str) -> str:
     """The HTML between heading ``title`` and the next h2."""
-    start = re.search(rf"<h2>\d+\. {re.escape(title)}</h2>", text)
+    start = re.search(rf'<h2 id="[\w-]+">\d+\. {re.escape(title)}</h2>', text)
     assert start, title
-    end = text.find("<h2>", start.end())
+    end = text.find("<h2 ", start.end())
     return text[start.end():end if end >= 0 else None]
 
 
@@ -422,7 +425,7 @@ def test_strips_are_labelled_and_show_region_maps_with_a_legend(written):
     result, _, _ = written
     section = _section(_html(written), "Pictures")
     for st in result.strips:
-        assert f'<h3>Frame {st.frame} <span class="reason">&mdash; {st.reason}</span></h3>' in section
+        assert f'<h3 id="frame-{st.frame}">Frame {st.frame} <span class="reason">&mdash; {st.reason}</span></h3>' in section
         assert f'alt="region map of frame {st.frame}"' in section
     legends = re.findall(r'<ul class="legend">(.*?)</ul>', section, re.S)
     assert len(legends) == len(result.strips)
@@ -457,7 +460,7 @@ def test_top_view_is_drawn_in_the_plane_of_largest_spread(written):
     climb = np.array([[0.0, 0.0, 0.0], [0.1, 3.0, 1.0], [0.2, 6.0, 2.0]])
     assert report.top_view_axes(climb) == (1, 2)
     assert report.top_view_axes(np.zeros((3, 3))) == (0, 2)  # no spread: x and z
-    bare = dataclasses.replace(result, eyes=(), nodes=())
+    bare = dataclasses.replace(result, cameras=(), nodes=())
     assert report.top_view_figure(bare) is None and report.top_view_plane(bare) is None
 
 
@@ -483,3 +486,85 @@ def test_top_view_ignores_rounding_in_flat_axes():
     # a level straight path along x whose interpolated eyes carry rounding in y: still drawn from above
     points = np.array([[-1.5, 1.7, 0.5], [-1.2, 1.7 + 1e-15, 0.5], [1.5, 1.7, 0.5 + 2e-16]])
     assert report.top_view_axes(points) == (0, 2)
+
+
+def test_table_of_contents_links_every_section_frame_and_node(written):
+    result, _, _ = written
+    text = _html(written)
+    toc = re.search(r'<nav class="toc".*?</nav>', text, re.S).group(0)
+    links = re.findall(r'<a href="#([\w-]+)">', toc)
+    assert links[:2] == ["strategies", "comparisons"] and set(links) == (
+        {k for k, _ in report.SECTIONS} | {f"frame-{st.frame}" for st in result.strips}
+        | {f"node-{n.index}" for n in result.nodes})
+    ids = set(re.findall(r'\bid="([\w-]+)"', text))
+    assert set(links) <= ids
+
+
+def test_every_slider_starts_at_half_with_each_strategy_to_choose(written):
+    result, _, _ = written
+    section = _section(_html(written), "Pictures")
+    assert section.count('<div class="compare"') == len(result.strips)
+    for st in result.strips:
+        options = re.search(rf'<select data-compare="compare-{st.frame}">(.*?)</select>', section, re.S).group(1)
+        ids = re.findall(r'<option value="([\w-]+)">', options)
+        assert ids == [report.synth_id(st.frame, s.name) for s in st.strategies]
+        assert all(f'id="{i}"' in section for i in ids)  # each option names a picture of the strip
+    assert 'type="range" min="0" max="100" value="50"' in section
+
+
+def test_face_tiles_are_where_unfold_puts_each_face():
+    s = 3
+    faces = np.arange(6, dtype=np.float64)[:, None, None] * np.ones((6, s, s)) + 10.0
+    cross = unfold(faces)
+    tiles = report.face_tiles(s)
+    assert sorted(tiles) == list(range(6))
+    for f, (r, c) in tiles.items():
+        np.testing.assert_array_equal(cross[r:r + s, c:c + s], faces[f])
+
+
+def test_node_figure_names_faces_and_marks_skipped_ones(written):
+    from matplotlib.figure import Figure
+
+    result, _, _ = written
+    node = result.nodes[1]  # -Z skipped
+    size = node.color_image.shape[0] // 3
+    ax = Figure().subplots()
+    ax.imshow(node.color_image)
+    report._label_faces(ax, node, size)
+    texts = {t.get_text(): t.get_position() for t in ax.texts}
+    assert set(texts) == {"+X", "-X", "+Y", "-Y", "+Z", "-Z\nskipped"}
+    for f, (r, c) in report.face_tiles(size).items():
+        x, y = texts[next(k for k in texts if k.startswith(FACE_NAMES[f]))]
+        assert c <= x < c + size and r <= y < r + size  # each name inside its own face
+    assert [p.get_hatch() for p in ax.patches] == [report.SKIPPED_HATCH]
+
+
+def test_place_labels_keeps_labels_apart():
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from harness.html import place_labels
+
+    # a Pareto front's crowded corner: six points a few pixels apart, long labels
+    points = [(1.0 + 0.02 * k, 30.0 + 0.03 * k) for k in range(6)]
+    texts = [f"256 px bottomup {k}.5, 2n" for k in range(6)]
+
+    def boxes(place) -> list:
+        fig = Figure(figsize=(5, 4))
+        FigureCanvasAgg(fig)
+        ax = fig.subplots()
+        ax.scatter(*zip(*points))
+        ax.set_xlim(0.5, 2.0)
+        ax.set_ylim(29.0, 32.0)
+        place(ax)
+        renderer = fig.canvas.get_renderer()
+        return [t.get_window_extent(renderer) for t in ax.texts]
+
+    def overlaps(bs) -> int:
+        return sum(a.overlaps(b) for i, a in enumerate(bs) for b in bs[i + 1:])
+
+    naive = boxes(lambda ax: [ax.annotate(t, p, xytext=(5, 3), textcoords="offset points", fontsize=7)
+                              for p, t in zip(points, texts)])
+    placed = boxes(lambda ax: place_labels(ax, points, texts, fontsize=7))
+    assert overlaps(naive) > 0  # the same offset for all: they pile up
+    assert len(placed) == len(points) and overlaps(placed) == 0

@@ -61,6 +61,26 @@ def test_a_file_rewritten_with_the_same_mtime_and_size_keeps_its_memo(tmp_path):
     assert scene_hash(spec) == first  # not re-read: large meshes cost nothing per cache key
 
 
+def test_a_scene_is_walked_again_only_when_one_of_its_files_changes(tmp_path, monkeypatch):
+    from harness import scenefile
+
+    (tmp_path / "inc.xml").write_text(scene_xml(ply_shape("a.ply")))
+    for name in ("a.ply", "b.ply"):
+        (tmp_path / name).write_bytes(ply(1.0))
+    spec = load_scene(write_scene(tmp_path, '<include filename="inc.xml"/>', nodes=[(0, 0, 0)]))
+    parsed = []
+    parse = scenefile.ET.parse
+    monkeypatch.setattr(scenefile.ET, "parse", lambda path: parsed.append(Path(path).name) or parse(path))
+    first = scene_hash(spec)
+    assert scene_hash(spec) == first and sorted(parsed) == ["inc.xml", "scene.xml"]  # once, for both hashes
+    rewrite(tmp_path / "inc.xml", scene_xml(ply_shape("b.ply")).encode())
+    assert referenced_files(spec.mitsuba) == [tmp_path / "inc.xml", tmp_path / "b.ply"]  # walked again
+    assert len(parsed) == 4 and scene_hash(spec) != first
+    (tmp_path / "b.ply").unlink()
+    with pytest.raises(UserError, match="b.ply does not exist"):  # a file gone: walked again, and reported
+        scene_hash(spec)
+
+
 def test_hash_is_the_same_for_a_copied_scene_folder(tmp_path):
     (tmp_path / "a" / "sub").mkdir(parents=True)
     (tmp_path / "a" / "sub" / "inc.xml").write_text(scene_xml(ply_shape("mesh.ply")))

@@ -101,7 +101,7 @@ def _job(truth, images):
 
 
 def test_score_is_unchanged_by_reuse(monkeypatch):
-    """Through evaluate's `_score`: every metric of every image equals the full-scoring run's."""
+    """Through evaluate's `score_frame`: every metric of every image equals the full-scoring run's."""
     truth, variants = _images(64, 72)
     images = tuple(variants[k] for k in ("base", "patch", "identical", "border", "corners", "different",
                                          "one_pixel"))
@@ -113,9 +113,9 @@ def test_score_is_unchanged_by_reuse(monkeypatch):
               second=tuple(None for _ in images[:-1]), want_maps=True)
     job = ScoreJob(**{k: v for k, v in kw.items() if k in fields})
     monkeypatch.setattr(ev, "REUSE_MAPS", True)
-    reused = ev._score(job)
+    reused = ev.score_frame(job)
     monkeypatch.setattr(ev, "REUSE_MAPS", False)
-    full = ev._score(job)
+    full = ev.score_frame(job)
     for a, b in zip(reused.strategies + (reused.reference,), full.strategies + (full.reference,)):
         _same(a.score, b.score)
         np.testing.assert_allclose(a.error, b.error, rtol=0, atol=FLIP_TOL)

@@ -52,6 +52,28 @@ def test_readback_is_top_down(gl_ctx):
     assert rgba.flags.writeable and rgba.flags.c_contiguous
 
 
+def test_readback_into_kept_memory_is_the_same_image(gl_ctx):
+    w, h = 40, 24
+    prog = gl_ctx.program(vertex_shader=_VS, fragment_shader=_FS)
+    vbo = gl_ctx.buffer(np.array([-1.0, 1.0, -0.2, 1.0, -1.0, 0.2], np.float32).tobytes())
+    vao = gl_ctx.vertex_array(prog, [(vbo, "2f", "in_pos")])
+    color = gl_ctx.renderbuffer((w, h), 4, dtype="f4")
+    fbo = gl_ctx.framebuffer([color])
+    try:
+        fbo.use()
+        fbo.clear(0.0, 0.0, 0.0, 0.0)
+        vao.render()
+        buf = np.empty((h, w, 3), np.float32)
+        kept = readback(fbo, components=3, out=buf)
+        np.testing.assert_array_equal(kept, readback(fbo, components=3))
+        assert np.shares_memory(kept, buf) and kept[0, 0, 0] == 1.0  # top-down, like the copy
+        with pytest.raises(ValueError, match="out"):
+            readback(fbo, components=4, out=buf)  # 3 channels of room for 4
+    finally:
+        for obj in (vao, vbo, prog, fbo, color):
+            obj.release()
+
+
 def test_context_is_shared_and_named(gl_ctx):
     assert get_context() is gl_ctx
     assert isinstance(renderer_name(), str) and renderer_name()

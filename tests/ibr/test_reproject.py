@@ -306,6 +306,21 @@ def test_views_carry_node_id_quality_and_stretch(gl_ctx, room):
     assert np.all(close.node_id[~drawn] == -1) and np.all(np.isinf(close.depth[~drawn]))
 
 
+def test_each_view_owns_its_arrays(gl_ctx, room):
+    """`render` reads back through memory it keeps between frames: a view must not change when the
+    next one is drawn, nor share memory with it."""
+    node, mesh = room
+    with GpuNode(gl_ctx, mesh, node) as g:
+        first = render(g, face_camera(node.center, 0, 32))
+        kept = {name: getattr(first, name).copy() for name in ("color", "depth", "coverage", "quality", "stretch")}
+        second = render(g, face_camera(node.center, 3, 32))
+    for name, before in kept.items():
+        np.testing.assert_array_equal(getattr(first, name), before, err_msg=name)
+        assert not np.shares_memory(getattr(first, name), getattr(second, name)), name
+        assert getattr(first, name).flags.c_contiguous and getattr(first, name).flags.writeable, name
+    assert not np.array_equal(first.color, second.color)  # two different faces of the room
+
+
 def test_mismatched_mesh_and_node_are_refused(gl_ctx, room):
     node, mesh = room
     with pytest.raises(ValueError, match="centre"):

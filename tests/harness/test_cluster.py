@@ -1,0 +1,255 @@
+"""Renders on Dask: a real ``dask scheduler`` and ``dask worker`` processes on 127.0.0.1 against renders
+in this process (pixel-identical files), a worker killed mid-task, a scheduler that goes away, and the
+checks around them."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from harness import cluster
+from harness.cache import Cache
+from harness.errors import UserError
+from harness.scenefile import content_hash, scene_files
+from harness.spec import SCENES_DIR, load_scene
+from harness.variant import FALLBACK, GPU, PREFERRED, renders, resolve_variant
+from ibr.exr import read_channels
+from tests.harness.cli_helpers import run_cli
+
+TIMING_HEADERS = {"ibr_render_seconds"}
+"""Header values that record how long a render took, not what it is."""
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory) -> Path:
+    """The torus scene (its XML names a PLY mesh, so the bundle carries a referenced file) at small sizes."""
+    text = (SCENES_DIR / "torus.toml").read_text()
+    text = text.replace('mitsuba = "torus.xml"', f'mitsuba = "{SCENES_DIR / "torus.xml"}"')
+    text = text.replace("face_resolution = 128", "face_resolution = 32").replace("spp = 64", "spp = 4")
+    text = text.replace("resolution = [128, 128]", "resolution = [64, 64]")
+    toml = tmp_path_factory.mktemp("scene") / "small_torus.toml"
+    toml.write_text(text)
+    return toml
+
+
+@pytest.fixture(scope="module")
+def reference(scene, tmp_path_factory, mitsuba_variant):
+    """The scene's render in this process: its output folder and its cache folder."""
+    root = tmp_path_factory.mktemp("local")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.delenv(cluster.ENV_VAR, raising=False)
+        assert _render(scene, root) == 0
+    return root
+
+
+@pytest.fixture(scope="module")
+def workers(tmp_path_factory):
+    """A scheduler and two workers for the tests that leave them running."""
+    with cluster.spawn(2, logs=tmp_path_factory.mktemp("dask-logs")) as procs:
+        yield procs
+
+
+def _render(scene: Path, root: Path, *extra) -> int:
+    from harness.cli import main
+
+    return main(["render", str(scene), "--path", "default", "--out", str(root / "out"), "--cache-dir",
+                 str(root / "cache"), "-q", *map(str, extra)])
+
+
+def _files(folder: Path) -> dict[str, tuple[dict, dict]]:
+    return {str(p.relative_to(folder)): read_channels(p) for p in sorted(folder.rglob("*.exr"))}
+
+
+def _assert_identical(folder: Path, expected: Path) -> int:
+    """Every EXR under ``folder`` equals the one under ``expected``, channel by channel and bit for bit;
+    returns how many there are."""
+    got, want = _files(folder), _files(expected)
+    assert sorted(got) == sorted(want) and want
+    for name, (header, channels) in got.items():
+        w_header, w_channels = want[name]
+        assert channels.keys() == w_channels.keys(), name
+        for c in channels:
+            assert np.array_equal(channels[c], w_channels[c]), f"{name} channel {c} differs"
+        for k in header.keys() - TIMING_HEADERS:
+            assert str(header[k]) == str(w_header[k]), f"{name} header {k}"
+    return len(got)
+
+
+def _worker_state() -> tuple[list[str], list[str]]:
+    """On a worker: the scene hashes it unpacked, and those it loaded into Mitsuba."""
+    from harness import render
+
+    return sorted(cluster._UNPACKED), sorted({h for h, _ in render._SCENES})
+
+
+def _scheduler_prefixes(address: str) -> set[str]:
+    from distributed import Client
+
+    with Client(address, set_as_default=False) as c:
+        return set(c.run_on_scheduler(lambda dask_scheduler: list(dask_scheduler.task_prefixes)))
+
+
+def test_renders_through_two_workers_are_pixel_identical_to_a_local_render(scene, reference, workers, tmp_path,
+                                                                           monkeypatch, capsys):
+    from distributed import Client
+
+    capsys.readouterr()
+    monkeypatch.setenv(cluster.ENV_VAR, workers.address)  # the variable names the scheduler, as --scheduler does
+    assert _render(scene, tmp_path) == 0
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    assert _assert_identical(tmp_path / "out", reference / "out") == 2 + 24  # two nodes, 24 frames
+    assert "ibr-render" in _scheduler_prefixes(workers.address)
+    # Both workers rendered, and each loaded the scene once: one unpacked copy, one loaded scene.
+    with Client(workers.address, set_as_default=False) as c:
+        state = c.run(_worker_state)
+    h = content_hash(scene_files(SCENES_DIR / "torus.xml"))
+    assert list(state.values()) == [([h], [h])] * 2
+    # Counted as a local render counts: every image rendered, none from the cache.
+    rendered = int(line.split(": ")[1].split(" rendered")[0])
+    assert rendered == len(Cache(tmp_path / "cache").entries()) and ", 0 from cache" in line
+    # Everything cached: the scheduler is not needed, nor even contacted (nothing listens on port 1).
+    monkeypatch.setenv(cluster.ENV_VAR, "tcp://127.0.0.1:1")
+    assert _render(scene, tmp_path) == 0
+
+
+def test_a_worker_killed_mid_task_is_replaced_and_the_results_are_identical(scene, reference, tmp_path, capsys):
+    with cluster.spawn(2, logs=tmp_path) as procs:
+        killed = {}
+        killer = threading.Thread(target=_kill_the_scenes_holder, args=(procs, killed), daemon=True)
+        killer.start()
+        rc = _render(scene, tmp_path, "--scheduler", procs.address)
+        killer.join(timeout=60)
+        assert rc == 0, capsys.readouterr().err
+        assert killed.get("tasks") and killed.get("sole"), f"killed {killed}: not the scene's only holder, mid-task"
+        assert [p.poll() is not None for p in procs.workers] == [i == killed["worker"] for i in range(2)]
+    assert _assert_identical(tmp_path / "out", reference / "out") == 2 + 24
+
+
+def _kill_the_scenes_holder(procs: cluster.Processes, killed: dict) -> None:
+    """Kill (SIGKILL) the worker that holds the only copy of the scene's files while it holds a task (Dask
+    keeps one copy of data in memory once no task needs more), recording which, and the tasks it held."""
+    from distributed import Client
+
+    with Client(procs.address, set_as_default=False) as c:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            names = {a: w["name"] for a, w in c.scheduler_info()["workers"].items()}
+            holders = [a for k, ws in c.who_has().items() if str(k).startswith("ibr-scene-") for a in ws]
+            busy = {a: keys for a, keys in c.processing().items() if keys}
+            if len(holders) == 1 and holders[0] in busy:
+                worker = int(names[holders[0]].removeprefix("w"))
+                procs.workers[worker].kill()
+                killed.update(worker=worker, tasks=busy[holders[0]], sole=True)
+                return
+            time.sleep(0.01)
+
+
+def test_a_lost_scheduler_is_one_line_exit_2_and_the_cache_keeps_what_was_finished(scene, reference, tmp_path):
+    cache = tmp_path / "cache"
+    with cluster.spawn(2, logs=tmp_path) as procs:
+        argv = [sys.executable, "-m", "harness.cli", "render", str(scene), "--path", "default", "--scheduler",
+                procs.address, "--cache-dir", str(cache), "--out", str(tmp_path / "out"), "-q"]
+        run = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        while run.poll() is None and len(Cache(cache).entries()) < 2:
+            time.sleep(0.01)
+        procs.scheduler.kill()
+        _, err = run.communicate(timeout=120)
+    assert run.returncode == 2, err
+    assert len(err.strip().splitlines()) == 1 and "lost the Dask scheduler" in err, err
+    kept, total = Cache(cache).entries(), len(Cache(reference / "cache").entries())
+    assert 2 <= len(kept) < total and not Cache(cache).temp_files()
+    for entry in kept:  # whole, and the very image a local render stores under that key
+        header, channels = read_channels(entry)
+        w_header, w_channels = read_channels(reference / "cache" / entry.parent.name / entry.name)
+        assert header["ibr_cache_key"] == entry.stem
+        assert all(np.array_equal(channels[c], w_channels[c]) for c in w_channels)
+
+
+def test_an_unreachable_scheduler_is_one_line_exit_2(mitsuba_variant, tmp_path, capsys, monkeypatch):
+    import socket
+
+    monkeypatch.setattr(cluster, "CONNECT_TIMEOUT_S", 2.0)  # nothing will answer: do not wait for it long
+
+    with socket.socket() as s:  # a port nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    rc, _, err = run_cli(capsys, "render", "torus", "--path", "short", "--scheduler", f"tcp://127.0.0.1:{port}",
+                         "--no-cache", "--out", tmp_path / "out")
+    assert rc == 2 and len(err.strip().splitlines()) == 1 and "cannot reach the Dask scheduler" in err, err
+    assert not (tmp_path / "out").exists()
+
+
+def test_every_render_of_a_run_is_a_task(workers, mitsuba_variant, tmp_path):
+    from harness.evaluate import RunConfig, evaluate
+    from harness.render import effective_settings
+    from harness.spec import with_settings
+
+    spec = effective_settings(with_settings(load_scene("torus"), face_resolution=32, spp=4), variant=mitsuba_variant)
+    path, config = spec.path("short"), RunConfig(strategies=("mesh_layering",), workers=0, noise_frames=2)
+    cache = Cache(tmp_path)
+    jobs = cluster.run_jobs(spec, path, noise_frames=config.noise_frames, variant=mitsuba_variant)
+    with cluster.session(workers.address, variant=mitsuba_variant, cache=cache, quiet=True) as s:
+        rendered = s.prefetch(jobs)
+        assert s.prefetch(jobs) == 0  # all there now
+    before = set(cache.entries())
+    assert rendered == len(before) > path.frames + 2  # faces, frames, and the noise floor's second renders
+    result = evaluate(spec, path, config=config, variant=mitsuba_variant, cache=cache, progress=False)
+    kinds = {read_channels(p)[0]["ibr_kind"] for p in set(cache.entries()) - before}
+    assert not kinds & {"node-face", "truth"}, "the run rendered an image that was not a task"
+    assert result.noise_floor.frames == (0, path.frames - 1)
+
+
+def test_a_suite_renders_on_the_cluster_and_scores_as_it_does_here(workers, mitsuba_variant, tmp_path, capsys):
+    suite = tmp_path / "one.toml"
+    suite.write_text('[suite]\nface_resolution = 32\nspp = 4\nstrategies = ["mesh_layering", "soft_z"]\n\n'
+                     '[[run]]\nscenes = ["torus"]\npaths = ["short"]\n')
+    docs = []
+    for label, extra in (("here", ()), ("cluster", ("--scheduler", workers.address))):
+        rc, _, err = run_cli(capsys, "suite", suite, "--out", tmp_path / label, "--cache-dir", tmp_path / f"c-{label}",
+                             "--workers", "0", "-q", *extra)
+        assert rc == 0, err
+        docs.append(json.loads((tmp_path / label / "suite.json").read_text()))
+    assert [r["strategies"] for r in docs[0]["runs"]] == [r["strategies"] for r in docs[1]["runs"]]
+    assert docs[1]["runs"][0]["strategies"]["soft_z"]["psnr"] is not None
+
+
+def test_workers_are_checked_before_any_task(workers, mitsuba_variant):
+    from distributed import Client
+
+    with Client(workers.address, set_as_default=False) as c:
+        cluster.check_workers(c, mitsuba_variant, workers.address)
+        if not renders(GPU):  # the workers run on this machine: no GPU here, none there
+            with pytest.raises(UserError, match=f"cannot render Mitsuba variant {GPU}"):
+                cluster.check_workers(c, GPU, workers.address)
+
+
+def test_the_probe_picks_cuda_where_it_renders_else_llvm():
+    probe = "import sys, mitsuba as mi; mi.set_variant(sys.argv[1]); mi.load_dict({'type': 'scene'})"
+    cuda = subprocess.run([sys.executable, "-c", probe, GPU], capture_output=True).returncode == 0
+    assert renders(GPU) == cuda
+    assert resolve_variant() == (GPU if cuda else PREFERRED if renders(PREFERRED) else FALLBACK)
+
+
+def test_a_bundle_unpacks_elsewhere_to_the_same_scene(tmp_path):
+    spec = load_scene("torus")
+    b = cluster.bundle(spec)
+    assert sorted(name for name, _ in b.files) == ["torus.ply", "torus.xml"]
+    xml = cluster.unpack(b)
+    assert xml.parent != SCENES_DIR and (xml.parent / "torus.ply").read_bytes() == (SCENES_DIR / "torus.ply").read_bytes()
+    assert content_hash(scene_files(xml)) == b.scene_hash == content_hash(scene_files(SCENES_DIR / "torus.xml"))
+
+
+def test_a_bundle_that_does_not_hash_to_its_scene_is_refused():
+    b = cluster.bundle(load_scene("torus"))
+    tampered = tuple((n, d + b" " if n == "torus.ply" else d) for n, d in b.files)
+    with pytest.raises(UserError, match="hash to"):
+        cluster.unpack(replace(b, files=tampered, scene_hash="0" * 64))
+    with pytest.raises(UserError, match="outside its folder"):
+        cluster.unpack(replace(b, files=(("../torus.xml", b""),), scene_hash="1" * 64))

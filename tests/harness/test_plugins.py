@@ -1,0 +1,68 @@
+"""``--plugin``: a strategy from examples/strategies/ scored by ``ibr-harness run`` like the built-ins."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from harness import bench
+from ibr import strategies
+from ibr.strategies import registry_scope
+from tests.harness.cli_helpers import run_cli
+
+EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "strategies" / "depth_weighted.py"
+SMALL = ("--face-resolution", "32", "--spp", "4")
+
+
+@pytest.fixture
+def scope():
+    """The plugins a test loads are gone after it (the registry is the process's)."""
+    with registry_scope():
+        yield
+
+
+@pytest.mark.slow
+def test_a_plugin_strategy_runs_and_shows_in_metrics_and_report(tmp_path, capsys, mitsuba_variant, scope):
+    out = tmp_path / "out"
+    # One scoring worker process: the workers score images, they need no registry.
+    rc, _, err = run_cli(capsys, "run", "spheres", "--path", "short", "--out", out, "--cache-dir", tmp_path / "cache",
+                         "--plugin", EXAMPLE, "--strategies", "mesh_layering,depth_weighted",
+                         "--variant", mitsuba_variant, "--workers", "1", *SMALL)
+    assert rc == 0, err
+    doc = json.loads((out / "metrics.json").read_text())
+    assert list(doc["strategies"]) == ["mesh_layering", "depth_weighted"]
+    ours, layering = doc["strategies"]["depth_weighted"], doc["strategies"]["mesh_layering"]
+    assert ours["source"] == strategies.get("depth_weighted").source
+    assert 10.0 < ours["psnr"] < 60.0 and ours["psnr"] != layering["psnr"]
+    html = (out / "report.html").read_text()
+    assert html.count("depth_weighted") >= 3 and strategies.get("depth_weighted").source in html
+
+
+@pytest.mark.parametrize("text, message", [
+    (None, "is not a Python file"),
+    ("import ibr\nibr.register_strategy(ibr.Strategy('depth_weighted', 'x', 'void merge_weights(in Sample s[SLOTS], "
+     "in float zmin, inout float w[SLOTS]) { w[0] = nope; }'))\n", "its glsl does not compile"),
+    ("import ibr\nibr.register_strategy(ibr.Strategy('soft_z', 'x', 'void merge_weights() {}'))\n",
+     "'soft_z' is already registered"),
+])
+def test_a_bad_plugin_is_one_line_and_exit_2_before_any_render(tmp_path, capsys, scope, text, message):
+    plugin = tmp_path / "mine.py"
+    if text is not None:
+        plugin.write_text(text)
+    for command in ("run", "bench"):
+        rc, _, err = run_cli(capsys, command, "spheres", "--plugin", plugin, "--cache-dir", tmp_path / "cache",
+                             "--out", tmp_path / "out")
+        assert rc == 2 and len(err.strip().splitlines()) == 1 and message in err, err
+    assert not (tmp_path / "cache").exists() and not (tmp_path / "out").exists()
+    assert "depth_weighted" not in strategies.names()
+
+
+def test_the_bench_scores_a_plugin_on_the_paper_configuration(scope):
+    strategies.load_plugin(EXAMPLE)
+    plan = bench.quick_plan()
+    configs = bench._configs(plan)
+    paper = [c.strategy for c in configs if c.tri == plan.paper and c.nodes == 2]
+    assert paper == list(strategies.names()) and paper[-1] == "depth_weighted"
+    swept = {c.strategy for c in configs if c.tri != plan.paper and c.nodes == 2}
+    assert swept == {s.name for s in strategies.registered() if s.bench_sweep} == {"mesh_layering", "positional_weighted"}
