@@ -45,7 +45,7 @@ from harness.workers import tied_pool
 from ibr.camera import Camera
 from ibr.cubemap import face_camera, unfold
 from ibr.gl import get_context, renderer_name
-from ibr.merge import SOURCES, STRATEGIES, MergeOptions, Synthesizer, View
+from ibr.merge import SOURCES, STRATEGIES, FrameViews, MergeOptions, Synthesizer, View
 from ibr.mesh import Mesh
 from ibr.node import Node
 from ibr.reproject import COVERAGE_REAL
@@ -96,8 +96,10 @@ class RunConfig:
     one thread (`harness.workers.OMP_ENV`), so on 2 cores two keep both busy while the synthesis waits for
     them: warm stonehenge/paper took 210 and 229 s with 2 against 218 and 296 s with 1, runs interleaved on the
     shared machine at load 4.5 to 8."""
-    timed_frames: int = 50
-    """Frames (evenly spaced) timed again on an idle machine; the others' times are NaN."""
+    timed_frames: int = 25
+    """Frames (evenly spaced) timed again on an idle machine; the others' times are NaN. Each costs every
+    strategy's whole frame once more (about 0.16 s for stonehenge's six and the reference); 25 give a frame
+    time's mean to a few percent on a quiet machine."""
     equivalence_db: float = EQUIVALENCE_DB
     """Practical-equivalence margin of paired PSNR verdicts, dB: smaller differences are ties."""
 
@@ -388,7 +390,8 @@ class _Gpu:
     syn: Synthesizer
     """Synthesizes the strategies (``RunConfig.options``)."""
     reference: Synthesizer
-    """Synthesizes the reference: the same options with one node per view."""
+    """Times the reference alone (`_time_frames`): the same options with one node per view. The scoring phase
+    takes the reference's views from ``syn``'s rasterization (`Synthesizer.render_frame`), which equal its."""
     digests: tuple[str, ...]
     """Each node's content digest (`harness.regions.node_digest`), which keys its frames' cached regions."""
 
@@ -411,16 +414,13 @@ def _frame_regions(run: _Run, gpu: _Gpu, camera: Camera, truth: Frame, used: tup
     return regions
 
 
-def _single_node_tears(gpu: _Gpu, camera: Camera, truth: Frame, ref: View) -> tuple[Value, ...]:
-    """Each node's tear coverage when it alone draws the frame (`Synthesizer.render_node`, no gap fill).
-
-    The nearest node's is the reference view's: it draws that node alone under the node's own depth range,
-    and gap fills lie behind all of a node's real geometry, so its real pixels are `render_node`'s exactly.
-    """
+def _single_node_tears(gpu: _Gpu, camera: Camera, truth: Frame, frame: FrameViews) -> tuple[Value, ...]:
+    """Each node's tear coverage when it alone draws the frame (`Synthesizer.render_node`, no gap fill): from
+    the frame's own rasterization where it drew the node (`FrameViews.real`: the same pixels exactly), else
+    drawn alone."""
     def real(k: int) -> np.ndarray:
-        if k == ref.nodes[0]:
-            return ~ref.tear & ~ref.background
-        return gpu.syn.render_node(k, camera).coverage == COVERAGE_REAL
+        mask = frame.real[k]
+        return gpu.syn.render_node(k, camera).coverage == COVERAGE_REAL if mask is None else mask
 
     return tuple(metrics.tear_coverage(real(k), truth.hit) for k in range(len(gpu.nodes)))
 
@@ -461,14 +461,15 @@ def _synthesize_frame(run: _Run, gpu: _Gpu, camera: Camera, want_maps: bool) -> 
     """``camera``'s ground truth and regions, its synthesis by every strategy and the reference, and each
     node's tears alone."""
     truth = run.truth(camera)
-    # Every node rasterized once for all strategies (their views equal `Synthesizer.render`'s); the
-    # timing phase (`_time_frames`) renders each strategy alone, as the paper's frame rates count.
-    views = gpu.syn.render_many(camera, run.config.strategies)
-    ref = gpu.reference.render(camera, REFERENCE_STRATEGY)
+    # Every node rasterized once for all strategies and the reference (their views equal
+    # `Synthesizer.render`'s, and the reference synthesizer's); the timing phase (`_time_frames`) renders
+    # each alone, as the paper's frame rates count.
+    frame = gpu.syn.render_frame(camera, run.config.strategies, nearest=REFERENCE_STRATEGY, real=True)
+    views = frame.views
     used = frame_nodes(views)
-    job = score_job(truth, views, ref, _frame_regions(run, gpu, camera, truth, used), want_maps=want_maps)
+    job = score_job(truth, views, frame.nearest, _frame_regions(run, gpu, camera, truth, used), want_maps=want_maps)
     return FrameSynthesis(job=job, views=views, nodes=used,
-                          single_node_tears=_single_node_tears(gpu, camera, truth, ref),
+                          single_node_tears=_single_node_tears(gpu, camera, truth, frame),
                           render_ms=float(truth.meta.get("render_seconds", float("nan"))) * 1e3, truth=truth)
 
 

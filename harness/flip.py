@@ -11,31 +11,30 @@ What differs is how, not what:
 
 - The reference image's filtered colours and features do not depend on the test image: `prepare`
   computes them once, and every test image of a frame is compared with them (`flip_map`).
-- Each separable pass is a matrix product (BLAS) of the image, cut into blocks of `BLOCK` samples
-  with the filter's reach on each side, with one banded matrix, instead of a scalar loop.
+- Each separable pass is a compiled loop (`harness.filters.correlate_edge`) that runs across whole lines in
+  SIMD, each output's sum in a fixed order.
 
 The maps equal flip-evaluator's to float32 rounding: identical inputs give identical zeros, and the
 rest agree to a few units of the float32 HyAB distance (``tests/harness/test_flip.py`` checks both
 against flip-evaluator, which stays the test's independent implementation). Measured on 256x256 on
-the reference machine: 7 ms per test image against 86 ms for flip-evaluator (whose reference half is
-also redone per call).
+the reference machine: 5.6 ms per test image (`prepare` and `flip_map`) against 86 ms for flip-evaluator
+(whose reference half is also redone per call), and 11.8 ms for the earlier numpy and BLAS version.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import lru_cache
 
 import numpy as np
-from numpy.lib.stride_tricks import sliding_window_view
+
+from harness.filters import correlate_edge
+from harness.jit import jit
 
 F = np.float32
 PI = F(3.14159265358979)
 """FLIP.h's pi, in float32 (so are its squares and every constant below)."""
 PPD = F(F(0.7) * (F(3840.0) / F(0.7)) * (PI / F(180.0)))
 """Pixels per degree: FLIP's default viewing (0.7 m from a 0.7 m wide 3840-pixel screen), 67.02."""
-BLOCK = 64
-"""Output samples per block of a separable pass (one banded matrix of BLOCK + 2 r rows serves all blocks)."""
 _GPT, _GPC, _GQC, _GW, _GQF = F(0.95), F(0.4), F(0.7), F(0.082), F(0.5)
 """FLIP's constants: error redistribution (p_t, p_c), colour exponent q_c, feature width w, feature exponent q_f."""
 _RGB_TO_XYZ = np.array([[F(10135552.0) / F(24577794.0), F(8788810.0) / F(24577794.0), F(4435075.0) / F(24577794.0)],
@@ -97,98 +96,97 @@ _Y, _CX, _CZ1, _CZ2 = _spatial_filters()
 _G, _DG, _DDG = _feature_filters()
 
 
-@lru_cache(maxsize=16)
-def _bands(kernels: tuple[tuple[float, ...], ...]) -> np.ndarray:
-    """(BLOCK + 2 r, K BLOCK) matrix taking a block with its reach to the block's correlation with each of the
-    K ``kernels``, side by side."""
-    out = np.zeros((BLOCK + len(kernels[0]) - 1, len(kernels) * BLOCK), dtype=F)
-    for j, kernel in enumerate(kernels):
-        for i in range(BLOCK):
-            out[i:i + len(kernel), j * BLOCK + i] = kernel
-    return out
-
-
-def correlate(a: np.ndarray, kernels, *, axis: int) -> np.ndarray:
-    """``a`` correlated with each of ``kernels`` along ``axis`` (-1 or -2), clamp-to-edge borders, float32.
-
-    Parameters
-    ----------
-    a : ndarray, shape (..., H, W)
-        float32 planes.
-    kernels : sequence of ndarray, each shape (2 r + 1,)
-        Weights of one length; output sample x is sum_i kernel[i] a[x + i - r], the index clamped to the image.
-    axis : int, keyword-only
-        -1 (along rows) or -2 (along columns).
-
-    Returns
-    -------
-    ndarray, shape (K, ..., H, W)
-        One correlation per kernel, contiguous.
-    """
-    ks = tuple(tuple(float(w) for w in k) for k in kernels)
-    if not ks or len({len(k) for k in ks}) != 1 or len(ks[0]) % 2 == 0:
-        raise ValueError("kernels must be one or more of a single odd length")
-    if axis == -2:
-        return np.ascontiguousarray(np.swapaxes(correlate(np.swapaxes(a, -1, -2), ks, axis=-1), -1, -2))
-    if axis != -1:
-        raise ValueError(f"axis must be -1 or -2, got {axis}")
-    r, n = len(ks[0]) // 2, a.shape[-1]
-    blocks = -(-n // BLOCK)
-    padded = np.pad(a, [(0, 0)] * (a.ndim - 1) + [(r, r + blocks * BLOCK - n)], mode="edge")
-    # Blocks of BLOCK outputs, each with its reach: overlapping windows, copied into one matrix for BLAS, and
-    # every kernel's band beside the others: one product for all of them.
-    win = sliding_window_view(padded, BLOCK + 2 * r, axis=-1)[..., ::BLOCK, :].reshape(-1, BLOCK + 2 * r)
-    out = (win @ _bands(ks)).reshape(-1, blocks, len(ks), BLOCK)
-    return np.moveaxis(out, 2, 0).reshape(len(ks), *a.shape[:-1], blocks * BLOCK)[..., :n]
-
-
 def _separable(a: np.ndarray, kernel: np.ndarray) -> np.ndarray:
-    return correlate(correlate(a, [kernel], axis=-1)[0], [kernel], axis=-2)[0]
-
-
-def _matrix(m: np.ndarray, c) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``m`` (3, 3) applied to the planes ``c`` (3 of them), row by row as FLIP.h writes it."""
-    return tuple(m[i, 0] * c[0] + m[i, 1] * c[1] + m[i, 2] * c[2] for i in range(3))
+    return correlate_edge(correlate_edge(a, [kernel], axis=-1)[0], [kernel], axis=-2)[0]
 
 
 def _ycxcz(srgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Planes Y, Cx, Cz of sRGB images (..., H, W, 3) in [0, 1]."""
-    s = np.moveaxis(np.clip(np.asarray(srgb, dtype=F), F(0.0), F(1.0)), -1, 0)
-    lin = np.clip(np.where(s <= F(0.04045), s / F(12.92), np.power((s + F(0.055)) / F(1.055), F(2.4))),
-                  F(0.0), F(1.0))
-    x, y, z = (v * w for v, w in zip(_matrix(_RGB_TO_XYZ, lin), _INV_WHITE))
-    return F(116.0) * y - F(16.0), F(500.0) * (x - y), F(200.0) * (y - z)
+    """Planes Y, Cx, Cz of an sRGB image (H, W, 3) in [0, 1]."""
+    s = np.ascontiguousarray(srgb, dtype=F)
+    out = np.empty((3,) + s.shape[:2], F)
+    _ycxcz_kernel(s.reshape(-1, 3), _RGB_TO_XYZ, _INV_WHITE, out.reshape(3, -1))
+    return out[0], out[1], out[2]
+
+
+@jit
+def _linear(v):
+    """An sRGB value clamped to [0, 1], to linear, clamped."""
+    v = min(max(v, np.float32(0.0)), np.float32(1.0))
+    v = v / np.float32(12.92) if v <= np.float32(0.04045) else ((v + np.float32(0.055)) / np.float32(1.055)) ** np.float32(2.4)
+    return min(max(v, np.float32(0.0)), np.float32(1.0))
+
+
+@jit
+def _ycxcz_kernel(s, m, iw, out):
+    # One pass per pixel, in FLIP.h's float32 order: clamp, sRGB to linear, clamp, XYZ / white, YCxCz.
+    for i in range(s.shape[0]):
+        r, g, b = _linear(s[i, 0]), _linear(s[i, 1]), _linear(s[i, 2])
+        x = (m[0, 0] * r + m[0, 1] * g + m[0, 2] * b) * iw[0]
+        y = (m[1, 0] * r + m[1, 1] * g + m[1, 2] * b) * iw[1]
+        z = (m[2, 0] * r + m[2, 1] * g + m[2, 2] * b) * iw[2]
+        out[0, i] = np.float32(116.0) * y - np.float32(16.0)
+        out[1, i] = np.float32(500.0) * (x - y)
+        out[2, i] = np.float32(200.0) * (y - z)
 
 
 _DELTA = F(6.0) / F(29.0)
 _DELTA_CUBE = _DELTA * (_DELTA * _DELTA)
 
 
-def _hunt_lab(x, y, z) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """CIELab of XYZ planes with the Hunt adjustment of a and b (scaled by 0.01 L)."""
-    factor, term = F(1.0) / (F(3.0) * (_DELTA * _DELTA)), F(4.0) / F(29.0)
-    fx, fy, fz = (np.where(t > _DELTA_CUBE, np.power(t, F(1.0) / F(3.0)), factor * t + term)
-                  for t in (v * w for v, w in zip((x, y, z), _INV_WHITE)))
-    lum = F(116.0) * fy - F(16.0)
-    return lum, F(0.01) * lum * (F(500.0) * (fx - fy)), F(0.01) * lum * (F(200.0) * (fy - fz))
+_FACTOR, _TERM = F(1.0) / (F(3.0) * (_DELTA * _DELTA)), F(4.0) / F(29.0)
+
+
+@jit
+def _lab_f(c, r, g, b, to_xyz, iw, delta_cube, factor, term):
+    """CIELab's f of XYZ component ``c`` (divided by the white) of linear RGB (r, g, b)."""
+    t = (to_xyz[c, 0] * r + to_xyz[c, 1] * g + to_xyz[c, 2] * b) * iw[c]
+    return t ** (np.float32(1.0) / np.float32(3.0)) if t > delta_cube else factor * t + term
+
+
+@jit
+def _hunt_lab(r, g, b, to_xyz, iw, delta_cube, factor, term):
+    """CIELab (L, a, b) of a linear RGB pixel with the Hunt adjustment of a and b (scaled by 0.01 L)."""
+    fx = _lab_f(0, r, g, b, to_xyz, iw, delta_cube, factor, term)
+    fy = _lab_f(1, r, g, b, to_xyz, iw, delta_cube, factor, term)
+    fz = _lab_f(2, r, g, b, to_xyz, iw, delta_cube, factor, term)
+    lum = np.float32(116.0) * fy - np.float32(16.0)
+    return (lum, np.float32(0.01) * lum * (np.float32(500.0) * (fx - fy)),
+            np.float32(0.01) * lum * (np.float32(200.0) * (fy - fz)))
 
 
 def _filtered_lab(y, cx, cz) -> np.ndarray:
-    """The contrast-filtered image as Hunt-adjusted CIELab planes, (3, ..., H, W)."""
-    fy = (_separable(y, _Y) + F(16.0)) / F(116.0)
-    fx = (fy + _separable(cx, _CX) / F(500.0)) * _WHITE[0]
-    cz1, cz2 = correlate(cz, [_CZ1, _CZ2], axis=-1)
-    fz = (fy - (correlate(cz1, [_CZ1], axis=-2)[0] + correlate(cz2, [_CZ2], axis=-2)[0]) / F(200.0)) * _WHITE[2]
-    rgb = [np.clip(c, F(0.0), F(1.0)) for c in _matrix(_XYZ_TO_RGB, (fx, fy * _WHITE[1], fz))]
-    return np.stack(_hunt_lab(*_matrix(_RGB_TO_XYZ, rgb)))
+    """The contrast-filtered image as Hunt-adjusted CIELab planes, (3, H, W)."""
+    fy = _separable(y, _Y)
+    fcx = _separable(cx, _CX)
+    cz1, cz2 = correlate_edge(cz, [_CZ1, _CZ2], axis=-1)
+    fcz = correlate_edge(cz1, [_CZ1], axis=-2)[0] + correlate_edge(cz2, [_CZ2], axis=-2)[0]
+    out = np.empty((3,) + y.shape, F)
+    _lab_kernel(fy.ravel(), fcx.ravel(), fcz.ravel(), _XYZ_TO_RGB, _RGB_TO_XYZ, _WHITE, _INV_WHITE, _DELTA_CUBE,
+                _FACTOR, _TERM, out.reshape(3, -1))
+    return out
+
+
+@jit
+def _lab_kernel(fy_, fcx, fcz, to_rgb, to_xyz, white, iw, delta_cube, factor, term, out):
+    # Filtered YCxCz to XYZ, to linear RGB clamped, back to XYZ, to Hunt-adjusted CIELab, per pixel in float32.
+    one, zero = np.float32(1.0), np.float32(0.0)
+    for i in range(fy_.shape[0]):
+        fy = (fy_[i] + np.float32(16.0)) / np.float32(116.0)
+        x = (fy + fcx[i] / np.float32(500.0)) * white[0]
+        y = fy * white[1]
+        z = (fy - fcz[i] / np.float32(200.0)) * white[2]
+        r = min(max(to_rgb[0, 0] * x + to_rgb[0, 1] * y + to_rgb[0, 2] * z, zero), one)
+        g = min(max(to_rgb[1, 0] * x + to_rgb[1, 1] * y + to_rgb[1, 2] * z, zero), one)
+        b = min(max(to_rgb[2, 0] * x + to_rgb[2, 1] * y + to_rgb[2, 2] * z, zero), one)
+        out[0, i], out[1, i], out[2, i] = _hunt_lab(r, g, b, to_xyz, iw, delta_cube, factor, term)
 
 
 def _features(y) -> np.ndarray:
     """Edge and point magnitudes of the normalised achromatic plane, (2, ..., H, W)."""
     yn = y * (F(1.0) / F(116.0)) + F(16.0) / F(116.0)
-    dx, ddx, gx = correlate(yn, [_DG, _DDG, _G], axis=-1)
-    dx, ddx = correlate(np.stack([dx, ddx]), [_G], axis=-2)[0]
-    dy, ddy = correlate(gx, [_DG, _DDG], axis=-2)
+    dx, ddx, gx = correlate_edge(yn, [_DG, _DDG, _G], axis=-1)
+    dx, ddx = correlate_edge(np.stack([dx, ddx]), [_G], axis=-2)[0]
+    dy, ddy = correlate_edge(gx, [_DG, _DDG], axis=-2)
     return np.stack([np.sqrt(dx * dx + dy * dy), np.sqrt(ddx * ddx + ddy * ddy)])
 
 
@@ -217,26 +215,40 @@ def prepare(srgb: np.ndarray) -> Prepared:
 
 def _max_distance() -> F:
     """FLIP's largest colour distance: green against blue, Hunt-adjusted HyAB, to the power q_c."""
-    green, blue = (_hunt_lab(*_matrix(_RGB_TO_XYZ, [np.array([v], F) for v in c])) for c in ((0, 1, 0), (0, 0, 1)))
+    green, blue = (np.array(_hunt_lab(*map(F, c), _RGB_TO_XYZ, _INV_WHITE, _DELTA_CUBE, _FACTOR, _TERM), F)
+                   for c in ((0, 1, 0), (0, 0, 1)))
     d = np.abs(green[0] - blue[0]) + np.sqrt((green[1] - blue[1]) * (green[1] - blue[1])
                                              + (green[2] - blue[2]) * (green[2] - blue[2]))
-    return F(np.power(d, _GQC)[0])
+    return F(np.power(d, _GQC))
 
 
 _CMAX = _max_distance()
-_PCCMAX = _GPC * _CMAX
 
 
 def flip_map(reference: Prepared, test: Prepared) -> np.ndarray:
     """The LDR-FLIP error map of ``test`` against ``reference``, float32 (H, W) in [0, 1]."""
     if reference.lab.shape != test.lab.shape:
         raise ValueError(f"images differ in shape: {reference.lab.shape[1:]} vs {test.lab.shape[1:]}")
-    (lr, ar, br), (lt, at, bt) = reference.lab, test.lab
-    hyab = np.abs(lr - lt) + np.sqrt((ar - at) * (ar - at) + (br - bt) * (br - bt))
-    c = np.power(hyab, _GQC)
-    colour = np.where(c < _PCCMAX, c * (_GPT / _PCCMAX),
-                      _GPT + ((c - _PCCMAX) / (_CMAX - _PCCMAX)) * (F(1.0) - _GPT))
-    (er, pr), (et, pt) = reference.features, test.features
-    diff = np.maximum(np.abs(er - et), np.abs(pr - pt))
-    feature = np.power((F(1.0) / np.sqrt(F(2.0))) * diff, _GQF)
-    return np.power(colour, F(1.0) - feature)
+    h, w = reference.lab.shape[1:]
+    out = np.empty((h, w), F)
+    _flip_kernel(reference.lab, test.lab, reference.features, test.features, _CMAX, out)
+    return out
+
+
+@jit
+def _flip_kernel(lab_r, lab_t, feat_r, feat_t, cmax, out):
+    # Per pixel, in FLIP.h's float32 order: HyAB distance, ** q_c, redistribution, feature difference, ** (1 - f).
+    pccmax = _GPC * cmax
+    pt, qc, qf = _GPT, _GQC, _GQF
+    inv_sqrt2 = np.float32(1.0) / np.sqrt(np.float32(2.0))
+    h, w = out.shape
+    for y in range(h):
+        for x in range(w):
+            da = lab_r[1, y, x] - lab_t[1, y, x]
+            db = lab_r[2, y, x] - lab_t[2, y, x]
+            hyab = abs(lab_r[0, y, x] - lab_t[0, y, x]) + np.sqrt(da * da + db * db)
+            c = hyab ** qc
+            colour = c * (pt / pccmax) if c < pccmax else pt + ((c - pccmax) / (cmax - pccmax)) * (np.float32(1.0) - pt)
+            diff = max(abs(feat_r[0, y, x] - feat_t[0, y, x]), abs(feat_r[1, y, x] - feat_t[1, y, x]))
+            feature = (inv_sqrt2 * diff) ** qf
+            out[y, x] = colour ** (np.float32(1.0) - feature)

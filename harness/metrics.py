@@ -19,6 +19,7 @@ import numpy as np
 from scipy import ndimage
 
 from harness import flip as ldr_flip
+from harness.filters import gaussian_reflect
 from ibr.display import display_values
 
 SSIM_SIGMA = 1.5
@@ -111,9 +112,21 @@ _K1, _K2 = 0.01, 0.03
 """Wang et al.'s SSIM constants (scikit-image's defaults): C1 = (K1 R)^2, C2 = (K2 R)^2."""
 
 
+def _gaussian_kernel() -> np.ndarray:
+    """scikit-image's SSIM window in 1-D: ndimage's Gaussian weights for sigma 1.5, truncated at 3.5 sigma (the
+    same expression, so the same float64 values)."""
+    x = np.arange(-SSIM_RADIUS, SSIM_RADIUS + 1)
+    phi = np.exp(-0.5 / (SSIM_SIGMA * SSIM_SIGMA) * x ** 2)
+    return phi / phi.sum()
+
+
+_SSIM_KERNEL = _gaussian_kernel()
+
+
 def _gaussian(planes: np.ndarray) -> np.ndarray:
-    """scikit-image's SSIM window on each of (C, H, W) planes: the same ndimage filter, line for line, bit for bit."""
-    return ndimage.gaussian_filter(planes, sigma=(0, SSIM_SIGMA, SSIM_SIGMA), truncate=3.5, mode="reflect")
+    """scikit-image's SSIM window on each of (C, H, W) planes: ndimage's ``gaussian_filter(sigma=(0, 1.5, 1.5),
+    truncate=3.5, mode="reflect")`` operation for operation (`harness.filters.gaussian_reflect`), bit for bit."""
+    return gaussian_reflect(planes, _SSIM_KERNEL)
 
 
 def _planes(image: np.ndarray) -> np.ndarray:

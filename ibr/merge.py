@@ -56,8 +56,8 @@ from ibr.gl import readback, release_framebuffer
 from ibr.mesh import Mesh
 from ibr.navigate import WorkingSet, nearest_nodes
 from ibr.node import Node
-from ibr.reproject import (COVERAGE_GLSL, FULLSCREEN_VERTEX_SHADER, GpuNode, NodeView, Targets, draw, render,
-                           shared_near_far)
+from ibr.reproject import (COVERAGE_GLSL, COVERAGE_REAL, FULLSCREEN_VERTEX_SHADER, GpuNode, NodeView, Targets, draw,
+                           render)
 # The registry's views keep their old names here: STRATEGIES, PAPER_STRATEGIES and SOURCES.
 from ibr.strategies import (FLAG_BACKGROUND, FLAG_TEAR, MAX_NODES, PAPER_STRATEGIES, SOURCES, STRATEGIES,  # noqa: F401
                             Strategy, WeightParams, compile_merge, registered)
@@ -125,6 +125,23 @@ class View:
     """Wall time including readback."""
 
 
+@dataclass(frozen=True, eq=False)
+class FrameViews:
+    """One frame of `Synthesizer.render_frame`: each strategy's view from one rasterization of its nodes, and
+    what that rasterization shows of the nodes alone."""
+
+    views: tuple[View, ...]
+    """Each strategy's view, in the order asked (`Synthesizer.render_many`'s)."""
+    nearest: View | None
+    """The nearest node alone, merged by the strategy asked for it: what `Synthesizer.render` gives with
+    ``nodes_per_view=1`` where that strategy then draws one node (e.g. ``mesh_layering``), timings aside; None
+    if none was asked."""
+    real: tuple[np.ndarray | None, ...]
+    """Per node of the synthesizer: where that node alone draws real geometry, bool (H, W), which is
+    ``render_node(k, camera).coverage == COVERAGE_REAL``; None for a node this frame did not draw, or all None
+    when not asked."""
+
+
 # The paper's stencil as an occlusion query: which pixels did the earlier nodes leave without real geometry?
 _PROBE_FS = """
 #version 430
@@ -164,6 +181,13 @@ class _Slots:
         self.empty = [ctx.texture(size, 4, data=zeros, dtype="f4") for _ in range(2)]
         for t in self.empty:
             t.filter = (moderngl.NEAREST, moderngl.NEAREST)
+        self._rgba = np.empty((size[1], size[0], 4), np.float32)  # `real`'s readback memory
+
+    def real(self, i: int) -> np.ndarray:
+        """Where slot ``i``'s node drew real geometry, bool (H, W) (coverage codes as `ibr.reproject` reads them)."""
+        alpha = readback(self.slots[i][0], attachment=0, out=self._rgba)[..., 3]
+        # Codes and marks are exact small floats (c or c + 0.25): truncation drops the skirt mark.
+        return alpha.astype(np.uint8) == COVERAGE_REAL
 
     def release(self) -> None:
         for _, _, targets in self.slots:
@@ -223,7 +247,8 @@ class Synthesizer:
         Strategies that draw the same nodes in the same order (``Strategy.nodes``: every built-in but
         ``smooth_knn`` draws the ``nodes_per_view`` nearest; ``smooth_knn`` the ``knn_k - 1`` nearest, the
         same ones with the default options) share one rasterization: each node is drawn once into its slot
-        under the near and far planes of that node set, then each strategy runs its own merge pass on the slots.
+        (under its own near and far planes, as `render_node` draws it), then each strategy runs its own merge
+        pass on the slots.
 
         The views equal what `render` returns for each strategy alone, exactly (colour, masks,
         contributions, nodes, faces and triangles drawn, ``nodes_skipped``): a node is drawn once when
@@ -249,6 +274,29 @@ class Synthesizer:
         tuple of View
             One per strategy, in the order given.
         """
+        return self.render_frame(camera, strategies).views
+
+    def render_frame(self, camera: Camera, strategies: Sequence[str], *, nearest: str | None = None,
+                     real: bool = False) -> FrameViews:
+        """`render_many`'s views, and from the same rasterization the nearest node alone and each drawn
+        node's real geometry.
+
+        Parameters
+        ----------
+        camera : Camera
+            The view; its resolution sets the output size.
+        strategies : sequence of str
+            Registered strategy names, as `render_many` takes them.
+        nearest : str or None, keyword-only
+            Also merge the nearest node's slot alone with this strategy (`FrameViews.nearest`): one more merge
+            pass, no drawing. Its ``seconds_synthesis`` is that pass alone.
+        real : bool, keyword-only
+            Also read back where each drawn node covers real geometry (`FrameViews.real`).
+
+        Returns
+        -------
+        FrameViews
+        """
         strategies = tuple(strategies)
         records = [get_strategy(s) for s in strategies]
         t0 = time.perf_counter()
@@ -256,20 +304,33 @@ class Synthesizer:
         groups: dict[tuple[int, ...], list[int]] = {}
         for m, (order, _) in enumerate(plans):
             groups.setdefault(tuple(int(i) for i in order), []).append(m)
+        alone = None if nearest is None else self._nodes_and_weights(camera.eye, nearest, count=1)
+        if alone is not None and not any(order[0] == alone[0][0] for order in groups):
+            groups[(int(alone[0][0]),)] = []  # nothing else draws the nearest node (no strategies asked)
         slots = self._slots_for(camera)
         views: list[View | None] = [None] * len(strategies)
+        masks: list[np.ndarray | None] = [None] * len(self.working_set.nodes)
+        alone_view = None
         for order, members in groups.items():
             self.working_set.reserve(len(order))  # a strategy registered after this synthesizer was made
             gpu = self.working_set.acquire(order)
-            drawn = self._draw_nodes(gpu, camera, slots, [(plans[m][1], records[m].layered) for m in members])
+            drawn, per_slot = self._draw_nodes(gpu, camera, slots, [(plans[m][1], records[m].layered) for m in members])
             self.ctx.finish()
             t1 = time.perf_counter()
-            share = (t1 - t0) / len(members)
+            share = (t1 - t0) / max(len(members), 1)
             for m, (faces, tris, skipped) in zip(members, drawn):
                 views[m] = self._merge_view(slots, order, strategies[m], plans[m][1], skipped,
                                             faces=faces, triangles=tris, shared_s=share)
+            if alone is not None and alone_view is None and order[0] == alone[0][0]:
+                faces, tris = per_slot[0]
+                alone_view = self._merge_view(slots, order[:1], nearest, alone[1], frozenset(), faces=faces,
+                                              triangles=tris, shared_s=0.0)
+            if real:
+                for i, d in enumerate(per_slot):
+                    if d is not None and masks[order[i]] is None:
+                        masks[order[i]] = slots.real(i)
             t0 = time.perf_counter()
-        return tuple(views)
+        return FrameViews(views=tuple(views), nearest=alone_view, real=tuple(masks))
 
     def _merge_view(self, slots, order: tuple[int, ...], strategy: str, weights, skipped, *, faces: int,
                     triangles: int, shared_s: float) -> View:
@@ -310,10 +371,11 @@ class Synthesizer:
         (g,) = self.working_set.acquire([k])
         return render(g, camera)
 
-    def _nodes_and_weights(self, eye, strategy: str) -> tuple[np.ndarray, np.ndarray]:
-        """The nodes a view from ``eye`` draws (nearest first) and their weights (``Strategy.weights``)."""
+    def _nodes_and_weights(self, eye, strategy: str, *, count: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The nodes a view from ``eye`` draws (nearest first; the ``count`` nearest if given) and their weights
+        (``Strategy.weights``)."""
         opt = self.options
-        order = self.select(eye, strategy)
+        order = self.select(eye, strategy) if count is None else nearest_nodes(self.working_set.centers, eye, count)
         # smooth_knn weights need the k-th node's distance, which is not drawn.
         ring = nearest_nodes(self.working_set.centers, eye, max(opt.knn_k, len(order)))
         params = WeightParams(knn_k=opt.knn_k, cam_exponent=opt.soft_exponents[2])
@@ -329,11 +391,13 @@ class Synthesizer:
         return slots
 
     def _draw_nodes(self, gpu: list[GpuNode], camera: Camera, slots: _Slots,
-                    plans: Sequence[tuple[np.ndarray, bool]]) -> list[tuple[int, int, frozenset[int]]]:
-        """Draw each node into its slot under one depth mapping, once for every plan (weights,
-        layering) that draws it; per plan (faces, triangles, the slots it skips)."""
+                    plans: Sequence[tuple[np.ndarray, bool]]
+                    ) -> tuple[list[tuple[int, int, frozenset[int]]], list[tuple[int, int] | None]]:
+        """Draw each node into its slot under its own near and far planes, once for every plan (weights,
+        layering) that draws it, and the first node always; per plan (faces, triangles, the slots it skips),
+        and per slot (faces, triangles) drawn, None where no plan drew it."""
         opt = self.options
-        planes = shared_near_far(gpu, camera)
+        per_slot: list[tuple[int, int] | None] = [None] * len(gpu)
         faces = [0] * len(plans)
         tris = [0] * len(plans)
         skipped: list[set[int]] = [set() for _ in plans]
@@ -355,17 +419,19 @@ class Synthesizer:
                             skipped[m].add(i)
                             continue
                 users.append(m)
-            if not users:
+            if not users and i > 0:
                 continue
             # Cleared only for a node some plan draws: a slot every plan skipped is never read.
             fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
             # Drawn unmasked: the merge ignores what masks would hide, and on llvmpipe a masked
             # draw cost more than a full one (benchmarks/merge_bench.py).
-            f, t = draw(g, camera, planes, targets, fill_gaps=opt.fill_gaps)
+            # Each node's own planes: its slot is then exactly what it draws alone (`render_node`, the
+            # reference), and each slot's depth buffer serves that slot only.
+            f, t = per_slot[i] = draw(g, camera, g.near_far(camera), targets, fill_gaps=opt.fill_gaps)
             for m in users:
                 faces[m] += f
                 tris[m] += t
-        return [(faces[m], tris[m], frozenset(skipped[m])) for m in range(len(plans))]
+        return [(faces[m], tris[m], frozenset(skipped[m])) for m in range(len(plans))], per_slot
 
     def _merge_pass(self, slots: _Slots, n: int, strategy: str, weights: np.ndarray,
                     skipped: frozenset[int] = frozenset()) -> None:

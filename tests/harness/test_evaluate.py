@@ -192,15 +192,17 @@ def test_reference_row_is_the_nearest_node_alone_with_gap_fill(small_run):
 
 
 def test_single_node_tears_are_each_node_drawn_alone(small_run, mitsuba_variant):
-    """The nearest node's tears come from the reference view (one node, gap fill on): frame by frame and node by
-    node they equal `Synthesizer.render_node`'s (that node alone, no gap fill), as for the other nodes."""
+    """Each node's tears come from the frame's shared rasterization (`Synthesizer.render_frame`): frame by frame
+    and node by node they equal `Synthesizer.render_node`'s (that node alone, no gap fill), and the reference
+    view taken from it equals the one-node synthesizer's own."""
     import dataclasses
 
     from harness import evaluate as ev
     from harness.render import needed_faces, render_node, render_truth
     from ibr.gl import get_context
-    from ibr.merge import MergeOptions, Synthesizer
+    from ibr.merge import STRATEGIES, MergeOptions, Synthesizer
     from ibr.reproject import COVERAGE_REAL
+    from tests.ibr.test_shared_raster import assert_views_equal
     from ibr.triangulate import triangulate
 
     spec, result = small_run
@@ -214,7 +216,9 @@ def test_single_node_tears_are_each_node_drawn_alone(small_run, mitsuba_variant)
         gpu = ev._Gpu(nodes=tuple(nodes), syn=syn, reference=ref, digests=())
         for i, cam in enumerate(spec.path("short").cameras()):
             truth = render_truth(spec, cam, variant=mitsuba_variant, cache=cache)
-            got = ev._single_node_tears(gpu, cam, truth, ref.render(cam, ev.REFERENCE_STRATEGY))
+            frame = syn.render_frame(cam, STRATEGIES, nearest=ev.REFERENCE_STRATEGY, real=True)
+            assert_views_equal(frame.nearest, ref.render(cam, ev.REFERENCE_STRATEGY), f"reference, frame {i}")
+            got = ev._single_node_tears(gpu, cam, truth, frame)
             want = tuple(metrics.tear_coverage(syn.render_node(k, cam).coverage == COVERAGE_REAL, truth.hit)
                          for k in range(len(nodes)))
             assert got == want, i

@@ -57,25 +57,6 @@ def test_identical_surroundings_give_exact_zeros():
     assert np.all(flip.flip_map(flip.prepare(ref), flip.prepare(ref)) == 0)
 
 
-@pytest.mark.parametrize("n", [5, 64, 65, 150])
-@pytest.mark.parametrize("axis", [-1, -2])
-def test_correlate_is_a_clamped_correlation(n, axis):
-    rng = np.random.default_rng(n)
-    a = rng.uniform(-1, 1, (3, n, n + 3) if axis == -1 else (3, n + 3, n)).astype(np.float32)
-    kernel = rng.uniform(-1, 1, 21).astype(np.float32)
-    r = len(kernel) // 2
-    moved = np.moveaxis(a.astype(np.float64), axis, -1)
-    length = moved.shape[-1]
-    want = sum(kernel[i] * moved[..., np.clip(np.arange(length) + i - r, 0, length - 1)] for i in range(len(kernel)))
-    got, twice = flip.correlate(a, [kernel, 2 * kernel], axis=axis)
-    np.testing.assert_allclose(np.moveaxis(got, axis, -1), want, rtol=0, atol=1e-5)
-    np.testing.assert_allclose(twice, 2 * got, rtol=1e-6, atol=1e-6)
-    with pytest.raises(ValueError, match="axis"):
-        flip.correlate(a, [kernel], axis=0)
-    with pytest.raises(ValueError, match="odd length"):
-        flip.correlate(a, [kernel, kernel[:-2]], axis=axis)
-
-
 def test_maps_of_different_sizes_are_refused():
     a, _ = _reference(20, 20)
     b, _ = _reference(20, 21)

@@ -94,6 +94,33 @@ def test_every_strategy_equals_its_own_render(gl_ctx, scene, option):
         assert skip_differs, "no frame where the strategies of one rasterization skip different nodes"
 
 
+@pytest.mark.parametrize("option", sorted(OPTIONS))
+def test_the_nearest_node_and_real_geometry_come_from_the_same_rasterization(gl_ctx, scene, option):
+    """`render_frame`'s nearest-node view equals a one-node synthesizer's render, and each drawn node's real
+    geometry equals `render_node`'s, pixel for pixel (each slot is drawn under its node's own planes)."""
+    from ibr.reproject import COVERAGE_REAL
+
+    name, (nodes, meshes) = scene
+    options = OPTIONS[option]
+    with Synthesizer(gl_ctx, nodes, meshes, options=options) as syn, \
+            Synthesizer(gl_ctx, nodes, meshes, options=dataclasses.replace(options, nodes_per_view=1)) as one:
+        for where, cam in _cameras(nodes):
+            frame = syn.render_frame(cam, STRATEGIES, nearest="mesh_layering", real=True)
+            for s, v in zip(STRATEGIES, frame.views):
+                assert_views_equal(v, syn.render(cam, s), f"{name}, {option}, {where}, {s}")
+            assert_views_equal(frame.nearest, one.render(cam, "mesh_layering"), f"{name}, {option}, {where}")
+            # A view that skipped no node drew all of its nodes: their real geometry was read.
+            drawn = {k for v in frame.views if not v.nodes_skipped for k in v.nodes} | {frame.nearest.nodes[0]}
+            assert all(frame.real[k] is not None for k in drawn), where
+            for k, mask in enumerate(frame.real):
+                if mask is not None:
+                    np.testing.assert_array_equal(mask, syn.render_node(k, cam).coverage == COVERAGE_REAL,
+                                                  err_msg=f"{name}, {option}, {where}, node {k}")
+            bare = syn.render_frame(cam, (), nearest="mesh_layering", real=True)
+            assert bare.views == () and sum(m is not None for m in bare.real) == 1
+            assert_views_equal(bare.nearest, frame.nearest, f"{where}: nearest without strategies")
+
+
 def test_order_repeats_and_subsets(gl_ctx):
     """Views come back in the order asked; a strategy asked twice, or alone, or among others, is the same."""
     nodes, meshes = _room()
@@ -173,20 +200,23 @@ def test_run_metrics_equal_the_per_strategy_path(gl_ctx, mitsuba_variant, tmp_pa
                         progress=False)
 
     shared_calls = []
-    render_many = Synthesizer.render_many
+    render_frame = Synthesizer.render_frame
 
-    def counted(self, camera, strategies):
+    def counted(self, camera, strategies, **kw):
         shared_calls.append(len(strategies))
-        return render_many(self, camera, strategies)
+        return render_frame(self, camera, strategies, **kw)
 
-    monkeypatch.setattr(Synthesizer, "render_many", counted)
+    monkeypatch.setattr(Synthesizer, "render_frame", counted)
     shared = run()
     assert max(shared_calls) == len(STRATEGIES)  # the scoring phase took the shared path
 
-    # The per-strategy path: one rasterization per strategy, as `render` does.
-    monkeypatch.setattr(Synthesizer, "render_many",
-                        lambda self, camera, strategies: tuple(render_many(self, camera, (s,))[0]
-                                                               for s in strategies))
+    # The per-strategy path: one rasterization per strategy, as `render` does, and the reference and the
+    # nodes' tears from a rasterization of the nearest node alone (the others then drawn by render_node).
+    def per_strategy(self, camera, strategies, **kw):
+        frame = render_frame(self, camera, (), **kw)
+        return dataclasses.replace(frame, views=tuple(render_frame(self, camera, (s,)).views[0] for s in strategies))
+
+    monkeypatch.setattr(Synthesizer, "render_frame", per_strategy)
     alone = run()
     assert [s.name for s in shared.strategies] == list(STRATEGIES)
     for a, b in zip(shared.strategies, alone.strategies):
