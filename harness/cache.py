@@ -24,6 +24,7 @@ from typing import Callable
 
 from ibr.errors import InputError
 from ibr.exr import CHANNELS, read_channels, write_exr_atomic
+from ibr.jit import user_cache_dir
 
 CACHE_FORMAT = 1
 """Bump when the meaning of an entry changes, so old entries stop matching."""
@@ -37,10 +38,8 @@ STALE_TEMP_S = 600.0
 
 def default_dir() -> Path:
     """``$XDG_CACHE_HOME/ibr-harness``, else ``~/.cache/ibr-harness``: the user's cache folder (XDG base
-    directories), shared by every checkout and working folder."""
-    xdg = os.environ.get("XDG_CACHE_HOME")
-    # The XDG spec: a relative XDG_CACHE_HOME is invalid and is ignored.
-    return (Path(xdg) if xdg and Path(xdg).is_absolute() else Path.home() / ".cache") / "ibr-harness"
+    directories, `ibr.jit.user_cache_dir`), shared by every checkout and working folder."""
+    return user_cache_dir()
 
 
 class CacheWarning(UserWarning):

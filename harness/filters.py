@@ -11,13 +11,13 @@ plane) in SIMD while every sum keeps a fixed order of operations:
   filters are (its values equal the earlier BLAS products to float32 rounding); several times faster than
   those products.
 
-numba compiles them at their first call, once per machine (`harness.jit`: a few seconds).
+numba compiles them at their first call, once per machine (`ibr.jit`: a few seconds).
 """
 from __future__ import annotations
 
 import numpy as np
 
-from harness.jit import jit
+from ibr.jit import jit
 
 RADIUS = 5
 """`gaussian_reflect`'s kernel radius: SSIM's window (sigma 1.5, truncated at 3.5 sigma)."""

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from harness.filters import correlate_edge
-from harness.jit import jit
+from ibr.jit import jit
 
 F = np.float32
 PI = F(3.14159265358979)

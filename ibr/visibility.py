@@ -27,47 +27,74 @@ from __future__ import annotations
 
 import numpy as np
 
-from ibr.cubemap import AXIS, RIGHT, UP, direction_to_face
+from ibr.cubemap import AXIS, RIGHT, UP
 from ibr.errors import InputError
+from ibr.jit import jit
 from ibr.node import Node
 from ibr.tol import tol
-
-_CORNERS = np.array([[0, 0], [0, 1], [1, 0], [1, 1]])
-"""Row and column offsets of a sample cell's four corners."""
-
 
 def seen_margin(size: int) -> float:
     """Relative depth margin of `seen_by` for faces of ``size`` samples (see the module docstring)."""
     return tol.seen_rounding_rel + tol.seen_cell_spacings * 2.0 / max(size - 1, 1)
 
 
-def _cell(node: Node, face: np.ndarray, row: np.ndarray, col: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Flat sample indices into (6, s, s) arrays (N, 4), and whether each is usable (a hit on a rendered
-    face), of the 2 x 2 samples around fractional positions ``row``, ``col`` of ``face``."""
-    s = node.size
-    top = np.clip(np.floor(row * (s - 1)).astype(np.intp), 0, max(s - 2, 0))
-    left = np.clip(np.floor(col * (s - 1)).astype(np.intp), 0, max(s - 2, 0))
-    rows = np.minimum(top[:, None] + _CORNERS[:, 0], s - 1)
-    cols = np.minimum(left[:, None] + _CORNERS[:, 1], s - 1)
-    index = (face[:, None] * s + rows) * s + cols
-    return index, node.hit.ravel()[index] & np.asarray(node.faces)[face][:, None]
-
-
-def _plane_depth(node: Node, index: np.ndarray, d_point: np.ndarray) -> np.ndarray:
-    """Planar depth (N, 4) at which each sample's tangent plane meets the ray along ``d_point`` (N, 3)."""
-    s = node.size
-    face, rest = np.divmod(index, s * s)
-    rows, cols = np.divmod(rest, s)
-    z = node.depth.ravel()[index].astype(np.float64)
-    n = node.normal.reshape(-1, 3)[index].astype(np.float64)
-    u = 2.0 * cols / max(s - 1, 1) - 1.0
-    v = 2.0 * rows / max(s - 1, 1) - 1.0
-    d_k = AXIS[face] + u[..., None] * RIGHT[face] - v[..., None] * UP[face]
-    along_k = np.einsum("nki,nki->nk", n, d_k)
-    along_p = np.einsum("nki,ni->nk", n, d_point)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        z_plane = z * along_k / along_p
-    return np.where(np.einsum("nki,nki->nk", n, n) < tol.normal_min**2, z, z_plane)
+@jit
+def _seen_kernel(flat, depth, hit, normal, rendered, size, margin_rel, normal_min_sq, axis, right, up, seen):
+    # Per point, as the vectorized test did it (the same float64 operations in the same order): its face and
+    # cell (`ibr.cubemap.direction_to_face`'s face choice and fractions), a corner at its depth, else the
+    # corners' tangent planes.
+    s1 = size - 1
+    last = max(size - 2, 0)
+    for i in range(flat.shape[0]):
+        x, y, z = flat[i, 0], flat[i, 1], flat[i, 2]
+        seen[i] = False
+        if not (np.isfinite(x) and np.isfinite(y) and np.isfinite(z)) or (x == 0 and y == 0 and z == 0):
+            continue
+        a = 0
+        if abs(y) > abs(x):
+            a = 1
+        if abs(z) > abs(flat[i, a]):
+            a = 2
+        comp = flat[i, a]
+        f = 2 * a + (1 if comp < 0 else 0)
+        zp = abs(comp)  # planar depth along the major axis
+        u = (x * right[f, 0] + y * right[f, 1] + z * right[f, 2]) / zp
+        v = -(x * up[f, 0] + y * up[f, 1] + z * up[f, 2]) / zp
+        top = min(max(int(np.floor((v + 1.0) / 2.0 * s1)), 0), last)
+        left = min(max(int(np.floor((u + 1.0) / 2.0 * s1)), 0), last)
+        margin = margin_rel * zp
+        if not rendered[f]:
+            continue
+        any_hit = False
+        for k in range(4):
+            idx = (f * size + min(top + k // 2, s1)) * size + min(left + k % 2, s1)
+            if hit[idx]:
+                any_hit = True
+                if abs(zp - depth[idx]) <= margin:
+                    seen[i] = True
+                    break
+        if seen[i] or not any_hit:
+            continue
+        # Only the points no corner's depth decides need the tangent planes (the cost).
+        dp0, dp1, dp2 = x / zp, y / zp, z / zp
+        for k in range(4):
+            r, c = min(top + k // 2, s1), min(left + k % 2, s1)
+            idx = (f * size + r) * size + c
+            if not hit[idx]:
+                continue
+            zk = np.float64(depth[idx])
+            n0, n1, n2 = np.float64(normal[idx, 0]), np.float64(normal[idx, 1]), np.float64(normal[idx, 2])
+            uk = 2.0 * c / max(s1, 1) - 1.0
+            vk = 2.0 * r / max(s1, 1) - 1.0
+            d0 = axis[f, 0] + uk * right[f, 0] - vk * up[f, 0]
+            d1 = axis[f, 1] + uk * right[f, 1] - vk * up[f, 1]
+            d2 = axis[f, 2] + uk * right[f, 2] - vk * up[f, 2]
+            along_k = n0 * d0 + n1 * d1 + n2 * d2
+            along_p = n0 * dp0 + n1 * dp1 + n2 * dp2
+            zk_plane = zk if n0 * n0 + n1 * n1 + n2 * n2 < normal_min_sq else zk * along_k / along_p
+            if abs(zp - zk_plane) <= margin:
+                seen[i] = True
+                break
 
 
 def seen_by(points: np.ndarray, node: Node) -> np.ndarray:
@@ -89,17 +116,9 @@ def seen_by(points: np.ndarray, node: Node) -> np.ndarray:
     p = np.asarray(points, dtype=np.float64)
     if p.shape[-1:] != (3,):
         raise InputError(f"points must have shape (..., 3), got {p.shape}; stack x, y, z in the last axis")
-    flat = p.reshape(-1, 3) - node.center
-    ok = np.all(np.isfinite(flat), axis=1) & np.any(flat != 0, axis=1)
-    safe = np.where(ok[:, None], flat, 1.0)  # placeholders keep the arithmetic below finite
-    z_point = np.max(np.abs(safe), axis=1)  # planar depth along the major axis: the face `direction_to_face` picks
-    index, usable = _cell(node, *direction_to_face(safe))
-    usable &= ok[:, None]
-    margin = seen_margin(node.size) * z_point[:, None]
-    # A sample at the point's depth already decides; only the rest need their tangent planes (the cost).
-    with np.errstate(invalid="ignore"):
-        seen = np.any(usable & (np.abs(z_point[:, None] - node.depth.ravel()[index]) <= margin), axis=1)
-        rest = ~seen & usable.any(axis=1)
-        z_plane = _plane_depth(node, index[rest], safe[rest] / z_point[rest, None])
-        seen[rest] = np.any(usable[rest] & (np.abs(z_point[rest, None] - z_plane) <= margin[rest]), axis=1)
+    flat = np.ascontiguousarray(p.reshape(-1, 3) - node.center)
+    seen = np.empty(flat.shape[0], bool)
+    _seen_kernel(flat, np.ascontiguousarray(node.depth).ravel(), np.ascontiguousarray(node.hit).ravel(),
+                 np.ascontiguousarray(node.normal).reshape(-1, 3), np.asarray(node.faces, bool), node.size,
+                 seen_margin(node.size), tol.normal_min**2, AXIS, RIGHT, UP, seen)
     return seen.reshape(p.shape[:-1])

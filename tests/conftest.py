@@ -11,9 +11,9 @@ import pytest
 
 # llvmpipe uses every core by default; the CI machine has two and pytest is one process.
 os.environ.setdefault("LP_NUM_THREADS", "2")
-# Importing harness.jit fixes numba's cache folder in this process's environment, so the commands that tests
+# Importing ibr.jit fixes numba's cache folder in this process's environment, so the commands that tests
 # run with another $XDG_CACHE_HOME or $HOME reuse the compiled scoring loops instead of compiling them again.
-import harness.jit  # noqa: E402,F401
+import ibr.jit  # noqa: E402,F401
 
 
 @pytest.fixture(scope="session")
