@@ -181,11 +181,11 @@ class _Slots:
         self.empty = [ctx.texture(size, 4, data=zeros, dtype="f4") for _ in range(2)]
         for t in self.empty:
             t.filter = (moderngl.NEAREST, moderngl.NEAREST)
-        self._rgba = np.empty((size[1], size[0], 4), np.float32)  # `real`'s readback memory
+        self.rgba = np.empty((size[1], size[0], 4), np.float32)  # readback memory kept between frames
 
     def real(self, i: int) -> np.ndarray:
         """Where slot ``i``'s node drew real geometry, bool (H, W) (coverage codes as `ibr.reproject` reads them)."""
-        alpha = readback(self.slots[i][0], attachment=0, out=self._rgba)[..., 3]
+        alpha = readback(self.slots[i][0], attachment=0, out=self.rgba)[..., 3]
         # Codes and marks are exact small floats (c or c + 0.25): truncation drops the skirt mark.
         return alpha.astype(np.uint8) == COVERAGE_REAL
 
@@ -340,13 +340,13 @@ class Synthesizer:
         self._merge_pass(slots, len(order), strategy, weights, skipped)
         self.ctx.finish()
         t2 = time.perf_counter()
-        rgba = readback(slots.out, attachment=0)
-        wts = readback(slots.out, attachment=1)[..., : len(order)]
+        # GL picks the channels (far faster than numpy copies of strided ones); the flags go to kept memory.
+        color = readback(slots.out, attachment=0, components=3)
+        flag = np.rint(readback(slots.out, attachment=0, out=slots.rgba)[..., 3])
+        wts = readback(slots.out, attachment=1, components=len(order))
         t3 = time.perf_counter()
-        flag = np.rint(rgba[..., 3])
         synthesis = shared_s + (t2 - tm)
-        return View(color=np.ascontiguousarray(rgba[..., :3]), tear=flag == FLAG_TEAR,
-                    background=flag == FLAG_BACKGROUND, contributions=np.ascontiguousarray(wts),
+        return View(color=color, tear=flag == FLAG_TEAR, background=flag == FLAG_BACKGROUND, contributions=wts,
                     nodes=order, faces_drawn=faces, triangles_drawn=triangles, nodes_skipped=len(skipped),
                     seconds_synthesis=synthesis, seconds_total=synthesis + (t3 - t2))
 
