@@ -52,7 +52,7 @@ from ibr.triangulate import triangulate
 
 TARGETS = {"synthesis_vs_render": 100.0, "warm_run_s": 40.0, "cold_run_s": 120.0, "reprojection_vs_floor": 1.5}
 """Targets on the 2-core reference machine: synthesis >= 100x faster than Mitsuba; the default ``ibr-harness run``
-within 40 s warm and 120 s cold (an empty render cache, Dr.Jit's kernels cached, as ``make demo`` from a fresh
+within 40 s warm and 120 s cold (an empty render cache, Dr.Jit's and numba's kernels cached, as ``make demo`` from a fresh
 clone); one node's reprojection within 1.5x the plain draw of its triangles (`harness.floor`). The first is a
 floor, the others ceilings."""
 BENCH_FORMAT = 1

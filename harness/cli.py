@@ -374,7 +374,7 @@ def _add_check(sub) -> None:
 
 def cmd_bench(args) -> int:
     """Time every configuration against its error and write bench.json and bench.html."""
-    from harness.bench import run_bench
+    from harness.bench import TARGETS, run_bench
     from harness.bench_report import write_bench
     from harness.cluster import exported
     from harness.outputs import default_out
@@ -390,8 +390,12 @@ def cmd_bench(args) -> int:
     _, html = write_bench(result, out)
     h = result.headline
     fps = ", ".join(f"{s} {v:.1f} (paper {h.paper_fps[s]})" for s, v in h.fps.items())
+    met = h.targets_met
+    targets = ", ".join(f"{k} {getattr(h, k):.3g} ({'met' if ok else 'not met'}: {TARGETS[k]:g})"
+                        for k, ok in met.items())
     print(f"{spec.name} bench: synthesis {h.synthesis_vs_render:.1f}x faster than rendering; fps {fps}; "
-          f"run cold {h.cold_run_s:.1f} s, warm {h.warm_run_s:.1f} s; "
+          f"run cold {h.cold_run_s:.1f} s, warm {h.warm_run_s:.1f} s; reprojection {h.reprojection_vs_floor:.2f}x "
+          f"the floor; scoring {h.scoring_ms_per_frame:.0f} ms per frame; targets: {targets}; "
           f"{sum(p.pareto for p in result.points)} of {len(result.points)} points on the front; report: {html}")
     return 0
 
