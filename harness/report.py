@@ -15,12 +15,10 @@ provenance. report.md: the strategy, region and budget tables and the merging re
 """
 from __future__ import annotations
 
-import io
 import math
 from dataclasses import dataclass, fields
 from pathlib import Path
 
-import matplotlib.image
 import numpy as np
 from matplotlib import colormaps
 from matplotlib.figure import Figure
@@ -34,7 +32,7 @@ from harness.results import BudgetShare, NodeSummary, RunResult, StrategyImages,
 from harness.stats import Comparison, Estimate
 from ibr.atomic import write_text_atomic
 from ibr.cubemap import FACE_NAMES, unfold
-from ibr.display import quantize
+from ibr.display import encode_png, quantize
 from ibr.strategies import PAPER_FPS  # the registry's view of each Strategy.paper_fps
 
 NODE_COLOURS = np.array([[1.0, 0.15, 0.1], [0.15, 1.0, 0.1], [0.2, 0.35, 1.0], [1.0, 0.9, 0.1]])
@@ -498,11 +496,8 @@ def merge_rows(result: RunResult) -> tuple[MergeRow, ...]:
 
 def _png_uri(rgb: np.ndarray) -> str:
     """A float image in [0, 1] (H, W, 3 or 4) as a PNG data URI; NaN shows as black."""
-    # The same 8-bit codes as --save-images' PNGs (`ibr.display.quantize` rounds; imsave of floats truncates).
-    a = quantize(np.nan_to_num(np.asarray(rgb, dtype=np.float64)))
-    buf = io.BytesIO()
-    matplotlib.image.imsave(buf, a, format="png")
-    return png_data_uri(buf.getvalue())
+    # The same 8-bit codes and encoder as --save-images' PNGs (`ibr.display.quantize` rounds).
+    return png_data_uri(encode_png(quantize(np.nan_to_num(np.asarray(rgb, dtype=np.float64)))))
 
 
 def _picture(rgb: np.ndarray, caption: str) -> Picture:

@@ -5,7 +5,9 @@ its pictures with them, so a saved PNG shows what the numbers measured.
 """
 from __future__ import annotations
 
+import io
 import math
+from pathlib import Path
 
 import numpy as np
 
@@ -67,8 +69,30 @@ def to_display(linear: np.ndarray, *, exposure: float = 1.0) -> np.ndarray:
     return quantize(display_values(linear, exposure=exposure))
 
 
+def encode_png(image: np.ndarray) -> bytes:
+    """An 8-bit image (`to_display`'s) as PNG file bytes.
+
+    Parameters
+    ----------
+    image : ndarray of uint8, shape (H, W), (H, W, 3) or (H, W, 4)
+        Grey, RGB or RGBA 8-bit codes (`to_display` of linear values, `quantize` of display values).
+    """
+    from PIL import Image
+
+    a = np.asarray(image)
+    if a.dtype != np.uint8:
+        raise InputError(f"a PNG takes 8-bit codes, got {a.dtype}; pass ibr.to_display(linear) for a linear "
+                         f"image, ibr.display.quantize(display) for display values in [0, 1]")
+    if not (a.ndim == 2 or (a.ndim == 3 and a.shape[2] in (3, 4))) or a.size == 0:
+        raise InputError(f"a PNG takes an HxW, HxWx3 or HxWx4 image, got shape {a.shape}")
+    buf = io.BytesIO()
+    # zlib level 1: six times faster than the default 6, and as small on rendered frames within a few percent.
+    Image.fromarray(np.ascontiguousarray(a)).save(buf, format="PNG", compress_level=1)
+    return buf.getvalue()
+
+
 def save_png(path, image: np.ndarray) -> None:
-    """Write an 8-bit image (`to_display`'s) to ``path`` as PNG, atomically.
+    """Write an 8-bit image (`to_display`'s) to ``path`` as PNG (`encode_png`), atomically.
 
     Parameters
     ----------
@@ -77,13 +101,6 @@ def save_png(path, image: np.ndarray) -> None:
     image : ndarray of uint8, shape (H, W), (H, W, 3) or (H, W, 4)
         Grey, RGB or RGBA 8-bit codes (`to_display` of linear values, `quantize` of display values).
     """
-    from PIL import Image  # Pillow: a dependency of matplotlib and scikit-image
-
-    a = np.asarray(image)
-    if a.dtype != np.uint8:
-        raise InputError(f"save_png takes 8-bit codes, got {a.dtype}; pass ibr.to_display(linear) for a linear "
-                         f"image, ibr.display.quantize(display) for display values in [0, 1]")
-    if not (a.ndim == 2 or (a.ndim == 3 and a.shape[2] in (3, 4))) or a.size == 0:
-        raise InputError(f"save_png takes an HxW, HxWx3 or HxWx4 image, got shape {a.shape}")
+    png = encode_png(image)
     with atomic_path(path) as tmp:
-        Image.fromarray(np.ascontiguousarray(a)).save(tmp, format="PNG")
+        Path(tmp).write_bytes(png)
