@@ -20,6 +20,7 @@ from scipy import ndimage
 
 from harness import flip as ldr_flip
 from harness.filters import gaussian_reflect
+from ibr.jit import jit
 from ibr.display import display_values
 
 SSIM_SIGMA = 1.5
@@ -174,29 +175,38 @@ def _ssim_map(ux, ux2, vx, x, y, *, data_range: float, margin: int) -> np.ndarra
     """The SSIM map from the truth's half (``ux``, ``ux2``, ``vx``: planes of the output's size) and the planes
     ``x`` (truth) and ``y`` (test), which extend ``margin`` pixels beyond the output on every side."""
     c = x.shape[0]
-    f = _gaussian(np.concatenate([y, y * y, x * y]))
+    planes = np.empty((3 * c,) + y.shape[1:])
+    planes[:c] = y
+    np.multiply(y, y, out=planes[c:2 * c])
+    np.multiply(x, y, out=planes[2 * c:])
+    f = _gaussian(planes)
     if margin:
         f = f[:, margin:-margin, margin:-margin]
-    uy, uyy, uxy = f[:c], f[c:2 * c], f[2 * c:]
     c1, c2 = (_K1 * data_range) ** 2, (_K2 * data_range) ** 2
-    # In place, in scikit-image's order: A1 = 2 ux uy + C1, A2 = 2 vxy + C2, B1 = ux^2 + uy^2 + C1,
-    # B2 = vx + vy + C2, S = A1 A2 / (B1 B2).
-    a1 = ux * uy
-    uxy -= a1
-    a1 *= 2
-    a1 += c1
-    uxy *= 2
-    uxy += c2
-    uy2 = uy * uy
-    uyy -= uy2
-    b1 = ux2 + uy2
-    b1 += c1
-    b2 = vx + uyy
-    b2 += c2
-    a1 *= uxy
-    b1 *= b2
-    a1 /= b1
-    return channel_sum(np.moveaxis(a1, 0, -1)) / c  # the channels' mean, as ``mean(axis=-1)`` computes it
+    out = np.empty(f.shape[1:])
+    _ssim_combine(ux, ux2, vx, f[:c], f[c:2 * c], f[2 * c:], c1, c2, out)
+    return out
+
+
+@jit
+def _ssim_combine(ux, ux2, vx, uy, uyy, uxy, c1, c2, out):
+    # Per pixel and channel, scikit-image's arithmetic in its order (doubling is exact, so it may move):
+    # A1 = 2 ux uy + C1, A2 = 2 vxy + C2, B1 = ux^2 + uy^2 + C1, B2 = vx + vy + C2, S = A1 A2 / (B1 B2);
+    # then the channels' mean, as ``mean(axis=-1)`` sums them (left to right) and divides.
+    channels, h, w = uy.shape
+    for i in range(h):
+        for j in range(w):
+            total = 0.0
+            for k in range(channels):
+                a1 = ux[k, i, j] * uy[k, i, j]
+                a2 = (uxy[k, i, j] - a1) * 2 + c2
+                a1 = a1 * 2 + c1
+                uy2 = uy[k, i, j] * uy[k, i, j]
+                b1 = ux2[k, i, j] + uy2 + c1
+                b2 = vx[k, i, j] + (uyy[k, i, j] - uy2) + c2
+                s = a1 * a2 / (b1 * b2)
+                total = s if k == 0 else total + s
+            out[i, j] = total / channels
 
 
 def ssim_map(ref: np.ndarray, test: np.ndarray, *, data_range: float) -> tuple[Value, np.ndarray | None]:
