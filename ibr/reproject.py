@@ -1,37 +1,52 @@
 """Single-node reprojection: draw one node's triangulated cube map from any camera (paper 4.3, 5, A).
 
 Texturing is projectively exact (the paper's appendix): no 2D texture coordinate is interpolated.
-Each vertex carries its position relative to the node centre, which is also its direction from the
-centre; the rasterizer interpolates it perspective-correctly (exact for planar triangles) and the
-fragment shader picks the cube face by the major axis, projects onto that face in OpenEXR's layout
-(`ibr.cubemap`) and samples the face's layer of a 2D texture array. From the node centre the
-lookup lands on texel centres, so the stored image is reproduced. On a cube edge the lowest-index
-face that holds data is sampled (`ibr.tol.NumericTolerances.face_tie_rel`), the copy the mesh's shared
-vertices hold; a skipped face's texels are never read.
+Every triangle comes from one cube face's triangulation, and each face's triangles are drawn in
+their own calls with the face as a uniform. Each vertex carries its position relative to the node
+centre in that face's frame (right, down, axis: a signed permutation of the coordinates, so
+exact); the rasterizer interpolates it perspective-correctly (exact for planar triangles) and the
+fragment shader divides by the axis component, which lands on the face in OpenEXR's layout
+(`ibr.cubemap`), and samples the face's layer of a 2D texture array. A fragment of a face's
+triangle looks into that face (its direction is a positive mix of the vertices'), so no fragment
+picks a face. From the node centre the lookup lands on texel centres, so the stored image is
+reproduced. On a cube edge (within `ibr.tol.NumericTolerances.face_tie_rel`) the lookup snaps
+onto the border texels, which on every face hold the copy of the lowest-index face that holds data
+(`GpuNode`), the copy the mesh's shared vertices hold; triangles never read a skipped face's
+texels. A 2x2 pixel quad whose fragments fall on different faces by that rule samples the base
+level (no mip level means anything across an edge).
 
 Silhouettes against the background: the mesh's skirt (`ibr.triangulate.skirt_samples`) is drawn as
 geometry, so the background pass reprojects only the pure background samples (no hit neighbour),
 by direction, and never a silhouette's mixed colour.
 
-Per-triangle data costs nothing per vertex: the tear and skirt flags are uniforms per draw call
-(such triangles are drawn in their own ranges) and the static quality |N.V| is computed per fragment from screen-space
-derivatives of the position (the triangle's exact plane). Fetching per-triangle data through
-``gl_PrimitiveID`` cost ~1 ms per 30K-triangle frame on llvmpipe; duplicating vertices, more.
+Per-triangle data costs nothing per vertex: the face and the tear and skirt flags are uniforms per
+draw call (triangles are drawn in ranges of one kind and face) and the static quality |N.V| is
+computed per fragment from screen-space derivatives of the position (the triangle's exact plane).
+Fetching per-triangle data through ``gl_PrimitiveID`` cost ~1 ms per 30K-triangle frame on
+llvmpipe; duplicating vertices, more.
 
 Depth: moderngl only offers a 24-bit fixed-point depth buffer (no float depth, no clip control for
-reversed Z; llvmpipe has both extensions, moderngl 5.13 exposes neither), so the shader writes a logarithmic depth, ``log(z / near) / log(far / near)``, into
-``gl_FragDepth``: its resolution is a constant *relative* step, ``log(far / near) / 2**24``
-(8e-7 for far / near = 1e6), at every distance and scene scale, where the hardware's hyperbolic
-depth loses everything far from the near plane and a linear one everything close to the eye.
-The ``depth`` output is the linear planar view depth in float32, written to a colour target.
+reversed Z; llvmpipe has both extensions, moderngl 5.13 exposes neither), so the shader writes a
+logarithmic depth, ``log(z / near) / log(far / near)``, into ``gl_FragDepth``: its resolution is a
+constant *relative* step, ``log(far / near) / 2**24`` (8e-7 for far / near = 1e6), at every
+distance and scene scale, where the hardware's hyperbolic depth loses everything far from the near
+plane and a linear one everything close to the eye.
+The ``depth`` output is the linear planar view depth in float32, written to a colour target: clip
+w, which the fragment shader reads as ``1 / gl_FragCoord.w`` (no varying of its own).
 
-Cost (llvmpipe, 2 cores, one node of 30K triangles at 256 x 256, `harness.floor`): about 3x the
-plain untextured draw of the same triangles, nearly all of it in the fragment shader's texturing
-(the lookup with a per-pixel mip level, ~2 ms CPU, and the face, sample and mip arithmetic around
-it, ~4 ms), then the second float target (~1 ms) and the readback (~1 ms). ``gl_FragDepth`` and the
-geometry shader cost little there (little overdraw; few tears), and culling saves no time on
-llvmpipe, only triangles. Shading once per pixel after a geometry pass instead (deferred) measured
-the same: the per-pixel work, not the triangles' partly covered pixel blocks, is what costs.
+Cost (llvmpipe, 2 cores, one node of 30K triangles at 256 x 256, `harness.floor.measure_floor`):
+2.6-2.75x the plain untextured draw of the same triangles (2.75-2.85x while each fragment picked
+its face). Of ~9.5 ms a frame against the floor's ~3.7: rasterization and shading ~5.5 ms (the
+floor's ~1.8), vertex shading and binning on the calling thread ~1.7 ms (~1.4), the readback into
+`NodeView`'s six arrays ~1 ms (the floor reads one target, ~0.2 ms), culling ~0.4 ms and the other
+Python ~0.4 ms. In the rasterization the texture lookup is ~1.5 ms (0.4x) and the second float
+target ~0.6 ms (0.2x: the floor's own shader drawing into both targets); the rest is spread over
+the quality, sample, mip, seam and log-depth arithmetic, no piece of which (nor ``gl_FragDepth``,
+which disables early depth rejection) measured 0.05x alone. A fragment shader that only writes
+constants still measures ~1.85x: the two targets, the varyings and the per-frame Python and
+readback. The geometry shader costs little (few tears), and culling saves no time on llvmpipe,
+only triangles. Shading once per pixel after a geometry pass instead (deferred) measured the same
+as shading in place.
 
 Numerics: vertices stay relative to the node centre (float32-safe); the model-view matrix is
 built in float64 from the camera relative to the centre and cast to float32 afterwards, so a
@@ -53,7 +68,7 @@ from ibr.gl import readback, release_framebuffer
 from ibr.mesh import Mesh
 from ibr.node import Node
 from ibr.tol import tol
-from ibr.triangulate import skirt_samples
+from ibr.triangulate import _canonical_index, skirt_samples
 
 NEAR_FLOOR = 1e-6
 """Smallest near / far ratio: geometry nearer the eye than this fraction of far is clipped."""
@@ -133,17 +148,23 @@ _VERTEX_SHADER = """
 #version 430
 uniform mat4 model_view;
 uniform mat4 projection;
+uniform int face;  // the cube face whose triangulation this draw call's triangles come from
+const vec3 RIGHT[6] = vec3[6](%RIGHT%);
+const vec3 UP[6] = vec3[6](%UP%);
+const vec3 AXIS[6] = vec3[6](%AXIS%);
 in vec3 in_pos;
 in vec3 in_color;
-out vec3 %P%dir;
+out vec3 %P%face_pos;
 out vec3 %P%color;
-out float %P%depth;
 void main() {
-    vec4 eye = model_view * vec4(in_pos, 1.0);
-    %P%dir = in_pos;
+    // The position in the face's own frame (right, down, axis): a signed permutation of in_pos, so
+    // exact; projecting it onto the face is one divide per fragment.
+    %P%face_pos = vec3(dot(in_pos, RIGHT[face]), -dot(in_pos, UP[face]), dot(in_pos, AXIS[face]));
     %P%color = in_color;
-    %P%depth = -eye.z;
-    gl_Position = projection * eye;
+    // Two products, not one: clip z and w then come from the same eye-space z. With near / far at
+    // 1e-6 the far margin is ~1e-9 of w in clip space, and one product with a float32 model-view-
+    // projection, its rows rounded apart, clipped the farthest walls.
+    gl_Position = projection * (model_view * vec4(in_pos, 1.0));
 }
 """
 
@@ -156,13 +177,11 @@ _TEAR_GEOMETRY_SHADER = """
 #version 430
 layout(triangles) in;
 layout(triangle_strip, max_vertices = 3) out;
-uniform vec3 eye_rel;
-in vec3 vs_dir[];
+uniform vec3 eye_face;  // the eye relative to the node centre, in the face's frame (as vs_face_pos)
+in vec3 vs_face_pos[];
 in vec3 vs_color[];
-in float vs_depth[];
-out vec3 v_dir;
+out vec3 v_face_pos;
 out vec3 v_color;
-out float v_depth;
 flat out int g_gap;
 // Van Oosterom and Strackee (1983): the solid angle of triangle abc seen from the origin.
 float solid_angle(vec3 a, vec3 b, vec3 c) {
@@ -171,14 +190,14 @@ float solid_angle(vec3 a, vec3 b, vec3 c) {
     return 2.0 * atan(abs(dot(a, cross(b, c))), den);
 }
 void main() {
-    float from_node = solid_angle(vs_dir[0], vs_dir[1], vs_dir[2]);
-    float from_eye = solid_angle(vs_dir[0] - eye_rel, vs_dir[1] - eye_rel, vs_dir[2] - eye_rel);
+    // Solid angles do not change under the face frame's rotation (a signed permutation of axes).
+    float from_node = solid_angle(vs_face_pos[0], vs_face_pos[1], vs_face_pos[2]);
+    float from_eye = solid_angle(vs_face_pos[0] - eye_face, vs_face_pos[1] - eye_face, vs_face_pos[2] - eye_face);
     int gap = from_eye * %GAP% > from_node ? 1 : 0;
     for (int i = 0; i < 3; ++i) {
         gl_Position = gl_in[i].gl_Position;
-        v_dir = vs_dir[i];
+        v_face_pos = vs_face_pos[i];
         v_color = vs_color[i];
-        v_depth = vs_depth[i];
         g_gap = gap;
         EmitVertex();
     }
@@ -189,13 +208,14 @@ void main() {
 _FRAGMENT_SHADER = """
 #version 430
 %COMMON%
+uniform int face;
+uniform int defer;  // bits +x, -x, +y, -y: the face beyond that edge (in ndc) has a lower index and data
 uniform bool fill;
 uniform bool skirt;  // this draw call's triangles have a skirt vertex (Mesh.skirt)
 uniform float inv_near;
 uniform float inv_log_range;
-in vec3 v_dir;
+in vec3 v_face_pos;
 in vec3 v_color;
-in float v_depth;
 %GAP_IN%
 const float LOD_BIAS = %LOD_BIAS%;
 void main() {
@@ -203,13 +223,26 @@ void main() {
     if (gap && !fill) discard;
     // Derivatives never cross a triangle, and the position is exact on its plane, so this is the
     // triangle's own normal; |N.V| with V towards this pixel's point is the static quality there.
-    vec3 n = cross(dFdx(v_dir), dFdy(v_dir));
-    float quality = abs(dot(normalize(n), normalize(v_dir)));
-    int k = cube_face(v_dir);
-    vec2 sample_xy = cube_xy(v_dir, k);
-    // Where the 2x2 quad straddles a cube edge its fragments use different faces, whose sample
-    // coordinates jump: no derivative of them means anything there.
-    bool seam = dFdx(float(k)) != 0.0 || dFdy(float(k)) != 0.0;
+    vec3 n = cross(dFdx(v_face_pos), dFdy(v_face_pos));
+    float quality = abs(dot(normalize(n), normalize(v_face_pos)));
+    // Every fragment of a face's triangle looks into that face (its direction is a positive mix of
+    // the vertices'), so the face is the draw call's: no per-fragment face selection.
+    vec2 ndc = v_face_pos.xy / v_face_pos.z;
+    vec2 sample_xy = (ndc + 1.0) * 0.5 * (size - 1.0);
+    // On (or within float noise of) a cube edge, the border texels: every face's texture holds the
+    // lowest-index face's copy there (GpuNode), as the shared vertices do, and snapping onto them
+    // keeps the interpolation noise from mixing in the next texel inward.
+    vec2 a = abs(ndc);
+    bvec2 on_edge = greaterThanEqual(a, vec2(1.0 - %TIE%));
+    vec2 lookup_xy = (mix(ndc, sign(ndc), on_edge) + 1.0) * 0.5 * (size - 1.0);
+    // A 2x2 quad whose fragments belong to different faces by the edge rule (`cube_face`: beyond an
+    // edge, or on one beside a lower-index face that holds data) samples the base level: one face's
+    // mip level there averages its clamped edge in for the next face's samples, which cost up to
+    // 5 dB in views that shrink the node a lot (stress output_7x3, fov_170).
+    ivec2 side = ivec2(lessThan(ndc, vec2(0.0)));  // which edge of each axis, as in `defer`
+    bool on_lower = (on_edge.x && ((defer >> side.x) & 1) != 0) || (on_edge.y && ((defer >> (2 + side.y)) & 1) != 0);
+    float other_face = (max(a.x, a.y) * (1.0 - %TIE%) > 1.0 || on_lower) ? 1.0 : 0.0;
+    bool seam = dFdx(other_face) != 0.0 || dFdy(other_face) != 0.0;
     vec2 gx = seam ? vec2(1.0, 0.0) : dFdx(sample_xy);
     vec2 gy = seam ? vec2(0.0, 1.0) : dFdy(sample_xy);
     // Source samples per target pixel (area): below 1 the texture is magnified (stretched).
@@ -219,13 +252,15 @@ void main() {
     // here, not by the sampler, so that a view at the node's own resolution (the exactness case)
     // reads the base level only.
     float lod = max(log2(max(max(length(gx), length(gy)), 1e-30)) + LOD_BIAS, 0.0);
-    vec3 rgb = textureLod(faces, vec3((sample_xy + 0.5) / size, float(k)), lod).rgb;
+    vec3 rgb = textureLod(faces, vec3((lookup_xy + 0.5) / size, float(face)), lod).rgb;
     out_color = gap ? vec4(v_color, COVERAGE_TEAR)
                     : vec4(rgb, COVERAGE_REAL + (skirt ? COVERAGE_SKIRT_MARK : 0.0));
-    out_data = vec4(v_depth, quality, min(texels, 1.0), node_id);
+    // The planar view depth is clip w (the eye-space -z), which the rasterizer interpolates anyway.
+    float depth = 1.0 / gl_FragCoord.w;
+    out_data = vec4(depth, quality, min(texels, 1.0), node_id);
     // A gap fill is no surface: it must never hide a real triangle of this node, so it sits just in
     // front of the background (depth 1) and behind all real geometry (log depth < 1 - 7e-5).
-    gl_FragDepth = gap ? %GAP_DEPTH% : log(v_depth * inv_near) * inv_log_range;
+    gl_FragDepth = gap ? %GAP_DEPTH% : log(depth * inv_near) * inv_log_range;
 }
 """
 
@@ -354,10 +389,12 @@ def _glsl_vec3s(rows: np.ndarray) -> str:
 _COMMON_GLSL = (_COMMON_GLSL.replace("%RIGHT%", _glsl_vec3s(RIGHT)).replace("%UP%", _glsl_vec3s(UP))
                 .replace("%AXIS%", _glsl_vec3s(AXIS)).replace("%TIE%", repr(float(tol.face_tie_rel)))
                 .replace("%COVERAGE%", COVERAGE_GLSL))
-_FRAGMENT_SHADER = (_FRAGMENT_SHADER.replace("%COMMON%", _COMMON_GLSL)
+_FRAGMENT_SHADER = (_FRAGMENT_SHADER.replace("%COMMON%", _COMMON_GLSL).replace("%TIE%", repr(float(tol.face_tie_rel)))
                     .replace("%GAP_DEPTH%", repr(1.0 - 2.0 ** -20))
                     .replace("%LOD_BIAS%", repr(float(tol.mip_lod_bias))))
 _TEAR_GEOMETRY_SHADER = _TEAR_GEOMETRY_SHADER.replace("%GAP%", repr(float(tol.gap_stretch)))
+_VERTEX_SHADER = (_VERTEX_SHADER.replace("%RIGHT%", _glsl_vec3s(RIGHT)).replace("%UP%", _glsl_vec3s(UP))
+                  .replace("%AXIS%", _glsl_vec3s(AXIS)))
 _REAL_SHADERS = dict(vertex_shader=_VERTEX_SHADER.replace("%P%", "v_"),
                      fragment_shader=_FRAGMENT_SHADER.replace("%GAP_IN%", "").replace("%GAP_FLAG%", "false"))
 _TEAR_SHADERS = dict(vertex_shader=_VERTEX_SHADER.replace("%P%", "vs_"), geometry_shader=_TEAR_GEOMETRY_SHADER,
@@ -504,6 +541,20 @@ def _check_upload(mesh: Mesh, node: Node, node_id: int) -> np.ndarray:
     return offsets
 
 
+def _deferring_edges(present: np.ndarray) -> list[int]:
+    """Per face k, bits for its edges ndc x = +1, x = -1, y = +1, y = -1 (the face frame the shaders
+    use: right, down, axis) whose neighbour face has a lower index and holds data (``present``):
+    directions on such an edge belong to that neighbour by the edge rule."""
+    out = []
+    for k in range(6):
+        bits = 0
+        for bit, toward in enumerate((RIGHT[k], -RIGHT[k], -UP[k], UP[k])):
+            j = int(np.flatnonzero(np.all(AXIS == toward, axis=1))[0])
+            bits |= (j < k and bool(present[j])) << bit
+        out.append(bits)
+    return out
+
+
 class GpuNode:
     """One node's mesh and colour cube map, uploaded once and drawn from any number of cameras.
 
@@ -512,7 +563,9 @@ class GpuNode:
     ctx : moderngl.Context
         The context (`ibr.gl.get_context`).
     mesh : Mesh
-        The node's triangulation (vertices relative to ``mesh.center``).
+        The node's triangulation (vertices relative to ``mesh.center``). Each face's triangles are
+        textured from that face alone, so they must lie in its pyramid of directions (edges
+        included), as every face's own image-space triangulation (`ibr.triangulate`) does.
     node : Node
         The node whose colour faces texture the mesh; its centre must be the mesh's.
     node_id : int
@@ -520,6 +573,8 @@ class GpuNode:
 
     Triangles are reordered for drawing: all real triangles grouped by face, then all tear
     triangles grouped by face, so a view without gap filling skips tears with no shader work.
+    Each face's texture holds, on its border texels, the copy of the lowest-index face that holds
+    data for that sample (the shared vertices' copy), since a face's triangles sample their own face.
     Use as a context manager, or call `release`, to free the GPU objects deterministically.
     """
 
@@ -548,7 +603,9 @@ class GpuNode:
         counts = np.zeros((4, 6), dtype=np.int64)
         np.add.at(counts, (2 * tear.astype(np.int64) + skirt, face_of), 1)
         starts = np.concatenate([[0], np.cumsum(counts.ravel())[:-1]]).reshape(4, 6)
-        self._ranges = np.stack([starts, counts], axis=-1)  # (kind, face, (first, count))
+        # (first, count, tear, skirt, face) of every non-empty (kind, face) range, kind-major.
+        self._ranges = [(int(starts[kind, k]), int(counts[kind, k]), kind >= 2, kind % 2 == 1, k)
+                        for kind in range(4) for k in range(6) if counts[kind, k] > 0]
 
         verts = np.asarray(mesh.vertices, dtype=np.float32)
         # Per-face boxes of the vertices (float64, centre-relative) give near and far for any eye.
@@ -558,6 +615,10 @@ class GpuNode:
         for k in np.flatnonzero(self._has_face):
             v = verts[tri[offsets[k]:offsets[k + 1]].ravel()].astype(np.float64)
             self._boxes[k] = v.min(axis=0), v.max(axis=0)
+        # The boxes of the faces with triangles and their corners, made once: `near_far` runs every frame.
+        boxes = self._boxes[self._has_face]
+        self._box_lo, self._box_hi = boxes[:, 0].copy(), boxes[:, 1].copy()
+        self._box_corners = boxes[:, _CORNERS, np.arange(3)]  # (faces, 8, 3)
 
         ctx = self.ctx
         vertex_data = np.hstack([verts, np.asarray(mesh.colors, dtype=np.float32)])
@@ -573,12 +634,17 @@ class GpuNode:
         """The colour (+ known-geometry alpha) and hit-depth texture arrays; returns their byte sizes."""
         ctx, s = self.ctx, node.size
         self.present = int(sum(1 << k for k, f in enumerate(node.faces) if f))
+        self._defer_edges = _deferring_edges(np.asarray(node.faces, dtype=bool))
         # Alpha marks where the node holds geometry (hits and the skirt the mesh draws), or holds no
         # data (a skipped face): everywhere else the node saw nothing, and the background pass may
         # claim the pixel.
         known = node.hit | skirt_samples(node) | ~np.asarray(node.faces)[:, None, None]
         self.has_background = bool((~known).any())
         rgba = np.concatenate([node.color, known[..., None].astype(np.float32)], axis=-1)
+        # A face's triangles sample only their own face (`_FRAGMENT_SHADER`): its border texels hold
+        # the copy of the lowest-index face that holds data, as the shared vertices do.
+        canon = _canonical_index(s, np.asarray(node.faces, dtype=bool)).reshape(-1)
+        rgba = rgba.reshape(-1, 4)[canon].reshape(rgba.shape)
         self._texture = ctx.texture_array((s, s, 6), 4, np.ascontiguousarray(rgba).tobytes(), dtype="f4")
         self._texture.build_mipmaps()
         self._texture.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
@@ -601,41 +667,30 @@ class GpuNode:
         if not self._has_face.any():
             return None
         eye = np.asarray(camera.eye) - self.center
-        f = camera.basis()[2]
-        boxes = self._boxes[self._has_face]
-        pts = boxes[:, _CORNERS, np.arange(3)]  # (faces, 8, 3) box corners
-        far = float(np.max((pts - eye) @ f))
+        f = np.asarray(camera.forward, dtype=np.float64)
+        f = f / float(np.linalg.norm(f))  # the camera's unit forward (`Camera.basis`), without its other axes
+        far = float(np.max((self._box_corners - eye) @ f))
         if not far > 0:
             return None
         far *= 1.0 + tol.far_margin_rel  # float rounding must not clip the farthest vertex
-        gap = np.maximum(boxes[:, 0] - eye, 0) + np.maximum(eye - boxes[:, 1], 0)
+        gap = np.maximum(self._box_lo - eye, 0) + np.maximum(eye - self._box_hi, 0)
         tx, ty = camera.tan_half
         # A point at distance d inside the frustum has view depth >= d * cos(half-diagonal angle).
-        near = 0.5 * float(np.min(np.linalg.norm(gap, axis=1))) / math.sqrt(1.0 + tx * tx + ty * ty)
+        near = 0.5 * math.sqrt(float(np.min((gap * gap).sum(axis=1)))) / math.sqrt(1.0 + tx * tx + ty * ty)
         near = max(near, NEAR_FLOOR * far)
         # Every point in the frustum lies deeper than 2 * near: with far below that, the mesh is
         # all beside the frustum (found by tests/ibr/test_degenerate_input.py: near > far raised).
         return (near, far) if 2.0 * near < far else None
 
-    def draw_ranges(self, faces: np.ndarray) -> tuple[list[tuple[int, int, bool, bool]], int]:
-        """(first triangle, count, tear, skirt) ranges to draw for the faces flagged in ``faces``,
-        contiguous ones of the same kind merged, and the number of faces that have something to draw.
+    def draw_ranges(self, faces: np.ndarray) -> tuple[list[tuple[int, int, bool, bool, int]], int]:
+        """(first triangle, count, tear, skirt, face) ranges to draw for the faces flagged in
+        ``faces``, one per kind and face (the face is a uniform of the draw call), and the number of
+        faces that have something to draw.
 
         Tear triangles are always drawn: only their gap fragments depend on ``fill_gaps``.
         """
-        ranges: list[tuple[int, int, bool, bool]] = []
-        nonempty = int(np.count_nonzero(faces & (self._ranges[:, :, 1].sum(axis=0) > 0)))
-        for kind in range(4):
-            flags = (kind >= 2, kind % 2 == 1)
-            for k in np.flatnonzero(faces):
-                first, count = (int(x) for x in self._ranges[kind, k])
-                if count == 0:
-                    continue
-                if ranges and ranges[-1][2:] == flags and ranges[-1][0] + ranges[-1][1] == first:
-                    ranges[-1] = (ranges[-1][0], ranges[-1][1] + count, *flags)
-                else:
-                    ranges.append((first, count, *flags))
-        return ranges, nonempty
+        drawn = np.asarray(faces, dtype=bool).tolist()
+        return [r for r in self._ranges if drawn[r[4]]], int(np.count_nonzero(faces & self._has_face))
 
     def vertex_array(self, program: moderngl.Program, position: str) -> moderngl.VertexArray:
         """A vertex array of ``program`` over this node's own vertex and index buffers, with the
@@ -662,22 +717,13 @@ class GpuNode:
         self.release()
 
 
-def shared_near_far(gpu_nodes, camera: Camera) -> tuple[float, float] | None:
-    """Near and far planes that hold every node of ``gpu_nodes`` (for drawing them under one depth map)."""
-    planes = [p for p in (g.near_far(camera) for g in gpu_nodes) if p is not None]
-    if not planes:
-        return None
-    far = max(p[1] for p in planes)
-    return max(min(p[0] for p in planes), NEAR_FLOOR * far), far
-
-
 def draw(gpu_node: GpuNode, camera: Camera, planes: tuple[float, float] | None, targets: Targets, *,
          fill_gaps: bool = False, cull: bool = True) -> tuple[int, int]:
     """Draw ``gpu_node`` into ``targets``, cleared beforehand (`Targets.clear`).
 
     First the triangles, then the background (directions where the node saw nothing) where they
     left the depth buffer clear.
-    ``planes`` are the near and far planes (`GpuNode.near_far`, or `shared_near_far` for several
+    ``planes`` are the near and far planes (`GpuNode.near_far`, or planes holding several
     nodes; None when no geometry is in front of the eye).
     Returns (faces drawn, triangles drawn).
     """
@@ -720,26 +766,31 @@ def _draw_background(gpu_node: GpuNode, camera: Camera, *, fill_gaps: bool = Fal
 
 def _draw_triangles(gpu_node: GpuNode, camera: Camera, planes: tuple[float, float], ranges, *,
                     fill_gaps: bool) -> None:
-    """The triangle part of `draw`: uniforms, then one call per (first, count, tear) range."""
+    """The triangle part of `draw`: uniforms, then one call per (first, count, tear, skirt, face) range."""
     near, far = planes
     pipe, ctx = gpu_node._pipe, gpu_node.ctx
-    mv = camera.view_matrix(gpu_node.center)  # float64, centre-relative, cast once below
-    proj = camera.projection_matrix(near, far)
-    for prog in (pipe.program, pipe.tear_program):
-        prog["model_view"].write(mv.T.astype(np.float32).tobytes())
-        prog["projection"].write(proj.T.astype(np.float32).tobytes())
+    mv = camera.view_matrix(gpu_node.center).T.astype(np.float32).tobytes()  # float64, centre-relative, cast once
+    proj = camera.projection_matrix(near, far).T.astype(np.float32).tobytes()
+    tears = any(r[2] for r in ranges)
+    for prog in (pipe.program, pipe.tear_program) if tears else (pipe.program,):
+        prog["model_view"].write(mv)
+        prog["projection"].write(proj)
         prog["size"].value = float(gpu_node.size)
         prog["node_id"].value = float(gpu_node.node_id)
-        prog["present"].value = gpu_node.present
         prog["inv_near"].value = 1.0 / near
         prog["inv_log_range"].value = 1.0 / math.log(far / near)
         if "fill" in prog:  # the real-triangle program has no gaps, and the compiler drops it there
             prog["fill"].value = bool(fill_gaps)
-    pipe.tear_program["eye_rel"].value = tuple(float(x) for x in np.asarray(camera.eye) - gpu_node.center)
+    eye_rel = np.asarray(camera.eye, dtype=np.float64) - gpu_node.center
     ctx.depth_func = "<"
-    for first, count, tear, skirt in ranges:
+    for first, count, tear, skirt, face in ranges:
         prog = pipe.tear_program if tear else pipe.program
         prog["skirt"].value = skirt
+        prog["face"].value = face
+        prog["defer"].value = gpu_node._defer_edges[face]
+        if tear:  # the eye in the face's frame (right, down, axis), as the vertex shader puts positions
+            prog["eye_face"].value = (float(eye_rel @ RIGHT[face]), float(-(eye_rel @ UP[face])),
+                                      float(eye_rel @ AXIS[face]))
         (gpu_node._vao_tear if tear else gpu_node._vao).render(moderngl.TRIANGLES, vertices=3 * count,
                                                                first=3 * first)
 
