@@ -1,10 +1,12 @@
 """Triangulation cost and accuracy: time, triangle count and measured error per method and bound.
 
-Writes benchmarks/out/triangulate_bench.json and prints a table. By default the node is the
+Writes benchmarks/out/triangulate_bench.json and prints a table; for ``bottomup`` and ``collapse``
+the ratio of their triangles to topdown's at the same measured error (x/td, topdown interpolated
+log-log over its sweep). By default the node is the
 synthetic 6x256x256 box room with a sphere from the tests (analytic depth); ``--node FILE.exr``
 uses a rendered node instead (e.g. reports/stonehenge/nodes/0.exr).
 
-    .venv/bin/python benchmarks/triangulate_bench.py [--node FILE.exr] [--size 256]
+    .venv/bin/python benchmarks/triangulate_bench.py [--node FILE.exr] [--size 256] [--out FILE.json]
 """
 from __future__ import annotations
 
@@ -60,7 +62,7 @@ def run(node, name: str) -> list[dict]:
                          "measured_max": st.measured_max, "measured_mean": st.measured_mean,
                          "uncovered": st.uncovered})
     for r in rows:
-        if r["method"] == "bottomup":
+        if r["method"] in ("bottomup", "collapse"):
             td = topdown_triangles_at(rows, r["measured_max"])
             r["topdown_triangles_at_same_error"] = None if td is None else round(td, 1)
             r["ratio_to_topdown"] = None if td is None else round(r["triangles"] / td, 3)
@@ -78,7 +80,7 @@ def main() -> None:
     for name, node in nodes.items():
         rows += run(node, name)
     print(f"{'node':14} {'method':9} {'bound':>6} {'sec':>7} {'tris':>7} {'tears':>6} {'max px':>8} "
-          f"{'mean px':>8} {'bu/td':>6}")
+          f"{'mean px':>8} {'x/td':>6}")
     for r in rows:
         ratio = r.get("ratio_to_topdown")
         print(f"{r['node']:14} {r['method']:9} {r['max_error']:6.2f} {r['seconds']:7.3f} {r['triangles']:7d} "

@@ -208,7 +208,7 @@ def _add_evaluation(p: argparse.ArgumentParser) -> None:
                    help=f"comma-separated strategies, of {', '.join(default['strategies'])} (default: all of them)")
     p.add_argument("--method", default=default["method"],
                    help=f"triangulation method: {', '.join(METHODS)} (default %(default)s, a quadtree; the paper's "
-                        "is topdown, adaptive Delaunay)")
+                        "is topdown, adaptive Delaunay; collapse: edge collapse, the fewest triangles)")
     p.add_argument("--max-error", type=float, default=default["max_error"],
                    help="triangulation error bound, pixels of --error-space (default %(default)s)")
     p.add_argument("--error-space", choices=ERROR_SPACES, default=default["error_space"],

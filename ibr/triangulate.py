@@ -1,6 +1,6 @@
 """Image-space triangulation of a node's cube map (paper sections 4.2, 4.4 and 7).
 
-Three methods turn the six depth maps of a `Node` into one `Mesh`:
+Four methods turn the six depth maps of a `Node` into one `Mesh`:
 
 - ``grid``: every sample is a vertex, two triangles per 2x2 quad (split along the diagonal with
   the smaller depth difference): the quality and cost ceiling.
@@ -15,6 +15,14 @@ Three methods turn the six depth maps of a `Node` into one `Mesh`:
   (scipy.spatial.Delaunay) per face, seeded with a coarse grid of samples (face corners included) and both sides of every
   discontinuity; each round inserts, per triangle, its worst sample above the bound (hit
   samples under a dropped triangle first) until every sample is within the bound.
+- ``collapse``: a true bottom-up simplification (`ibr.simplify`): the ``bottomup`` quadtree at
+  ``COLLAPSE_BOUND_FRACTION`` of the bound, then greedy half-edge collapses over all six faces as
+  one mesh (smallest resulting error first) while every sample of the new triangles stays within
+  that bound (exact integer rasterization), triangles at a silhouette within
+  ``COLLAPSE_EDGE_FRACTION`` of it; border vertices move along their cube edge only, face corners
+  stay, the boundary against the background only grows over geometry samples, tears stay covered,
+  nothing flips and no new triangle is thinner than ``COLLAPSE_MIN_ANGLE_DEG``. Jitted with numba
+  (compiled once per machine and cached).
 
 With ``max_triangles``, ``topdown`` stops inserting (worst samples first) at the budget and
 ``bottomup`` raises its bound by bisection until the mesh fits; both report the error reached.
@@ -36,7 +44,8 @@ Seams and tears:
   is ONE vertex of the mesh, with the depth, hit flag, normal and colour of the lowest-index face
   that holds data for it. Every method puts the same border samples on both faces of a cube
   edge (``grid``: all; ``bottomup``: the union of both faces' leaf corners on it; ``topdown``: a
-  border sample inserted on one face is inserted on every face holding it), so both sides of
+  border sample inserted on one face is inserted on every face holding it; ``collapse``: a border
+  vertex is one vertex of both faces and moves along the edge on both at once), so both sides of
   an edge have the same segments and no crack opens along a cube edge or at a cube corner.
 - Silhouettes against the background: a background sample next to a hit (8-neighbourhood) is a
   skirt sample (`skirt_samples`). Its colour is the silhouette's pixel-area mix, so it becomes
@@ -70,7 +79,7 @@ from ibr.node import Node
 from ibr.errors import InputError
 from ibr.tol import tol
 
-METHODS = ("topdown", "bottomup", "grid")
+METHODS = ("topdown", "bottomup", "grid", "collapse")
 """The triangulation methods `triangulate` accepts."""
 
 ERROR_UNIT = "px"
@@ -789,6 +798,47 @@ def _topdown(sm: _Samples, max_error: float, max_triangles: int | None) -> list[
 
 
 # ---------------------------------------------------------------------------------------------
+# collapse
+
+COLLAPSE_BOUND_FRACTION = 0.8
+"""``collapse`` keeps its own bound at this fraction of ``max_error`` (seed and collapses): spending
+the whole budget everywhere costs image quality for few triangles."""
+
+COLLAPSE_EDGE_FRACTION = 0.02
+"""...and at this fraction of that for triangles with a corner at an end of a discontinuous pair (the
+surface at a silhouette, and the tears): the image is sensitive to depth there. On spheres/short at
+max_error 0.5 (best strategy; bottomup 29.34 dB): 0.02 gives 29.2 dB with 2223 triangles on node 0,
+0.1 28.9 dB with 1743, 1 27.4 dB with 1297 (topdown: 28.30 dB, 2634)."""
+
+COLLAPSE_MIN_ANGLE_DEG = 12
+"""``collapse`` makes no triangle thinner than this (unless the ones it replaces were): long
+slivers interpolate colour and depth along their length and reproject badly."""
+
+
+def _cube_edge_code(s: int) -> np.ndarray:
+    """Per sample: -1 off the cube's edges, -2 at a cube corner, else an id of its cube edge (the
+    same on every face holding it), int64 (6, s, s)."""
+    d = _integer_directions(s)
+    on = np.abs(d) == s - 1
+    code = (on * (1 + (d > 0)) * np.array([1, 3, 9])).sum(axis=-1)
+    count = on.sum(axis=-1)
+    return np.where(count == 3, -2, np.where(count == 2, code, -1)).astype(np.int64)
+
+
+def _collapse(sm: _Samples, max_error: float) -> list[np.ndarray]:
+    """The bottom-up quadtree at the collapse bound, simplified by greedy edge collapse
+    (`ibr.simplify.collapse`)."""
+    from ibr.simplify import collapse
+
+    bound = COLLAPSE_BOUND_FRACTION * max_error
+    seed = [t[~_dropped(sm, k, t)] for k, t in enumerate(_bottomup(sm, bound))]
+    return collapse(size=sm.size, canon=sm.canon, present=sm.present, seed=seed, inv_px=sm.inv * sm.scale,
+                    stored_px=sm.inv_stored * sm.scale, geometry=sm.geometry, breaks=sm.breaks,
+                    corner_code=_cube_edge_code(sm.size), bound_px=bound,
+                    edge_frac=COLLAPSE_EDGE_FRACTION, min_angle_deg=COLLAPSE_MIN_ANGLE_DEG)
+
+
+# ---------------------------------------------------------------------------------------------
 
 def triangulate(node: Node, *, method: str = "bottomup", max_error: float = 0.5,
                 max_triangles: int | None = None) -> Mesh:
@@ -797,8 +847,9 @@ def triangulate(node: Node, *, method: str = "bottomup", max_error: float = 0.5,
     Parameters
     ----------
     node : the cube map with planar depth.
-    method : one of `METHODS`: ``"bottomup"`` (quadtree merge, fewest triangles), ``"topdown"``
-        (the paper's greedy Delaunay refinement) or ``"grid"`` (every sample a vertex).
+    method : one of `METHODS`: ``"bottomup"`` (quadtree merge), ``"topdown"`` (the paper's greedy
+        Delaunay refinement), ``"grid"`` (every sample a vertex) or ``"collapse"`` (the quadtree
+        simplified by greedy edge collapse: fewest triangles; no ``max_triangles``).
     max_error : bound on the reprojection error in face pixels for the reference baseline (see the
         module docstring), > 0. ``grid`` ignores it (its error is zero but for seam sharing).
     max_triangles : optional triangle budget (tears included). ``topdown`` stops refining and
@@ -826,6 +877,10 @@ def triangulate(node: Node, *, method: str = "bottomup", max_error: float = 0.5,
             raise InputError(f"max_triangles={max_triangles} is below the {mesh.num_triangles} triangles "
                              "of this grid mesh; use method='bottomup' or 'topdown' for a budget")
         return mesh
+    if method == "collapse":
+        if max_triangles is not None:
+            raise InputError("method='collapse' takes no max_triangles; use 'bottomup' or 'topdown' for a budget")
+        return _assemble(node, sm, _collapse(sm, max_error), method=method, max_error=max_error, t0=t0)
     if method == "bottomup":
         tris = _bottomup(sm, max_error)
         if max_triangles is not None:

@@ -76,7 +76,7 @@ def test_measured_error_within_bound_and_true(method, bound):
     assert worst <= st.measured_max + 1e-4
 
 
-@pytest.mark.parametrize("method", ["topdown", "bottomup"])
+@pytest.mark.parametrize("method", ["topdown", "bottomup", "collapse"])
 def test_triangle_count_shrinks_as_bound_loosens(method):
     node = offcentre_room_node(33, sphere=OFFCENTRE_SPHERE)
     counts = [triangulate(node, method=method, max_error=b).num_triangles for b in (0.02, 0.2, 2.0)]
@@ -233,3 +233,63 @@ def test_budget_is_met_and_error_reported(method):
     assert capped.stats.measured_max > free.stats.measured_max
     with pytest.raises(ValueError, match="max_triangles=10 "):
         triangulate(node, method=method, max_triangles=10)
+
+
+def test_collapse_reduces_planar_walls_to_two_triangles_per_face():
+    # Only the cube corners must stay: every other vertex of a plane collapses without error.
+    mesh = triangulate(centred_cube_node(33), method="collapse", max_error=0.01)
+    assert mesh.num_triangles == 12
+    assert mesh.stats.measured_max < 1e-5  # planar walls: only float32 rounding
+    assert np.array_equal(np.diff(mesh.face_offsets), np.full(6, 2))
+
+
+@pytest.mark.parametrize("bound", [0.1, 0.5])
+def test_collapse_error_within_bound_on_a_smooth_surface(bound):
+    node = inside_sphere_node(33)
+    mesh = triangulate(node, method="collapse", max_error=bound)
+    assert mesh.stats.uncovered == 0 and mesh.stats.measured_max <= bound
+    # Every sample's ray against the mesh, compared with the analytic depth the node was built from.
+    dirs = face_directions(33)
+    scale = reprojection_scale(node)
+    for k in range(6):
+        got = ray_mesh_inverse_depth(mesh, k, dirs[k].reshape(-1, 3))
+        true = 1.0 / node.depth[k].reshape(-1).astype(np.float64)
+        assert not np.isnan(got).any(), "a sample's ray misses the mesh"
+        # float32 vertices and float32 stored depth: 1e-4 px of slack.
+        assert np.max(np.abs(got - true)) * scale <= bound + 1e-4
+
+
+@pytest.mark.parametrize("node", [inside_sphere_node(65), offcentre_room_node(65)], ids=["sphere", "room"])
+def test_collapse_needs_at_most_half_of_topdowns_triangles_at_equal_error(node):
+    mesh = triangulate(node, method="collapse", max_error=0.5)
+    # topdown at collapse's measured error: the same accuracy.
+    top = triangulate(node, method="topdown", max_error=mesh.stats.measured_max)
+    assert top.stats.measured_max <= mesh.stats.measured_max
+    assert mesh.num_triangles <= 0.5 * top.num_triangles
+    assert mesh.num_triangles <= triangulate(node, method="bottomup", max_error=0.5).num_triangles
+
+
+def _scaled(node: Node, factor: float) -> Node:
+    return Node(node.center * factor, node.color, (node.depth.astype(np.float64) * factor).astype(np.float32),
+                node.hit, node.normal, node.faces)
+
+
+def test_collapse_is_scale_invariant():
+    node = offcentre_room_node(33, sphere=OFFCENTRE_SPHERE)
+    ref = triangulate(node, method="collapse")
+    for factor in (2.0 ** -10, 2.0 ** 20):  # exact in float: the same mesh, bit for bit
+        got = triangulate(_scaled(node, factor), method="collapse")
+        np.testing.assert_array_equal(got.triangles, ref.triangles)
+        np.testing.assert_array_equal(got.vertices, (ref.vertices.astype(np.float64) * factor).astype(np.float32))
+        assert got.stats.measured_max == pytest.approx(ref.stats.measured_max, rel=1e-9)
+    for factor in (1e-3, 1e6):
+        # Scaled float32 depths round differently (~3e-7 px of error), which can flip a collapse whose
+        # error sits at the bound; the mesh stays within a few triangles and within the bound.
+        got = triangulate(_scaled(node, factor), method="collapse")
+        assert abs(got.num_triangles - ref.num_triangles) <= 0.03 * ref.num_triangles
+        assert got.stats.measured_max <= 0.5 and got.stats.uncovered == 0
+
+
+def test_collapse_takes_no_budget():
+    with pytest.raises(ValueError, match="max_triangles"):
+        triangulate(offcentre_room_node(17), method="collapse", max_triangles=1000)
