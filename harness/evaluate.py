@@ -306,12 +306,23 @@ def score_frame(job: ScoreJob) -> FrameScores:
     return FrameScores(strategies=strategies, reference=scored[n], pairs=pairs)
 
 
+def _warm_up() -> None:
+    """A scoring worker's first job: import the scorer and load its compiled loops (`harness.filters`), so the
+    processes start while the run still reads its nodes on one core, not once the GPU waits for them."""
+    rng = np.random.default_rng(0)
+    truth = rng.random((metrics.SSIM_WIN + 1, metrics.SSIM_WIN + 2, 3))
+    metrics.score_maps_reusing(truth, [truth, 0.5 * truth], data_range=1.0)
+
+
 class _Scorer:
-    """Scores frames in submission order: in-process, or in tied worker processes while the GPU goes on."""
+    """Scores frames in submission order: in-process, or in tied worker processes while the GPU goes on (started,
+    and warmed up, when made: make it before the run's first phase)."""
 
     def __init__(self, workers: int) -> None:
         self._workers = workers
         self._pool = tied_pool(workers) if workers else None
+        # One job per worker spawns every process now (a spawn pool starts one per job waiting).
+        self._warming = [self._pool.submit(_warm_up) for _ in range(workers)] if workers else []
         self._pending: deque[Future] = deque()
         self._scored: list[FrameScores] = []
 
@@ -319,6 +330,10 @@ class _Scorer:
         return self
 
     def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """End the worker processes (idempotent); what was scored stays in `finish`'s result."""
         if self._pool is not None:
             self._pool.shutdown(cancel_futures=True)
 
@@ -333,6 +348,8 @@ class _Scorer:
     def finish(self) -> tuple[FrameScores, ...]:
         """Every submitted frame's scores, in frame order, once all are done."""
         self._collect(block=True)
+        for f in self._warming:
+            f.result()  # a worker that could not even warm up raises here, with its traceback
         return tuple(self._scored)
 
     def _collect(self, *, block: bool) -> None:
@@ -502,23 +519,22 @@ def _worst_frames(scored: tuple[FrameScores, ...]) -> list[int]:
     return sorted(means, key=lambda i: (means[i], i))[:len(WORST_REASONS)]
 
 
-def _synthesize_and_score(run: _Run, gpu: _Gpu, cams: list[Camera]) -> Synthesis:
-    """Every frame synthesized on the GPU and scored against its ground truth, in frame order."""
+def _synthesize_and_score(run: _Run, gpu: _Gpu, cams: list[Camera], scorer: _Scorer) -> Synthesis:
+    """Every frame synthesized on the GPU and scored against its ground truth (by ``scorer``), in frame order."""
     reasons = _fixed_strip_frames(len(cams))
     kept: dict[int, FrameSynthesis] = {}
     singles, render_ms, used = [], [], []
-    with _Scorer(run.config.workers) as scorer:
-        for i, cam in enumerate(run.bar(cams, f"{run.spec.name}/{run.path.name}", "frame")):
-            frame = _synthesize_frame(run, gpu, cam, want_maps=i in reasons)
-            scorer.submit(frame.job)
-            if run.images is not None:  # --save-images (harness.images)
-                run.images.write(i, frame)
-            singles.append(frame.single_node_tears)
-            render_ms.append(frame.render_ms)
-            used.append(frame.nodes)
-            if i in reasons:
-                kept[i] = frame
-        scored = scorer.finish()
+    for i, cam in enumerate(run.bar(cams, f"{run.spec.name}/{run.path.name}", "frame")):
+        frame = _synthesize_frame(run, gpu, cam, want_maps=i in reasons)
+        scorer.submit(frame.job)
+        if run.images is not None:  # --save-images (harness.images)
+            run.images.write(i, frame)
+        singles.append(frame.single_node_tears)
+        render_ms.append(frame.render_ms)
+        used.append(frame.nodes)
+        if i in reasons:
+            kept[i] = frame
+    scored = scorer.finish()
     return Synthesis(scored=scored, single_node_tears=tuple(zip(*singles)), render_ms=tuple(render_ms),
                      frame_nodes=tuple(used),
                      strips={i: _strip(i, kept[i], scored[i], run.config.strategies, why) for i, why in reasons.items()})
@@ -736,18 +752,20 @@ def evaluate(spec: SceneSpec, path: PathSpec, *, config: RunConfig = RunConfig()
     """
     run = _Run(spec=spec, path=path, config=config, variant=variant, cache=cache,
                quiet=None if progress is None else not progress, images=images)
-    nodes, meshes = _nodes_and_meshes(run)
-    cams = path.cameras()
-    ctx = get_context()
-    with Synthesizer(ctx, nodes, meshes, options=config.options) as syn, \
-            Synthesizer(ctx, nodes, meshes, options=dataclasses.replace(config.options, nodes_per_view=1)) as ref:
-        gpu = _Gpu(nodes=tuple(nodes), syn=syn, reference=ref, digests=tuple(node_digest(n) for n in nodes))
-        summaries = tuple(_node_summary(k, n, m, syn) for k, (n, m) in enumerate(zip(nodes, meshes)))
-        _render_truths(run, cams)
-        synthesis = _synthesize_and_score(run, gpu, cams)
-        strips = _strips(run, gpu, cams, synthesis)
-        ms = _time_frames(run, gpu, cams)
-        uploads = syn.uploads
+    with _Scorer(config.workers) as scorer:
+        nodes, meshes = _nodes_and_meshes(run)
+        cams = path.cameras()
+        ctx = get_context()
+        with Synthesizer(ctx, nodes, meshes, options=config.options) as syn, \
+                Synthesizer(ctx, nodes, meshes, options=dataclasses.replace(config.options, nodes_per_view=1)) as ref:
+            gpu = _Gpu(nodes=tuple(nodes), syn=syn, reference=ref, digests=tuple(node_digest(n) for n in nodes))
+            summaries = tuple(_node_summary(k, n, m, syn) for k, (n, m) in enumerate(zip(nodes, meshes)))
+            _render_truths(run, cams)
+            synthesis = _synthesize_and_score(run, gpu, cams, scorer)
+            scorer.close()  # the timing pass wants the cores to itself
+            strips = _strips(run, gpu, cams, synthesis)
+            ms = _time_frames(run, gpu, cams)
+            uploads = syn.uploads
     noise = _noise_floor(run, cams)
     *results, reference = _strategy_results(config.strategies, synthesis.scored, ms, noise.mse_pooled)
     results = tuple(results)
