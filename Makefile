@@ -32,7 +32,8 @@ bench: setup
 	$(VENV)/bin/ibr-harness bench
 
 # Everything the project made: the venv, outputs under reports/ (the committed baselines stay) and the
-# render cache (the default one, or $IBR_HARNESS_CACHE; .cache/ is where older versions kept it).
+# render cache (the default one, with numba's compiled code in it, or $IBR_HARNESS_CACHE; .cache/ is where older
+# versions kept it).
 clean:
 	rm -rf $(VENV) .cache "$${IBR_HARNESS_CACHE:-$${XDG_CACHE_HOME:-$$HOME/.cache}/ibr-harness}"
 	find reports -mindepth 1 -maxdepth 1 ! -name baselines ! -name README.md -exec rm -rf {} +
