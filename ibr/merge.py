@@ -56,8 +56,8 @@ from ibr.gl import readback, release_framebuffer
 from ibr.mesh import Mesh
 from ibr.navigate import WorkingSet, nearest_nodes
 from ibr.node import Node
-from ibr.reproject import (COVERAGE_GLSL, COVERAGE_REAL, FULLSCREEN_VERTEX_SHADER, GpuNode, NodeView, Targets, draw,
-                           render)
+from ibr.reproject import (COVERAGE_GLSL, COVERAGE_REAL, FULLSCREEN_VERTEX_SHADER, GpuNode, NodeView, Targets,
+                           coverage_codes, draw, render)
 # The registry's views keep their old names here: STRATEGIES, PAPER_STRATEGIES and SOURCES.
 from ibr.strategies import (FLAG_BACKGROUND, FLAG_TEAR, MAX_NODES, PAPER_STRATEGIES, SOURCES, STRATEGIES,  # noqa: F401
                             Strategy, WeightParams, compile_merge, registered)
@@ -184,10 +184,8 @@ class _Slots:
         self.rgba = np.empty((size[1], size[0], 4), np.float32)  # readback memory kept between frames
 
     def real(self, i: int) -> np.ndarray:
-        """Where slot ``i``'s node drew real geometry, bool (H, W) (coverage codes as `ibr.reproject` reads them)."""
-        alpha = readback(self.slots[i][0], attachment=0, out=self.rgba)[..., 3]
-        # Codes and marks are exact small floats (c or c + 0.25): truncation drops the skirt mark.
-        return alpha.astype(np.uint8) == COVERAGE_REAL
+        """Where slot ``i``'s node drew real geometry, bool (H, W)."""
+        return coverage_codes(readback(self.slots[i][0], attachment=0, out=self.rgba)[..., 3]) == COVERAGE_REAL
 
     def release(self) -> None:
         for _, _, targets in self.slots:

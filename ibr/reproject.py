@@ -795,12 +795,17 @@ def _draw_triangles(gpu_node: GpuNode, camera: Camera, planes: tuple[float, floa
                                                                first=3 * first)
 
 
+def coverage_codes(alpha: np.ndarray) -> np.ndarray:
+    """The coverage codes (``COVERAGE_*``) of a colour target's alpha channel, uint8."""
+    # Codes and marks are exact small floats (c or c + 0.25): truncation rounds the skirt mark away.
+    return alpha.astype(np.uint8)
+
+
 def _read_view(targets: Targets, node_id: int, faces_drawn: int, triangles_drawn: int, t0: float) -> NodeView:
     """A `NodeView` of drawn ``targets`` (``t0``: when `render` began). GL picks the channels: it
     converts them far faster than numpy copies strided ones (4 ms at 512 x 512)."""
     fbo = targets.framebuffer
-    # Codes and marks are exact small floats (c or c + 0.25): truncation rounds the skirt mark away.
-    coverage = readback(fbo, attachment=0, out=targets._rgba)[..., 3].astype(np.uint8)
+    coverage = coverage_codes(readback(fbo, attachment=0, out=targets._rgba)[..., 3])
     color = np.ascontiguousarray(readback(fbo, attachment=0, components=3, out=targets._rgb))
     data = readback(fbo, attachment=1, components=3, out=targets._rgb)
     empty = coverage == COVERAGE_NONE

@@ -224,75 +224,88 @@ def _neighbours(tris, star, m, u, nb, occ, mark, cnt, stamp):
 
 
 @jit
-def _evaluate(u, v, exact, s, n, tris, tface, tsign, ttear, terr, head, nxt, alive_v, vfaces, vlocal,
-              vedge, vcorner, vbreak, wv, ws, geo, cv, breaks, bound, edge_frac, min_sin, bufs):
-    """Error (px) of collapsing u onto v: the error at u alone (``exact`` False, with the cheap
-    checks) or the largest over every sample of the new triangles (with all checks); inf if the
-    collapse is not allowed."""
+def _boundary_move_ok(u, m, k, s, tris, tface, tsign, vfaces, vlocal, vedge, bufs):
+    """For u on the geometry's boundary (its ``m`` star triangles and ``k`` neighbours in ``bufs``): whether the
+    boundary is straight or concave at u, so collapsing along it uncovers nothing, and u is not also on a cube
+    edge that the boundary leaves."""
+    star, nb, occ = bufs[0], bufs[1], bufs[2]
+    a = -1
+    b = -1
+    # Orient the two boundary edges: a -> u -> b in their triangles' order.
+    for i in range(m):
+        t = star[i]
+        for j in range(3):
+            if tris[t, j] != u:
+                continue
+            nx, pv = tris[t, (j + 1) % 3], tris[t, (j + 2) % 3]
+            for q in range(k):
+                if occ[q] == 1 and nb[q] == nx:
+                    b = nx
+                if occ[q] == 1 and nb[q] == pv:
+                    a = pv
+    if a < 0 or b < 0:
+        return False
+    if vedge[u] >= 0 and (vedge[a] != vedge[u] or vedge[b] != vedge[u]):
+        return False  # a cube-edge vertex that also borders the background stays
+    # Face of the boundary triangles: u is not on a cube edge, or the edge is the mesh boundary.
+    f = tface[star[0]]
+    pa, pu, pb = _loc(vfaces, vlocal, a, f), _loc(vfaces, vlocal, u, f), _loc(vfaces, vlocal, b, f)
+    if pa < 0 or pu < 0 or pb < 0:
+        return False
+    turn = _area2(pa // s, pa % s, pu // s, pu % s, pb // s, pb % s)
+    if turn * tsign[star[0]] > 0:
+        return False  # convex there: the collapse would uncover u
+    return True
+
+
+@jit
+def _topology(u, v, s, tris, tface, tsign, head, nxt, vfaces, vlocal, vedge, bufs):
+    """Whether collapsing u onto v keeps the mesh a manifold that covers what it covered: u's star (left in
+    ``bufs``' star) and how many boundary edges u has (0 or 2); star size -1 if the collapse is not allowed."""
     star, nb, occ, nb2, occ2, star2, rc, pairs, mark, mark2, cnt, stamp = bufs
-    if vcorner[u]:
-        return np.inf
-    if vedge[u] >= 0 and vedge[v] != vedge[u]:
-        return np.inf
     m = _star(head, nxt, u, star)
     if m > star.shape[0] // 2:
-        return np.inf
+        return -1, 0
     k = _neighbours(tris, star, m, u, nb, occ, mark, cnt, stamp)
     st_u = stamp[0]
     nbound = 0
-    a = -1
-    b = -1
     iv = -1
     for q in range(k):
         if occ[q] == 1:
             nbound += 1
         elif occ[q] != 2:
-            return np.inf
+            return -1, 0
         if nb[q] == v:
             iv = q
     if iv < 0:
-        return np.inf
+        return -1, 0
     if nbound != 0 and nbound != 2:
-        return np.inf
+        return -1, 0
     if nbound == 2:
         if occ[iv] != 1:
-            return np.inf  # a boundary vertex moves along its boundary only
-        # Orient the two boundary edges: a -> u -> b in their triangles' order.
-        for i in range(m):
-            t = star[i]
-            for j in range(3):
-                if tris[t, j] != u:
-                    continue
-                nx, pv = tris[t, (j + 1) % 3], tris[t, (j + 2) % 3]
-                for q in range(k):
-                    if occ[q] == 1 and nb[q] == nx:
-                        b = nx
-                    if occ[q] == 1 and nb[q] == pv:
-                        a = pv
-        if a < 0 or b < 0:
-            return np.inf
-        if vedge[u] >= 0 and (vedge[a] != vedge[u] or vedge[b] != vedge[u]):
-            return np.inf  # a cube-edge vertex that also borders the background stays
-        # Face of the boundary triangles: u is not on a cube edge, or the edge is the mesh boundary.
-        f = tface[star[0]]
-        pa, pu, pb = _loc(vfaces, vlocal, a, f), _loc(vfaces, vlocal, u, f), _loc(vfaces, vlocal, b, f)
-        if pa < 0 or pu < 0 or pb < 0:
-            return np.inf
-        turn = _area2(pa // s, pa % s, pu // s, pu % s, pb // s, pb % s)
-        if turn * tsign[star[0]] > 0:
-            return np.inf  # convex there: the collapse would uncover u
+            return -1, 0  # a boundary vertex moves along its boundary only
+        if not _boundary_move_ok(u, m, k, s, tris, tface, tsign, vfaces, vlocal, vedge, bufs):
+            return -1, 0
     # Link condition: u and v share exactly the neighbours of the triangles on edge uv.
     m2 = _star(head, nxt, v, star2)
     if m2 > star2.shape[0] // 2:
-        return np.inf
+        return -1, 0
     k2 = _neighbours(tris, star2, m2, v, nb2, occ2, mark2, cnt, stamp)
     common = 0
     for q2 in range(k2):
         if mark[nb2[q2]] == st_u:
             common += 1
     if common != occ[iv]:
-        return np.inf
-    # Geometry of the new triangles, and the error at u (a lower bound of the exact one).
+        return -1, 0
+    return m, nbound
+
+
+@jit
+def _lower_bound(u, v, m, s, n, tris, tface, tsign, vfaces, vlocal, vbreak, wv, ws, min_sin, bufs):
+    """The error at u's sample after collapsing u onto v (a lower bound of the exact one), with the cheap
+    checks on the new triangles of u's star (``m`` of them in ``bufs``: orientation, slivers, u still
+    covered); inf if they fail."""
+    star, rc = bufs[0], bufs[6]
     old_min = 1.0
     new_min = 1.0
     lower = 0.0
@@ -338,42 +351,49 @@ def _evaluate(u, v, exact, s, n, tris, tface, tsign, ttear, terr, head, nxt, ali
         return np.inf  # u's sample would be left uncovered
     if new_min < min(min_sin, old_min):
         return np.inf
-    if lower > bound:
-        return np.inf
-    if not exact:
-        return lower
-    if nbound == 0:
-        # Inside a plane of 1/Z (a wall, the ground; on each face its own affine function of the image
-        # coordinates): every vertex of the star within ``dev`` of the plane through the first star
-        # triangle on its face bounds the new error by the old one plus 2 dev (both interpolants stay
-        # within dev of the plane), with no rasterization.
-        dev = 0.0
-        old = 0.0
-        for i in range(m):
-            t = star[i]
-            if ttear[t]:
-                dev = np.inf
+    return lower
+
+
+@jit
+def _plane_bound(m, s, n, tris, tface, ttear, terr, vfaces, vlocal, wv, bufs):
+    """An upper bound of the collapse's error without rasterizing, for a star inside a plane of 1/Z (a wall, the
+    ground; on each face its own affine function of the image coordinates): every vertex of the star within
+    ``dev`` of the plane through the first star triangle on its face bounds the new error by the old one plus
+    2 dev (both interpolants stay within dev of the plane); inf for a star with a tear."""
+    star, rc = bufs[0], bufs[6]
+    dev = 0.0
+    old = 0.0
+    for i in range(m):
+        t = star[i]
+        if ttear[t]:
+            return np.inf
+        old = max(old, terr[t])
+        f = tface[t]
+        t0 = t
+        for i0 in range(i):
+            if tface[star[i0]] == f:
+                t0 = star[i0]
                 break
-            old = max(old, terr[t])
-            f = tface[t]
-            t0 = t
-            for i0 in range(i):
-                if tface[star[i0]] == f:
-                    t0 = star[i0]
-                    break
-            _tri_coords(tris, tface, vfaces, vlocal, s, t0, rc)
-            r0, c0, r1, c1, r2, c2 = rc[0, 0], rc[0, 1], rc[1, 0], rc[1, 1], rc[2, 0], rc[2, 1]
-            area = _area2(r0, c0, r1, c1, r2, c2)
-            base = f * n
-            w0, w1, w2 = wv[base + r0 * s + c0], wv[base + r1 * s + c1], wv[base + r2 * s + c2]
-            for j in range(3):
-                p = _loc(vfaces, vlocal, tris[t, j], f)
-                r, c = p // s, p % s
-                l1 = (r - r0) * (c2 - c0) - (c - c0) * (r2 - r0)
-                l2 = (r1 - r0) * (c - c0) - (c1 - c0) * (r - r0)
-                dev = max(dev, abs(((area - l1 - l2) * w0 + l1 * w1 + l2 * w2) / area - wv[base + p]))
-        if old + 2.0 * dev <= bound:
-            return old + 2.0 * dev
+        _tri_coords(tris, tface, vfaces, vlocal, s, t0, rc)
+        r0, c0, r1, c1, r2, c2 = rc[0, 0], rc[0, 1], rc[1, 0], rc[1, 1], rc[2, 0], rc[2, 1]
+        area = _area2(r0, c0, r1, c1, r2, c2)
+        base = f * n
+        w0, w1, w2 = wv[base + r0 * s + c0], wv[base + r1 * s + c1], wv[base + r2 * s + c2]
+        for j in range(3):
+            p = _loc(vfaces, vlocal, tris[t, j], f)
+            r, c = p // s, p % s
+            l1 = (r - r0) * (c2 - c0) - (c - c0) * (r2 - r0)
+            l2 = (r1 - r0) * (c - c0) - (c1 - c0) * (r - r0)
+            dev = max(dev, abs(((area - l1 - l2) * w0 + l1 * w1 + l2 * w2) / area - wv[base + p]))
+    return old + 2.0 * dev
+
+
+@jit
+def _exact_error(u, v, m, s, n, tris, tface, ttear, vfaces, vlocal, vbreak, wv, ws, geo, cv, alive_v, breaks,
+                 bound, edge_frac, bufs):
+    """The largest error over every sample of the new triangles of u's star (exact rasterization), inf if one
+    exceeds its bound or a discontinuous pair a replaced tear covered is no longer covered by one triangle."""
+    star, rc, pairs = bufs[0], bufs[6], bufs[7]
     worst = 0.0
     ids = np.empty(3, np.int64)
     npairs = 0
@@ -415,6 +435,32 @@ def _evaluate(u, v, exact, s, n, tris, tface, tsign, ttear, terr, head, nxt, ali
         if not covered[q]:
             return np.inf
     return worst
+
+
+@jit
+def _evaluate(u, v, exact, s, n, tris, tface, tsign, ttear, terr, head, nxt, alive_v, vfaces, vlocal,
+              vedge, vcorner, vbreak, wv, ws, geo, cv, breaks, bound, edge_frac, min_sin, bufs):
+    """Error (px) of collapsing u onto v: the error at u alone (``exact`` False, with the cheap
+    checks) or the largest over every sample of the new triangles (with all checks); inf if the
+    collapse is not allowed."""
+    if vcorner[u]:
+        return np.inf
+    if vedge[u] >= 0 and vedge[v] != vedge[u]:
+        return np.inf
+    m, nbound = _topology(u, v, s, tris, tface, tsign, head, nxt, vfaces, vlocal, vedge, bufs)
+    if m < 0:
+        return np.inf
+    lower = _lower_bound(u, v, m, s, n, tris, tface, tsign, vfaces, vlocal, vbreak, wv, ws, min_sin, bufs)
+    if lower > bound:
+        return np.inf
+    if not exact:
+        return lower
+    if nbound == 0:
+        plane = _plane_bound(m, s, n, tris, tface, ttear, terr, vfaces, vlocal, wv, bufs)
+        if plane <= bound:
+            return plane
+    return _exact_error(u, v, m, s, n, tris, tface, ttear, vfaces, vlocal, vbreak, wv, ws, geo, cv, alive_v, breaks,
+                        bound, edge_frac, bufs)
 
 
 @jit
@@ -503,15 +549,12 @@ def _pop(hk, hu, hv, hver, size):
 
 
 @jit
-def _collapse_all(s, tris, tface, tsign, vfaces, vlocal, vedge, vcorner, vbreak, wv, ws, geo, cv, breaks,
-                  bound, edge_frac, min_sin, cap):
-    """Greedy collapses until none is allowed; returns which triangles remain (tris is updated)."""
-    n = s * s
+def _incidence(tris, V):
+    """Each vertex's triangle corners as linked lists (``head`` per vertex, ``nxt`` per corner 3 t + j), and
+    which vertices the triangles use."""
     T = tris.shape[0]
-    V = vfaces.shape[0]
     head = np.full(V, -1, np.int64)
     nxt = np.full(3 * T, -1, np.int64)
-    alive_t = np.ones(T, np.bool_)
     alive_v = np.zeros(V, np.bool_)
     for t in range(T):
         for j in range(3):
@@ -519,36 +562,117 @@ def _collapse_all(s, tris, tface, tsign, vfaces, vlocal, vedge, vcorner, vbreak,
             nxt[3 * t + j] = head[x]
             head[x] = 3 * t + j
             alive_v[x] = True
-    # ttear: the triangle has a corner at an end of a discontinuous pair, which every tear has (a
-    # superset of the tears: whose covered pairs a collapse must keep covered). terr: an upper bound
-    # of its error (px), for stars inside a plane.
+    return head, nxt, alive_v
+
+
+@jit
+def _triangle_state(s, tris, tface, vfaces, vlocal, vbreak, wv, ws, geo, cv, alive_v, rc):
+    """Per seed triangle: ``ttear``, whether it has a corner at an end of a discontinuous pair, which every
+    tear has (a superset of the tears: whose covered pairs a collapse must keep covered); ``terr``, an upper
+    bound of its error (px), for stars inside a plane."""
+    T = tris.shape[0]
     ttear = np.zeros(T, np.bool_)
     terr = np.zeros(T, np.float64)
     own = np.empty(3, np.int64)
-    rc = np.empty((3, 2), np.int64)
-    pairs = np.empty((4 * cap, 3), np.int64)
     for t in range(T):
         if _tri_coords(tris, tface, vfaces, vlocal, s, t, rc):
             own[:] = tris[t]
             ttear[t] = vbreak[own[0]] or vbreak[own[1]] or vbreak[own[2]]
-            terr[t] = _raster_check(s, n, tface[t], rc, own, -1, wv, ws, geo, cv, alive_v, np.inf, True)
-    bufs = (np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap, np.int64),
-            np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap, np.int64), rc, pairs,
-            np.zeros(V, np.int64), np.zeros(V, np.int64), np.zeros(V, np.int64), np.zeros(1, np.int64))
-    star, nb, occ = bufs[0], bufs[1], bufs[2]
-    mark, cnt, stamp = bufs[8], bufs[10], bufs[11]
-    version = np.zeros(V, np.int64)
+            terr[t] = _raster_check(s, s * s, tface[t], rc, own, -1, wv, ws, geo, cv, alive_v, np.inf, True)
+    return ttear, terr
+
+
+@jit
+def _choose(u, s, tris, tface, tsign, ttear, terr, head, nxt, alive_v, vfaces, vlocal, vedge, vcorner, vbreak,
+            wv, ws, geo, cv, breaks, bound, edge_frac, min_sin, bufs, lbs):
+    """The best collapse of u: lower bounds for every neighbour, then the exact error of the two most promising
+    (a vertex whose best two fail is blocked until its star changes); (error, target), target -1 if none."""
+    n = s * s
+    star, nb, occ, mark, cnt, stamp = bufs[0], bufs[1], bufs[2], bufs[8], bufs[10], bufs[11]
+    m = _star(head, nxt, u, star)
+    k = _neighbours(tris, star, m, u, nb, occ, mark, cnt, stamp)
+    cand = nb[:k].copy()
+    for q in range(k):
+        lbs[q] = _evaluate(u, cand[q], False, s, n, tris, tface, tsign, ttear, terr, head, nxt, alive_v,
+                           vfaces, vlocal, vedge, vcorner, vbreak, wv, ws, geo, cv, breaks, bound, edge_frac, min_sin,
+                           bufs)
+    order = np.argsort(lbs[:k])
+    best = np.inf
+    target = -1
+    tried = 0
+    for q in order:
+        if lbs[q] == np.inf or _key(lbs[q]) >= _key(best) or tried == 2:
+            break
+        tried += 1
+        e = _evaluate(u, cand[q], True, s, n, tris, tface, tsign, ttear, terr, head, nxt, alive_v, vfaces,
+                      vlocal, vedge, vcorner, vbreak, wv, ws, geo, cv, breaks, bound, edge_frac, min_sin, bufs)
+        if e < best:
+            best = e
+            target = cand[q]
+    return best, target
+
+
+@jit
+def _perform(u, v, errv, tris, head, nxt, alive_t, alive_v, ttear, terr, vbreak, star, todo):
+    """Collapse u onto v: drop the triangles on edge uv, move u's other corners to v (their error bound
+    ``errv``); returns how many vertices (in ``todo``) had their star changed."""
+    m = _star(head, nxt, u, star)
+    nt = 0
+    for i in range(m):
+        t = star[i]
+        has_v = tris[t, 0] == v or tris[t, 1] == v or tris[t, 2] == v
+        for j in range(3):
+            x = tris[t, j]
+            if x != u:
+                todo[nt] = x
+                nt += 1
+        if has_v:
+            for j in range(3):
+                _unlink(head, nxt, tris[t, j], 3 * t + j)
+            alive_t[t] = False
+            continue
+        for j in range(3):
+            if tris[t, j] == u:
+                _unlink(head, nxt, u, 3 * t + j)
+                tris[t, j] = v
+                nxt[3 * t + j] = head[v]
+                head[v] = 3 * t + j
+        ttear[t] = vbreak[tris[t, 0]] or vbreak[tris[t, 1]] or vbreak[tris[t, 2]]
+        terr[t] = errv  # the largest over the new triangles: an upper bound of this one's
+    alive_v[u] = False
+    head[u] = -1
+    return nt
+
+
+@jit
+def _requeue(todo, nt, version, vcorner, prev, hk, hu, hv, hver, hsize, alive_v):
+    """Give every vertex whose star changed (``todo``, once each) a new version and queue it at its last
+    error; returns the heap's size."""
+    for i in range(nt):
+        w = todo[i]
+        if version[w] < 0 or vcorner[w]:
+            continue
+        version[w] = -version[w] - 1  # mark seen (negative) for this round
+    for i in range(nt):
+        w = todo[i]
+        if version[w] >= 0 or vcorner[w]:
+            continue
+        version[w] = -version[w]  # seen: -(old+1) -> old + 1
+        # Queued at its last error, evaluated only when popped: a vertex whose star changes
+        # again before then costs nothing more.
+        hsize = _push_live(hk, hu, hv, hver, hsize, _key(prev[w]), w, -1, version[w], alive_v, version)
+    return hsize
+
+
+@jit
+def _seed_queue(s, tris, tface, tsign, ttear, terr, head, nxt, alive_v, vfaces, vlocal, vedge, vcorner, vbreak,
+                wv, ws, geo, cv, breaks, bound, edge_frac, min_sin, cap, bufs, prev, version, hk, hu, hv, hver):
+    """Queue every vertex that has an allowed collapse at its best lower bound (``prev``); returns the heap's
+    size."""
+    n = s * s
+    star, nb, occ, mark, cnt, stamp = bufs[0], bufs[1], bufs[2], bufs[8], bufs[10], bufs[11]
     hsize = 0
-    hk = np.empty(8 * V + 16, np.float64)
-    hu = np.empty(8 * V + 16, np.int64)
-    hv = np.empty(8 * V + 16, np.int64)
-    hver = np.empty(8 * V + 16, np.int64)
-    lbs = np.empty(cap, np.float64)
-    # Each vertex's error at its last exact evaluation (the bound if it was blocked): a changed star
-    # is queued no earlier than that, so a vertex is rasterized again only when it is near the front.
-    prev = np.zeros(V, np.float64)
-    todo = np.empty(cap + 1, np.int64)
-    for u in range(V):
+    for u in range(vfaces.shape[0]):
         if not alive_v[u] or vcorner[u]:
             continue
         m = _star(head, nxt, u, star)
@@ -563,6 +687,37 @@ def _collapse_all(s, tris, tface, tsign, vfaces, vlocal, vedge, vcorner, vbreak,
         if best < np.inf:
             prev[u] = best
             hsize = _push_live(hk, hu, hv, hver, hsize, _key(best), u, -1, 0, alive_v, version)
+    return hsize
+
+
+@jit
+def _collapse_all(s, tris, tface, tsign, vfaces, vlocal, vedge, vcorner, vbreak, wv, ws, geo, cv, breaks,
+                  bound, edge_frac, min_sin, cap):
+    """Greedy collapses until none is allowed; returns which triangles remain (tris is updated)."""
+    n = s * s
+    V = vfaces.shape[0]
+    head, nxt, alive_v = _incidence(tris, V)
+    alive_t = np.ones(tris.shape[0], np.bool_)
+    rc = np.empty((3, 2), np.int64)
+    ttear, terr = _triangle_state(s, tris, tface, vfaces, vlocal, vbreak, wv, ws, geo, cv, alive_v, rc)
+    bufs = (np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap, np.int64),
+            np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap, np.int64), rc,
+            np.empty((4 * cap, 3), np.int64),
+            np.zeros(V, np.int64), np.zeros(V, np.int64), np.zeros(V, np.int64), np.zeros(1, np.int64))
+    star = bufs[0]
+    version = np.zeros(V, np.int64)
+    hk = np.empty(8 * V + 16, np.float64)
+    hu = np.empty(8 * V + 16, np.int64)
+    hv = np.empty(8 * V + 16, np.int64)
+    hver = np.empty(8 * V + 16, np.int64)
+    lbs = np.empty(cap, np.float64)
+    # Each vertex's error at its last exact evaluation (the bound if it was blocked): a changed star
+    # is queued no earlier than that, so a vertex is rasterized again only when it is near the front.
+    prev = np.zeros(V, np.float64)
+    todo = np.empty(cap + 1, np.int64)
+    hsize = _seed_queue(s, tris, tface, tsign, ttear, terr, head, nxt, alive_v, vfaces, vlocal, vedge, vcorner,
+                        vbreak, wv, ws, geo, cv, breaks, bound, edge_frac, min_sin, cap, bufs, prev, version,
+                        hk, hu, hv, hver)
     while hsize > 0:
         u, target, ver, key0 = hu[0], hv[0], hver[0], hk[0]
         hsize = _pop(hk, hu, hv, hver, hsize)
@@ -578,25 +733,8 @@ def _collapse_all(s, tris, tface, tsign, vfaces, vlocal, vedge, vcorner, vbreak,
                 target = -1
         errv = (key0 + 1.0) * _KEY_QUANTUM  # an exact entry's key: an upper bound of its error
         if target < 0:
-            m = _star(head, nxt, u, star)
-            k = _neighbours(tris, star, m, u, nb, occ, mark, cnt, stamp)
-            cand = nb[:k].copy()
-            for q in range(k):
-                lbs[q] = _evaluate(u, cand[q], False, s, n, tris, tface, tsign, ttear, terr, head, nxt, alive_v,
-                                   vfaces, vlocal, vedge, vcorner, vbreak, wv, ws, geo, cv, breaks, bound, edge_frac, min_sin, bufs)
-            order = np.argsort(lbs[:k])
-            best = np.inf
-            tried = 0
-            for q in order:
-                # Two exact tries per change of u's star: a vertex whose best two fail is blocked.
-                if lbs[q] == np.inf or _key(lbs[q]) >= _key(best) or tried == 2:
-                    break
-                tried += 1
-                e = _evaluate(u, cand[q], True, s, n, tris, tface, tsign, ttear, terr, head, nxt, alive_v, vfaces,
-                              vlocal, vedge, vcorner, vbreak, wv, ws, geo, cv, breaks, bound, edge_frac, min_sin, bufs)
-                if e < best:
-                    best = e
-                    target = cand[q]
+            best, target = _choose(u, s, tris, tface, tsign, ttear, terr, head, nxt, alive_v, vfaces, vlocal, vedge,
+                                   vcorner, vbreak, wv, ws, geo, cv, breaks, bound, edge_frac, min_sin, bufs, lbs)
             prev[u] = min(best, bound)
             if target < 0:
                 continue  # blocked until its star changes
@@ -604,47 +742,8 @@ def _collapse_all(s, tris, tface, tsign, vfaces, vlocal, vedge, vcorner, vbreak,
             if hsize > 0 and _key(best) > hk[0]:
                 hsize = _push_live(hk, hu, hv, hver, hsize, _key(best), u, target, version[u], alive_v, version)
                 continue
-        v = target
-        # Perform u -> v.
-        m = _star(head, nxt, u, star)
-        nt = 0
-        for i in range(m):
-            t = star[i]
-            has_v = tris[t, 0] == v or tris[t, 1] == v or tris[t, 2] == v
-            for j in range(3):
-                x = tris[t, j]
-                if x != u:
-                    todo[nt] = x
-                    nt += 1
-            if has_v:
-                for j in range(3):
-                    _unlink(head, nxt, tris[t, j], 3 * t + j)
-                alive_t[t] = False
-                continue
-            for j in range(3):
-                if tris[t, j] == u:
-                    _unlink(head, nxt, u, 3 * t + j)
-                    tris[t, j] = v
-                    nxt[3 * t + j] = head[v]
-                    head[v] = 3 * t + j
-            ttear[t] = vbreak[tris[t, 0]] or vbreak[tris[t, 1]] or vbreak[tris[t, 2]]
-            terr[t] = errv  # the largest over the new triangles: an upper bound of this one's
-        alive_v[u] = False
-        head[u] = -1
-        # Every vertex whose star changed gets a fresh (lower-bound) priority.
-        for i in range(nt):
-            w = todo[i]
-            if version[w] < 0 or vcorner[w]:
-                continue
-            version[w] = -version[w] - 1  # mark seen (negative) for this round
-        for i in range(nt):
-            w = todo[i]
-            if version[w] >= 0 or vcorner[w]:
-                continue
-            version[w] = -version[w]  # seen: -(old+1) -> old + 1
-            # Queued at its last error, evaluated only when popped: a vertex whose star changes
-            # again before then costs nothing more.
-            hsize = _push_live(hk, hu, hv, hver, hsize, _key(prev[w]), w, -1, version[w], alive_v, version)
+        nt = _perform(u, target, errv, tris, head, nxt, alive_t, alive_v, ttear, terr, vbreak, star, todo)
+        hsize = _requeue(todo, nt, version, vcorner, prev, hk, hu, hv, hver, hsize, alive_v)
     return alive_t
 
 

@@ -12,6 +12,7 @@ from ibr.errors import InputError
 from ibr.merge import STRATEGIES, MergeOptions, Synthesizer
 from ibr.triangulate import triangulate
 from tests.ibr.synthetic import GREEN, RED, plane_node, room_node, smooth_pattern
+from tests.ibr.views import assert_views_equal
 
 ROOM_LO, ROOM_HI = np.array([-3.0, -2.0, -4.0]), np.array([3.0, 2.5, 4.0])
 """A closed box room (world coordinates) ..."""
@@ -64,15 +65,6 @@ def _cameras(nodes, size=(48, 40)) -> list[tuple[str, Camera]]:
         up = (0.0, 1.0, 0.0) if abs(fwd[1]) < 0.9 * np.linalg.norm(fwd) else (1.0, 0.0, 0.0)
         out.append((name, Camera(tuple(map(float, eye)), tuple(map(float, fwd)), up, 70.0, *size)))
     return out
-
-
-def assert_views_equal(a, b, what: str) -> None:
-    """Two views equal in every field but their timings."""
-    for f in ("color", "tear", "background", "contributions"):
-        np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f"{what}: {f}")
-        assert getattr(a, f).dtype == getattr(b, f).dtype, f"{what}: {f} dtype"
-    for f in ("nodes", "faces_drawn", "triangles_drawn", "nodes_skipped"):
-        assert getattr(a, f) == getattr(b, f), f"{what}: {f} {getattr(a, f)} != {getattr(b, f)}"
 
 
 @pytest.mark.parametrize("option", sorted(OPTIONS))
