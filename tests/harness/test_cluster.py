@@ -4,15 +4,17 @@ checks around them."""
 from __future__ import annotations
 
 import json
+import os
+import signal
 import subprocess
 import sys
-import threading
 import time
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
+from distributed.diagnostics.plugin import SchedulerPlugin
 
 from harness import cluster
 from harness.cache import Cache
@@ -120,35 +122,42 @@ def test_renders_through_two_workers_are_pixel_identical_to_a_local_render(scene
 
 
 def test_a_worker_killed_mid_task_is_replaced_and_the_results_are_identical(scene, reference, tmp_path, capsys):
+    from distributed import Client
+
     with cluster.spawn(2, logs=tmp_path) as procs:
-        killed = {}
-        killer = threading.Thread(target=_kill_the_scenes_holder, args=(procs, killed), daemon=True)
-        killer.start()
-        rc = _render(scene, tmp_path, "--scheduler", procs.address)
-        killer.join(timeout=60)
+        with Client(procs.address, set_as_default=False) as c:
+            c.register_plugin(_KillTheScenesSoleHolder({f"w{i}": p.pid for i, p in enumerate(procs.workers)}))
+            rc = _render(scene, tmp_path, "--scheduler", procs.address)
+            killed = c.run_on_scheduler(lambda dask_scheduler: dask_scheduler.plugins[_KillTheScenesSoleHolder.name].killed)
         assert rc == 0, capsys.readouterr().err
-        assert killed.get("tasks") and killed.get("sole"), f"killed {killed}: not the scene's only holder, mid-task"
-        assert [p.poll() is not None for p in procs.workers] == [i == killed["worker"] for i in range(2)]
+        assert killed and killed["tasks"] >= 1, f"killed {killed}: not the scene's only holder, mid-task"
+        assert [p.poll() is not None for p in procs.workers] == [f"w{i}" == killed["worker"] for i in range(2)]
     assert _assert_identical(tmp_path / "out", reference / "out") == 2 + 24
 
 
-def _kill_the_scenes_holder(procs: cluster.Processes, killed: dict) -> None:
-    """Kill (SIGKILL) the worker that holds the only copy of the scene's files while it holds a task (Dask
-    keeps one copy of data in memory once no task needs more), recording which, and the tasks it held."""
-    from distributed import Client
+class _KillTheScenesSoleHolder(SchedulerPlugin):
+    """On the scheduler: SIGKILL the worker that holds the only copy of the scene's files the moment it is
+    given a render task, so the scene and that worker's tasks are lost together; records which worker and how
+    many tasks it held. Deciding inside the scheduler's own transition makes this deterministic: polling
+    from a client raced the second worker's fetch of the scene, which ends the window."""
 
-    with Client(procs.address, set_as_default=False) as c:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline:
-            names = {a: w["name"] for a, w in c.scheduler_info()["workers"].items()}
-            holders = [a for k, ws in c.who_has().items() if str(k).startswith("ibr-scene-") for a in ws]
-            busy = {a: keys for a, keys in c.processing().items() if keys}
-            if len(holders) == 1 and holders[0] in busy:
-                worker = int(names[holders[0]].removeprefix("w"))
-                procs.workers[worker].kill()
-                killed.update(worker=worker, tasks=busy[holders[0]], sole=True)
-                return
-            time.sleep(0.01)
+    name = "kill-the-scenes-sole-holder"
+
+    def __init__(self, pids: dict[str, int]):
+        self.pids, self.killed = pids, None
+
+    async def start(self, scheduler) -> None:
+        self.scheduler = scheduler
+
+    def transition(self, key, start, finish, *args, **kwargs) -> None:
+        if self.killed is not None or finish != "processing" or not str(key).startswith("ibr-render-"):
+            return
+        ts = self.scheduler.tasks[key]
+        holder = ts.processing_on
+        scenes = [d for d in ts.dependencies if str(d.key).startswith("ibr-scene-")]
+        if holder is not None and scenes and scenes[0].who_has == {holder}:
+            os.kill(self.pids[holder.name], signal.SIGKILL)
+            self.killed = {"worker": holder.name, "tasks": len(holder.processing)}
 
 
 def test_a_lost_scheduler_is_one_line_exit_2_and_the_cache_keeps_what_was_finished(scene, reference, tmp_path):
