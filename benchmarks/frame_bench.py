@@ -29,6 +29,9 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the run's scoring worke
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from harness.workers import keep_freed_memory  # noqa: E402
+
+keep_freed_memory()  # as the run's processes
 from harness import evaluate as ev  # noqa: E402
 from harness.cache import Cache  # noqa: E402
 from harness.regions import node_digest  # noqa: E402

@@ -29,9 +29,10 @@ os.environ.setdefault("LP_NUM_THREADS", str(os.cpu_count() or 2))
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from harness.workers import quiet_openmp  # noqa: E402
+from harness.workers import keep_freed_memory, quiet_openmp  # noqa: E402
 
-quiet_openmp()  # the scoring processes' thread settings, before numpy loads
+quiet_openmp()  # the scoring processes' thread and memory settings, before numpy loads
+keep_freed_memory()
 
 import numpy as np  # noqa: E402
 

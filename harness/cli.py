@@ -669,9 +669,10 @@ def _one_line(message: str) -> int:
 
 def main(argv=None) -> int:
     """Run the command line; returns the exit status (`EXIT_CODES`)."""
-    from harness.workers import quiet_openmp
+    from harness.workers import keep_freed_memory, quiet_openmp
 
     quiet_openmp()  # before anything loads the OpenMP runtime (FLIP)
+    keep_freed_memory()
     args = parse_args(sys.argv[1:] if argv is None else list(argv))
     from harness.outputs import ENVIRONMENT_ERRNOS
     from ibr.errors import InputError

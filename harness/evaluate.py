@@ -31,6 +31,7 @@ from harness import metrics
 from harness.bounds import node_error_bounds
 from harness.cache import Cache, Expect, cache_key
 from harness.errors import UserError
+from harness.handoff import Handoff, SharedArrays
 from harness.images import ImageWriter, face_wireframe
 from harness.metrics import Value
 from harness.regions import (CACHE_CHANNELS, CLASSES, REGIONS, SPLIT, Regions, cache_parts, channels_defect, classify,
@@ -44,6 +45,7 @@ from harness.stats import EQUIVALENCE_DB, UNBOUNDED, Comparison, Estimate, mean_
 from harness.workers import tied_pool
 from ibr.camera import Camera
 from ibr.cubemap import face_camera, unfold
+from ibr.display import display_values_reusing
 from ibr.gl import get_context, renderer_name
 from ibr.merge import SOURCES, STRATEGIES, FrameViews, MergeOptions, Synthesizer, View
 from ibr.mesh import Mesh
@@ -314,6 +316,17 @@ def _warm_up() -> None:
     metrics.score_maps_reusing(truth, [truth, 0.5 * truth], data_range=1.0)
 
 
+def _score_handed(job: ScoreJob, arrays: SharedArrays) -> FrameScores:
+    """`score_frame` in a worker, of a job whose truth and images came through shared memory (`_stripped`)."""
+    truth, *images = arrays.arrays()
+    return score_frame(dataclasses.replace(job, truth=truth, images=tuple(images)))
+
+
+def _stripped(job: ScoreJob) -> ScoreJob:
+    """``job`` without its truth and images: they travel in shared memory (`harness.handoff`), the rest pickled."""
+    return dataclasses.replace(job, truth=np.empty((0, 0, 3)), images=())
+
+
 class _Scorer:
     """Scores frames in submission order: in-process, or in tied worker processes while the GPU goes on (started,
     and warmed up, when made: make it before the run's first phase)."""
@@ -323,7 +336,9 @@ class _Scorer:
         self._pool = tied_pool(workers) if workers else None
         # One job per worker spawns every process now (a spawn pool starts one per job waiting).
         self._warming = [self._pool.submit(_warm_up) for _ in range(workers)] if workers else []
-        self._pending: deque[Future] = deque()
+        # A block per job in flight: `_collect` lets at most 2 per worker wait, and one more is being queued.
+        self._handoff = Handoff(2 * workers + 1) if workers else None
+        self._pending: deque[tuple[Future, int]] = deque()
         self._scored: list[FrameScores] = []
 
     def __enter__(self) -> "_Scorer":
@@ -333,16 +348,19 @@ class _Scorer:
         self.close()
 
     def close(self) -> None:
-        """End the worker processes (idempotent); what was scored stays in `finish`'s result."""
+        """End the worker processes and free the shared blocks (idempotent); what was scored stays in `finish`'s
+        result."""
         if self._pool is not None:
             self._pool.shutdown(cancel_futures=True)
+            self._handoff.close()
 
     def submit(self, job: ScoreJob) -> None:
         """Score ``job`` now, or queue it for the workers."""
         if self._pool is None:
             self._scored.append(score_frame(job))
             return
-        self._pending.append(self._pool.submit(score_frame, job))
+        slot, arrays = self._handoff.put((job.truth, *job.images))
+        self._pending.append((self._pool.submit(_score_handed, _stripped(job), arrays), slot))
         self._collect(block=False)
 
     def finish(self) -> tuple[FrameScores, ...]:
@@ -354,8 +372,10 @@ class _Scorer:
 
     def _collect(self, *, block: bool) -> None:
         # The GPU may run at most two frames per worker ahead, so queued images do not pile up in memory.
-        while self._pending and (block or self._pending[0].done() or len(self._pending) > 2 * self._workers):
-            self._scored.append(self._pending.popleft().result())
+        while self._pending and (block or self._pending[0][0].done() or len(self._pending) > 2 * self._workers):
+            future, slot = self._pending.popleft()
+            self._scored.append(future.result())
+            self._handoff.release(slot)
 
 
 def _git_commit() -> str | None:
@@ -443,21 +463,11 @@ def _single_node_tears(gpu: _Gpu, camera: Camera, truth: Frame, frame: FrameView
 
 
 def _display_images(views) -> tuple[np.ndarray, ...]:
-    """Each view's display image (`metrics.to_display`). The transfer is per pixel, so a view is converted only
-    where its colour differs from the first view's and takes the first's display values elsewhere (bit for bit
-    what converting it whole gives); a view of identical colour shares the first's array, which the scorer then
-    scores once."""
+    """Each view's display image (`metrics.to_display`), converted only where its colour differs from the first
+    view's (`ibr.display.display_values_reusing`); a view of identical colour shares the first's array, which the
+    scorer then scores once."""
     first = metrics.to_display(views[0].color)
-    out = [first]
-    for v in views[1:]:
-        changed = metrics.differs(v.color, views[0].color)
-        if not changed.any():
-            out.append(first)
-            continue
-        image = first.copy()
-        image[changed] = metrics.to_display(v.color[changed][None])[0]
-        out.append(image)
-    return tuple(out)
+    return (first,) + tuple(display_values_reusing(v.color, views[0].color, first) for v in views[1:])
 
 
 def frame_nodes(views) -> tuple[int, ...]:

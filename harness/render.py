@@ -28,6 +28,7 @@ from ibr.cubemap import FACE_NAMES, face_camera
 from ibr.cull import visible_faces
 from ibr.exr import (PREFIX, make_header, meta_from_header, missing_channels, pack_channels,
                      read_channels, unpack_channels, write_exr_atomic)
+from ibr.jit import jit
 from ibr.node import Node
 
 RENDER_FORMAT = 3
@@ -63,19 +64,42 @@ def _unpack(ch: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     return px.color, px.depth, px.hit, px.normal
 
 
+@jit
+def _defect_counts(color, depth, hit, normal):
+    # One pass for every check (each a pixel count): a cached frame is checked at every read.
+    bad = np.zeros(5, np.int64)
+    for y in range(depth.shape[0]):
+        for x in range(depth.shape[1]):
+            for c in range(color.shape[2]):
+                if not np.isfinite(color[y, x, c]):
+                    bad[0] += 1
+                    break
+            h, d = hit[y, x], depth[y, x]
+            if h != 0 and h != 1:
+                bad[1] += 1
+            if h == 1 and not (np.isfinite(d) and d > 0):
+                bad[2] += 1
+            if h == 0 and d != np.inf:
+                bad[3] += 1
+            for c in range(normal.shape[2]):
+                if not np.isfinite(normal[y, x, c]):
+                    bad[4] += 1
+                    break
+    return bad
+
+
+_DEFECTS = (("colour", "NaN or inf"), ("hit", "neither 0 nor 1"), ("depth", "NaN, inf or <= 0 where hit"),
+            ("depth", "not +inf where nothing is hit"), ("normal", "NaN or inf"))
+"""What each of `_defect_counts`' counts counts: the channel and what is wrong with it."""
+
+
 def _defect(color, depth, hit, normal) -> str | None:
     """What makes an image's arrays unusable (a phrase), or None: a cache entry and a fresh render pass
     the same checks, so nothing is stored that a read would reject."""
-    hit = np.asarray(hit, dtype=np.float32)
-    with np.errstate(invalid="ignore"):
-        checks = (("colour", ~np.isfinite(color).all(axis=-1), "NaN or inf"),
-                  ("hit", (hit != 0) & (hit != 1), "neither 0 nor 1"),
-                  ("depth", (hit == 1) & ~(np.isfinite(depth) & (depth > 0)), "NaN, inf or <= 0 where hit"),
-                  ("depth", (hit == 0) & ~np.isposinf(depth), "not +inf where nothing is hit"),
-                  ("normal", ~np.isfinite(normal).all(axis=-1), "NaN or inf"))
-    for name, bad, what in checks:
-        if bad.any():
-            return f"{name} is {what} at {int(bad.sum())} of {bad.size} pixels"
+    counts = _defect_counts(np.asarray(color), np.asarray(depth), np.asarray(hit, dtype=np.float32), np.asarray(normal))
+    for (name, what), n in zip(_DEFECTS, counts):
+        if n:
+            return f"{name} is {what} at {int(n)} of {np.size(depth)} pixels"
     return None
 
 
@@ -501,7 +525,6 @@ def render_truth(spec: SceneSpec, camera: Camera, *, variant: str, cache: Cache,
     """
     seed = spec.render.seed if seed is None else int(seed)
     spec = effective_settings(spec, variant=variant)
-    loaded = _load(spec, variant)
     key = _key(spec, camera, "truth", variant, seed)
     expect = _expect("truth", (camera.height, camera.width))
     entry = cache.get(key, expect=expect)
@@ -510,6 +533,7 @@ def render_truth(spec: SceneSpec, camera: Camera, *, variant: str, cache: Cache,
         # The time Mitsuba took when the entry was made: a cached frame still knows its cost.
         seconds = _stored_seconds(entry[0])
     else:
+        loaded = _load(spec, variant)  # on a miss only: finding the loaded scene stats and hashes its files
         t0 = time.perf_counter()
         depth, hit, normal = _geometry(loaded, [camera])[0]
         color = _color(loaded, camera, spec, seed)

@@ -31,6 +31,27 @@ def quiet_openmp() -> None:
         os.environ.setdefault(k, v)
 
 
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
+"""glibc mallopt(3) parameters."""
+HEAP_KEEP_BYTES = 256 << 20
+"""Blocks below this size come from the heap, and freed memory up to it stays there (`keep_freed_memory`)."""
+
+
+def keep_freed_memory() -> None:
+    """Make glibc's malloc keep freed memory for the next allocation, instead of unmapping every large block.
+
+    A frame's scoring allocates and frees tens of image-sized (0.5-1.5 MB) temporaries; by default glibc maps
+    each one afresh and unmaps it when freed, and the kernel zero-fills its pages again on first touch: 16-23 ms
+    of system time per frame against none (`benchmarks/handoff_bench.py`, 13 stonehenge frames), a sixth of
+    the scoring's CPU. Nothing happens off glibc."""
+    try:
+        libc = ctypes.CDLL(None)
+        libc.mallopt(M_MMAP_THRESHOLD, HEAP_KEEP_BYTES)
+        libc.mallopt(M_TRIM_THRESHOLD, HEAP_KEEP_BYTES)
+    except (OSError, AttributeError):
+        pass
+
+
 def _watch(parent: int) -> None:
     while os.getppid() == parent:
         time.sleep(WATCH_INTERVAL_S)
@@ -39,8 +60,9 @@ def _watch(parent: int) -> None:
 
 def _tie_to_parent(parent: int) -> None:
     """Pool initializer: make the kernel (or, off Linux, a watchdog thread) end this worker with ``parent``,
-    and keep its OpenMP threads from spinning (`quiet_openmp`)."""
+    keep its OpenMP threads from spinning (`quiet_openmp`) and its freed memory for reuse (`keep_freed_memory`)."""
     quiet_openmp()
+    keep_freed_memory()
     try:
         tied = ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL) == 0
     except (OSError, AttributeError):

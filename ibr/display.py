@@ -13,22 +13,61 @@ import numpy as np
 
 from ibr.atomic import atomic_path
 from ibr.errors import InputError
+from ibr.jit import jit
 
 
 def srgb_encode(linear: np.ndarray) -> np.ndarray:
-    """The sRGB transfer curve (IEC 61966-2-1) of values in [0, 1], float64."""
-    return _encode_in_place(np.array(linear, dtype=np.float64))
+    """The sRGB transfer curve (IEC 61966-2-1) of values in [0, 1] (clipped), float64."""
+    return _transfer(linear, 1.0, nan_to_num=False)
 
 
-def _encode_in_place(x: np.ndarray) -> np.ndarray:
-    """`srgb_encode` of the float64 array ``x``, which it overwrites with its clipped values: the same
-    operations, in place (a 256 x 256 frame in a third of the time of the out-of-place formula)."""
-    np.clip(x, 0.0, 1.0, out=x)
-    out = np.power(x, 1 / 2.4)
-    out *= 1.055
-    out -= 0.055
-    np.multiply(x, 12.92, out=out, where=x <= 0.0031308)
+@jit
+def _encode(v, exposure, scale, nan_to_num):
+    # numpy's former order of operations (scale, NaN and inf, clip, curve), so every output is bit
+    # for bit what the vectorized formula gave.
+    if scale:
+        v *= exposure
+    if nan_to_num:
+        if v != v:
+            v = 0.0
+        elif v == np.inf:
+            v = 1.0
+        elif v == -np.inf:
+            v = 0.0
+    v = min(max(v, 0.0), 1.0)
+    return v * 12.92 if v <= 0.0031308 else v ** (1 / 2.4) * 1.055 - 0.055
+
+
+@jit
+def _transfer_kernel(x, exposure, scale, nan_to_num, out):
+    for i in range(x.size):
+        out[i] = _encode(np.float64(x[i]), exposure, scale, nan_to_num)
+
+
+@jit
+def _reusing_kernel(x, base, base_out, out):
+    changed = False
+    for p in range(x.shape[0]):
+        if x[p, 0] != base[p, 0] or x[p, 1] != base[p, 1] or x[p, 2] != base[p, 2]:
+            changed = True
+            for c in range(3):
+                out[p, c] = _encode(np.float64(x[p, c]), 1.0, False, True)
+        else:
+            for c in range(3):
+                out[p, c] = base_out[p, c]
+    return changed
+
+
+def _transfer(linear, exposure: float, *, nan_to_num: bool) -> np.ndarray:
+    a = _float_array(linear)
+    out = np.empty(a.shape, dtype=np.float64)
+    _transfer_kernel(a.reshape(-1), float(exposure), exposure != 1.0, nan_to_num, out.reshape(-1))
     return out
+
+
+def _float_array(a) -> np.ndarray:
+    a = np.ascontiguousarray(a)
+    return a if a.dtype in (np.float32, np.float64) else a.astype(np.float64)
 
 
 def display_values(linear: np.ndarray, *, exposure: float = 1.0) -> np.ndarray:
@@ -41,14 +80,38 @@ def display_values(linear: np.ndarray, *, exposure: float = 1.0) -> np.ndarray:
     exposure : float, keyword-only
         Scale applied before clipping; the harness's built-in scenes are lit to stay within [0, 1] at 1.
     """
-    a = np.array(linear, dtype=np.float64)
-    if a.ndim != 3 or a.shape[2] != 3:
-        raise InputError(f"expected an HxWx3 image, got shape {a.shape}; drop alpha or add channels")
+    shape = np.shape(linear)
+    if len(shape) != 3 or shape[2] != 3:
+        raise InputError(f"expected an HxWx3 image, got shape {shape}; drop alpha or add channels")
     if not (exposure > 0 and math.isfinite(exposure)):
         raise InputError(f"exposure must be a positive finite number, got {exposure}")
-    if exposure != 1.0:
-        a *= exposure
-    return _encode_in_place(np.nan_to_num(a, copy=False, nan=0.0, posinf=1.0, neginf=0.0))
+    return _transfer(linear, exposure, nan_to_num=True)
+
+
+def display_values_reusing(linear: np.ndarray, base: np.ndarray, base_display: np.ndarray) -> np.ndarray:
+    """`display_values` of ``linear`` (exposure 1), given another image ``base`` of the same shape and its display
+    values: the transfer is per pixel, so pixels equal to ``base``'s take ``base_display``'s values and only the
+    others are converted (bit for bit `display_values`). ``base_display`` itself when no pixel differs, so
+    callers can tell identical images apart by identity.
+
+    Parameters
+    ----------
+    linear, base : ndarray, shape (H, W, 3)
+        Linear images of one size (float32 or float64).
+    base_display : ndarray, shape (H, W, 3)
+        ``display_values(base)``.
+    """
+    shape = np.shape(linear)
+    if len(shape) != 3 or shape[2] != 3 or np.shape(base) != shape or np.shape(base_display) != shape:
+        raise InputError(f"expected HxWx3 images of one shape, got {shape}, {np.shape(base)} and "
+                         f"{np.shape(base_display)}; render them at one size")
+    x, b = _float_array(linear), _float_array(base)
+    if x.dtype != b.dtype:
+        x, b = x.astype(np.float64), b.astype(np.float64)
+    out = np.empty(shape, dtype=np.float64)
+    flat = lambda a: a.reshape(-1, 3)
+    changed = _reusing_kernel(flat(x), flat(b), flat(np.ascontiguousarray(base_display, dtype=np.float64)), flat(out))
+    return out if changed else base_display
 
 
 def quantize(display: np.ndarray) -> np.ndarray:

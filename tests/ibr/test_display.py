@@ -7,7 +7,7 @@ from PIL import Image
 
 import ibr
 from harness import metrics
-from ibr.display import display_values, quantize
+from ibr.display import display_values, display_values_reusing, quantize
 from ibr.errors import InputError
 
 
@@ -38,3 +38,30 @@ def test_save_png_writes_what_reads_back_and_refuses_what_is_no_display_image(tm
     with pytest.raises(InputError, match="HxWx3"):
         ibr.to_display(np.zeros((4, 4)))
     assert not (tmp_path / "f.png").exists()
+
+
+def _formula(linear: np.ndarray) -> np.ndarray:
+    """The transfer as numpy's vectorized operations (the independent reference for the compiled loop)."""
+    x = np.clip(np.nan_to_num(np.asarray(linear, dtype=np.float64), nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
+    return np.where(x <= 0.0031308, x * 12.92, np.power(x, 1 / 2.4) * 1.055 - 0.055)
+
+
+def test_display_values_are_the_vectorized_formula_bit_for_bit():
+    rng = np.random.default_rng(4)
+    edges = np.array([[[np.nan, np.inf, -np.inf], [0.0031308, np.nextafter(0.0031308, 0), 1.0], [-0.0, 1e-300, 7.0]]])
+    for linear in (rng.random((33, 17, 3)).astype(np.float32), rng.normal(0.4, 0.6, (9, 11, 3)), edges):
+        np.testing.assert_array_equal(display_values(linear).view(np.uint64), _formula(linear).view(np.uint64))
+
+
+def test_display_values_reusing_converts_only_changed_pixels_and_shares_an_identical_image():
+    rng = np.random.default_rng(5)
+    base = rng.random((40, 30, 3)).astype(np.float32)
+    base_display = display_values(base)
+    changed = base.copy()
+    changed[rng.random((40, 30)) < 0.1] *= 0.5  # a tenth of the pixels differ
+    changed[3, 4, 1], changed[5, 6, 0] = np.nan, np.inf  # NaN never equals, so it is converted (to 0)
+    got = display_values_reusing(changed, base, base_display)
+    np.testing.assert_array_equal(got.view(np.uint64), display_values(changed).view(np.uint64))
+    assert display_values_reusing(base.copy(), base, base_display) is base_display
+    with pytest.raises(InputError, match="one shape"):
+        display_values_reusing(base[:10], base, base_display)
