@@ -1,5 +1,6 @@
 """A content-addressed cache of rendered images: one EXR per node face and per truth frame, and per frame's
-regions (`harness.regions`, derived from the frame and its nodes, kept beside them).
+regions (`harness.regions`, derived from the frame and its nodes, kept beside them); and one ``.npz`` of arrays
+per triangulated node (`harness.meshes`).
 
 The key is a sha256 over everything that changes the pixels (see `cache_key`). Entries are
 written through a temporary file and renamed into place, so a killed run leaves either a whole
@@ -18,10 +19,14 @@ import hashlib
 import os
 import time
 import warnings
+import zipfile
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
 
+import numpy as np
+
+from ibr.atomic import atomic_path
 from ibr.errors import InputError
 from ibr.exr import CHANNELS, read_channels, write_exr_atomic
 from ibr.jit import user_cache_dir
@@ -32,6 +37,8 @@ ENV_VAR = "IBR_HARNESS_CACHE"
 """The environment variable naming the cache folder (``--cache-dir`` wins over it)."""
 TEMP_SUFFIX = ".tmp.exr"
 """Suffix `ibr.exr.write_exr_atomic` gives its temporary files."""
+ARRAYS_TEMP_SUFFIX = ".tmp.npz"
+"""Suffix of `Cache.put_arrays`' temporary files (`ibr.atomic.atomic_path`'s for an ``.npz`` entry)."""
 STALE_TEMP_S = 600.0
 """Age after which a temporary file belongs to a dead writer (a write takes milliseconds)."""
 
@@ -156,6 +163,51 @@ class Cache:
         if self.root is not None:
             write_exr_atomic(self.path(key), dict(header, ibr_cache_key=key), channels)
 
+    def get_arrays(self, key: str, *, kind: str, check: Callable[[dict], str | None]) -> dict | None:
+        """The arrays of an entry that is no image (``.npz``, e.g. a triangulated node), or None.
+
+        None when the entry is absent, and, with one `CacheWarning` naming the file and the problem, when it
+        is unreadable, holds another key or kind, or fails ``check`` (which returns what is wrong, or None):
+        the caller makes it again and its `put_arrays` overwrites the entry. Pickled objects are never loaded.
+        Not counted in `stats`, which counts renders.
+        """
+        if self.root is None or not self.arrays_path(key).is_file():
+            return None
+        path = self.arrays_path(key)
+        try:
+            with open(path, "rb") as fh:  # closed however np.load fails
+                loaded = np.load(fh, allow_pickle=False)
+                if not isinstance(loaded, np.lib.npyio.NpzFile):  # one bare .npy array
+                    raise ValueError("not an archive")
+                with loaded as f:
+                    arrays = {name: f[name] for name in f.files}
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
+            problem = f"not a readable .npz file ({type(e).__name__})"
+        else:
+            stored = {name: str(arrays.pop(name, np.array(""))[()]) for name in ("ibr_cache_key", "ibr_kind")}
+            if stored["ibr_cache_key"] != key:
+                problem = "it was stored under another key (a copied or misplaced file)"
+            elif stored["ibr_kind"] != kind:
+                problem = f"it holds a {stored['ibr_kind']!r} entry, expected {kind!r}"
+            else:
+                problem = check(arrays)
+        if problem is None:
+            return arrays
+        warnings.warn(f"cache entry {path} ({kind}) is unusable: {problem}; making it again", CacheWarning,
+                      stacklevel=2)
+        return None
+
+    def put_arrays(self, key: str, kind: str, arrays: dict) -> None:
+        """Store named arrays as an ``.npz`` entry atomically (nothing happens for a disabled cache)."""
+        if self.root is None:
+            return
+        with atomic_path(self.arrays_path(key)) as tmp, open(tmp, "wb") as f:
+            np.savez(f, ibr_cache_key=np.array(key), ibr_kind=np.array(kind), **arrays)
+
+    def arrays_path(self, key: str) -> Path:
+        """Where the ``.npz`` entry for ``key`` lives (whether or not it exists)."""
+        return self.path(key).with_suffix(".npz")
+
     def entries(self) -> list[Path]:
         """Whole entries in the cache folder (temporary files excluded)."""
         if self.root is None or not self.root.is_dir():
@@ -166,7 +218,7 @@ class Cache:
         """Temporary files left in the cache folder (writes in progress or from killed runs)."""
         if self.root is None or not self.root.is_dir():
             return []
-        return sorted(self.root.glob(f"*/.*{TEMP_SUFFIX}"))
+        return sorted([*self.root.glob(f"*/.*{TEMP_SUFFIX}"), *self.root.glob(f"*/.*{ARRAYS_TEMP_SUFFIX}")])
 
     def _sweep(self) -> None:
         now = time.time()

@@ -1,7 +1,7 @@
 """Score every strategy against ground truth along a path: the harness's main job.
 
 The chain, once per run: render or take from the cache the nodes (only the faces the path can
-see); triangulate each node once; render every ground-truth frame the cache lacks, the noise
+see); triangulate each node once (or take its mesh from the cache); render every ground-truth frame the cache lacks, the noise
 floor's second-seed frames beside theirs, in one pass before anything else works (so each frame's
 render time is Mitsuba's alone, as the bench measures it); synthesize every frame with every
 strategy, and with the nearest node alone (the reference row), on the GPU; take each frame's
@@ -33,6 +33,7 @@ from harness.cache import Cache, Expect, cache_key
 from harness.errors import UserError
 from harness.handoff import Handoff, SharedArrays
 from harness.images import ImageWriter, face_wireframe
+from harness.meshes import cached_triangulate
 from harness.metrics import Value
 from harness.regions import (CACHE_CHANNELS, CLASSES, REGIONS, SPLIT, Regions, cache_parts, channels_defect, classify,
                              from_channels, node_digest, to_channels)
@@ -52,7 +53,7 @@ from ibr.mesh import Mesh
 from ibr.node import Node
 from ibr.reproject import COVERAGE_REAL
 from ibr.strategies import get as get_strategy
-from ibr.triangulate import METHODS, triangulate
+from ibr.triangulate import METHODS
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 REFERENCE = "nearest_node"
@@ -415,7 +416,7 @@ def _nodes_and_meshes(run: _Run) -> tuple[list[Node], list[Mesh]]:
     else:  # every node a view may draw: as many as the run's strategies draw (smooth_knn: k - 1)
         per_view = max([c.options.nodes_per_view] + [get_strategy(s).node_count(c.options) for s in c.strategies])
         bounds = node_error_bounds(nodes, run.path.cameras(), view_error_px=c.max_error, nodes_per_view=per_view)
-    return nodes, [triangulate(n, method=c.method, max_error=e) for n, e in zip(nodes, bounds)]
+    return nodes, [cached_triangulate(n, method=c.method, max_error=e, cache=run.cache) for n, e in zip(nodes, bounds)]
 
 
 @dataclass(frozen=True, eq=False)

@@ -64,7 +64,7 @@ ENV.globals["num"] = num
 def figure_uri(fig: Figure) -> str:
     """A matplotlib figure as a PNG data URI (for self-contained HTML)."""
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight", pil_kwargs={"compress_level": 1})
     return png_data_uri(buf.getvalue())
 
 

@@ -69,3 +69,51 @@ class Mesh:
     def num_triangles(self) -> int:
         """Number of triangles, tear triangles included."""
         return int(self.triangles.shape[0])
+
+
+_ARRAYS = {"center": ("f8", (3,)), "vertices": ("f4", (None, 3)), "colors": ("f4", (None, 3)),
+           "triangles": ("i4", (None, 3)), "face_offsets": ("i8", (7,)), "tear": ("b1", (None,)),
+           "quality": ("f4", (None,)), "face_depth_max": ("f8", (6,)), "skirt": ("b1", (None,))}
+"""Each array field of a `Mesh`: dtype and shape (None: the vertex or triangle count), as `mesh_arrays` keeps it."""
+_STATS_TEXT = ("method", "error_unit")
+_STATS_INT = ("triangles", "tear_triangles", "uncovered")
+_STATS_FLOAT = ("max_error", "measured_max", "measured_mean", "seconds")
+
+
+def mesh_arrays(mesh: Mesh) -> dict[str, np.ndarray]:
+    """``mesh`` as named arrays (`mesh_from_arrays` makes it again), e.g. for ``numpy.savez``."""
+    out = {name: np.ascontiguousarray(getattr(mesh, name), dtype=dtype) for name, (dtype, _) in _ARRAYS.items()}
+    s = mesh.stats
+    out.update({f"stats_{k}": np.array(str(getattr(s, k))) for k in _STATS_TEXT})
+    out.update({f"stats_{k}": np.array(int(getattr(s, k)), dtype=np.int64) for k in _STATS_INT})
+    out.update({f"stats_{k}": np.array(float(getattr(s, k)), dtype=np.float64) for k in _STATS_FLOAT})
+    return out
+
+
+def mesh_from_arrays(arrays) -> Mesh:
+    """The `Mesh` of `mesh_arrays`' output, checked: ValueError naming the first array that is missing, of another
+    type or shape, or inconsistent (a vertex index out of range, face offsets that do not split the triangles)."""
+    got = {}
+    for name, (dtype, shape) in _ARRAYS.items():
+        if name not in arrays:
+            raise ValueError(f"no array {name!r}")
+        a = np.asarray(arrays[name])
+        if a.dtype != np.dtype(dtype) or a.ndim != len(shape) or any(n is not None and n != m
+                                                                   for n, m in zip(shape, a.shape)):
+            raise ValueError(f"array {name!r} is {a.dtype}{list(a.shape)}, expected {np.dtype(dtype)}{list(shape)}")
+        got[name] = a
+    t, v = len(got["triangles"]), len(got["vertices"])
+    if len(got["colors"]) != v or any(len(got[k]) != t for k in ("tear", "quality", "skirt")):
+        raise ValueError("per-vertex or per-triangle arrays disagree in length")
+    if t and (got["triangles"].min() < 0 or got["triangles"].max() >= v):
+        raise ValueError(f"a triangle names a vertex outside 0..{v - 1}")
+    off = got["face_offsets"]
+    if off[0] != 0 or off[-1] != t or np.any(np.diff(off) < 0):
+        raise ValueError("face offsets do not split the triangles into six runs")
+    try:
+        stats = MeshStats(**{k: str(arrays[f"stats_{k}"][()]) for k in _STATS_TEXT},
+                          **{k: int(arrays[f"stats_{k}"][()]) for k in _STATS_INT},
+                          **{k: float(arrays[f"stats_{k}"][()]) for k in _STATS_FLOAT})
+    except (KeyError, TypeError, ValueError) as e:
+        raise ValueError(f"stats unreadable ({e})") from None
+    return Mesh(stats=stats, **got)
