@@ -768,7 +768,8 @@ def evaluate(spec: SceneSpec, path: PathSpec, *, config: RunConfig = RunConfig()
         cams = path.cameras()
         ctx = get_context()
         with Synthesizer(ctx, nodes, meshes, options=config.options) as syn, \
-                Synthesizer(ctx, nodes, meshes, options=dataclasses.replace(config.options, nodes_per_view=1)) as ref:
+                Synthesizer(ctx, nodes, meshes, options=dataclasses.replace(config.options, nodes_per_view=1),
+                            working_set=syn.working_set) as ref:
             gpu = _Gpu(nodes=tuple(nodes), syn=syn, reference=ref, digests=tuple(node_digest(n) for n in nodes))
             summaries = tuple(_node_summary(k, n, m, syn) for k, (n, m) in enumerate(zip(nodes, meshes)))
             _render_truths(run, cams)

@@ -206,6 +206,9 @@ class Synthesizer:
         Every node of the scene and its triangulation, index-aligned.
     options : MergeOptions
         Strategy parameters.
+    working_set : WorkingSet or None
+        Another synthesizer's ``working_set`` (of the same nodes and meshes), to draw from its uploads; it stays
+        that synthesizer's to release. None: an own one.
 
     Nodes are uploaded through a `WorkingSet`, so a path that keeps the same nodes uploads each
     once (see ``uploads``). `render_many` synthesizes several strategies from one rasterization.
@@ -213,11 +216,17 @@ class Synthesizer:
     """
 
     def __init__(self, ctx: moderngl.Context, nodes: Sequence[Node], meshes: Sequence[Mesh], *,
-                 options: MergeOptions = MergeOptions()) -> None:
+                 options: MergeOptions = MergeOptions(), working_set: WorkingSet | None = None) -> None:
         self.ctx = ctx
         self.options = options
-        self.working_set = WorkingSet(ctx, nodes, meshes,
-                                      capacity=max(s.node_count(options) for s in registered()))
+        capacity = max(s.node_count(options) for s in registered())
+        self._owns_working_set = working_set is None
+        if working_set is None:
+            working_set = WorkingSet(ctx, nodes, meshes, capacity=capacity)
+        elif working_set.nodes != list(nodes) or working_set.meshes != list(meshes):
+            raise ValueError("a shared working set must hold the synthesizer's own nodes and meshes, in order")
+        working_set.reserve(capacity)
+        self.working_set = working_set
         self._merge: dict[tuple[Strategy, int], tuple[moderngl.Program, moderngl.VertexArray]] = {}
         self.probe = ctx.program(vertex_shader=FULLSCREEN_VERTEX_SHADER, fragment_shader=_PROBE_FS)
         self.probe["masks"].value = (1, 2, 3)
@@ -475,8 +484,10 @@ class Synthesizer:
         return bool(self.query.samples)
 
     def release(self) -> None:
-        """Free GPU objects (uploaded nodes, framebuffers, the merge program)."""
-        self.working_set.release()
+        """Free GPU objects (uploaded nodes unless the working set is another synthesizer's, framebuffers, the
+        merge program)."""
+        if self._owns_working_set:
+            self.working_set.release()
         for s in self._slots.values():
             s.release()
         self._slots.clear()

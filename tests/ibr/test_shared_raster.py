@@ -127,6 +127,26 @@ def test_order_repeats_and_subsets(gl_ctx):
             syn.render_many(cam, ("mesh_layering", "nope"))
 
 
+def test_a_synthesizer_on_another_ones_working_set_draws_the_same_views_from_its_uploads(gl_ctx):
+    nodes, meshes = _room()
+    one = MergeOptions(nodes_per_view=1)
+    cams = [cam for _, cam in _cameras(nodes)]
+    with Synthesizer(gl_ctx, nodes, meshes, options=one) as alone:
+        expected = [alone.render(cam, "mesh_layering") for cam in cams]
+    with Synthesizer(gl_ctx, nodes, meshes) as owner:
+        owner.working_set.reserve(len(nodes))  # none leaves: every node the borrower draws is already up
+        for cam in cams:
+            owner.render_many(cam, STRATEGIES)
+        uploads = owner.uploads
+        with Synthesizer(gl_ctx, nodes, meshes, options=one, working_set=owner.working_set) as borrower:
+            for cam, want in zip(cams, expected):
+                assert_views_equal(borrower.render(cam, "mesh_layering"), want, "mesh_layering")
+        assert owner.uploads == uploads  # every node it drew was already up
+        owner.render_many(cams[0], STRATEGIES)  # the borrower's release left the owner's uploads alone
+        with pytest.raises(ValueError, match="own nodes and meshes"):
+            Synthesizer(gl_ctx, nodes[:2], meshes[:2], working_set=owner.working_set)
+
+
 def test_shared_draw_time_is_split(gl_ctx):
     """The strategies' times add up to about the call's wall time (each holds a share of the draw)."""
     import time
