@@ -35,8 +35,8 @@ from harness.handoff import Handoff, SharedArrays
 from harness.images import ImageWriter, face_wireframe
 from harness.meshes import cached_triangulate
 from harness.metrics import Value
-from harness.regions import (CACHE_CHANNELS, CLASSES, REGIONS, SPLIT, Regions, cache_parts, channels_defect, classify,
-                             from_channels, node_digest, to_channels)
+from harness.regions import (CACHE_CHANNELS, CLASSES, CODES, REGIONS, SPLIT, Regions, cache_parts, channels_defect,
+                             classify, code_sums, from_channels, node_digest, to_channels)
 from harness.render import Frame, needed_faces, render_node, render_truth, scene_hash, truth_slot
 from harness.results import (Budget, BudgetShare, FrameScore, NodeSummary, NoiseFloor, PixelComparison, PixelError,
                              Provenance, RegionResult, RegionScore, RunResult, SecondNode, StrategyImages,
@@ -229,20 +229,15 @@ class Synthesis:
     """Picture strips of the first, middle and last frames, by frame."""
 
 
-_CODES = 2 * len(CLASSES)
-"""Pixel codes class + 4 * edge: every region is a union of codes."""
-_REGION_OF_CODE = np.array([[c % len(CLASSES) == k for c in range(_CODES)] for k in range(len(CLASSES))]
-                           + [[c >= len(CLASSES) for c in range(_CODES)], [c < len(CLASSES) for c in range(_CODES)]],
+_REGION_OF_CODE = np.array([[c % len(CLASSES) == k for c in range(CODES)] for k in range(len(CLASSES))]
+                           + [[c >= len(CLASSES) for c in range(CODES)], [c < len(CLASSES) for c in range(CODES)]],
                            dtype=np.float64)
 """(len(REGIONS), codes): which codes make up each region, in `REGIONS` order."""
 
 
 def _region_scores(sq: np.ndarray, smap: np.ndarray | None, fmap: np.ndarray, regions: Regions) -> tuple[RegionScore, ...]:
     """Each region's pixels, pooled squared error, PSNR and SSIM and FLIP map means, from the frame's maps."""
-    code = (regions.label.astype(np.intp) + len(CLASSES) * regions.edges).ravel()
-    # One weighted bincount per map gives every region's sums in one pass over the frame.
-    sums = np.stack([np.bincount(code, weights=None if m is None else m.ravel(), minlength=_CODES)
-                     for m in (None, sq, fmap, sq if smap is None else smap)], axis=1)
+    sums = code_sums(regions, (sq, fmap, sq if smap is None else smap))
     out = []
     for name, (n, se, fl, ss) in zip(REGIONS, _REGION_OF_CODE @ sums):
         if n == 0:

@@ -30,6 +30,7 @@ import numpy as np
 from scipy import ndimage
 
 from ibr.camera import Camera
+from ibr.jit import jit
 from ibr.node import Node
 from ibr.tol import tol
 from ibr.visibility import seen_by
@@ -176,6 +177,34 @@ def channels_defect(ch: dict) -> str | None:
     if not np.isin(edges, (0.0, 1.0)).all():
         return "edges holds values other than 0 and 1"
     return None
+
+
+CODES = 2 * len(CLASSES)
+"""Pixel codes: class + ``len(CLASSES)`` * edge; every region of `REGIONS` is a union of codes."""
+
+
+def code_sums(regions: Regions, maps: Sequence[np.ndarray]) -> np.ndarray:
+    """Per pixel code (`CODES`), its pixel count and the sum of each of ``maps`` (H, W) over its pixels, float64
+    (`CODES`, 1 + len(maps)): one pass over the frame, each sum in pixel order (bit for bit a weighted
+    ``numpy.bincount``)."""
+    label, edges = regions.label.ravel(), regions.edges.ravel()
+    if any(np.size(m) != label.size for m in maps):
+        raise ValueError(f"maps of {[np.shape(m) for m in maps]} against regions of {regions.label.shape}")
+    values = np.empty((len(maps), label.size))
+    for row, m in zip(values, maps):
+        row[:] = np.ravel(m)  # float64, as bincount takes its weights
+    out = np.zeros((CODES, 1 + len(maps)))
+    _code_sums_kernel(label, edges, values, len(CLASSES), out)
+    return out
+
+
+@jit
+def _code_sums_kernel(label, edges, values, classes, out):
+    for i in range(label.size):
+        c = label[i] + classes * edges[i]
+        out[c, 0] += 1.0
+        for j in range(values.shape[0]):
+            out[c, 1 + j] += values[j, i]
 
 
 def from_channels(ch: dict) -> Regions:

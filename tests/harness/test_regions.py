@@ -6,7 +6,7 @@ import pytest
 from scipy import ndimage
 
 from harness.cache import Cache
-from harness.regions import CLASSES, REGIONS, classify
+from harness.regions import CLASSES, CODES, REGIONS, Regions, classify, code_sums
 from harness.render import render_node, render_truth
 from harness.spec import load_scene
 from ibr.camera import Camera
@@ -126,3 +126,16 @@ def test_mitsuba_at_the_node_centre_every_geometry_pixel_is_seen(mitsuba_room, m
     r = classify(frame.depth, frame.hit, frame.normal, camera=cam, nodes=[node])
     assert frame.hit.any() and (~frame.hit).any()
     np.testing.assert_array_equal(r.label[frame.hit], CLASSES.index("seen_one"))
+
+
+def test_code_sums_are_weighted_bincounts_bit_for_bit():
+    rng = np.random.default_rng(7)
+    shape = (31, 45)
+    regions = Regions(label=rng.integers(0, len(CLASSES), shape).astype(np.int8), edges=rng.random(shape) < 0.2)
+    maps = (rng.random(shape), rng.random(shape).astype(np.float32), rng.normal(size=shape))
+    code = (regions.label.astype(np.intp) + len(CLASSES) * regions.edges).ravel()
+    expected = np.stack([np.bincount(code, weights=None if m is None else m.ravel(), minlength=CODES)
+                         for m in (None, *maps)], axis=1)
+    np.testing.assert_array_equal(code_sums(regions, maps), expected)
+    with pytest.raises(ValueError, match="against regions of"):
+        code_sums(regions, (np.zeros((3, 3)),))
