@@ -68,10 +68,12 @@ hit neighbours all lie on the other face).
 """
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import ndimage
 
 from ibr.cubemap import AXIS, RIGHT, UP
 from ibr.mesh import Mesh, MeshStats
@@ -135,11 +137,17 @@ def _integer_directions(s: int) -> np.ndarray:
 
 
 def _canonical_index(s: int, present: np.ndarray) -> np.ndarray:
-    """For every sample, the global index of the copy that speaks for its direction.
+    """For every sample, the global index of the copy that speaks for its direction, int64 (6, s, s), read-only.
 
     Border samples lie on two (edges) or three (cube corners) faces; the copy on the
     lowest-index face that holds data wins, so every face sees the same vertex.
     """
+    return _canonical_index_of(int(s), tuple(bool(p) for p in present))
+
+
+@functools.lru_cache(maxsize=8)
+def _canonical_index_of(s: int, present: tuple[bool, ...]) -> np.ndarray:
+    # Kept per face size and set of faces: triangulation and every upload of a node ask for it.
     n = s * s
     canon = np.arange(6 * n, dtype=np.int64).reshape(6, s, s)
     border = _border_mask(s)
@@ -150,6 +158,7 @@ def _canonical_index(s: int, present: np.ndarray) -> np.ndarray:
     keys = d.reshape(-1, 3)[idx]
     _, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
     canon.reshape(-1)[idx] = idx[first][inverse.reshape(-1)]
+    canon.setflags(write=False)
     return canon
 
 
@@ -204,8 +213,15 @@ def skirt_samples(node: Node) -> np.ndarray:
     background and keep that colour on the silhouette; only the remaining (pure) background is
     reprojected by direction. Canonical on shared border samples; bool (6, s, s).
     """
-    present, canon, hit, depth, normal = _canonical_hits(node)
-    return _skirt(node.size, canon, hit, depth, normal)[0] & present[:, None, None]
+    # `_skirt`'s flag without its depths and normals: a background sample one of whose copies has a hit
+    # among its 8 face neighbours (a sample's copies share its canonical hit flag).
+    present = np.asarray(node.faces, dtype=bool)
+    canon = _canonical_index(node.size, present).reshape(-1)
+    hit = (node.hit & present[:, None, None]).reshape(-1)[canon].reshape(node.hit.shape)
+    near_hit = ndimage.binary_dilation(hit, structure=np.ones((1, 3, 3), dtype=bool)).reshape(-1)
+    any_copy = np.zeros(canon.size, dtype=bool)
+    any_copy[canon[near_hit]] = True
+    return any_copy[canon].reshape(hit.shape) & ~hit & present[:, None, None]
 
 
 def _samples(node: Node) -> _Samples:

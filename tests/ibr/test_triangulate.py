@@ -1,14 +1,18 @@
 """Triangulation of synthetic cube maps whose depth is known in closed form (box room, sphere)."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from ibr.cubemap import AXIS, face_directions
 from ibr.node import Node
 from ibr.tol import tol
-from ibr.triangulate import METHODS, reprojection_scale, triangulate
-from tests.ibr.synthetic import OFFCENTRE_SPHERE, centred_cube_node, inside_sphere_node, offcentre_room_node
+from ibr.triangulate import METHODS, _canonical_hits, _skirt, reprojection_scale, skirt_samples, triangulate
+from tests.ibr.synthetic import (OFFCENTRE_SPHERE, RED, centred_cube_node, inside_sphere_node, offcentre_room_node,
+                                plane_node)
+
 
 def on_sphere(points: np.ndarray) -> np.ndarray:
     """Whether node-relative points lie on OFFCENTRE_SPHERE (float32 vertices: a loose tolerance)."""
@@ -293,3 +297,14 @@ def test_collapse_is_scale_invariant():
 def test_collapse_takes_no_budget():
     with pytest.raises(ValueError, match="max_triangles"):
         triangulate(offcentre_room_node(17), method="collapse", max_triangles=1000)
+
+
+def test_skirt_samples_are_the_skirt_the_triangulation_builds():
+    # skirt_samples takes a shortcut (a dilation of the hits, joined over each sample's copies); the
+    # triangulation's own skirt (`_skirt`, nearest hit neighbour per copy) is the reference.
+    plane = plane_node((0.0, 0.0, 3.0), RED)  # a horizon against the sky on four faces, seams included
+    for node in (plane, dataclasses.replace(plane, faces=(True, False, True, True, False, True))):
+        present, canon, hit, depth, normal = _canonical_hits(node)
+        expected = _skirt(node.size, canon, hit, depth, normal)[0] & present[:, None, None]
+        assert expected.any()
+        np.testing.assert_array_equal(skirt_samples(node), expected)
