@@ -397,9 +397,11 @@ class Session:
                 fut.release()
                 done += len(p.slots)
                 bar.update(len(p.slots))
-        except (CancelledError, CommClosedError):  # what a lost scheduler gives, to waiting and to fetching results
+        except (CancelledError, CommClosedError) as e:  # what a lost scheduler gives, to waiting and to fetching results
             kept = f"{done} of {bar.total} renders finished and are kept in the cache"
-            if self._client.status == "running":  # the scheduler is there: it gave a render up
+            # The client cancels every future when it loses the scheduler, and may still say "running" then.
+            lost = getattr(e, "reason", None) == "scheduler-connection-lost"
+            if self._client.status == "running" and not lost:  # the scheduler is there: it gave a render up
                 raise UserError(f"the Dask scheduler at {self.address} cancelled a render ({kept}); see its log, "
                                 "then rerun: finished renders are not redone") from None
             raise UserError(f"lost the Dask scheduler at {self.address} ({kept}); start it again and rerun: finished "

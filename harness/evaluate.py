@@ -340,7 +340,9 @@ class _Scorer:
     def __enter__(self) -> "_Scorer":
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, exc_type, *exc) -> None:
+        if exc_type is not None and self._pool is not None:  # failed or interrupted: nothing more to score
+            self._pool.kill()
         self.close()
 
     def close(self) -> None:

@@ -73,7 +73,17 @@ def _tie_to_parent(parent: int) -> None:
         os._exit(1)
 
 
-def tied_pool(workers: int) -> ProcessPoolExecutor:
+class TiedPool(ProcessPoolExecutor):
+    """A process pool whose workers end with this process (`tied_pool`), and can be ended at once (`kill`)."""
+
+    def kill(self) -> None:
+        """Cancel what waits and kill the workers now, without waiting for their jobs (an interrupted run: a
+        worker still loading the scorer would hold Ctrl-C up for seconds). Python 3.14's ``kill_workers``."""
+        self.shutdown(wait=False, cancel_futures=True)
+        for p in list((getattr(self, "_processes", None) or {}).values()):
+            p.kill()
+
+
+def tied_pool(workers: int) -> TiedPool:
     """A process pool of ``workers`` spawned processes tied to this one."""
-    return ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_tie_to_parent,
-                               initargs=(os.getpid(),))
+    return TiedPool(workers, mp_context=get_context("spawn"), initializer=_tie_to_parent, initargs=(os.getpid(),))
