@@ -71,6 +71,8 @@ LOCAL = "local"
 """The address that starts a `distributed.LocalCluster` on this machine for the command."""
 CONNECT_TIMEOUT_S = 10.0
 """How long to try to reach a scheduler before giving up."""
+PROBE_S = 3.0
+"""How long a render that failed as cancelled waits for the scheduler to answer before calling it lost."""
 WORKER_WAIT_S = 30.0
 """How long to wait for a scheduler's first worker."""
 
@@ -385,6 +387,14 @@ class Session:
             self._scenes[h] = self._client.submit(scene_task, bundle(p.task.job.spec), key=f"ibr-scene-{uuid.uuid4().hex}")
         return self._client.submit(render_task, p.task, self._scenes[h], key=f"ibr-render-{uuid.uuid4().hex}")
 
+    def _scheduler_answers(self) -> bool:
+        """Whether the scheduler answers a request within `PROBE_S`."""
+        try:
+            self._client.sync(self._client.scheduler.identity, callback_timeout=PROBE_S)
+        except Exception:  # noqa: BLE001 (every way of not answering, OSError to a timeout, means it is gone)
+            return False
+        return True
+
     def _collect(self, futures: dict, bar: tqdm) -> None:
         from distributed import KilledWorker, as_completed
         from distributed.comm import CommClosedError
@@ -399,8 +409,9 @@ class Session:
                 bar.update(len(p.slots))
         except (CancelledError, CommClosedError) as e:  # what a lost scheduler gives, to waiting and to fetching results
             kept = f"{done} of {bar.total} renders finished and are kept in the cache"
-            # The client cancels every future when it loses the scheduler, and may still say "running" then.
-            lost = getattr(e, "reason", None) == "scheduler-connection-lost"
+            # The client cancels every future when it loses the scheduler, and may still say "running" then:
+            # ask the scheduler itself.
+            lost = getattr(e, "reason", None) == "scheduler-connection-lost" or not self._scheduler_answers()
             if self._client.status == "running" and not lost:  # the scheduler is there: it gave a render up
                 raise UserError(f"the Dask scheduler at {self.address} cancelled a render ({kept}); see its log, "
                                 "then rerun: finished renders are not redone") from None

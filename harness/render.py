@@ -390,13 +390,18 @@ def _render(loaded: _Loaded, cameras: list[Camera], integrator: dict, *, spp: in
         subs[f"s{i}"] = dict(_sensor(mi, cam, loaded.near_clip, far), film=film(1), sampler=sampler)
     sensor = subs["s0"] if len(cameras) == 1 else {"type": "batch", "film": film(len(cameras)),
                                                      "sampler": sampler, **subs}
+    integ = mi.load_dict(integrator)
     try:
-        img = np.array(mi.render(loaded.scene, sensor=mi.load_dict(sensor), integrator=mi.load_dict(integrator),
+        img = np.array(mi.render(loaded.scene, sensor=mi.load_dict(sensor), integrator=integ,
                                  spp=1 if geometry else spp, seed=seed), dtype=np.float64)
     except RuntimeError as e:
         if _interrupted(e):  # Dr.Jit wraps Ctrl-C in a RuntimeError; let it be Ctrl-C again
             raise KeyboardInterrupt from None
         raise
+    # Mitsuba takes Ctrl-C itself while it renders (it cancels the integrator, then passes the signal on); one
+    # that lands as the render ends can return a cut-short image with no KeyboardInterrupt: never keep that one.
+    if integ.should_stop():
+        raise KeyboardInterrupt
     return [img[:, i * w:(i + 1) * w] for i in range(len(cameras))]
 
 
