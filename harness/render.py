@@ -398,8 +398,8 @@ def _render(loaded: _Loaded, cameras: list[Camera], integrator: dict, *, spp: in
         if _interrupted(e):  # Dr.Jit wraps Ctrl-C in a RuntimeError; let it be Ctrl-C again
             raise KeyboardInterrupt from None
         raise
-    # Mitsuba takes Ctrl-C itself while it renders (it cancels the integrator, then passes the signal on); one
-    # that lands as the render ends can return a cut-short image with no KeyboardInterrupt: never keep that one.
+    # Mitsuba takes Ctrl-C itself while it renders (it cancels the integrator, then passes the signal on): an image
+    # it cut short is never returned as a render, whatever became of the signal.
     if integ.should_stop():
         raise KeyboardInterrupt
     return [img[:, i * w:(i + 1) * w] for i in range(len(cameras))]

@@ -14,7 +14,7 @@ import pytest
 from harness.cache import Cache
 from harness.cli import main
 from ibr.node import read_channels
-from tests.harness.cli_helpers import interrupt, run_cli
+from tests.harness.cli_helpers import run_cli
 from tests.harness.scenes import NODES, PATHS, markers_xml, room_xml, write_scene
 
 pytestmark = pytest.mark.slow  # every test runs an ibr-harness command, most of them render
@@ -114,10 +114,7 @@ def _stop_after_first_entry(proc: subprocess.Popen, cache: Path, sig: int) -> tu
     deadline = time.time() + 120
     while proc.poll() is None and time.time() < deadline:
         if Cache(cache).entries():
-            if sig == signal.SIGINT:
-                interrupt(proc)
-            else:
-                proc.send_signal(sig)
+            proc.send_signal(sig)
             break
         time.sleep(0.002)
     _, err = proc.communicate(timeout=120)

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -10,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.harness.cli_helpers import interrupt, run_cli
+from tests.harness.cli_helpers import run_cli
 
 REPO = Path(__file__).resolve().parents[2]
 SMALL = ("--face-resolution", "32", "--spp", "4", "--workers", "0")
@@ -80,7 +81,7 @@ def test_ctrl_c_leaves_no_half_written_report(tmp_path, mitsuba_variant):
     while time.monotonic() < deadline and not any((tmp_path / "cache").rglob("*.exr")):
         time.sleep(0.05)
     time.sleep(0.5)
-    interrupt(proc)
+    proc.send_signal(signal.SIGINT)
     proc.communicate(timeout=60)
     assert proc.returncode == 130
     for name in ("metrics.json", "report.html", "report.md"):
