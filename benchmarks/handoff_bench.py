@@ -44,15 +44,9 @@ def _jobs(scene: str, path: str, cache: Path | None, step: int) -> list:
     p = spec.path(path)
     run = ev._Run(spec=spec, path=p, config=ev.RunConfig(), variant=variant, cache=Cache(cache), quiet=True)
     nodes, meshes = ev._nodes_and_meshes(run)
-    out = []
     with Synthesizer(get_context(), nodes, meshes, options=run.config.options) as syn:
         gpu = ev._Gpu(nodes=tuple(nodes), syn=syn, reference=syn, digests=tuple(node_digest(n) for n in nodes))
-        for cam in p.cameras()[::step]:
-            truth = run.truth(cam)
-            frame = syn.render_frame(cam, run.config.strategies, nearest=ev.REFERENCE_STRATEGY, real=True)
-            regions = ev._frame_regions(run, gpu, cam, truth, ev.frame_nodes(frame.views))
-            out.append(ev.score_job(truth, frame.views, frame.nearest, regions, want_maps=False))
-    return out
+        return [ev._synthesize_frame(run, gpu, cam, want_maps=False).job for cam in p.cameras()[::step]]
 
 
 def _child(blob_path: str, keep: bool, repeats: int) -> None:

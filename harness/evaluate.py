@@ -1,14 +1,14 @@
 """Score every strategy against ground truth along a path: the harness's main job.
 
-The chain, once per run: render or take from the cache the nodes (only the faces the path can
-see); triangulate each node once (or take its mesh from the cache); render every ground-truth frame the cache lacks, the noise
-floor's second-seed frames beside theirs, in one pass before anything else works (so each frame's
-render time is Mitsuba's alone, as the bench measures it); synthesize every frame with every
-strategy, and with the nearest node alone (the reference row), on the GPU; take each frame's
-regions from the cache or classify them from geometry once (`harness.regions`: what the frame's
-nodes saw, and its edges); score each synthesis against its frame on display-referred images,
-whole and per region, from one SSIM and one FLIP map per image (in worker processes, while the
-GPU goes on); compare the noise floor's two seeds; aggregate with confidence intervals, pooled
+The chain, once per run: render or take from the cache the nodes (only the faces the path can see);
+triangulate each node once (or take its mesh from the cache); render every ground-truth frame the
+cache lacks, the noise floor's second-seed frames beside theirs, in one pass before anything else
+works (so each frame's render time is Mitsuba's alone, as the bench measures it); synthesize every
+frame with every strategy, and with the nearest node alone (the reference row), on the GPU; take
+each frame's regions from the cache or classify them from geometry once (`harness.regions`: what the
+frame's nodes saw, and its edges); score each synthesis against its frame on display-referred
+images, whole and per region, from one SSIM and one FLIP map per image (in worker processes, while
+the GPU goes on); compare the noise floor's two seeds; aggregate with confidence intervals, pooled
 PSNRs and each strategy's error budget over the regions.
 """
 from __future__ import annotations
