@@ -199,3 +199,34 @@ def test_validation_rejects_bad_node_centres_and_files(tmp_path, mitsuba_variant
     broken = load_scene(write_scene(tmp_path / "d", room_xml() + '<shape type="nonsense"/>', nodes=[(0, 0, 0)]))
     with pytest.raises(UserError, match="Mitsuba cannot load the scene"):
         render_node(broken, 0, variant=mitsuba_variant, cache=Cache(None))
+
+
+_LIT_BOXES = ('<shape type="rectangle"><transform name="to_world"><scale value="20"/><rotate x="1" angle="-90"/>'
+              '<translate y="-1"/></transform><bsdf type="diffuse"/></shape>'
+              '<shape type="cube"><transform name="to_world"><scale value="0.4"/><translate z="2"/></transform>'
+              '<bsdf type="diffuse"><rgb name="reflectance" value="0.7, 0.3, 0.2"/></bsdf></shape>')
+
+
+@pytest.mark.parametrize("lights, delta", [
+    ('<emitter type="directional"><vector name="direction" x="-0.3" y="-1" z="0.4"/></emitter>'
+     '<emitter type="point"><point name="position" value="1, 2, 0"/></emitter>', True),
+    ('<shape type="sphere"><point name="center" value="1, 2, 0"/><float name="radius" value="0.5"/>'
+     '<emitter type="area"><rgb name="radiance" value="50"/></emitter></shape>', False),
+    ('<emitter type="constant"/>', False),
+])
+def test_direct_drops_bsdf_samples_only_where_they_add_nothing(tmp_path, mitsuba_variant, lights, delta):
+    # With delta lights alone a BSDF-sampled ray hits no emitter: the image without those samples must equal
+    # Mitsuba's default `direct` bit for bit. An area light or an environment is found by them: kept.
+    from harness.render import _integrator, _load, _render
+
+    spec = load_scene(write_scene(tmp_path, _LIT_BOXES + lights, nodes=[(0.0, 0.0, 0.0)], spp=16))
+    loaded = _load(spec, mitsuba_variant)
+    assert loaded.delta_lights_only is delta
+    cam = Camera((0.3, 0.5, -1.0), (0.0, 0.0, 2.0), (0.0, 1.0, 0.0), 70.0, 32, 24)
+    ours, default, lean = (_render(loaded, [cam], integ, spp=16, seed=5, geometry=False)[0]
+                           for integ in (_integrator(spec, loaded), {"type": "direct"},
+                                         {"type": "direct", "emitter_samples": 1, "bsdf_samples": 0}))
+    assert ours.mean() > 0.01  # something is lit
+    np.testing.assert_array_equal(ours, default)
+    if not delta:  # the samples dropped for delta lights carry light here
+        assert not np.array_equal(lean, default)
