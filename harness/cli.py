@@ -674,6 +674,9 @@ def main(argv=None) -> int:
     quiet_openmp()  # before anything loads the OpenMP runtime (FLIP)
     keep_freed_memory()
     args = parse_args(sys.argv[1:] if argv is None else list(argv))
+    if getattr(args, "variant", "") is None:  # a command that picks the Mitsuba variant itself
+        from harness.variant import start_probes
+        start_probes()
     from harness.outputs import ENVIRONMENT_ERRNOS
     from ibr.errors import InputError
 

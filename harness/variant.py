@@ -38,6 +38,8 @@ print(float(mi.TensorXf(img).numpy().sum()))
 
 _probed: dict[str, bool] = {}
 """Probe outcome per variant name, for this process."""
+_running: dict[str, subprocess.Popen] = {}
+"""Probes `start_probes` started and nothing has waited for yet, per variant name."""
 _warned: list[str] = []
 """Variants whose fallback warning was already given (warn once per process)."""
 
@@ -50,17 +52,36 @@ def _may_have_cuda() -> bool:
             or ctypes.util.find_library("cuda") is not None)
 
 
+def _start(variant: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-c", _PROBE, variant], stdin=subprocess.DEVNULL,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+def start_probes() -> None:
+    """Start the probes `best_variant` will ask for, in child processes, without waiting for them.
+
+    The command line calls it first, for a command that picks its variant itself, so a probe (most of a second:
+    an interpreter that imports Mitsuba and renders) runs on the other core while the command imports and reads
+    its inputs, instead of after them.
+    """
+    for variant in ORDER:
+        if variant not in _probed and variant not in _running and (not variant.startswith("cuda") or _may_have_cuda()):
+            _running[variant] = _start(variant)
+
+
 def renders(variant: str) -> bool:
     """Whether Mitsuba renders with ``variant`` in this environment (a probe render in a child process,
-    once per process and variant)."""
+    once per process and variant; one `start_probes` started is waited for)."""
     if variant not in _probed:
         if variant.startswith("cuda") and not _may_have_cuda():
             _probed[variant] = False
             return False
+        probe = _running.pop(variant, None) or _start(variant)
         try:
-            r = subprocess.run([sys.executable, "-c", _PROBE, variant], capture_output=True, timeout=300)
-            _probed[variant] = r.returncode == 0
+            _probed[variant] = probe.wait(timeout=300) == 0
         except subprocess.TimeoutExpired:
+            probe.kill()
+            probe.wait()
             _probed[variant] = False
     return _probed[variant]
 

@@ -21,7 +21,7 @@ from harness.cache import Cache
 from harness.errors import UserError
 from harness.scenefile import content_hash, scene_files
 from harness.spec import SCENES_DIR, load_scene
-from harness.variant import FALLBACK, GPU, PREFERRED, renders, resolve_variant
+from harness.variant import FALLBACK, GPU, ORDER, PREFERRED, renders, resolve_variant
 from ibr.exr import read_channels
 from tests.harness.cli_helpers import run_cli
 
@@ -244,6 +244,20 @@ def test_the_probe_picks_cuda_where_it_renders_else_llvm():
     cuda = subprocess.run([sys.executable, "-c", probe, GPU], capture_output=True).returncode == 0
     assert renders(GPU) == cuda
     assert resolve_variant() == (GPU if cuda else PREFERRED if renders(PREFERRED) else FALLBACK)
+
+
+def test_a_probe_started_early_is_waited_for_and_answers_as_a_fresh_one(monkeypatch):
+    from harness import variant
+
+    fresh = {v: renders(v) for v in ORDER}
+    monkeypatch.setattr(variant, "_probed", {})
+    monkeypatch.setattr(variant, "_running", {})
+    variant.start_probes()
+    assert PREFERRED in variant._running  # started, nothing waited for it yet
+    assert {v: renders(v) for v in ORDER} == fresh
+    assert variant._running == {}  # each one waited for once, its answer kept
+    variant.start_probes()  # nothing left to probe
+    assert variant._running == {}
 
 
 def test_a_bundle_unpacks_elsewhere_to_the_same_scene(tmp_path):
