@@ -22,9 +22,9 @@ def srgb_encode(linear: np.ndarray) -> np.ndarray:
 
 
 @jit
-def _encode(v, exposure, scale, nan_to_num):
-    # numpy's former order of operations (scale, NaN and inf, clip, curve), so every output is bit
-    # for bit what the vectorized formula gave.
+def _clipped(v, exposure, scale, nan_to_num):
+    # numpy's former order of operations (scale, NaN and inf, clip; the curve in `_curve`), so every output is
+    # bit for bit what the vectorized formula gives.
     if scale:
         v *= exposure
     if nan_to_num:
@@ -34,34 +34,60 @@ def _encode(v, exposure, scale, nan_to_num):
             v = 1.0
         elif v == -np.inf:
             v = 0.0
-    v = min(max(v, 0.0), 1.0)
-    return v * 12.92 if v <= 0.0031308 else v ** (1 / 2.4) * 1.055 - 0.055
+    return min(max(v, 0.0), 1.0)
 
 
 @jit
-def _transfer_kernel(x, exposure, scale, nan_to_num, out):
+def _curve(v, powered):
+    """The sRGB curve at the clipped value ``v``, given ``powered`` = v ** (1 / 2.4)."""
+    return v * 12.92 if v <= 0.0031308 else powered * 1.055 - 0.055
+
+
+def _power(v: np.ndarray) -> np.ndarray:
+    # numpy's power over the whole array, not C's pow inside the loops: SIMD code where the CPU has it (AVX-512:
+    # several times faster, within a few units in the last place of pow), pow itself elsewhere.
+    return np.power(v, 1 / 2.4)
+
+
+@jit
+def _clip_kernel(x, exposure, scale, nan_to_num, out):
     for i in range(x.size):
-        out[i] = _encode(np.float64(x[i]), exposure, scale, nan_to_num)
+        out[i] = _clipped(np.float64(x[i]), exposure, scale, nan_to_num)
 
 
 @jit
-def _reusing_kernel(x, base, base_out, out):
-    changed = False
+def _curve_kernel(v, powered, out):
+    for i in range(v.size):
+        out[i] = _curve(v[i], powered[i])
+
+
+@jit
+def _changed_kernel(x, base, pixels, clipped):
+    # The pixels of x that differ from base's, and their clipped values (three each); returns how many.
+    n = 0
     for p in range(x.shape[0]):
         if x[p, 0] != base[p, 0] or x[p, 1] != base[p, 1] or x[p, 2] != base[p, 2]:
-            changed = True
+            pixels[n] = p
             for c in range(3):
-                out[p, c] = _encode(np.float64(x[p, c]), 1.0, False, True)
-        else:
-            for c in range(3):
-                out[p, c] = base_out[p, c]
-    return changed
+                clipped[3 * n + c] = _clipped(np.float64(x[p, c]), 1.0, False, True)
+            n += 1
+    return n
+
+
+@jit
+def _reusing_kernel(base_out, pixels, clipped, powered, out):
+    out[:] = base_out
+    for i in range(pixels.shape[0]):
+        for c in range(3):
+            out[pixels[i], c] = _curve(clipped[3 * i + c], powered[3 * i + c])
 
 
 def _transfer(linear, exposure: float, *, nan_to_num: bool) -> np.ndarray:
-    a = _float_array(linear)
-    out = np.empty(a.shape, dtype=np.float64)
-    _transfer_kernel(a.reshape(-1), float(exposure), exposure != 1.0, nan_to_num, out.reshape(-1))
+    a = _float_array(linear).reshape(-1)
+    clipped = np.empty(a.shape, dtype=np.float64)
+    _clip_kernel(a, float(exposure), exposure != 1.0, nan_to_num, clipped)
+    out = np.empty(np.shape(linear), dtype=np.float64)
+    _curve_kernel(clipped, _power(clipped), out.reshape(-1))
     return out
 
 
@@ -108,10 +134,15 @@ def display_values_reusing(linear: np.ndarray, base: np.ndarray, base_display: n
     x, b = _float_array(linear), _float_array(base)
     if x.dtype != b.dtype:
         x, b = x.astype(np.float64), b.astype(np.float64)
-    out = np.empty(shape, dtype=np.float64)
     flat = lambda a: a.reshape(-1, 3)
-    changed = _reusing_kernel(flat(x), flat(b), flat(np.ascontiguousarray(base_display, dtype=np.float64)), flat(out))
-    return out if changed else base_display
+    pixels, clipped = np.empty(shape[0] * shape[1], np.int64), np.empty(x.size, np.float64)
+    n = _changed_kernel(flat(x), flat(b), pixels, clipped)
+    if n == 0:
+        return base_display
+    out = np.empty(shape, dtype=np.float64)
+    _reusing_kernel(flat(np.ascontiguousarray(base_display, dtype=np.float64)), pixels[:n], clipped[:3 * n],
+                    _power(clipped[:3 * n]), flat(out))
+    return out
 
 
 def quantize(display: np.ndarray) -> np.ndarray:

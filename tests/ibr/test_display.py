@@ -42,10 +42,8 @@ def test_save_png_writes_what_reads_back_and_refuses_what_is_no_display_image(tm
     assert not (tmp_path / "f.png").exists()
 
 
-def _formula(linear: np.ndarray, power=np.vectorize(math.pow, otypes=[np.float64])) -> np.ndarray:
-    """The transfer as numpy's vectorized operations (the independent reference for the compiled loop), the power
-    taken by C's scalar ``pow`` as the compiled loop's is: numpy's own ``np.power`` runs SIMD code on some CPUs
-    (AVX-512) that differs from it in the last bit or two."""
+def _formula(linear: np.ndarray, power=np.power) -> np.ndarray:
+    """The transfer as numpy's vectorized operations (the independent reference for the compiled loops)."""
     x = np.clip(np.nan_to_num(np.asarray(linear, dtype=np.float64), nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
     return np.where(x <= 0.0031308, x * 12.92, power(x, 1 / 2.4) * 1.055 - 0.055)
 
@@ -55,8 +53,9 @@ def test_display_values_are_the_vectorized_formula_bit_for_bit():
     edges = np.array([[[np.nan, np.inf, -np.inf], [0.0031308, np.nextafter(0.0031308, 0), 1.0], [-0.0, 1e-300, 7.0]]])
     for linear in (rng.random((33, 17, 3)).astype(np.float32), rng.normal(0.4, 0.6, (9, 11, 3)), edges):
         np.testing.assert_array_equal(display_values(linear).view(np.uint64), _formula(linear).view(np.uint64))
-        # numpy's SIMD power, where the CPU has one, stays within a few ulp of it.
-        np.testing.assert_array_max_ulp(display_values(linear), _formula(linear, np.power), maxulp=4)
+        # numpy's power is SIMD code on some CPUs (AVX-512): within a few ulp of C's scalar pow, not equal to it.
+        np.testing.assert_array_max_ulp(display_values(linear),
+                                        _formula(linear, np.vectorize(math.pow, otypes=[np.float64])), maxulp=4)
 
 
 def test_display_values_reusing_converts_only_changed_pixels_and_shares_an_identical_image():
