@@ -38,11 +38,11 @@ from __future__ import annotations
 import atexit
 import contextlib
 import ctypes
+import json
 import logging
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -586,16 +586,45 @@ class Processes:
     """The worker processes (no nanny: ending one ends the worker), named ``w0``, ``w1``, ..."""
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+def _scheduler_address(scheduler: subprocess.Popen, file: Path, ready_s: float) -> str:
+    """The address a scheduler started with ``--port 0 --scheduler-file FILE`` listens on, once it has written it.
+
+    The scheduler picks its own port: one picked here and handed over could be taken by another process (a
+    worker of another cluster) before the scheduler binds it."""
+    deadline = time.monotonic() + ready_s
+    while True:
+        with contextlib.suppress(OSError, ValueError, KeyError):  # not there yet, or still being written
+            return str(json.loads(file.read_text())["address"])
+        if scheduler.poll() is not None:
+            raise RuntimeError(f"the dask scheduler exited with {scheduler.returncode} before it listened")
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"the dask scheduler wrote no address within {ready_s:.0f} s")
+        time.sleep(0.05)
 
 
 def _die_with_parent() -> None:
     """Child set-up: the kernel ends the process when its parent dies (Linux), so none outlives a killed test."""
     with contextlib.suppress(OSError, AttributeError):
         ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+
+
+def _wait_for_workers(address: str, scheduler: subprocess.Popen, workers: int, ready_s: float) -> None:
+    """Wait until ``workers`` workers have joined the scheduler just started at ``address``."""
+    from distributed import Client
+
+    deadline = time.monotonic() + ready_s
+    while True:
+        try:
+            left = max(deadline - time.monotonic(), 1.0)
+            with Client(address, timeout=left, set_as_default=False) as client:
+                client.wait_for_workers(workers, timeout=left)
+            return
+        except OSError:  # distributed's CommClosedError included
+            # A scheduler still starting can close a client's handshake (seen once in a loaded test run):
+            # connect again while it lives and time is left.
+            if scheduler.poll() is not None or time.monotonic() > deadline:
+                raise
+            time.sleep(0.2)
 
 
 @contextlib.contextmanager
@@ -605,13 +634,10 @@ def spawn(workers: int, *, logs: Path | None = None, ready_s: float = 120.0) -> 
 
     ``logs``: a folder for their stderr (``scheduler.log``, ``w0.log``, ...); None discards it.
     """
-    from distributed import Client
-
-    port = _free_port()
-    address = f"tcp://127.0.0.1:{port}"
     dask = [sys.executable, "-m", "dask"]
     procs: list[subprocess.Popen] = []
     with contextlib.ExitStack() as files:
+        scheduler_file = Path(files.enter_context(tempfile.TemporaryDirectory(prefix="ibr-dask-"))) / "scheduler.json"
         def start(name: str, argv: list[str]) -> subprocess.Popen:
             err = subprocess.DEVNULL if logs is None else files.enter_context(open(Path(logs) / f"{name}.log", "w"))
             procs.append(subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err,
@@ -619,13 +645,14 @@ def spawn(workers: int, *, logs: Path | None = None, ready_s: float = 120.0) -> 
             return procs[-1]
 
         try:
-            sched = start("scheduler", [*dask, "scheduler", "--host", "127.0.0.1", "--port", str(port),
-                                        "--no-dashboard", "--idle-timeout", "600"])
+            sched = start("scheduler", [*dask, "scheduler", "--host", "127.0.0.1", "--port", "0",
+                                        "--scheduler-file", str(scheduler_file), "--no-dashboard",
+                                        "--idle-timeout", "600"])
+            address = _scheduler_address(sched, scheduler_file, ready_s)
             ws = tuple(start(f"w{i}", [*dask, "worker", address, "--host", "127.0.0.1", "--nthreads", "1",
                                        "--no-nanny", "--no-dashboard", "--name", f"w{i}", "--death-timeout", "60"])
                        for i in range(workers))
-            with Client(address, timeout=ready_s, set_as_default=False) as client:
-                client.wait_for_workers(workers, timeout=ready_s)
+            _wait_for_workers(address, sched, workers, ready_s)
             yield Processes(address=address, scheduler=sched, workers=ws)
         finally:
             for p in reversed(procs):  # workers, then the scheduler; SIGTERM first: a worker removes its files
