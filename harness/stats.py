@@ -5,7 +5,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import special, stats
+from scipy import special
 
 UNBOUNDED = (-math.inf, math.inf)
 """`mean_ci`'s default ``bounds``: no range, the plain Student t interval."""
@@ -99,7 +99,8 @@ def mean_ci(values, *, confidence: float = 0.95, bounds=UNBOUNDED) -> Estimate:
     if x.size < 2:
         return Estimate(m, None, None, 1)
     sem = float(x.std(ddof=1)) / math.sqrt(x.size)
-    h = float(stats.t.ppf(0.5 + confidence / 2, x.size - 1)) * sem
+    # Student's t quantile: scipy.stats.t.ppf's own function, without importing scipy.stats (0.5 s in each process).
+    h = float(special.stdtrit(x.size - 1, 0.5 + confidence / 2)) * sem
     a, b = _transformed(m, h, lo, hi)
     return Estimate(m, min(max(a, lo), hi), min(max(b, lo), hi), int(x.size))
 
