@@ -42,10 +42,9 @@ sys.path.insert(0, str(ROOT))
 from ibr.gl import get_context, renderer_name  # noqa: E402
 from ibr.merge import PAPER_STRATEGIES, STRATEGIES, MergeOptions, Synthesizer  # noqa: E402
 from ibr.node import read_node  # noqa: E402
+from ibr.strategies import PAPER_FPS  # noqa: E402
 from ibr.triangulate import triangulate  # noqa: E402
 
-PAPER_FPS = {"mesh_layering": 9.59, "binary_merge": 4.27, "weighted_blending": 3.58, "positional_weighted": 3.53}
-"""Darsa et al. 1997, section 7: SGI Infinite Reality, Stonehenge, 250 frames, 30K triangles."""
 UNRESTRICTED = "mesh_layering (restrict_secondary=False)"
 TARGET_FPS, TARGET_RATIO = 60.0, 1.5
 

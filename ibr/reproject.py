@@ -68,7 +68,7 @@ from ibr.gl import readback, release_framebuffer
 from ibr.mesh import Mesh
 from ibr.node import Node
 from ibr.tol import tol
-from ibr.triangulate import _canonical_index, skirt_samples
+from ibr.triangulate import canonical_index, skirt_samples
 
 NEAR_FLOOR = 1e-6
 """Smallest near / far ratio: geometry nearer the eye than this fraction of far is clipped."""
@@ -643,7 +643,7 @@ class GpuNode:
         rgba = np.concatenate([node.color, known[..., None].astype(np.float32)], axis=-1)
         # A face's triangles sample only their own face (`_FRAGMENT_SHADER`): its border texels hold
         # the copy of the lowest-index face that holds data, as the shared vertices do.
-        canon = _canonical_index(s, np.asarray(node.faces, dtype=bool)).reshape(-1)
+        canon = canonical_index(s, np.asarray(node.faces, dtype=bool)).reshape(-1)
         rgba = rgba.reshape(-1, 4)[canon].reshape(rgba.shape)
         self._texture = ctx.texture_array((s, s, 6), 4, np.ascontiguousarray(rgba).tobytes(), dtype="f4")
         self._texture.build_mipmaps()

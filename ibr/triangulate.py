@@ -136,7 +136,7 @@ def _integer_directions(s: int) -> np.ndarray:
             - rr[None, :, :, None] * up[:, None, None, :])
 
 
-def _canonical_index(s: int, present: np.ndarray) -> np.ndarray:
+def canonical_index(s: int, present: np.ndarray) -> np.ndarray:
     """For every sample, the global index of the copy that speaks for its direction, int64 (6, s, s), read-only.
 
     Border samples lie on two (edges) or three (cube corners) faces; the copy on the
@@ -196,7 +196,7 @@ def _skirt(s: int, canon: np.ndarray, hit: np.ndarray, depth: np.ndarray,
 def _canonical_hits(node: Node) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Present faces, canonical index, and canonical hit flag, planar depth and normal of a node."""
     present = np.asarray(node.faces, dtype=bool)
-    canon = _canonical_index(node.size, present)
+    canon = canonical_index(node.size, present)
     hit_own = node.hit & present[:, None, None]
     depth = np.where(hit_own, node.depth.astype(np.float64), np.inf).reshape(-1)[canon]
     hit = hit_own.reshape(-1)[canon] & present[:, None, None]
@@ -216,7 +216,7 @@ def skirt_samples(node: Node) -> np.ndarray:
     # `_skirt`'s flag without its depths and normals: a background sample one of whose copies has a hit
     # among its 8 face neighbours (a sample's copies share its canonical hit flag).
     present = np.asarray(node.faces, dtype=bool)
-    canon = _canonical_index(node.size, present).reshape(-1)
+    canon = canonical_index(node.size, present).reshape(-1)
     hit = (node.hit & present[:, None, None]).reshape(-1)[canon].reshape(node.hit.shape)
     near_hit = ndimage.binary_dilation(hit, structure=np.ones((1, 3, 3), dtype=bool)).reshape(-1)
     any_copy = np.zeros(canon.size, dtype=bool)
