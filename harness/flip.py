@@ -111,6 +111,9 @@ def _power(base: np.ndarray, exponent) -> np.ndarray:
     return np.power(base, exponent, dtype=F)
 
 
+_SRGB_GAMMA = F(2.4)
+
+
 def _ycxcz(srgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Planes Y, Cx, Cz of an sRGB image (H, W, 3) in [0, 1]."""
     s = np.ascontiguousarray(srgb, dtype=F).reshape(-1, 3)
@@ -119,9 +122,6 @@ def _ycxcz(srgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     out = np.empty((3,) + srgb.shape[:2], F)
     _ycxcz_kernel(clamped, _power(base, _SRGB_GAMMA), _RGB_TO_XYZ, _INV_WHITE, out.reshape(3, -1))
     return out[0], out[1], out[2]
-
-
-_SRGB_GAMMA = F(2.4)
 
 
 @jit

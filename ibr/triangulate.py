@@ -193,13 +193,18 @@ def _skirt(s: int, canon: np.ndarray, hit: np.ndarray, depth: np.ndarray,
     return np.isfinite(z_canon) & ~hit, z_canon, n_canon
 
 
-def _canonical_hits(node: Node) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Present faces, canonical index, and canonical hit flag, planar depth and normal of a node."""
+def _canonical_hit(node: Node) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Present faces, canonical index, each sample's own hit flag (on faces holding data) and its canonical one."""
     present = np.asarray(node.faces, dtype=bool)
     canon = canonical_index(node.size, present)
     hit_own = node.hit & present[:, None, None]
+    return present, canon, hit_own, hit_own.reshape(-1)[canon] & present[:, None, None]
+
+
+def _canonical_hits(node: Node) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Present faces, canonical index, and canonical hit flag, planar depth and normal of a node."""
+    present, canon, hit_own, hit = _canonical_hit(node)
     depth = np.where(hit_own, node.depth.astype(np.float64), np.inf).reshape(-1)[canon]
-    hit = hit_own.reshape(-1)[canon] & present[:, None, None]
     normal = node.normal.astype(np.float64).reshape(-1, 3)[canon]
     return present, canon, hit, depth, normal
 
@@ -215,9 +220,8 @@ def skirt_samples(node: Node) -> np.ndarray:
     """
     # `_skirt`'s flag without its depths and normals: a background sample one of whose copies has a hit
     # among its 8 face neighbours (a sample's copies share its canonical hit flag).
-    present = np.asarray(node.faces, dtype=bool)
-    canon = canonical_index(node.size, present).reshape(-1)
-    hit = (node.hit & present[:, None, None]).reshape(-1)[canon].reshape(node.hit.shape)
+    present, canon, _, hit = _canonical_hit(node)
+    canon = canon.reshape(-1)
     near_hit = ndimage.binary_dilation(hit, structure=np.ones((1, 3, 3), dtype=bool)).reshape(-1)
     any_copy = np.zeros(canon.size, dtype=bool)
     any_copy[canon[near_hit]] = True
