@@ -2,16 +2,10 @@
 from __future__ import annotations
 
 import os
-import tempfile
+import secrets
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
-
-
-def _umask() -> int:
-    m = os.umask(0)
-    os.umask(m)
-    return m
 
 
 @contextmanager
@@ -20,14 +14,16 @@ def atomic_path(path) -> Iterator[Path]:
     (Ctrl-C included) it is removed, so a reader never sees a half-written file."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent)
-    os.close(fd)
-    os.chmod(tmp, 0o666 & ~_umask())  # mkstemp's 0600 would make reports private to their writer
+    # The name is drawn before the file exists, and the file made inside the try: a Ctrl-C at any bytecode after
+    # it exists removes it (with tempfile.mkstemp one landing inside mkstemp or just after it left the file).
+    tmp = path.parent / f".{path.name}.{secrets.token_hex(8)}.tmp{path.suffix}"
     try:
-        yield Path(tmp)
+        os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))  # the umask applies, as to any file
+        yield tmp
         os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+    except BaseException as e:
+        if not (isinstance(e, FileExistsError) and e.filename == str(tmp)):  # never another writer's file
+            tmp.unlink(missing_ok=True)
         raise
 
 
