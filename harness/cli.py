@@ -426,8 +426,8 @@ def cmd_stress(args) -> int:
     out = args.out or default_out("stress")
     cache = _checked_cache(args, out)
     variant = resolve_variant(args.variant)
-    cases = stress.run_all(quick=args.quick, variant=variant, cache=cache)
-    doc = stress.document(cases, variant=variant, quick=args.quick)
+    cases = stress.run_all(quick=args.quick, variant=variant, cache=cache, method=args.method)
+    doc = stress.document(cases, variant=variant, quick=args.quick, method=args.method)
     write_json(out / "stress.json", doc)
     write_text_atomic(out / "stress.md", stress.markdown(doc))
     print(stress.table(cases))
@@ -439,8 +439,12 @@ def cmd_stress(args) -> int:
 
 def _add_stress(sub) -> None:
     p = sub.add_parser("stress", help="numerical stress cases (scale, distance, degenerate input, ...)")
+    from ibr.triangulate import DEFAULT_METHOD, METHODS  # after add_parser: `_Outline` stops there
+
     p.add_argument("--out", type=Path, default=None, help="output folder (default: ./reports/stress/ under the current folder)")
     p.add_argument("--quick", action="store_true", help="the reduced sizes the test suite runs")
+    p.add_argument("--method", choices=METHODS, default=DEFAULT_METHOD,
+                   help="triangulation of every node the cases build (default %(default)s)")
     _add_common(p)
     p.set_defaults(func=cmd_stress)
 

@@ -53,7 +53,7 @@ from ibr.mesh import Mesh
 from ibr.node import Node
 from ibr.reproject import COVERAGE_REAL
 from ibr.strategies import get as get_strategy
-from ibr.triangulate import METHODS
+from ibr.triangulate import DEFAULT_METHOD, METHODS
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 REFERENCE = "nearest_node"
@@ -82,7 +82,7 @@ class RunConfig:
 
     strategies: tuple[str, ...] = STRATEGIES
     """Strategies to score, in report order."""
-    method: str = "bottomup"
+    method: str = DEFAULT_METHOD
     """Triangulation method (`ibr.triangulate.METHODS`)."""
     max_error: float = 0.5
     """Triangulation error bound, reprojection pixels (of the space ``error_space`` names)."""

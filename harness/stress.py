@@ -26,7 +26,7 @@ from ibr.cubemap import face_directions
 from ibr.merge import STRATEGIES, MergeOptions, Synthesizer
 from ibr.node import Node, read_node, write_node
 from ibr.reproject import COVERAGE_REAL, GpuNode, render
-from ibr.triangulate import triangulate
+from ibr.triangulate import DEFAULT_METHOD, triangulate
 
 PSNR_TOL_DB = 0.1
 """Largest PSNR change (any strategy, any frame) a scale or translation may cause."""
@@ -373,11 +373,12 @@ def _finite_view(v) -> bool:
                 and np.all((np.abs(s - 1) < 1e-4) | (np.abs(s) < 1e-6)))
 
 
-def _synthesize(nodes, cameras, strategies=STRATEGIES, *, options: MergeOptions = MergeOptions()):
-    """Every strategy's view of every camera: list (cameras) of lists (strategies) of `View`."""
+def _synthesize(nodes, cameras, strategies=STRATEGIES, *, method: str, options: MergeOptions = MergeOptions()):
+    """Every strategy's view of every camera (the nodes triangulated by ``method``): list (cameras) of lists
+    (strategies) of `View`."""
     from ibr.gl import get_context
 
-    meshes = [triangulate(n) for n in nodes]
+    meshes = [triangulate(n, method=method) for n in nodes]
     with Synthesizer(get_context(), nodes, meshes, options=options) as syn:
         return [[syn.render(c, s) for s in strategies] for c in cameras]
 
@@ -409,10 +410,10 @@ def rendered_spheres(sizes: Sizes, *, variant: str, cache) -> Rendered:
     return Rendered(nodes, cams, truth)
 
 
-def _psnrs(nodes, cameras, truth) -> tuple[np.ndarray, np.ndarray]:
+def _psnrs(nodes, cameras, truth, *, method: str) -> tuple[np.ndarray, np.ndarray]:
     """PSNR (dB) of every strategy (rows) on every frame (columns) against ``truth``, and the
     synthesized display images (strategies, frames, H, W, 3)."""
-    views = _synthesize(nodes, cameras)
+    views = _synthesize(nodes, cameras, method=method)
     out = np.zeros((len(STRATEGIES), len(cameras)))
     images = np.zeros((len(STRATEGIES), len(cameras)) + truth[0].shape)
     for i, (per, t) in enumerate(zip(views, truth)):
@@ -433,16 +434,16 @@ def _moved(r: Rendered, *, scale: float = 1.0, offset=(0.0, 0.0, 0.0)) -> tuple[
     return nodes, cams
 
 
-def invariance_cases(r: Rendered) -> list[Case]:
+def invariance_cases(r: Rendered, *, method: str = DEFAULT_METHOD) -> list[Case]:
     """Scale by 1e-3, 1e3, 1e4 and translate by 1e5, 1e6: every strategy's PSNR within 0.1 dB."""
-    base, base_images = _psnrs(r.nodes, r.cameras, r.truth)
+    base, base_images = _psnrs(r.nodes, r.cameras, r.truth, method=method)
     out = []
     # Offsets with every component not representable in float32, so rounding anywhere shows.
     direction = np.array([1.0, -0.7137, 0.4321])
     for name, kw in (("scale_1e-3", dict(scale=1e-3)), ("scale_1e3", dict(scale=1e3)),
                      ("scale_1e4", dict(scale=1e4)), ("translate_1e5", dict(offset=1e5 * direction)),
                      ("translate_1e6", dict(offset=1e6 * direction))):
-        p, images = _psnrs(*_moved(r, **kw), r.truth)
+        p, images = _psnrs(*_moved(r, **kw), r.truth, method=method)
         with np.errstate(invalid="ignore"):
             diff = np.where(np.isinf(base) & np.isinf(p), 0.0, np.abs(p - base))
         worst = float(np.nanmax(np.where(np.isfinite(diff), diff, np.inf)))
@@ -455,7 +456,7 @@ def invariance_cases(r: Rendered) -> list[Case]:
 
 # ---- the observer at and between node centres ------------------------------------------------
 
-def observer_cases(r: Rendered, view: int) -> list[Case]:
+def observer_cases(r: Rendered, view: int, *, method: str = DEFAULT_METHOD) -> list[Case]:
     """At a node centre, midway between two nodes, on their line beyond one, two nodes at one centre."""
     from ibr.gl import get_context
 
@@ -464,24 +465,24 @@ def observer_cases(r: Rendered, view: int) -> list[Case]:
     look = np.array([-0.3, -1.0, -0.5])
     cam = lambda eye: Camera(tuple(eye), tuple(look), (0.0, 0.0, -1.0), 70.0, view, view)
     out = []
-    mesh_a = triangulate(a)
+    mesh_a = triangulate(a, method=method)
     with GpuNode(ctx, mesh_a, a) as g:
         own = render(g, cam(a.center), fill_gaps=True)
     real = own.coverage == COVERAGE_REAL
-    views = _synthesize([a, b], [cam(a.center)], ["positional_weighted"])[0][0]
+    views = _synthesize([a, b], [cam(a.center)], ["positional_weighted"], method=method)[0][0]
     diff = float(np.abs(views.color[real] - own.color[real]).max()) if real.any() else math.inf
     out.append(AtCentreCase(name="observer_at_centre",
                             passed=bool(real.mean() > 0.2 and diff == 0.0 and _finite_view(views)),
                             max_diff=diff, real_fraction=float(real.mean())))
     for name, eye in (("observer_midway", 0.5 * (a.center + b.center)),
                       ("observer_on_line_beyond", a.center + 0.5 * (a.center - b.center))):
-        vs = _synthesize([a, b], [cam(eye)])[0]
+        vs = _synthesize([a, b], [cam(eye)], method=method)[0]
         bad = [s for s, v in zip(STRATEGIES, vs) if not _finite_view(v)]
         w = vs[STRATEGIES.index("positional_weighted")].contributions
         out.append(NormalisedCase(name=name, passed=not bad, non_finite=tuple(bad), weight_min=float(w.min()),
                                   weight_max=float(w.max())))
     twin = Node(a.center.copy(), a.color, a.depth, a.hit, a.normal, a.faces, a.meta)
-    vs = _synthesize([a, twin], [cam(a.center + np.array([0.05, -0.1, 0.03]))])[0]
+    vs = _synthesize([a, twin], [cam(a.center + np.array([0.05, -0.1, 0.03]))], method=method)[0]
     bad = [s for s, v in zip(STRATEGIES, vs) if not _finite_view(v)]
     pos = vs[STRATEGIES.index("positional_weighted")]
     with GpuNode(ctx, mesh_a, a) as g:
@@ -495,29 +496,29 @@ def observer_cases(r: Rendered, view: int) -> list[Case]:
 
 # ---- geometry: grazing, very near and very far, flicker ---------------------------------------
 
-def grazing_case(face: int, view: int) -> Case:
+def grazing_case(face: int, view: int, *, method: str = DEFAULT_METHOD) -> Case:
     """Two nodes just above a strip of plane they see almost edge-on (|N.V| < 0.1 on every triangle)."""
     # From 0.05 above the plane the strip x in [0.5, 20] lies within 6 degrees of the horizon.
     scene = Scene(strip=(0.5, 20.0, -1.0, 1.0))
     nodes = [cast_node(scene, (0.0, y, 0.05), face) for y in (-0.3, 0.3)]
-    meshes = [triangulate(n) for n in nodes]
+    meshes = [triangulate(n, method=method) for n in nodes]
     # Skirt triangles (sky samples beside the strip, at its depth) face the node, not the plane.
     q = max((float(np.max(m.quality[~m.skirt], initial=0.0)) for m in meshes), default=0.0)
     ntri = sum(m.num_triangles for m in meshes)
     cams = [Camera((x, 0.0, 1.5), (3.0, 0.0, -1.5), (0.0, 0.0, 1.0), 60.0, view, view) for x in (0.0, 2.0)]
-    views = [v for per in _synthesize(nodes, cams) for v in per]
+    views = [v for per in _synthesize(nodes, cams, method=method) for v in per]
     ok = all(_finite_view(v) for v in views)
     return GrazingCase(name="grazing_surface", passed=ok and q < 0.1 and ntri > 0, triangles=ntri, max_nv=q, finite=ok)
 
 
-def depth_range_case(face: int, view: int) -> Case:
+def depth_range_case(face: int, view: int, *, method: str = DEFAULT_METHOD) -> Case:
     """A sphere 1e-3 from the node centre and walls 1e4 away, in one node; eyes near and far."""
     scene = Scene(spheres=(((1e-3, 0.0, 0.0), 3e-4), ((1.0, 0.4, -0.2), 0.3)),
                   room=((-1e4, -1e4, -1e4), (1e4, 1e4, 1e4)))
     nodes = [cast_node(scene, c, face) for c in ((0.0, 0.0, 0.0), (0.0, 2e-3, 0.0))]
     cams = [Camera(eye, (1.0, 0.1, 0.0), (0.0, 1.0, 0.0), 60.0, view, view)
             for eye in ((0.0, 0.0, 0.0), (-5e-4, 0.0, 1e-4), (-0.3, 0.1, 0.1), (-50.0, 3.0, 2.0))]
-    views = [v for per in _synthesize(nodes, cams) for v in per]
+    views = [v for per in _synthesize(nodes, cams, method=method) for v in per]
     bad = sum(not _finite_view(v) for v in views)
     near = views[0]
     seen = float((~near.tear & ~near.background).mean())
@@ -525,13 +526,13 @@ def depth_range_case(face: int, view: int) -> Case:
                           views=len(views), real_fraction=seen)
 
 
-def flicker_case(face: int, view: int, *, frames: int = 8) -> Case:
+def flicker_case(face: int, view: int, *, method: str = DEFAULT_METHOD, frames: int = 8) -> Case:
     """binary_merge's winner along a path creeping 1e-4 of the node distance per frame over a wall."""
     from ibr.gl import get_context
 
     scene = Scene(strip=(-50.0, 50.0, -50.0, 50.0))
     nodes = [cast_node(scene, c, face) for c in ((-1.0, 0.2, 2.0), (1.2, -0.1, 2.5))]
-    meshes = [triangulate(n) for n in nodes]
+    meshes = [triangulate(n, method=method) for n in nodes]
     step = 1e-4 * 2.0
     cams = [Camera((0.1 + i * step, -1.0, 1.8), (0.0, 1.0, -1.0), (0.0, 0.0, 1.0), 60.0, view, view)
             for i in range(frames)]
@@ -561,14 +562,14 @@ def flicker_case(face: int, view: int, *, frames: int = 8) -> Case:
 
 # ---- background at infinity, and none ----------------------------------------------------------
 
-def background_cases(face: int, view: int) -> list[Case]:
+def background_cases(face: int, view: int, *, method: str = DEFAULT_METHOD) -> list[Case]:
     """Open sky around two spheres (background flagged, sky colours right); a closed room (none)."""
     out = []
     scene = Scene(spheres=(((0.0, 0.0, -3.0), 1.0), ((1.2, 0.5, -4.5), 0.6)))
     nodes = [cast_node(scene, c, face) for c in ((0.0, 0.0, 0.0), (0.6, 0.2, 0.3))]
     cam = Camera((0.2, 0.1, 0.1), (0.1, 0.0, -1.0), (0.0, 1.0, 0.0), 70.0, view, view)
     want, hit = cast_view(scene, cam)
-    vs = _synthesize(nodes, [cam])[0]
+    vs = _synthesize(nodes, [cam], method=method)[0]
     # Within two node samples of a silhouette the view cannot know which side it is on: the skirt
     # (sky samples next to a hit, drawn as geometry with their mixed colour) is one sample wide, and
     # the sky just past it is filtered from one side only.
@@ -592,7 +593,7 @@ def background_cases(face: int, view: int) -> list[Case]:
     nodes = [cast_node(room, c, face) for c in ((0.0, 0.0, 0.0), (-0.4, 0.3, -0.2))]
     cam = Camera((-0.2, 0.15, -0.1), (0.6, -0.2, 0.5), (0.0, 1.0, 0.0), 90.0, view, view)
     want, _ = cast_view(room, cam)
-    vs = _synthesize(nodes, [cam])[0]
+    vs = _synthesize(nodes, [cam], method=method)[0]
     bg = max(int(v.background.sum()) for v in vs)
     ok = all(_finite_view(v) for v in vs)
     p = min(metrics.psnr(metrics.to_display(want), metrics.to_display(v.color), data_range=1.0).value or math.inf
@@ -613,11 +614,11 @@ def _defined(values: list[Value]) -> bool:
     return all((v.value is None and v.reason) or (v.value is not None and math.isfinite(v.value)) for v in values)
 
 
-def size_cases(face: int) -> list[Case]:
+def size_cases(face: int, *, method: str = DEFAULT_METHOD) -> list[Case]:
     """1x1 and 3x5 faces (rejected), a 7x3 output, fields of view of 170 and 1 degrees."""
     out = []
     scene = Scene(spheres=(((0.5, -0.3, 0.4), 0.35),), room=((-1.5, -1.0, -1.2), (1.3, 1.1, 1.4)))
-    for name, make in (("face_1x1", lambda: triangulate(cast_node(scene, (0.0, 0.0, 0.0), 1))),
+    for name, make in (("face_1x1", lambda: triangulate(cast_node(scene, (0.0, 0.0, 0.0), 1), method=method)),
                        ("face_3x5", lambda: Node(np.zeros(3), np.zeros((6, 3, 5, 3)), np.ones((6, 3, 5)),
                                                  np.ones((6, 3, 5), bool), np.zeros((6, 3, 5, 3))))):
         try:
@@ -629,7 +630,7 @@ def size_cases(face: int) -> list[Case]:
     for name, fov, w, h in (("output_7x3", 60.0, 7, 3), ("fov_170", 170.0, 64, 48), ("fov_1", 1.0, 32, 32)):
         cam = Camera((-0.1, 0.05, 0.0), (0.6, -0.2, 0.5), (0.0, 1.0, 0.0), fov, w, h)
         want, _ = cast_view(scene, cam)
-        vs = _synthesize(nodes, [cam])[0]
+        vs = _synthesize(nodes, [cam], method=method)[0]
         vals = [x for v in vs for x in _metric_values(metrics.to_display(want), metrics.to_display(v.color))]
         ok = all(_finite_view(v) for v in vs) and _defined(vals)
         psnr = [x.value for x in vals[::3] if x.value is not None]
@@ -681,19 +682,19 @@ def corruptions(node: Node) -> dict:
             "random_bytes": raw(lambda b: np.random.default_rng(7).bytes(len(b)))}
 
 
-def _masked_read(path: Path, cam: Camera, want: np.ndarray) -> tuple[str | None, bool]:
+def _masked_read(path: Path, cam: Camera, want: np.ndarray, *, method: str) -> tuple[str | None, bool]:
     """Read a broken node with ``mask_invalid``: its warning (None: none given), and whether that
     warning came and the masked node's views and metrics against ``want`` are all defined."""
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         masked = read_node(path, mask_invalid=True)
-    vs = _synthesize([masked], [cam])[0]
+    vs = _synthesize([masked], [cam], method=method)[0]
     vals = [x for v in vs for x in _metric_values(want, metrics.to_display(v.color))]
     fine = all(_finite_view(v) for v in vs) and _defined(vals) and bool(caught)
     return (str(caught[0].message) if caught else None), fine
 
 
-def degenerate_cases(face: int, view: int) -> list[Case]:
+def degenerate_cases(face: int, view: int, *, method: str = DEFAULT_METHOD) -> list[Case]:
     """Each broken file is rejected with a ValueError, or masked with a warning when asked, and the
     masked node synthesizes finite views whose metrics are never NaN."""
     scene = Scene(spheres=(((0.5, -0.3, 0.4), 0.35),), room=((-1.5, -1.0, -1.2), (1.3, 1.1, 1.4)))
@@ -716,7 +717,7 @@ def degenerate_cases(face: int, view: int) -> list[Case]:
                 message = " ".join(str(e).split())
             warning = fine = None
             if name.startswith("depth_"):
-                warning, fine = _masked_read(bad, cam, want)
+                warning, fine = _masked_read(bad, cam, want, method=method)
             out.append(InputCase(name=f"input_{name}", passed=len(message) > 20 and fine is not False, message=message,
                                  warning=warning, masked_finite=fine))
     return out
@@ -724,25 +725,27 @@ def degenerate_cases(face: int, view: int) -> list[Case]:
 
 # ---- the suite -----------------------------------------------------------------------------------
 
-def run_all(*, quick: bool, variant: str, cache) -> list[Case]:
-    """Every stress case at the ``QUICK`` or ``FULL`` sizes."""
+def run_all(*, quick: bool, variant: str, cache, method: str = DEFAULT_METHOD) -> list[Case]:
+    """Every stress case at the ``QUICK`` or ``FULL`` sizes, every node triangulated by ``method``
+    (`ibr.triangulate.METHODS`)."""
     sizes = QUICK if quick else FULL
+    face, view = sizes.face, sizes.view
     r = rendered_spheres(sizes, variant=variant, cache=cache)
-    cases = invariance_cases(r)
-    cases += observer_cases(r, sizes.view)
-    cases += [grazing_case(sizes.face, sizes.view), depth_range_case(sizes.face, sizes.view),
-              flicker_case(sizes.face, sizes.view)]
-    cases += background_cases(sizes.face, sizes.view)
-    cases += size_cases(sizes.face)
-    cases += degenerate_cases(sizes.face, sizes.view)
+    cases = invariance_cases(r, method=method)
+    cases += observer_cases(r, view, method=method)
+    cases += [grazing_case(face, view, method=method), depth_range_case(face, view, method=method),
+              flicker_case(face, view, method=method)]
+    cases += background_cases(face, view, method=method)
+    cases += size_cases(face, method=method)
+    cases += degenerate_cases(face, view, method=method)
     return cases
 
 
-def document(cases: list[Case], *, variant: str, quick: bool) -> dict:
-    """stress.json: the cases plus where they ran."""
+def document(cases: list[Case], *, variant: str, quick: bool, method: str = DEFAULT_METHOD) -> dict:
+    """stress.json: the cases plus where and how (``method``: the triangulation) they ran."""
     from ibr.gl import renderer_name
 
-    return {"format": 1, "quick": quick, "variant": variant, "gl_renderer": renderer_name(),
+    return {"format": 1, "quick": quick, "method": method, "variant": variant, "gl_renderer": renderer_name(),
             "machine": f"{platform.node()} {platform.machine()} {platform.system()} {platform.release()}",
             "python": platform.python_version(), "passed": all(c.passed for c in cases),
             "cases": [case_document(c) for c in cases]}
@@ -763,7 +766,8 @@ def markdown(doc: dict) -> str:
     """stress.md: the cases as a Markdown table."""
     esc = lambda s: str(s).replace("|", "\\|")
     lines = [f"# Stress cases ({'quick' if doc['quick'] else 'full'})", "",
-             f"Variant {doc['variant']}, GL renderer {doc['gl_renderer']}, {doc['machine']}.", "",
+             f"Triangulation {doc['method']}, variant {doc['variant']}, GL renderer {doc['gl_renderer']}, "
+             f"{doc['machine']}.", "",
              "| case | verdict | figure |", "|---|---|---|"]
     lines += [f"| {c['name']} | {'pass' if c['passed'] else '**FAIL**'} | {esc(c['figure'])} |" for c in doc["cases"]]
     n = sum(c["passed"] for c in doc["cases"])

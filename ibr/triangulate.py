@@ -84,6 +84,9 @@ from ibr.tol import tol
 METHODS = ("topdown", "bottomup", "grid", "collapse")
 """The triangulation methods `triangulate` accepts."""
 
+DEFAULT_METHOD = "bottomup"
+"""The method `triangulate` uses unless told (and every command that triangulates)."""
+
 ERROR_UNIT = "px"
 """Unit of ``max_error`` and of the measured errors: reprojection error in face pixels."""
 
@@ -860,7 +863,7 @@ def _collapse(sm: _Samples, max_error: float) -> list[np.ndarray]:
 
 # ---------------------------------------------------------------------------------------------
 
-def triangulate(node: Node, *, method: str = "bottomup", max_error: float = 0.5,
+def triangulate(node: Node, *, method: str = DEFAULT_METHOD, max_error: float = 0.5,
                 max_triangles: int | None = None) -> Mesh:
     """Triangulate a node's six depth maps into one crack-free mesh.
 

@@ -10,6 +10,7 @@ from harness import stress
 from harness.cli import main
 from harness.stress import InvarianceCase, RejectCase, Scene, cast, cast_node, cast_view
 from ibr.camera import Camera
+from ibr.triangulate import DEFAULT_METHOD, triangulate
 
 CASES = ["scale_1e-3", "scale_1e3", "scale_1e4", "translate_1e5", "translate_1e6", "observer_at_centre",
          "observer_midway", "observer_on_line_beyond", "two_nodes_one_centre", "grazing_surface",
@@ -53,7 +54,7 @@ def test_quick_suite_passes_every_case_and_writes_its_report(quick_run):
     assert [c["name"] for c in doc["cases"]] == CASES
     assert doc["cases"] == [{"name": c.name, "passed": c.passed, "figure": c.figure} for c in cases]
     assert all(c["figure"] for c in doc["cases"])
-    assert doc["quick"] is True and doc["passed"] is True
+    assert doc["quick"] is True and doc["passed"] is True and doc["method"] == DEFAULT_METHOD
     assert doc["variant"] and doc["gl_renderer"] and doc["machine"]
     md = (out / "stress.md").read_text()
     assert all(f"| {name} | pass |" in md for name in CASES)
@@ -109,9 +110,38 @@ def test_reports_show_failures():
     cases = [RejectCase(name="a_case", passed=True, message="fine"), RejectCase(name="b", passed=False, message="x | y")]
     t = stress.table(cases)
     assert "a_case  pass  rejected: fine" in t and "FAIL" in t.splitlines()[1]
-    md = stress.markdown({"quick": True, "variant": "v", "gl_renderer": "g", "machine": "m",
+    md = stress.markdown({"quick": True, "method": "topdown", "variant": "v", "gl_renderer": "g", "machine": "m",
                           "cases": [stress.case_document(c) for c in cases]})
     assert "| b | **FAIL** | rejected: x \\| y |" in md and "1 of 2 cases passed" in md
+    assert "Triangulation topdown," in md
+
+
+@pytest.mark.slow
+def test_method_triangulates_every_node_the_cases_build(tmp_path, gl_ctx, mitsuba_variant):
+    # Every mesh of the suite goes through `triangulate` (the stress module's name for it): record the methods.
+    methods = []
+
+    def recording(node, **kwargs):
+        methods.append(kwargs.get("method"))
+        return triangulate(node, **kwargs)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(stress, "triangulate", recording)
+        rc = main(["stress", "--quick", "--method", "topdown", "--out", str(tmp_path),
+                   "--cache-dir", str(tmp_path / "cache"), "--variant", mitsuba_variant])
+    doc = json.loads((tmp_path / "stress.json").read_text())
+    # topdown passes every case as bottomup does (the collapse method does not yet: see stress.md of
+    # `ibr-harness stress --quick --method collapse`).
+    assert rc == 0 and doc["passed"] and doc["method"] == "topdown"
+    assert len(methods) > 20 and set(methods) == {"topdown"}
+    assert "Triangulation topdown," in (tmp_path / "stress.md").read_text()
+
+
+def test_method_must_be_a_known_one(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["stress", "--quick", "--method", "delaunay"])
+    assert e.value.code == 2
+    assert "invalid choice: 'delaunay'" in capsys.readouterr().err
 
 
 def test_out_must_be_a_folder(tmp_path, capsys):
