@@ -278,8 +278,9 @@ def _score_image(job: ScoreJob, real: np.ndarray, sq: np.ndarray, maps: metrics.
 
 def _pixel_error(mask: np.ndarray, sq: np.ndarray, sq_other: np.ndarray) -> PixelError:
     """Both images' squared errors summed over ``mask``."""
-    return PixelError(pixels=int(np.count_nonzero(mask)), sq_error=float(sq[mask].sum()),
-                      sq_error_other=float(sq_other[mask].sum()))
+    idx = np.flatnonzero(mask)  # gathered once for both sums: the values (and sums) of boolean indexing
+    return PixelError(pixels=int(idx.size), sq_error=float(sq.reshape(-1)[idx].sum()),
+                      sq_error_other=float(sq_other.reshape(-1)[idx].sum()))
 
 
 def score_frame(job: ScoreJob) -> FrameScores:
@@ -291,16 +292,15 @@ def score_frame(job: ScoreJob) -> FrameScores:
             d *= d
             errors[id(image)] = metrics.channel_sum(d)
     sq = [errors[id(image)] for image in job.images]
-    maps = metrics.score_maps_reusing(job.truth, job.images, data_range=1.0, reuse=REUSE_MAPS)
+    diffs = metrics.PairDiffs(job.images)  # the reuse plan's comparisons serve the pairs' too
+    maps = metrics.score_maps_reusing(job.truth, job.images, data_range=1.0, reuse=REUSE_MAPS, diffs=diffs)
     interior = metrics.ssim_interior(job.hit)
     scored = [_score_image(job, real, e, m, interior) for real, e, m in zip(job.reals, sq, maps)]
     n = len(job.second)
     strategies = tuple(dataclasses.replace(sc, score=dataclasses.replace(
         sc.score, second_node=None if m is None else _pixel_error(m, sq[j], sq[n])))
         for j, (sc, m) in enumerate(zip(scored[:n], job.second)))
-    pairs = tuple(_pixel_error(np.zeros(job.hit.shape, bool) if job.images[i] is job.images[j]
-                               else metrics.differs(job.images[i], job.images[j]), sq[i], sq[j])
-                  for i, j in itertools.combinations(range(n), 2))
+    pairs = tuple(_pixel_error(diffs(i, j), sq[i], sq[j]) for i, j in itertools.combinations(range(n), 2))
     return FrameScores(strategies=strategies, reference=scored[n], pairs=pairs)
 
 

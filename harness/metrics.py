@@ -69,6 +69,26 @@ def differs(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
+class PairDiffs:
+    """`differs` of pairs of ``images`` (by index), each pair compared once: the reuse plan of
+    `score_maps_reusing` and the caller's own pair comparisons share them. The very same array twice differs
+    nowhere."""
+
+    def __init__(self, images) -> None:
+        self._images = list(images)
+        self._masks: dict[tuple[int, int], np.ndarray] = {}
+
+    def __call__(self, i: int, j: int) -> np.ndarray:
+        """Where images ``i`` and ``j`` differ, bool (H, W); read-only (shared)."""
+        key = (min(i, j), max(i, j))
+        if key not in self._masks:
+            a, b = self._images[key[0]], self._images[key[1]]
+            mask = np.zeros(a.shape[:2], bool) if a is b else differs(a, b)
+            mask.flags.writeable = False
+            self._masks[key] = mask
+        return self._masks[key]
+
+
 def _check_pair(ref: np.ndarray, test: np.ndarray, mask) -> np.ndarray | None:
     if ref.shape != test.shape:
         raise ValueError(f"images differ in shape: {ref.shape} vs {test.shape}; render both at one size")
@@ -388,7 +408,7 @@ def _maps(smap: np.ndarray | None, fmap: np.ndarray) -> Maps:
 
 
 def score_maps_reusing(truth: np.ndarray, images, *, data_range: float, reuse: bool = True,
-                       tile: int = REUSE_TILE) -> list[Maps]:
+                       tile: int = REUSE_TILE, diffs: PairDiffs | None = None) -> list[Maps]:
     """SSIM (`ssim_map`'s) and FLIP (`flip`'s) maps of each display image against ``truth``, with their means.
 
     The truth's half of each metric (`ssim_truth`, `harness.flip.prepare`) is computed once for all images.
@@ -414,12 +434,13 @@ def score_maps_reusing(truth: np.ndarray, images, *, data_range: float, reuse: b
     if not reuse:
         return [_maps(None if small else metrics["ssim"].whole(im), metrics["flip"].whole(f))
                 for im, f in zip(ims, metrics["flip"].images)]
-    plan = _reuse_plan(ims, small=small, tile=tile)
+    plan = _reuse_plan(ims, small=small, tile=tile, diffs=diffs or PairDiffs(ims))
     crops = {name: _recompute(plan, name, m, (h, w)) for name, m in metrics.items()}
     return _assemble(plan, crops, shape=(h, w))
 
 
-def _reuse_plan(ims: list[np.ndarray], *, small: bool, tile: int) -> list[tuple[int | None, dict[str, list]]]:
+def _reuse_plan(ims: list[np.ndarray], *, small: bool, tile: int,
+                diffs: PairDiffs) -> list[tuple[int | None, dict[str, list]]]:
     """Per image, the earlier image its maps start from (None: scored in full) and, per map, the boxes
     to recompute (none at all: it shares the earlier image's maps)."""
     h, w = ims[0].shape[:2]
@@ -435,15 +456,15 @@ def _reuse_plan(ims: list[np.ndarray], *, small: bool, tile: int) -> list[tuple[
         if shared is not None:  # the very same array (the caller's views of identical colour)
             plan.append((shared, {}))
             continue
-        diffs = [differs(im, ims[k]) for k in distinct]
-        n = [int(np.count_nonzero(d)) for d in diffs]
+        masks = [diffs(j, k) for k in distinct]
+        n = [int(np.count_nonzero(d)) for d in masks]
         b = int(np.argmin(n))
         if n[b] == 0:
             plan.append((distinct[b], {}))
             continue
         plan.append((distinct[b], {
-            "ssim": [] if small else _worth(_boxes(diffs[b], SSIM_RADIUS, tile), h, w, SSIM_RADIUS),
-            "flip": _worth(_boxes(diffs[b], FLIP_RADIUS, tile), h, w, FLIP_RADIUS)}))
+            "ssim": [] if small else _worth(_boxes(masks[b], SSIM_RADIUS, tile), h, w, SSIM_RADIUS),
+            "flip": _worth(_boxes(masks[b], FLIP_RADIUS, tile), h, w, FLIP_RADIUS)}))
         distinct.append(j)
     return plan
 

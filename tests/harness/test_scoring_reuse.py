@@ -187,3 +187,18 @@ def test_evaluate_metrics_are_unchanged_by_reuse(mitsuba_variant, tmp_path, monk
                              variant=mitsuba_variant, cache=cache, progress=False)
         docs.append(to_document(result))
     _walk(*docs)
+
+
+def test_pair_diffs_compare_each_pair_once(monkeypatch):
+    _, variants = _images(24, 20)
+    images = [variants["base"], variants["patch"], variants["base"], variants["identical"]]
+    calls = []
+    differs = metrics.differs
+    monkeypatch.setattr(metrics, "differs", lambda a, b: calls.append(1) or differs(a, b))
+    diffs = metrics.PairDiffs(images)
+    for i in range(4):
+        for j in range(4):
+            np.testing.assert_array_equal(diffs(i, j), np.any(images[i] != images[j], axis=-1))
+    # Six unordered pairs, the same array twice (0 and 2) needing no comparison; none compared twice.
+    assert len(calls) == 5 and diffs(1, 0) is diffs(0, 1)
+    assert not diffs(0, 1).flags.writeable  # shared between callers: nobody may edit it
