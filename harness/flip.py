@@ -107,7 +107,14 @@ def _separable(a: np.ndarray, kernel: np.ndarray) -> np.ndarray:
 def _power(base: np.ndarray, exponent) -> np.ndarray:
     """``base ** exponent`` in float32, elementwise, by numpy: where the CPU has SIMD code for it (AVX-512) four to
     six times the compiled loops' scalar ``powf`` and within one unit in the last place of it; elsewhere that same
-    ``powf``. The kernels below leave each power to it and do the rest around it."""
+    ``powf``. The kernels below leave each power to it and do the rest around it. The exponents 1/2 (q_f) and
+    1/3 (CIELab's) are numpy's ``sqrt`` and ``cbrt``, four and five times ``power``'s speed: the square root
+    correctly rounded, the cube root within an ulp of the true one (``powf`` raises to float32's 1/3, 1e-8
+    above it)."""
+    if np.ndim(exponent) == 0 and exponent == F(0.5):
+        return np.sqrt(base, dtype=F)
+    if np.ndim(exponent) == 0 and exponent == F(1.0) / F(3.0):
+        return np.cbrt(base, dtype=F)
     return np.power(base, exponent, dtype=F)
 
 
