@@ -418,7 +418,8 @@ def score_maps_reusing(truth: np.ndarray, images, *, data_range: float, reuse: b
     half on the box grown by that support (the image padded with the filter's border rule) and the truth's cut
     from the whole; an image whose grown boxes would hold more pixels than it is scored in full. SSIM and FLIP
     are local filters followed by per-pixel arithmetic, so the maps equal full scoring to rounding (float64
-    SSIM, float32 FLIP; in practice bit for bit). Without ``reuse`` every image is scored in full.
+    SSIM, float32 FLIP; in practice bit for bit). Without ``reuse`` every image is scored in full. ``diffs``:
+    the `PairDiffs` of these same ``images``, when the caller compares their pairs too (made here otherwise).
     """
     t64 = np.asarray(truth, dtype=np.float64)
     if t64.ndim != 3 or t64.shape[2] != 3:
