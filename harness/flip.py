@@ -15,8 +15,9 @@ What differs is how, not what:
   SIMD, each output's sum in a fixed order.
 - Each power (the sRGB curve's, CIELab's cube root, ``** q_c``, ``** q_f``, ``** (1 - feature)``) is numpy's
   float32 ``power`` over a whole plane between compiled per-pixel loops (`_power`): SIMD code where the CPU has
-  it (AVX-512; within one unit in the last place of ``powf``), ``powf`` itself elsewhere. A frame's scoring took
-  10-17% less CPU on an AVX-512 machine than with ``powf`` inside the loops.
+  it (AVX-512; within one unit in the last place of ``powf``), ``powf`` itself elsewhere; q_f's 1/2 and the cube
+  root are numpy's ``sqrt`` and ``cbrt``. A frame's scoring took 10-17% less CPU on an AVX-512 machine than with
+  ``powf`` inside the loops.
 
 The maps equal flip-evaluator's to float32 rounding: identical inputs give identical zeros, and the
 rest agree to a few units of the float32 HyAB distance (``tests/harness/test_flip.py`` checks both

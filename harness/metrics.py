@@ -435,7 +435,7 @@ def score_maps_reusing(truth: np.ndarray, images, *, data_range: float, reuse: b
     if not reuse:
         return [_maps(None if small else metrics["ssim"].whole(im), metrics["flip"].whole(f))
                 for im, f in zip(ims, metrics["flip"].images)]
-    plan = _reuse_plan(ims, small=small, tile=tile, diffs=diffs or PairDiffs(ims))
+    plan = _reuse_plan(ims, small=small, tile=tile, diffs=PairDiffs(ims) if diffs is None else diffs)
     crops = {name: _recompute(plan, name, m, (h, w)) for name, m in metrics.items()}
     return _assemble(plan, crops, shape=(h, w))
 
