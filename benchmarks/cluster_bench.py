@@ -25,9 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.cluster import LOCAL, Image, Rendered, spawn
-from harness.spec import load_scene
-from harness.variant import resolve_variant
+from harness.render.cluster import LOCAL, Image, Rendered, spawn
+from harness.scene.spec import load_scene
+from harness.render.variant import resolve_variant
 
 OUT = Path(__file__).resolve().parent / "out" / "cluster_bench.json"
 

@@ -1,4 +1,4 @@
-"""Where one frame of ``ibr-harness run`` spends its time, phase by phase, as `harness.evaluate` runs them.
+"""Where one frame of ``ibr-harness run`` spends its time, phase by phase, as `harness.evaluate.run` runs them.
 
 For every ``--step``-th frame of ``--scene``/``--path`` (default stonehenge/paper; nodes and truth from the cache
 ``--cache``, rendered there if missing), in one process:
@@ -25,19 +25,19 @@ import sys
 import time
 from pathlib import Path
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the run's scoring workers (harness.workers)
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the run's scoring workers (harness.processes)
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from harness.workers import keep_freed_memory  # noqa: E402
+from harness.processes import keep_freed_memory  # noqa: E402
 
 keep_freed_memory()  # as the run's processes
-from harness import evaluate as ev  # noqa: E402
-from harness.cache import Cache  # noqa: E402
-from harness.regions import node_digest  # noqa: E402
-from harness.render import effective_settings  # noqa: E402
-from harness.spec import load_scene  # noqa: E402
-from harness.variant import resolve_variant  # noqa: E402
+from harness.evaluate import run as ev  # noqa: E402
+from harness.render.cache import Cache  # noqa: E402
+from harness.score.regions import node_digest  # noqa: E402
+from harness.render.mitsuba import effective_settings  # noqa: E402
+from harness.scene.spec import load_scene  # noqa: E402
+from harness.render.variant import resolve_variant  # noqa: E402
 from ibr.gl import get_context  # noqa: E402
 from ibr.merge import Synthesizer  # noqa: E402
 from ibr.reproject import COVERAGE_REAL  # noqa: E402

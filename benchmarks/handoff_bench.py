@@ -1,12 +1,12 @@
 """What a scoring worker's frame costs besides the scoring: the pickled images, and glibc's handling of freed memory.
 
 Synthesizes every ``--step``-th frame of ``--scene``/``--path`` (default stonehenge/paper; nodes and truth from the
-cache ``--cache``) as `harness.evaluate` does, then in two fresh processes, one with glibc's default malloc and one
-after `harness.workers.keep_freed_memory` (what the run's processes do), scores each frame two ways, best of
+cache ``--cache``) as `harness.evaluate.run` does, then in two fresh processes, one with glibc's default malloc and one
+after `harness.processes.keep_freed_memory` (what the run's processes do), scores each frame two ways, best of
 ``--repeats``, reporting user and system CPU ms per frame:
 
 - ``pickled``: the job unpickled (as a pool worker receives it), then `score_frame`;
-- ``handed``: the truth and images read in place from shared memory (`harness.handoff`), then `score_frame`.
+- ``handed``: the truth and images read in place from shared memory (`harness.evaluate.handoff`), then `score_frame`.
 
 Also times pickling a job in the sending process. Writes benchmarks/out/handoff_bench.json.
 
@@ -24,18 +24,18 @@ import tempfile
 import time
 from pathlib import Path
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the run's scoring workers (harness.workers)
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the run's scoring workers (harness.processes)
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 
 def _jobs(scene: str, path: str, cache: Path | None, step: int) -> list:
-    from harness import evaluate as ev
-    from harness.cache import Cache
-    from harness.regions import node_digest
-    from harness.render import effective_settings
-    from harness.spec import load_scene
-    from harness.variant import resolve_variant
+    from harness.evaluate import run as ev
+    from harness.render.cache import Cache
+    from harness.score.regions import node_digest
+    from harness.render.mitsuba import effective_settings
+    from harness.scene.spec import load_scene
+    from harness.render.variant import resolve_variant
     from ibr.gl import get_context
     from ibr.merge import Synthesizer
 
@@ -52,10 +52,10 @@ def _jobs(scene: str, path: str, cache: Path | None, step: int) -> list:
 def _child(blob_path: str, keep: bool, repeats: int) -> None:
     """In a fresh process: score the saved jobs both ways; prints JSON."""
     if keep:
-        from harness.workers import keep_freed_memory
+        from harness.processes import keep_freed_memory
         keep_freed_memory()
-    from harness import evaluate as ev
-    from harness.handoff import Handoff
+    from harness.evaluate import run as ev
+    from harness.evaluate.handoff import Handoff
 
     blobs = pickle.loads(Path(blob_path).read_bytes())
     with Handoff(len(blobs)) as handoff:

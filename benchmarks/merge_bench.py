@@ -51,15 +51,15 @@ TARGET_FPS, TARGET_RATIO = 60.0, 1.5
 
 def load_nodes(node_dir: Path, *, scene: str):
     """The scene's nodes from ``node_dir``, else rendered (only the faces the paper path sees)."""
-    from harness.spec import load_scene
+    from harness.scene.spec import load_scene
 
     spec = load_scene(scene)
     files = [node_dir / f"{k}.exr" for k in range(len(spec.nodes))]
     if all(f.exists() for f in files):
         return spec, [read_node(f) for f in files]
-    from harness.cache import Cache
-    from harness.render import needed_faces, render_node
-    from harness.variant import resolve_variant
+    from harness.render.cache import Cache
+    from harness.render.mitsuba import needed_faces, render_node
+    from harness.render.variant import resolve_variant
 
     variant = resolve_variant()
     faces = needed_faces(spec, spec.path("paper"), variant=variant)
@@ -163,10 +163,10 @@ def run(frames: int | None, node_dir: Path, method: str, max_error: float, max_t
 
 def measure_shared(scene: str, path: str, cache_dir: Path | None, repeats: int) -> dict:
     """Synthesis time per frame for every strategy: shared rasterization against one per strategy."""
-    from harness.cache import Cache
-    from harness.render import needed_faces, render_node
-    from harness.spec import load_scene
-    from harness.variant import resolve_variant
+    from harness.render.cache import Cache
+    from harness.render.mitsuba import needed_faces, render_node
+    from harness.scene.spec import load_scene
+    from harness.render.variant import resolve_variant
 
     spec = load_scene(scene)
     p = spec.path(path)

@@ -6,13 +6,13 @@ reading the node's image in each pixel's direction. For each frame asked for, th
 - finds the node nearest the frame's eye (and says how far the eye is from it, and which frames of
   the path are nearest each node centre);
 - synthesizes the view with ``mesh_layering`` and ``positional_weighted`` the way
-  `harness.evaluate.evaluate` does (nodes rendered through the cache with the faces the path needs,
+  `harness.evaluate.run.evaluate` does (nodes rendered through the cache with the faces the path needs,
   ``triangulate(method="bottomup", max_error=0.5)``, default `ibr.merge.MergeOptions`);
 - looks the nearest node's colour up in every view pixel's direction: `ibr.cubemap.direction_to_face`,
   bilinear within the face, clamped at the face's edges (OpenEXR's faces are sampled edge to edge,
   so the border samples are shared with the neighbour face and no cross-face filtering is needed);
-- scores all three against the ground truth (`harness.render.render_truth`) as PSNR of display
-  images (`harness.metrics.to_display`, `harness.metrics.psnr` with ``data_range=1.0``), over the
+- scores all three against the ground truth (`harness.render.mitsuba.render_truth`) as PSNR of display
+  images (`harness.score.metrics.to_display`, `harness.score.metrics.psnr` with ``data_range=1.0``), over the
   whole frame and split into geometry and sky (the truth's hit mask).
 
 Writes JSON (atomically, `ibr.atomic.write_text_atomic`) and prints a table::
@@ -40,10 +40,10 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from harness import metrics  # noqa: E402
-from harness.cache import Cache  # noqa: E402
-from harness.render import effective_settings, needed_faces, render_node, render_truth  # noqa: E402
-from harness.spec import load_scene  # noqa: E402
-from harness.variant import resolve_variant  # noqa: E402
+from harness.render.cache import Cache  # noqa: E402
+from harness.render.mitsuba import effective_settings, needed_faces, render_node, render_truth  # noqa: E402
+from harness.scene.spec import load_scene  # noqa: E402
+from harness.render.variant import resolve_variant  # noqa: E402
 from ibr.atomic import write_text_atomic  # noqa: E402
 from ibr.camera import Camera  # noqa: E402
 from ibr.cubemap import direction_to_face  # noqa: E402
@@ -55,7 +55,7 @@ from ibr.triangulate import triangulate  # noqa: E402
 STRATEGIES = ("mesh_layering", "positional_weighted")
 """The strategies compared with the lookup (the issue's node-centre test)."""
 METHOD, MAX_ERROR = "bottomup", 0.5
-"""Triangulation as `harness.evaluate.RunConfig` defaults it."""
+"""Triangulation as `harness.evaluate.run.RunConfig` defaults it."""
 
 
 def lookup(node: Node, camera: Camera) -> tuple[np.ndarray, int]:

@@ -2,7 +2,7 @@
 and smoothness along paths through many nodes.
 
 For each ``--scenes`` entry (scene/path): the placement chain of 1..``--most`` nodes on the full path at
-the default cost-model sizes (timed: model and selection); then `harness.evaluate` runs at reduced sizes
+the default cost-model sizes (timed: model and selection); then `harness.evaluate.run` runs at reduced sizes
 (the same walk at ``--frames`` frames and ``--resolution`` px, faces ``--face-resolution`` px, ``--spp``)
 for (a) the placed nodes, (b) nodes evenly spaced along the path by arc length, (c) the scene's own nodes.
 Reported per run: the best scored strategy's mean PSNR, pooled PSNR and mean tear coverage, and the cost
@@ -27,14 +27,14 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
-from harness.cache import Cache
-from harness.candidates import build_model
-from harness.evaluate import RunConfig, evaluate
-from harness.html import ENV, figure_uri
-from harness.placement import Placement, evenly_spaced, place, predict
-from harness.render import render_node, validate_nodes
-from harness.spec import PathSpec, SceneSpec, load_scene, with_settings
-from harness.variant import resolve_variant
+from harness.render.cache import Cache
+from harness.placement.candidates import build_model
+from harness.evaluate.run import RunConfig, evaluate
+from harness.outputs.html import ENV, figure_uri
+from harness.placement.select import Placement, evenly_spaced, place, predict
+from harness.render.mitsuba import render_node, validate_nodes
+from harness.scene.spec import PathSpec, SceneSpec, load_scene, with_settings
+from harness.render.variant import resolve_variant
 from ibr.atomic import write_text_atomic
 
 METHODS = ("placed", "evenly spaced", "own")

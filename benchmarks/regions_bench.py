@@ -1,9 +1,9 @@
-"""Cost of classifying a frame's regions (`harness.regions.classify`), the per-frame work regions add, against
+"""Cost of classifying a frame's regions (`harness.score.regions.classify`), the per-frame work regions add, against
 reading them back from the render cache as a warm run does.
 
 Nodes and truth frames come through the render cache (warm it with ``ibr-harness render``); every
 ``--stride``-th frame of the path is classified once against all the path's nodes, stored in a temporary
-cache and read back (`harness.cache.Cache.get`, checked, as `harness.evaluate` reads them). Writes JSON
+cache and read back (`harness.render.cache.Cache.get`, checked, as `harness.evaluate.run` reads them). Writes JSON
 (atomically) and prints the medians::
 
     .venv/bin/python benchmarks/regions_bench.py [--scene stonehenge] [--path paper] [--stride 25] \\
@@ -19,12 +19,12 @@ from pathlib import Path
 
 import numpy as np
 
-from harness import regions as rg
-from harness.cache import Cache, Expect, cache_key
-from harness.regions import classify
-from harness.render import needed_faces, render_node, render_truth
-from harness.spec import load_scene
-from harness.variant import resolve_variant
+from harness.score import regions as rg
+from harness.render.cache import Cache, Expect, cache_key
+from harness.score.regions import classify
+from harness.render.mitsuba import needed_faces, render_node, render_truth
+from harness.scene.spec import load_scene
+from harness.render.variant import resolve_variant
 from ibr.atomic import write_text_atomic
 
 

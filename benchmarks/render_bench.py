@@ -14,10 +14,10 @@ import platform
 import time
 from pathlib import Path
 
-from harness.cache import Cache
-from harness.render import render_node, render_truth
-from harness.spec import load_scene
-from harness.variant import FALLBACK, PREFERRED, resolve_variant
+from harness.render.cache import Cache
+from harness.render.mitsuba import render_node, render_truth
+from harness.scene.spec import load_scene
+from harness.render.variant import FALLBACK, PREFERRED, resolve_variant
 
 OUT = Path(__file__).resolve().parent / "out" / "render_bench.json"
 

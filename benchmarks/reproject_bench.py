@@ -1,10 +1,10 @@
 """Reprojection speed: one node's ~30K-triangle mesh drawn along a camera path, readback included.
 
 Compares `ibr.reproject.render` (projective cube-map texturing, two RGBA32F targets, culling)
-with the floor (`harness.floor.FloorDraw`): the same triangles from the same buffers drawn
+with the floor (`harness.measure.raster_floor.FloorDraw`): the same triangles from the same buffers drawn
 untextured into one RGBA32F target in one pass and read back. Writes
 benchmarks/out/reproject_bench.json and prints a table; ``/floor`` is the bench's
-``reprojection_vs_floor`` for this node (`harness.floor.measure_floor` times its own analytic one).
+``reprojection_vs_floor`` for this node (`harness.measure.raster_floor.measure_floor` times its own analytic one).
 
     .venv/bin/python benchmarks/reproject_bench.py [--node FILE.exr] [--frames 200]
 
@@ -28,7 +28,7 @@ import numpy as np  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from harness.floor import FloorDraw, interleaved_times, path_cameras  # noqa: E402
+from harness.measure.raster_floor import FloorDraw, interleaved_times, path_cameras  # noqa: E402
 from ibr.camera import Camera  # noqa: E402
 from ibr.gl import get_context, renderer_name  # noqa: E402
 from ibr.node import read_node  # noqa: E402
@@ -45,7 +45,7 @@ def load_node(path: Path | None):
 
 
 def time_sizes(node, mesh, frames: int) -> list[dict]:
-    """Per output size: each variant's frame times (`harness.floor.interleaved_times`), and the mean
+    """Per output size: each variant's frame times (`harness.measure.raster_floor.interleaved_times`), and the mean
     faces drawn."""
     ctx = get_context()
     radius = 0.3 * float(np.median(node.depth[node.hit]))

@@ -1,7 +1,7 @@
 """Where reprojection's time over the floor goes: the real fragment shader against cut-down ones, and the passes.
 
-`harness.floor.measure_floor`'s node and cameras; each variant of `ibr.reproject`'s real-triangle fragment shader
-is uploaded with its own pipeline and timed interleaved, frame by frame, with the floor (`harness.floor.FloorDraw`),
+`harness.measure.raster_floor.measure_floor`'s node and cameras; each variant of `ibr.reproject`'s real-triangle fragment shader
+is uploaded with its own pipeline and timed interleaved, frame by frame, with the floor (`harness.measure.raster_floor.FloorDraw`),
 so each ratio to the floor holds on a noisy machine. The variants only time: their images are wrong.
 
 - ``current``: the shader as it is;
@@ -33,7 +33,7 @@ import numpy as np  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from harness import floor as fl  # noqa: E402
+from harness.measure import raster_floor as fl  # noqa: E402
 from ibr import reproject as rp  # noqa: E402
 from ibr.gl import get_context, renderer_name  # noqa: E402
 

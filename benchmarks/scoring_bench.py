@@ -1,14 +1,14 @@
-"""Scoring time per frame: `harness.evaluate.score_frame` with SSIM/FLIP map reuse across strategies
+"""Scoring time per frame: `harness.evaluate.run.score_frame` with SSIM/FLIP map reuse across strategies
 (`metrics.score_maps_reusing`) and without, and the metric implementations against the ones they replace.
 
-Each frame of ``--scene``/``--path`` (default stonehenge/short) is synthesized as `harness.evaluate` does
+Each frame of ``--scene``/``--path`` (default stonehenge/short) is synthesized as `harness.evaluate.run` does
 (`Synthesizer.render_many` for the run's strategies, plus the one-node reference; nodes and truth through the
 harness's cache ``--cache``), then:
 
 - scored by evaluate's `score_frame` (6 strategies + reference) with ``REUSE_MAPS`` on and off, interleaved
   frame by frame, best of ``--repeats``; both must give the same scores;
 - every image's maps computed in full by scikit-image's `structural_similarity` and NVIDIA's flip-evaluator
-  (what scoring used before) and by `metrics.ssim_full_map` and `harness.flip` (the reference image's half once
+  (what scoring used before) and by `metrics.ssim_full_map` and `harness.score.flip` (the reference image's half once
   per frame), best of ``--repeats`` per frame; it reports the largest map differences too.
 
 Also reports the fraction of pixels identical to the first strategy. Writes benchmarks/out/scoring_bench.json.
@@ -29,19 +29,20 @@ os.environ.setdefault("LP_NUM_THREADS", str(os.cpu_count() or 2))
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from harness.workers import keep_freed_memory, quiet_openmp  # noqa: E402
+from harness.processes import keep_freed_memory, quiet_openmp  # noqa: E402
 
 quiet_openmp()  # the scoring processes' thread and memory settings, before numpy loads
 keep_freed_memory()
 
 import numpy as np  # noqa: E402
 
-from harness import evaluate as ev  # noqa: E402
-from harness import flip, metrics  # noqa: E402
-from harness.cache import Cache  # noqa: E402
-from harness.regions import node_digest  # noqa: E402
-from harness.spec import load_scene  # noqa: E402
-from harness.variant import resolve_variant  # noqa: E402
+from harness.evaluate import run as ev  # noqa: E402
+from harness import metrics  # noqa: E402
+from harness.score import flip
+from harness.render.cache import Cache  # noqa: E402
+from harness.score.regions import node_digest  # noqa: E402
+from harness.scene.spec import load_scene  # noqa: E402
+from harness.render.variant import resolve_variant  # noqa: E402
 from ibr.gl import get_context  # noqa: E402
 from ibr.merge import Synthesizer  # noqa: E402
 

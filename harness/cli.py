@@ -33,8 +33,8 @@ def _add_common(p: argparse.ArgumentParser) -> None:
 
 
 def _add_scheduler(p: argparse.ArgumentParser) -> None:
-    """``--scheduler``: where the command's renders run (`harness.cluster`)."""
-    from harness.cluster import add_argument
+    """``--scheduler``: where the command's renders run (`harness.render.cluster`)."""
+    from harness.render.cluster import add_argument
 
     add_argument(p)
 
@@ -49,7 +49,7 @@ def _add_plugins(p: argparse.ArgumentParser) -> None:
 def _load_plugins(args) -> None:
     """Import every ``--plugin`` file, so its strategies are registered before any option is checked."""
     if getattr(args, "plugin", None):
-        from harness.evaluate import REFERENCE
+        from harness.evaluate.run import REFERENCE
         from ibr.strategies import load_plugin
 
         for path in args.plugin:
@@ -57,14 +57,14 @@ def _load_plugins(args) -> None:
 
 
 def _cache(args):
-    from harness.cache import Cache
+    from harness.render.cache import Cache
 
     return Cache.default(args.cache_dir, enabled=not args.no_cache)
 
 
 def _checked_cache(args, out: Path):
     """`check_folder` on ``out`` (``--out``) and the cache folder, before any work; returns the cache."""
-    from harness.outputs import check_folder
+    from harness.outputs.folders import check_folder
 
     check_folder(out, "--out")
     cache = _cache(args)
@@ -77,8 +77,8 @@ def _checked_cache(args, out: Path):
 
 def cmd_scenes(args) -> int:
     """Describe every built-in scene."""
-    from harness.scenes import describe
-    from harness.spec import builtin_names, load_scene
+    from harness.scene.builtin import describe
+    from harness.scene.spec import builtin_names, load_scene
 
     for name in builtin_names():
         print(describe(load_scene(name)))
@@ -96,10 +96,11 @@ def cmd_render(args) -> int:
     """Render (or take from the cache) the nodes and ground truth of a scene's paths."""
     from tqdm import tqdm
 
-    from harness import cluster, preflight
-    from harness.outputs import OutputDir, default_out
-    from harness.render import needed_faces, render_node, render_truth, skipped_names, write_frame
-    from harness.variant import resolve_variant
+    from harness.render import cluster
+    from harness.outputs import preflight
+    from harness.outputs.folders import OutputDir, default_out
+    from harness.render.mitsuba import needed_faces, render_node, render_truth, skipped_names, write_frame
+    from harness.render.variant import resolve_variant
     from ibr.node import write_node
 
     spec = _scene(args)
@@ -135,7 +136,7 @@ def cmd_render(args) -> int:
 
 def _validate(spec, paths, variant: str) -> None:
     """Node centres and path eyes in free space, before any render."""
-    from harness.render import validate_nodes, validate_path
+    from harness.render.mitsuba import validate_nodes, validate_path
 
     validate_nodes(spec, variant=variant)
     for path in paths:
@@ -154,7 +155,7 @@ def _add_render(sub) -> None:
 
 
 def _add_nodes_auto(p: argparse.ArgumentParser) -> None:
-    from harness.placement import AUTO_MAX_NODES, AUTO_MAX_TEARS
+    from harness.placement.select import AUTO_MAX_NODES, AUTO_MAX_TEARS
 
     p.add_argument("--nodes", choices=("auto",), default=None,
                    help=f"auto: place the nodes for --path (default the first path) instead of the scene's own: the "
@@ -165,8 +166,8 @@ def _add_nodes_auto(p: argparse.ArgumentParser) -> None:
 
 def _scene(args):
     """The scene ``args.scene``; with ``--nodes auto`` it may have no nodes of its own."""
-    from harness.placed_toml import load_for_placement
-    from harness.spec import load_scene
+    from harness.placement.scene_toml import load_for_placement
+    from harness.scene.spec import load_scene
 
     return load_for_placement(args.scene) if args.nodes == "auto" else load_scene(args.scene)
 
@@ -177,10 +178,10 @@ def _auto_nodes(args, spec, path, out):
         return spec
     from dataclasses import replace
 
-    from harness.placed_toml import write_placed
-    from harness.placement import auto_place, describe
-    from harness.render import validate_path
-    from harness.variant import resolve_variant
+    from harness.placement.scene_toml import write_placed
+    from harness.placement.select import auto_place, describe
+    from harness.render.mitsuba import validate_path
+    from harness.render.variant import resolve_variant
 
     out.check()
     variant = resolve_variant(args.variant)
@@ -196,10 +197,10 @@ def _auto_nodes(args, spec, path, out):
 # ---- run and check -------------------------------------------------------------------------
 
 def _add_evaluation(p: argparse.ArgumentParser) -> None:
-    """The options of an evaluation; their defaults are `harness.evaluate.RunConfig`'s own."""
+    """The options of an evaluation; their defaults are `harness.evaluate.run.RunConfig`'s own."""
     from dataclasses import fields
 
-    from harness.evaluate import ERROR_SPACES, RunConfig
+    from harness.evaluate.run import ERROR_SPACES, RunConfig
     from ibr.triangulate import METHODS
 
     default = {f.name: f.default for f in fields(RunConfig)}
@@ -232,15 +233,17 @@ def _evaluate(args, named, *, out=None):
     """Check and evaluate what ``args`` asks for of ``named`` (the loaded ``args.scene``); returns
     (spec, path, result).
 
-    ``out``: the output folder (`harness.outputs.OutputDir`), checked with the cache folder before any
+    ``out``: the output folder (`harness.outputs.folders.OutputDir`), checked with the cache folder before any
     work; with ``--save-images`` the frames' images go there, and an earlier run's are removed.
     """
-    from harness import cluster, images, preflight
-    from harness.evaluate import RunConfig, evaluate
-    from harness.gate import requested_strategies
-    from harness.render import effective_settings
-    from harness.spec import with_settings
-    from harness.variant import resolve_variant
+    from harness.render import cluster
+    from harness.outputs import images
+    from harness.outputs import preflight
+    from harness.evaluate.run import RunConfig, evaluate
+    from harness.outputs.gate import requested_strategies
+    from harness.render.mitsuba import effective_settings
+    from harness.scene.spec import with_settings
+    from harness.render.variant import resolve_variant
 
     spec = with_settings(named, face_resolution=args.face_resolution, spp=args.spp)
     path = spec.path(args.path)
@@ -266,16 +269,16 @@ def _evaluate(args, named, *, out=None):
 
 def _out_dir(args, spec, path) -> Path:
     """``--out``, else ``./reports/<scene>/<path>/`` under the current folder (both names plain: checked by the spec)."""
-    from harness.outputs import default_out
+    from harness.outputs.folders import default_out
 
     return args.out or default_out(spec.name, path.name)
 
 
 def cmd_run(args) -> int:
     """Score every strategy on a path and write metrics.json, frames.csv, report.html and report.md."""
-    from harness.outputs import OutputDir
-    from harness.report import write_report
-    from harness.store import frames_csv, to_document, write_json
+    from harness.outputs.folders import OutputDir
+    from harness.outputs.report import write_report
+    from harness.outputs.store import frames_csv, to_document, write_json
     from ibr.atomic import write_text_atomic
 
     named = _scene(args)
@@ -304,13 +307,13 @@ def _add_run(sub) -> None:
 
 def cmd_check(args) -> int:
     """Evaluate and compare with a baseline: exit 0 comparable and not worse, 1 comparable and worse
-    (with a table of what fell short), 2 (`UserError`) not comparable or bad input (`harness.gate`)."""
-    from harness import gate
-    from harness.evaluate import RunConfig
-    from harness.outputs import check_file
-    from harness.render import scene_hash
-    from harness.spec import load_scene
-    from harness.store import to_document, write_json
+    (with a table of what fell short), 2 (`UserError`) not comparable or bad input (`harness.outputs.gate`)."""
+    from harness.outputs import gate
+    from harness.evaluate.run import RunConfig
+    from harness.outputs.folders import check_file
+    from harness.render.mitsuba import scene_hash
+    from harness.scene.spec import load_scene
+    from harness.outputs.store import to_document, write_json
 
     # Every check that needs no rendering comes first: bad input fails before the work, not after.
     tolerances = gate.tolerances_from_args(args)
@@ -337,7 +340,7 @@ def cmd_check(args) -> int:
         gate.check_strategies(baseline, gate.requested_strategies(args.strategies) or RunConfig.strategies)
     out = None
     if args.save_images:
-        from harness.outputs import OutputDir, default_out
+        from harness.outputs.folders import OutputDir, default_out
 
         out = OutputDir(args.out or default_out(named.name, named.path(args.path).name, "check"))
     spec, path, result = _evaluate(args, named, out=out)
@@ -356,7 +359,7 @@ def cmd_check(args) -> int:
 
 def _add_check(sub) -> None:
     p = sub.add_parser("check", help="gate: compare a run with a committed baseline")
-    from harness.gate import add_tolerance_arguments  # after add_parser: `_Outline` stops there
+    from harness.outputs.gate import add_tolerance_arguments  # after add_parser: `_Outline` stops there
 
     p.add_argument("scene", help="built-in scene or scene TOML")
     p.add_argument("--baseline", type=Path, required=True, help="baseline JSON (reports/baselines/...)")
@@ -374,12 +377,12 @@ def _add_check(sub) -> None:
 
 def cmd_bench(args) -> int:
     """Time every configuration against its error and write bench.json and bench.html."""
-    from harness.bench import TARGETS, run_bench
-    from harness.bench_report import write_bench
-    from harness.cluster import exported
-    from harness.outputs import default_out
-    from harness.spec import load_scene
-    from harness.variant import resolve_variant
+    from harness.measure.bench import TARGETS, run_bench
+    from harness.measure.bench_report import write_bench
+    from harness.render.cluster import exported
+    from harness.outputs.folders import default_out
+    from harness.scene.spec import load_scene
+    from harness.render.variant import resolve_variant
 
     spec = load_scene(args.scene)
     out = args.out or default_out(spec.name, "bench")
@@ -417,10 +420,10 @@ def _add_bench(sub) -> None:
 
 def cmd_stress(args) -> int:
     """Run the numerical stress cases; write stress.json and stress.md; exit 1 if any case fails."""
-    from harness import stress
-    from harness.outputs import default_out
-    from harness.store import write_json
-    from harness.variant import resolve_variant
+    from harness.measure import stress
+    from harness.outputs.folders import default_out
+    from harness.outputs.store import write_json
+    from harness.render.variant import resolve_variant
     from ibr.atomic import write_text_atomic
 
     out = args.out or default_out("stress")
@@ -453,12 +456,12 @@ def _add_stress(sub) -> None:
 
 def cmd_place(args) -> int:
     """Place nodes for a path and write the scene with them; exit 1 if a target was not reached."""
-    from harness.candidates import build_model
-    from harness.outputs import check_file
-    from harness.placed_toml import load_for_placement, write_placed
-    from harness.placement import Goal, describe, place_for
-    from harness.render import validate_path
-    from harness.variant import resolve_variant
+    from harness.placement.candidates import build_model
+    from harness.outputs.folders import check_file
+    from harness.placement.scene_toml import load_for_placement, write_placed
+    from harness.placement.select import Goal, describe, place_for
+    from harness.render.mitsuba import validate_path
+    from harness.render.variant import resolve_variant
 
     goal = Goal(nodes=args.nodes, target_db=args.target_db, max_tears=args.max_tears, max_nodes=args.max_nodes)
     check_file(args.out, "--out")
@@ -486,13 +489,13 @@ def cmd_place(args) -> int:
 
 
 def _psnr_search(args, spec, path, placement, target_db: float, variant: str):
-    """`harness.placement.place_for_psnr` with `harness.evaluate.evaluate` runs, one line per run."""
+    """`harness.placement.select.place_for_psnr` with `harness.evaluate.run.evaluate` runs, one line per run."""
     from dataclasses import replace
 
-    from harness.evaluate import RunConfig, evaluate
-    from harness.gate import requested_strategies
-    from harness.placement import place_for_psnr
-    from harness.render import effective_settings
+    from harness.evaluate.run import RunConfig, evaluate
+    from harness.outputs.gate import requested_strategies
+    from harness.placement.select import place_for_psnr
+    from harness.render.mitsuba import effective_settings
 
     strategies = requested_strategies(args.strategies)
     config = RunConfig(**({"strategies": strategies} if strategies is not None else {}))
@@ -512,7 +515,7 @@ def _psnr_search(args, spec, path, placement, target_db: float, variant: str):
 
 def _add_place(sub) -> None:
     p = sub.add_parser("place", help="place nodes where a path needs them; write the scene TOML with them")
-    from harness.placement import AUTO_MAX_NODES, MAX_PLACED
+    from harness.placement.select import AUTO_MAX_NODES, MAX_PLACED
 
     p.add_argument("scene", help="built-in scene or scene TOML (its own [[node]] tables, if any, are replaced)")
     p.add_argument("--path", default=None, help="camera path to place nodes for (default: the scene's first)")
@@ -539,9 +542,9 @@ def cmd_suite(args) -> int:
     (``suite check SUITE.toml --baseline DIR``): exit 1 if any regressed, 2 if any is not comparable."""
     from harness import suite
     from harness.errors import UserError
-    from harness.gate import tolerances_from_args
-    from harness.outputs import OutputDir, check_folder, default_out
-    from harness.variant import resolve_variant
+    from harness.outputs.gate import tolerances_from_args
+    from harness.outputs.folders import OutputDir, check_folder, default_out
+    from harness.render.variant import resolve_variant
 
     checking = args.first == "check" and args.suite_file is not None
     if args.suite_file is not None and not checking:
@@ -567,8 +570,8 @@ def cmd_suite(args) -> int:
 
 def _add_suite(sub) -> None:
     p = sub.add_parser("suite", help="run a suite of scenes x paths x settings (or gate them all: suite check)")
-    from harness.evaluate import RunConfig
-    from harness.gate import add_tolerance_arguments
+    from harness.evaluate.run import RunConfig
+    from harness.outputs.gate import add_tolerance_arguments
 
     p.add_argument("first", metavar="[check] SUITE.toml", help="the suite file (scenes/suite.toml: the built-in "
                    "scenes' short paths); 'check' first gates every run against --baseline")
@@ -599,7 +602,7 @@ class _Outlined(Exception):
 class _Outline:
     """Stands in for the subparsers action of a subcommand that is not run: it registers the subcommand's
     name and help, then stops its parser block before the options, whose defaults may come from modules
-    that take seconds to import (`harness.evaluate`); so ``ibr-harness --help`` is quick."""
+    that take seconds to import (`harness.evaluate.run`); so ``ibr-harness --help`` is quick."""
 
     def __init__(self, sub) -> None:
         self._sub = sub
@@ -673,15 +676,15 @@ def _one_line(message: str) -> int:
 
 def main(argv=None) -> int:
     """Run the command line; returns the exit status (`EXIT_CODES`)."""
-    from harness.workers import keep_freed_memory, quiet_openmp
+    from harness.processes import keep_freed_memory, quiet_openmp
 
     quiet_openmp()  # before anything loads the OpenMP runtime (FLIP)
     keep_freed_memory()
     args = parse_args(sys.argv[1:] if argv is None else list(argv))
     if getattr(args, "variant", "") is None:  # a command that picks the Mitsuba variant itself
-        from harness.variant import start_probes
+        from harness.render.variant import start_probes
         start_probes()
-    from harness.outputs import ENVIRONMENT_ERRNOS
+    from harness.outputs.folders import ENVIRONMENT_ERRNOS
     from ibr.errors import InputError
 
     _mitsuba_log(args)

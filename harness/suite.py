@@ -1,6 +1,6 @@
 """Scene suites: a collection of runs (scenes x paths x settings), one summary, one verdict.
 
-A suite TOML lists runs; strict like a scene TOML (`harness.spec`): an unknown key, a wrong type or
+A suite TOML lists runs; strict like a scene TOML (`harness.scene.spec`): an unknown key, a wrong type or
 value, an unknown scene, path or strategy raises `UserError` naming the file and the fix::
 
     [suite]                      # optional: settings every [[run]] takes unless it sets its own
@@ -16,10 +16,10 @@ value, an unknown scene, path or strategy raises `UserError` naming the file and
 Each ``[[run]]`` expands into scenes x paths x face resolutions x spp x node layouts; each run is named
 ``<scene>-<path>-<face>px-<spp>spp`` (``-nodes<i>`` for the i-th layout). `run_suite` renders every
 run's images first, all together (over a Dask cluster where a scheduler is given:
-`harness.cluster`), then evaluates the runs one by one into ``runs/<name>/`` (metrics.json,
+`harness.render.cluster`), then evaluates the runs one by one into ``runs/<name>/`` (metrics.json,
 report.html, report.md) and writes ``suite.json`` and ``suite.html`` (a run x strategy table of PSNR
 and tears, each row linking to its report). With a `Gate`, each run is compared with its baseline
-``<baselines>/<name>.json`` by `harness.gate`; a run whose baseline is missing or of something else
+``<baselines>/<name>.json`` by `harness.outputs.gate`; a run whose baseline is missing or of something else
 is "not comparable" and is not evaluated. The suite's exit status: 2 if any run is not comparable,
 else 1 if any regressed, else 0.
 """
@@ -30,11 +30,11 @@ from dataclasses import dataclass, replace
 from itertools import product
 from pathlib import Path
 
-from harness import gate
+from harness.outputs import gate
 from harness.errors import UserError
-from harness.html import ENV
+from harness.outputs.html import ENV
 # The scene parser's own checks, so a suite file fails the way a scene file does.
-from harness.spec import (_RENDER_CHECKS, SCENES_DIR, PathSpec, SceneSpec, _check_keys, _table, _tables, _vec3,
+from harness.scene.spec import (_RENDER_CHECKS, SCENES_DIR, PathSpec, SceneSpec, _check_keys, _table, _tables, _vec3,
                           load_scene, read_toml)
 from ibr.atomic import write_text_atomic
 from ibr.merge import STRATEGIES
@@ -66,7 +66,7 @@ class SuiteRun:
     face_resolution: int
     """Cube face size."""
     spp: int
-    """Samples per pixel asked for (Mitsuba may round it up: `harness.render.effective_spp`)."""
+    """Samples per pixel asked for (Mitsuba may round it up: `harness.render.mitsuba.effective_spp`)."""
     strategies: tuple[str, ...]
     """Strategies scored."""
     nodes: tuple[tuple[float, float, float], ...] | None
@@ -260,9 +260,9 @@ class _Prepared:
 
 def _prepare(run: SuiteRun, *, variant: str, out: Path, cache_root: Path | None) -> _Prepared:
     """``run``'s scene and path, checked as ``ibr-harness run`` checks them before any work."""
-    from harness import preflight
-    from harness.render import effective_settings, validate_nodes, validate_path
-    from harness.spec import with_settings
+    from harness.outputs import preflight
+    from harness.render.mitsuba import effective_settings, validate_nodes, validate_path
+    from harness.scene.spec import with_settings
 
     spec = with_settings(load_scene(run.scene), face_resolution=run.face_resolution, spp=run.spp)
     if run.nodes is not None:
@@ -277,7 +277,7 @@ def _prepare(run: SuiteRun, *, variant: str, out: Path, cache_root: Path | None)
 
 def _baseline(p: _Prepared, g: Gate) -> gate.Baseline:
     """The run's baseline, checked as ``check`` checks one before rendering; UserError if not comparable."""
-    from harness.render import scene_hash
+    from harness.render.mitsuba import scene_hash
 
     b = gate.load_baseline(g.baselines / f"{p.run.name}.json")
     gate.check_identity(b, scene=p.spec.name, path=p.path.name, scene_hash=scene_hash(p.spec))
@@ -287,10 +287,10 @@ def _baseline(p: _Prepared, g: Gate) -> gate.Baseline:
 
 def _evaluate(p: _Prepared, *, variant: str, cache, out, workers: int, quiet: bool):
     """Evaluate one run and write its metrics.json and report into ``runs/<name>/`` of ``out`` (an
-    `harness.outputs.OutputDir`); returns the result, its baseline document and its report's link."""
-    from harness.evaluate import RunConfig, evaluate
-    from harness.report import write_report
-    from harness.store import to_document, write_json
+    `harness.outputs.folders.OutputDir`); returns the result, its baseline document and its report's link."""
+    from harness.evaluate.run import RunConfig, evaluate
+    from harness.outputs.report import write_report
+    from harness.outputs.store import to_document, write_json
 
     result = evaluate(p.spec, p.path, config=RunConfig(strategies=p.run.strategies, workers=workers), variant=variant,
                       cache=cache, progress=False if quiet else None)
@@ -302,7 +302,7 @@ def _evaluate(p: _Prepared, *, variant: str, cache, out, workers: int, quiet: bo
 
 def _outcome(p: _Prepared, result, doc: dict, report: str, g: Gate | None, baseline) -> Outcome:
     """The run's cells and, with a gate, its verdict (or its baseline rewritten)."""
-    from harness.store import write_json
+    from harness.outputs.store import write_json
 
     cells = tuple(Cell(strategy=s.name, psnr=s.psnr.mean, tear_coverage=s.tear_coverage.mean)
                   for s in result.strategies)
@@ -332,24 +332,24 @@ def run_suite(suite: Suite, *, out, variant: str, cache, scheduler: str | None =
     ----------
     suite : Suite
         The runs.
-    out : harness.outputs.OutputDir
+    out : harness.outputs.folders.OutputDir
         The suite's output folder: ``runs/<name>/`` per run, ``suite.json``, ``suite.html``; files an
         earlier suite left under ``runs/`` are removed.
     variant : str
         Mitsuba variant of every run.
-    cache : harness.cache.Cache
+    cache : harness.render.cache.Cache
         Render cache.
     scheduler : str or None
-        Dask scheduler for the renders (`harness.cluster.scheduler_address`; None: this process).
+        Dask scheduler for the renders (`harness.render.cluster.scheduler_address`; None: this process).
     workers : int
-        Scoring processes per run (`harness.evaluate.RunConfig.workers`).
+        Scoring processes per run (`harness.evaluate.run.RunConfig.workers`).
     check : Gate or None
         Hold each run to its baseline (or rewrite the baselines); None: just run.
     quiet : bool
         No progress bars.
     """
-    from harness import cluster
-    from harness.evaluate import RunConfig
+    from harness.render import cluster
+    from harness.evaluate.run import RunConfig
 
     prepared = [_prepare(r, variant=variant, out=out.root, cache_root=cache.root) for r in suite.runs]
     skipped, baselines = {}, {}
@@ -436,9 +436,9 @@ gaps. Each run's name links to its report; hover a status for its verdict.</p>
 
 
 def write_summary(result: SuiteResult, out) -> None:
-    """Write suite.json and suite.html into ``out`` (an `harness.outputs.OutputDir`), atomically, and remove
+    """Write suite.json and suite.html into ``out`` (an `harness.outputs.folders.OutputDir`), atomically, and remove
     the files an earlier suite left under ``runs/``."""
-    from harness.store import write_json
+    from harness.outputs.store import write_json
 
     doc = document(result)
     strategies = [s for s in STRATEGIES if any(s in r["strategies"] for r in doc["runs"])]

@@ -34,7 +34,7 @@ plane and a linear one everything close to the eye.
 The ``depth`` output is the linear planar view depth in float32, written to a colour target: clip
 w, which the fragment shader reads as ``1 / gl_FragCoord.w`` (no varying of its own).
 
-Cost (llvmpipe, 2 cores, one node of 30K triangles at 256 x 256, `harness.floor.measure_floor`):
+Cost (llvmpipe, 2 cores, one node of 30K triangles at 256 x 256, `harness.measure.raster_floor.measure_floor`):
 2.6-2.75x the plain untextured draw of the same triangles (2.75-2.85x while each fragment picked
 its face). Of ~9.5 ms a frame against the floor's ~3.7: rasterization and shading ~5.5 ms (the
 floor's ~1.8), vertex shading and binning on the calling thread ~1.7 ms (~1.4), the readback into
@@ -694,7 +694,7 @@ class GpuNode:
 
     def vertex_array(self, program: moderngl.Program, position: str) -> moderngl.VertexArray:
         """A vertex array of ``program`` over this node's own vertex and index buffers, with the
-        positions (centre-relative) in its attribute ``position`` (for measurements: `harness.floor`)."""
+        positions (centre-relative) in its attribute ``position`` (for measurements: `harness.measure.raster_floor`)."""
         return self.ctx.vertex_array(program, [(self._vbo, "3f 12x", position)], self._ibo, index_element_size=4)
 
     def check_live(self) -> None:

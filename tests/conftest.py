@@ -1,6 +1,6 @@
 """Shared fixtures: the one GL context (its state reset after each test) and the Mitsuba variant.
 
-Image dumps for failed image tests are in `tests.images`, scene builders in `tests.harness.scenes`
+Image dumps for failed image tests are in `tests.images`, scene builders in `tests.harness.scene.builtin`
 and `tests.ibr.synthetic`: helpers live in modules that are not test modules, so nothing imports one.
 """
 from __future__ import annotations
@@ -70,7 +70,7 @@ def _gl_state(request):
 @pytest.fixture(scope="session")
 def mitsuba_variant():
     """The Mitsuba variant the harness would pick here (llvm_ad_rgb, else scalar_rgb)."""
-    from harness.variant import resolve_variant
+    from harness.render.variant import resolve_variant
 
     return resolve_variant()
 

@@ -7,11 +7,12 @@ import re
 import numpy as np
 import pytest
 
-from harness import bench, bench_report
-from harness.bench import pareto_front
+from harness.measure import bench
+from harness.measure import bench_report
+from harness.measure.bench import pareto_front
 from harness.cli import main
-from harness.floor import FloorTiming
-from harness.report import PAPER_FPS
+from harness.measure.raster_floor import FloorTiming
+from harness.outputs.report import PAPER_FPS
 from ibr.merge import PAPER_STRATEGIES, STRATEGIES
 
 POINT_KEYS = ["face_resolution", "method", "max_error_px", "label", "nodes", "strategy", "triangles",

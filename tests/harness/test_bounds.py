@@ -1,4 +1,4 @@
-"""`harness.bounds`: node bounds from a bound in view pixels, against independent geometry."""
+"""`harness.evaluate.error_bounds`: node bounds from a bound in view pixels, against independent geometry."""
 from __future__ import annotations
 
 import math
@@ -6,9 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from harness.bounds import node_error_bounds, view_gain
+from harness.evaluate.error_bounds import node_error_bounds, view_gain
 from harness.errors import UserError
-from harness.evaluate import RunConfig, triangulation_label
+from harness.evaluate.run import RunConfig, triangulation_label
 from ibr.camera import Camera
 from ibr.cubemap import face_directions
 from ibr.errors import InputError

@@ -12,13 +12,13 @@ import warnings
 import numpy as np
 import pytest
 
-from harness.cache import ENV_VAR, STALE_TEMP_S, Cache, CacheWarning, cache_key
+from harness.render.cache import ENV_VAR, STALE_TEMP_S, Cache, CacheWarning, cache_key
 from harness.errors import UserError
-from harness.render import effective_settings, effective_spp, render_node, render_truth
-from harness.spec import load_scene
+from harness.render.mitsuba import effective_settings, effective_spp, render_node, render_truth
+from harness.scene.spec import load_scene
 from ibr.camera import Camera
 from ibr.node import read_channels, write_exr_atomic
-from tests.harness.scenes import markers_xml, write_scene
+from tests.harness.scene.builtin import markers_xml, write_scene
 
 C = (0.1, 0.2, -0.3)
 
@@ -115,7 +115,7 @@ def test_default_folder_honours_the_environment(tmp_path, monkeypatch):
 
 
 def test_scene_hash_follows_referenced_file_contents(tmp_path):
-    from harness.render import scene_hash
+    from harness.render.mitsuba import scene_hash
 
     mesh = '<shape type="ply"><string name="filename" value="meshes/m.ply"/></shape>'
     spec = load_scene(write_scene(tmp_path, markers_xml(C) + mesh, nodes=[C]))

@@ -11,11 +11,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from harness.cache import Cache
+from harness.render.cache import Cache
 from harness.cli import main
 from ibr.node import read_channels
 from tests.harness.cli_helpers import run_cli
-from tests.harness.scenes import NODES, PATHS, markers_xml, room_xml, write_scene
+from tests.harness.scene.builtin import NODES, PATHS, markers_xml, room_xml, write_scene
 
 pytestmark = pytest.mark.slow  # every test runs an ibr-harness command, most of them render
 
@@ -97,7 +97,7 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(case, tmp_path, capsys,
 
 
 def test_scenes_lists_every_builtin(capsys):
-    from harness.spec import builtin_names
+    from harness.scene.spec import builtin_names
 
     rc, out, err = run_cli(capsys, "scenes")
     assert rc == 0, err
@@ -209,12 +209,12 @@ def test_top_level_help_loads_no_subcommand_module():
     proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
     assert "usage: ibr-harness" in proc.stdout and "bench" in proc.stdout
-    assert proc.stdout.strip().splitlines()[-1] == "['harness.cli', 'harness.workers']"
+    assert proc.stdout.strip().splitlines()[-1] == "['harness.cli', 'harness.processes']"
 
 
 def test_bench_takes_any_path_of_the_scene(tmp_path, capsys):
-    from harness.bench import full_plan, on_path, quick_plan
-    from harness.spec import load_scene
+    from harness.measure.bench import full_plan, on_path, quick_plan
+    from harness.scene.spec import load_scene
 
     spheres = load_scene("spheres")
     assert on_path(full_plan(), spheres, None).path == spheres.paths[0].name  # it has no path named paper

@@ -16,12 +16,12 @@ import numpy as np
 import pytest
 from distributed.diagnostics.plugin import SchedulerPlugin
 
-from harness import cluster
-from harness.cache import Cache
+from harness.render import cluster
+from harness.render.cache import Cache
 from harness.errors import UserError
-from harness.scenefile import content_hash, scene_files
-from harness.spec import SCENES_DIR, load_scene
-from harness.variant import FALLBACK, GPU, ORDER, PREFERRED, renders, resolve_variant
+from harness.scene.files import content_hash, scene_files
+from harness.scene.spec import SCENES_DIR, load_scene
+from harness.render.variant import FALLBACK, GPU, ORDER, PREFERRED, renders, resolve_variant
 from ibr.exr import read_channels
 from tests.harness.cli_helpers import run_cli
 
@@ -86,7 +86,7 @@ def _assert_identical(folder: Path, expected: Path) -> int:
 
 def _worker_state() -> tuple[list[str], list[str]]:
     """On a worker: the scene hashes it unpacked, and those it loaded into Mitsuba."""
-    from harness import render
+    from harness.render import mitsuba as render
 
     return sorted(cluster._UNPACKED), sorted({h for h, _ in render._SCENES})
 
@@ -196,9 +196,9 @@ def test_an_unreachable_scheduler_is_one_line_exit_2(mitsuba_variant, tmp_path, 
 
 
 def test_every_render_of_a_run_is_a_task(workers, mitsuba_variant, tmp_path):
-    from harness.evaluate import RunConfig, evaluate
-    from harness.render import effective_settings
-    from harness.spec import with_settings
+    from harness.evaluate.run import RunConfig, evaluate
+    from harness.render.mitsuba import effective_settings
+    from harness.scene.spec import with_settings
 
     spec = effective_settings(with_settings(load_scene("torus"), face_resolution=32, spp=4), variant=mitsuba_variant)
     path, config = spec.path("short"), RunConfig(strategies=("mesh_layering",), workers=0, noise_frames=2)
@@ -247,7 +247,7 @@ def test_the_probe_picks_cuda_where_it_renders_else_llvm():
 
 
 def test_a_probe_started_early_is_waited_for_and_answers_as_a_fresh_one(monkeypatch):
-    from harness import variant
+    from harness.render import variant
 
     fresh = {v: renders(v) for v in ORDER}
     monkeypatch.setattr(variant, "_probed", {})

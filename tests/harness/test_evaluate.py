@@ -5,16 +5,16 @@ import json
 import numpy as np
 import pytest
 
-from harness import metrics
-from harness.cache import Cache
-from harness.evaluate import REFERENCE, RunConfig, ScoreJob, evaluate, score_frame
-from harness.regions import CLASSES, REGIONS, Regions
-from harness.spec import with_settings
+from harness.score import metrics
+from harness.render.cache import Cache
+from harness.evaluate.run import REFERENCE, RunConfig, ScoreJob, evaluate, score_frame
+from harness.score.regions import CLASSES, REGIONS, Regions
+from harness.scene.spec import with_settings
 from harness.errors import UserError
-from harness.gate import Tolerances, compare
-from harness.metrics import Value
-from harness.spec import load_scene
-from harness.store import read_json, to_document, write_json
+from harness.outputs.gate import Tolerances, compare
+from harness.score.metrics import Value
+from harness.scene.spec import load_scene
+from harness.outputs.store import read_json, to_document, write_json
 from ibr.cubemap import unfold
 from ibr.merge import STRATEGIES
 
@@ -197,8 +197,8 @@ def test_single_node_tears_are_each_node_drawn_alone(small_run, mitsuba_variant)
     view taken from it equals the one-node synthesizer's own."""
     import dataclasses
 
-    from harness import evaluate as ev
-    from harness.render import needed_faces, render_node, render_truth
+    from harness.evaluate import run as ev
+    from harness.render.mitsuba import needed_faces, render_node, render_truth
     from ibr.gl import get_context
     from ibr.merge import STRATEGIES, MergeOptions, Synthesizer
     from ibr.reproject import COVERAGE_REAL
@@ -228,8 +228,8 @@ def test_single_node_tears_are_each_node_drawn_alone(small_run, mitsuba_variant)
 def test_a_warm_run_takes_its_regions_and_truth_frames_from_the_cache(mitsuba_variant, tmp_path, monkeypatch):
     """The first run renders every truth frame (and the noise floor's second seeds) in its truth pass and
     classifies every frame; a second run on that cache renders and classifies nothing, with equal results."""
-    from harness import evaluate as ev
-    from harness import render as rn
+    from harness.evaluate import run as ev
+    from harness.render import mitsuba as rn
 
     spec = with_settings(load_scene("spheres"), face_resolution=16, spp=4)
     cache = Cache(tmp_path / "cache")

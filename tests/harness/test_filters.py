@@ -1,12 +1,12 @@
-"""`harness.filters`: the compiled separable correlations against scipy.ndimage and a direct sum."""
+"""`harness.score.filters`: the compiled separable correlations against scipy.ndimage and a direct sum."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 from scipy import ndimage
 
-from harness import filters
-from harness.metrics import SSIM_SIGMA, _SSIM_KERNEL
+from harness.score import filters
+from harness.score.metrics import SSIM_SIGMA, _SSIM_KERNEL
 
 
 @pytest.mark.parametrize("shape", [(9, 256, 256), (3, 7, 9), (2, 37, 300), (1, 6, 6), (1, 3, 40)])

@@ -1,4 +1,4 @@
-"""`harness.flip` equals NVIDIA's flip-evaluator (the independent implementation) to float32 rounding.
+"""`harness.score.flip` equals NVIDIA's flip-evaluator (the independent implementation) to float32 rounding.
 
 Tolerance: both compute in float32, in different orders (flip-evaluator sums each filter tap by tap, we through
 BLAS). Away from zero they agree to a few float32 units; near zero the HyAB distance of two colours a few units
@@ -9,8 +9,8 @@ apart goes through ``** 0.7`` (infinite slope at 0), so a pixel whose true error
 import numpy as np
 import pytest
 
-from harness import flip
-from harness.metrics import FLIP_RADIUS
+from harness.score import flip
+from harness.score.metrics import FLIP_RADIUS
 
 PIXEL_TOL, MEAN_TOL = 1e-4, 1e-6
 

@@ -1,4 +1,4 @@
-"""`harness.floor`: the reprojection-against-floor measurement, its analytic node and its floor draw."""
+"""`harness.measure.raster_floor`: the reprojection-against-floor measurement, its analytic node and its floor draw."""
 from __future__ import annotations
 
 import math
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from harness.errors import UserError
-from harness.floor import FloorDraw, measure_floor, path_cameras, room_mesh, room_node
+from harness.measure.raster_floor import FloorDraw, measure_floor, path_cameras, room_mesh, room_node
 from ibr.cubemap import face_directions
 from ibr.gl import renderer_name
 from ibr.reproject import COVERAGE_NONE, GpuNode, render

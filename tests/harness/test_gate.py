@@ -1,6 +1,6 @@
 """The regression gate: exit 0 comparable and not worse, 1 only comparable and worse, 2 anything else.
 
-Most tests call `harness.gate` on small documents; the ``check`` tests at the end run a tiny real
+Most tests call `harness.outputs.gate` on small documents; the ``check`` tests at the end run a tiny real
 scene (16 px faces, 4 spp, two strategies) through `harness.cli.main`.
 """
 from __future__ import annotations
@@ -13,10 +13,10 @@ from pathlib import Path
 
 import pytest
 
-from harness import gate
+from harness.outputs import gate
 from harness.cli import build_parser, main
 from harness.errors import UserError
-from harness.outputs import check_file
+from harness.outputs.folders import check_file
 from tests.harness.cli_helpers import run_cli
 
 REPO = Path(__file__).resolve().parents[2]

@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from harness.cache import Cache
-from harness.metrics import psnr, ssim, to_display
-from harness.render import render_node, render_truth
-from harness.spec import load_scene
+from harness.render.cache import Cache
+from harness.score.metrics import psnr, ssim, to_display
+from harness.render.mitsuba import render_node, render_truth
+from harness.scene.spec import load_scene
 from ibr.cubemap import direction_to_face
 from ibr.reproject import COVERAGE_REAL, GpuNode, render
 from ibr.triangulate import triangulate

@@ -1,4 +1,4 @@
-"""harness.handoff (arrays to worker processes through shared memory) and harness.workers' memory setting, in
+"""harness.evaluate.handoff (arrays to worker processes through shared memory) and harness.processes' memory setting, in
 real spawned worker processes."""
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from harness.handoff import Handoff, SharedArrays
-from harness.workers import tied_pool
+from harness.evaluate.handoff import Handoff, SharedArrays
+from harness.processes import tied_pool
 
 
 def _read_in_worker(arrays: SharedArrays) -> tuple[list[np.ndarray], list[int], bool]:
@@ -52,7 +52,7 @@ def test_a_job_beyond_the_slots_is_our_bug_not_a_wait():
 
 _IN_HEAP = """
 import numpy as np
-from harness.workers import keep_freed_memory
+from harness.processes import keep_freed_memory
 if {keep}:
     keep_freed_memory()
 def in_heap(a):

@@ -10,12 +10,12 @@ import pytest
 from PIL import Image
 
 from harness.cli import main
-from harness.images import face_wireframe
-from harness.metrics import psnr, to_display
-from harness.regions import CLASSES, Regions
-from harness.render import read_frame
-from harness.report import region_image
-from harness.store import CSV_COLUMNS
+from harness.outputs.images import face_wireframe
+from harness.score.metrics import psnr, to_display
+from harness.score.regions import CLASSES, Regions
+from harness.render.mitsuba import read_frame
+from harness.outputs.report import region_image
+from harness.outputs.store import CSV_COLUMNS
 from ibr.cubemap import AXIS, direction_to_face
 from ibr.exr import read_channels
 from ibr.triangulate import triangulate

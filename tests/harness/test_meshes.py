@@ -1,4 +1,4 @@
-"""harness.meshes: triangulated nodes in the render cache, read back exactly and checked like every entry."""
+"""harness.render.meshes: triangulated nodes in the render cache, read back exactly and checked like every entry."""
 from __future__ import annotations
 
 import dataclasses
@@ -7,16 +7,16 @@ import warnings
 import numpy as np
 import pytest
 
-from harness import meshes
-from harness.cache import Cache, CacheWarning
-from harness.floor import room_node
+from harness.render import meshes
+from harness.render.cache import Cache, CacheWarning
+from harness.measure.raster_floor import room_node
 from ibr.mesh import mesh_arrays
 from ibr.triangulate import triangulate
 
 
 @pytest.fixture(scope="module")
 def node():
-    """The analytic room with its sphere (`harness.floor.room_node`): silhouettes, tears, no renderer."""
+    """The analytic room with its sphere (`harness.measure.raster_floor.room_node`): silhouettes, tears, no renderer."""
     return room_node(33)
 
 

@@ -1,10 +1,10 @@
-"""Metrics agree with scikit-image and flip-evaluator called directly on the same arrays (`harness.flip`'s own
+"""Metrics agree with scikit-image and flip-evaluator called directly on the same arrays (`harness.score.flip`'s own
 tests compare the FLIP maps)."""
 import numpy as np
 import pytest
 from skimage.metrics import peak_signal_noise_ratio, structural_similarity
 
-from harness import metrics
+from harness.score import metrics
 
 
 @pytest.fixture

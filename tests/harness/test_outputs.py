@@ -12,10 +12,10 @@ import pytest
 
 from harness.cli import main
 from harness.errors import UserError
-from harness.cache import ENV_VAR, Cache
-from harness.outputs import COMMITTED_BASELINES, OutputDir, check_folder, default_out
+from harness.render.cache import ENV_VAR, Cache
+from harness.outputs.folders import COMMITTED_BASELINES, OutputDir, check_folder, default_out
 from tests.harness.cli_helpers import run_cli
-from tests.harness.scenes import NODES, PATHS, room_xml, write_scene
+from tests.harness.scene.builtin import NODES, PATHS, room_xml, write_scene
 
 REPO = Path(__file__).resolve().parents[2]
 READ_ONLY = Path("/sys/ibr-harness-out")
@@ -65,12 +65,12 @@ def full_disk(tmp_path):
 @pytest.fixture()
 def no_work(monkeypatch):
     """Fails the test if the command gets as far as choosing a Mitsuba variant (the first real work)."""
-    import harness.variant
+    import harness.render.variant
 
     def started(*args, **kwargs):
         raise AssertionError("the command started work before its checks failed")
 
-    monkeypatch.setattr(harness.variant, "resolve_variant", started)
+    monkeypatch.setattr(harness.render.variant, "resolve_variant", started)
 
 
 def _folders(tmp_path, full_disk) -> dict:
@@ -106,20 +106,20 @@ def test_sizes_beyond_memory_fail_before_any_work(command, tmp_path, capsys, no_
 
 
 def test_a_bug_keeps_its_traceback_while_bad_input_is_one_line(monkeypatch, capsys):
-    import harness.spec
+    import harness.scene.spec
     from ibr.errors import InputError
 
     def broken(*args, **kwargs):
         raise ValueError("an internal bug")
 
-    monkeypatch.setattr(harness.spec, "builtin_names", broken)
+    monkeypatch.setattr(harness.scene.spec, "builtin_names", broken)
     with pytest.raises(ValueError, match="an internal bug"):
         main(["scenes"])
 
     def bad_file(*args, **kwargs):
         raise InputError("x.exr: not a readable OpenEXR file; re-render it")
 
-    monkeypatch.setattr(harness.spec, "builtin_names", bad_file)
+    monkeypatch.setattr(harness.scene.spec, "builtin_names", bad_file)
     assert main(["scenes"]) == 2
     assert capsys.readouterr().err == "ibr-harness: error: x.exr: not a readable OpenEXR file; re-render it\n"
 

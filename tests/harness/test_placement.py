@@ -11,12 +11,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from harness.candidates import PlacementSettings, build_model
-from harness.placed_toml import load_for_placement, mitsuba_reference
-from harness.placement import Goal, evenly_spaced, place
-from harness.spec import load_scene
+from harness.placement.candidates import PlacementSettings, build_model
+from harness.placement.scene_toml import load_for_placement, mitsuba_reference
+from harness.placement.select import Goal, evenly_spaced, place
+from harness.scene.spec import load_scene
 from tests.harness.cli_helpers import run_cli
-from tests.harness.scenes import (AROUND_PATH, BEHIND, BESIDE_BOXES, NODES, PATHS, ROOM, WALL_BOX,
+from tests.harness.scene.builtin import (AROUND_PATH, BEHIND, BESIDE_BOXES, NODES, PATHS, ROOM, WALL_BOX,
                                   around_wall_scene, beside_boxes_scene, room_xml, write_scene)
 
 SMALL = PlacementSettings(face_size=16, frame_size=16, stations=8)
@@ -75,7 +75,7 @@ def test_more_nodes_never_predict_less_and_greedy_keeps_its_guarantee(beside):
     # brute force over every pair: greedy with ties and refinement stays within (1 - 1/e) minus the slack
     w, pw = model.weight, model.point_weight
     best = max(float(pw @ np.maximum(w[a], w[b])) for a, b in itertools.combinations(range(len(w)), 2))
-    from harness.placement import TIE_SLACK
+    from harness.placement.select import TIE_SLACK
 
     assert objective[1] >= (1 - 1 / math.e) * best - 2 * TIE_SLACK
     assert objective[1] <= best + 1e-9
@@ -96,14 +96,14 @@ def test_placed_nodes_see_behind_the_wall_the_path_walks_around(tmp_path, mitsub
     last = model.samples.frames >= 2 * AROUND_PATH["frames"] // 3
     assert np.min(np.array(chosen.frame_coverage)[last]) > 0.9
     # one node in front of the wall, where the path starts, leaves those frames largely unseen
-    from harness.placement import predict
+    from harness.placement.select import predict
 
     front = predict(spec, model, [AROUND_PATH["keys"][0][0]], variant=mitsuba_variant)
     assert np.mean(np.array(front.frame_coverage)[last]) < np.mean(np.array(chosen.frame_coverage)[last]) - 0.1
 
 
 def test_evenly_spaced_nodes_split_the_walk_by_arc_length():
-    from harness.spec import Key, PathSpec
+    from harness.scene.spec import Key, PathSpec
 
     keys = (Key((0.0, 0.0, 0.0), (0.0, 0.0, -1.0)), Key((4.0, 0.0, 0.0), (4.0, 0.0, -1.0)))
     path = PathSpec("p", 5, 60.0, (8, 8), keys)
@@ -230,7 +230,7 @@ def test_a_scene_without_nodes_can_be_placed_for(tmp_path):
 
 
 def test_drawn_nodes_follow_the_runs_nearest_node_rule():
-    from harness.placement import drawn_nodes
+    from harness.placement.select import drawn_nodes
     from ibr.navigate import nearest_nodes
 
     rng = np.random.default_rng(3)

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from harness import bench
+from harness.measure import bench
 from ibr import strategies
 from ibr.strategies import registry_scope
 from tests.harness.cli_helpers import run_cli

@@ -5,12 +5,12 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from harness.cache import Cache
-from harness.regions import CLASSES, CODES, REGIONS, Regions, classify, code_sums
-from harness.render import render_node, render_truth
-from harness.spec import load_scene
+from harness.render.cache import Cache
+from harness.score.regions import CLASSES, CODES, REGIONS, Regions, classify, code_sums
+from harness.render.mitsuba import render_node, render_truth
+from harness.scene.spec import load_scene
 from ibr.camera import Camera
-from tests.harness.scenes import emitter, room_xml, write_scene
+from tests.harness.scene.builtin import emitter, room_xml, write_scene
 from tests.ibr.open_room import BOX, NODE, band, box_node, exactly_visible, truth_points
 
 SIDE_NODE = (0.7, -0.3, 2.4)
@@ -65,8 +65,8 @@ def test_regions_reject_a_frame_of_another_size_and_unknown_names():
 def test_regions_survive_the_cache_and_damage_is_named(tmp_path):
     """A frame's regions through a cache entry come back equal; an entry whose codes are not classes fails its
     check (re-classified, not used); the key follows the nodes' contents."""
-    from harness import regions as rc
-    from harness.cache import Expect, cache_key
+    from harness.score import regions as rc
+    from harness.render.cache import Expect, cache_key
 
     nodes = [box_node(64), box_node(64, SIDE_NODE)]
     depth, hit, normal, _, _ = truth_points(CAMERA)

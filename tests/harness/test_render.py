@@ -4,16 +4,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from harness.cache import Cache
+from harness.render.cache import Cache
 from harness.errors import UserError
-from harness.render import (Frame, needed_faces, read_frame, render_node, render_truth, scene_hash,
+from harness.render.mitsuba import (Frame, needed_faces, read_frame, render_node, render_truth, scene_hash,
                             validate_nodes, write_frame)
-from harness.spec import load_scene
+from harness.scene.spec import load_scene
 from ibr.camera import Camera
 from ibr.cubemap import AXIS, FACE_NAMES, RIGHT, UP, direction_to_face, face_directions
 from ibr.node import read_node, write_node
 from ibr.tol import tol
-from tests.harness.scenes import WALL_RADIANCE, emitter, markers_xml, room_depth, room_xml, write_scene, xml_vec
+from tests.harness.scene.builtin import WALL_RADIANCE, emitter, markers_xml, room_depth, room_xml, write_scene, xml_vec
 from tests.ibr.synthetic import cubic_room_node
 from tests.images import dump_images
 
@@ -217,7 +217,7 @@ _LIT_BOXES = ('<shape type="rectangle"><transform name="to_world"><scale value="
 def test_direct_drops_bsdf_samples_only_where_they_add_nothing(tmp_path, mitsuba_variant, lights, delta):
     # With delta lights alone a BSDF-sampled ray hits no emitter: the image without those samples must equal
     # Mitsuba's default `direct` bit for bit. An area light or an environment is found by them: kept.
-    from harness.render import _integrator, _load, _render
+    from harness.render.mitsuba import _integrator, _load, _render
 
     spec = load_scene(write_scene(tmp_path, _LIT_BOXES + lights, nodes=[(0.0, 0.0, 0.0)], spp=16))
     loaded = _load(spec, mitsuba_variant)

@@ -10,13 +10,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from harness import report
-from harness.metrics import Value
-from harness.regions import CLASSES, REGIONS, Regions
-from harness.results import (Budget, BudgetShare, FaceWireframe, FrameScore, NodeSummary, NoiseFloor, PixelComparison,
+from harness.outputs import report
+from harness.score.metrics import Value
+from harness.score.regions import CLASSES, REGIONS, Regions
+from harness.evaluate.results import (Budget, BudgetShare, FaceWireframe, FrameScore, NodeSummary, NoiseFloor, PixelComparison,
                              Provenance, RegionResult, RegionScore, RunResult, SecondNode, StrategyImages,
                              StrategyResult, Strip)
-from harness.stats import mean_ci, paired
+from harness.score.stats import mean_ci, paired
 from ibr.camera import Camera
 from ibr.cubemap import FACE_NAMES, unfold
 from ibr.merge import PAPER_STRATEGIES
@@ -543,7 +543,7 @@ def test_place_labels_keeps_labels_apart():
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from harness.html import place_labels
+    from harness.outputs.html import place_labels
 
     # a Pareto front's crowded corner: six points a few pixels apart, long labels
     points = [(1.0 + 0.02 * k, 30.0 + 0.03 * k) for k in range(6)]

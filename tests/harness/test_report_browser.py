@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from harness.cli import main
-from harness.report import SECTIONS
+from harness.outputs.report import SECTIONS
 from tests.harness.browser import CHROMIUM, MISSING, dom_after_scripts, screenshot
 
 pytestmark = pytest.mark.skipif(CHROMIUM is None, reason=MISSING)

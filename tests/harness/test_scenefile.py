@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 from harness.errors import UserError
-from harness.render import NEAR_CLIP_REL, referenced_files, scene_bounds, scene_hash, validate_path
-from harness.scenefile import FLOAT32_SPACING_REL, PrecisionWarning
-from harness.scenes import _torus_ply
-from harness.spec import load_scene
-from tests.harness.scenes import room_xml, write_scene
+from harness.render.mitsuba import NEAR_CLIP_REL, referenced_files, scene_bounds, scene_hash, validate_path
+from harness.scene.files import FLOAT32_SPACING_REL, PrecisionWarning
+from harness.scene.builtin import _torus_ply
+from harness.scene.spec import load_scene
+from tests.harness.scene.builtin import room_xml, write_scene
 
 SECRET = "SECRET-CONTENT-1234"
 
@@ -62,7 +62,7 @@ def test_a_file_rewritten_with_the_same_mtime_and_size_keeps_its_memo(tmp_path):
 
 
 def test_a_scene_is_walked_again_only_when_one_of_its_files_changes(tmp_path, monkeypatch):
-    from harness import scenefile
+    from harness.scene import files as scenefile
 
     (tmp_path / "inc.xml").write_text(scene_xml(ply_shape("a.ply")))
     for name in ("a.ply", "b.ply"):

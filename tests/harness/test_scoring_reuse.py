@@ -9,9 +9,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from harness import evaluate as ev
-from harness import metrics
-from harness.regions import Regions
+from harness.evaluate import run as ev
+from harness.score import metrics
+from harness.score.regions import Regions
 
 SSIM_TOL, FLIP_TOL = 1e-12, 1e-6
 
@@ -174,9 +174,9 @@ def _walk(a, b, where=""):
 
 def test_evaluate_metrics_are_unchanged_by_reuse(mitsuba_variant, tmp_path, monkeypatch):
     """A whole run on a tiny real scene: every metric but the timings equals the run without reuse."""
-    from harness.cache import Cache
-    from harness.spec import load_scene, with_settings
-    from harness.store import to_document
+    from harness.render.cache import Cache
+    from harness.scene.spec import load_scene, with_settings
+    from harness.outputs.store import to_document
 
     spec = with_settings(load_scene("spheres"), face_resolution=32, spp=4)
     cache = Cache(tmp_path / "cache")

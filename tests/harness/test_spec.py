@@ -6,10 +6,10 @@ import time
 
 import pytest
 
-from harness import spec as spec_mod
+from harness.scene import spec as spec_mod
 from harness.cli import main
 from harness.errors import UserError
-from harness.spec import (MAX_FRAMES, MAX_RESOLUTION, MAX_SEED, PathSpec, RenderSettings, builtin_names,
+from harness.scene.spec import (MAX_FRAMES, MAX_RESOLUTION, MAX_SEED, PathSpec, RenderSettings, builtin_names,
                           load_scene, parse_scene, plain_name)
 
 BASE = {

@@ -6,7 +6,7 @@ import pytest
 from numpy.testing import assert_allclose
 from scipy import stats as sps
 
-from harness.stats import EQUIVALENCE_DB, INCONCLUSIVE, TIED, UNBOUNDED, mean_ci, paired
+from harness.score.stats import EQUIVALENCE_DB, INCONCLUSIVE, TIED, UNBOUNDED, mean_ci, paired
 
 
 def test_interval_matches_scipy():

@@ -6,9 +6,9 @@ import json
 import numpy as np
 import pytest
 
-from harness import stress
+from harness.measure import stress
 from harness.cli import main
-from harness.stress import InvarianceCase, RejectCase, Scene, cast, cast_node, cast_view
+from harness.measure.stress import InvarianceCase, RejectCase, Scene, cast, cast_node, cast_view
 from ibr.camera import Camera
 from ibr.triangulate import DEFAULT_METHOD, triangulate
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from harness.errors import UserError
-from harness.spec import BUILTIN_SUITE, SCENES_DIR, builtin_names
+from harness.scene.spec import BUILTIN_SUITE, SCENES_DIR, builtin_names
 from harness.suite import Outcome, Suite, SuiteResult, SuiteRun, load_suite, parse_suite
 from ibr.merge import STRATEGIES
 from tests.harness.cli_helpers import run_cli

@@ -8,7 +8,7 @@ import pytest
 from PIL import Image
 
 import ibr
-from harness import metrics
+from harness.score import metrics
 from ibr.display import display_values, display_values_reusing, quantize
 from ibr.errors import InputError
 

@@ -21,7 +21,7 @@ VIEW = 64  # output size of the synthesized views
 
 
 def _small(name: str):
-    from harness.spec import load_scene
+    from harness.scene.spec import load_scene
 
     spec = load_scene(name)
     return dataclasses.replace(spec, render=dataclasses.replace(spec.render, face_resolution=FACE, spp=4))
@@ -33,8 +33,8 @@ def _resized(cam: Camera) -> Camera:
 
 def _rendered(name: str, variant: str):
     """A built-in scene's nodes at test size, rendered once per module, and their meshes."""
-    from harness.cache import Cache
-    from harness.render import render_node
+    from harness.render.cache import Cache
+    from harness.render.mitsuba import render_node
 
     spec = _small(name)
     nodes = [render_node(spec, k, variant=variant, cache=Cache(None)) for k in range(len(spec.nodes))]
@@ -86,8 +86,8 @@ def _coverage(view, truth_hit: np.ndarray) -> float:
 
 @pytest.mark.slow
 def test_two_nodes_cover_what_each_misses(gl_ctx, mitsuba_variant, spheres):
-    from harness.cache import Cache
-    from harness.render import render_truth
+    from harness.render.cache import Cache
+    from harness.render.mitsuba import render_truth
 
     spec, nodes, meshes = spheres
     path = spec.path("default")

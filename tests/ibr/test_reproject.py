@@ -371,9 +371,9 @@ def test_rendered_node_is_reproduced_at_its_centre(gl_ctx, mitsuba_variant):
     """The same exactness on a Mitsuba node of the built-in `spheres` scene (open sky: background)."""
     import dataclasses
 
-    from harness.cache import Cache
-    from harness.render import render_node
-    from harness.spec import load_scene
+    from harness.render.cache import Cache
+    from harness.render.mitsuba import render_node
+    from harness.scene.spec import load_scene
 
     spec = load_scene("spheres")
     spec = dataclasses.replace(spec, render=dataclasses.replace(spec.render, face_resolution=32, spp=4))

@@ -196,12 +196,12 @@ def _assert_same(a, b, where: str) -> None:
 
 @pytest.mark.slow
 def test_run_metrics_equal_the_per_strategy_path(gl_ctx, mitsuba_variant, tmp_path, monkeypatch):
-    """harness.evaluate on spheres/short, shared rasterization against `render` per strategy: every
+    """harness.evaluate.run on spheres/short, shared rasterization against `render` per strategy: every
     metric, image and count per strategy identical, timings aside."""
-    from harness.cache import Cache
-    from harness.evaluate import RunConfig, evaluate
-    from harness.spec import load_scene, with_settings
-    from harness.store import to_document
+    from harness.render.cache import Cache
+    from harness.evaluate.run import RunConfig, evaluate
+    from harness.scene.spec import load_scene, with_settings
+    from harness.outputs.store import to_document
 
     spec = with_settings(load_scene("spheres"), face_resolution=16, spp=4)
     cache = Cache(tmp_path / "cache")
