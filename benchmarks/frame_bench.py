@@ -34,7 +34,7 @@ from harness.processes import keep_freed_memory  # noqa: E402
 keep_freed_memory()  # as the run's processes
 from harness.evaluate import run as ev  # noqa: E402
 from harness.render.cache import Cache  # noqa: E402
-from harness.score.regions import node_digest  # noqa: E402
+from harness.render.cache import node_digest  # noqa: E402
 from harness.render.mitsuba import effective_settings  # noqa: E402
 from harness.scene.spec import load_scene  # noqa: E402
 from harness.render.variant import resolve_variant  # noqa: E402

@@ -32,7 +32,7 @@ sys.path.insert(0, str(ROOT))
 def _jobs(scene: str, path: str, cache: Path | None, step: int) -> list:
     from harness.evaluate import run as ev
     from harness.render.cache import Cache
-    from harness.score.regions import node_digest
+    from harness.render.cache import node_digest
     from harness.render.mitsuba import effective_settings
     from harness.scene.spec import load_scene
     from harness.render.variant import resolve_variant

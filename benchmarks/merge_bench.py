@@ -43,7 +43,7 @@ from ibr.gl import get_context, renderer_name  # noqa: E402
 from ibr.merge import PAPER_STRATEGIES, STRATEGIES, MergeOptions, Synthesizer  # noqa: E402
 from ibr.node import read_node  # noqa: E402
 from ibr.strategies import PAPER_FPS  # noqa: E402
-from ibr.triangulate import triangulate  # noqa: E402
+from ibr.triangulation import triangulate  # noqa: E402
 
 UNRESTRICTED = "mesh_layering (restrict_secondary=False)"
 TARGET_FPS, TARGET_RATIO = 60.0, 1.5

@@ -50,7 +50,7 @@ from ibr.cubemap import direction_to_face  # noqa: E402
 from ibr.gl import get_context, renderer_name  # noqa: E402
 from ibr.merge import MergeOptions, Synthesizer  # noqa: E402
 from ibr.node import Node  # noqa: E402
-from ibr.triangulate import triangulate  # noqa: E402
+from ibr.triangulation import triangulate  # noqa: E402
 
 STRATEGIES = ("mesh_layering", "positional_weighted")
 """The strategies compared with the lookup (the issue's node-centre test)."""

@@ -197,7 +197,7 @@ def _walk_uploads(spec: SceneSpec, path: PathSpec, centers, *, variant: str, cac
     """Per strategy, the uploads of a fresh `ibr.merge.Synthesizer` (its working set) rendering every frame."""
     from ibr.gl import get_context
     from ibr.merge import Synthesizer
-    from ibr.triangulate import triangulate
+    from ibr.triangulation import triangulate
 
     placed = replace(spec, nodes=tuple(tuple(float(x) for x in c) for c in centers))
     nodes = [render_node(placed, k, variant=variant, cache=cache) for k in range(len(centers))]

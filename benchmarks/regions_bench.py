@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from harness.score import regions as rg
-from harness.render.cache import Cache, Expect, cache_key
+from harness.render.cache import Cache, Expect, cache_key, node_digest
 from harness.score.regions import classify
 from harness.render.mitsuba import needed_faces, render_node, render_truth
 from harness.scene.spec import load_scene
@@ -44,7 +44,7 @@ def main(argv=None) -> int:
     nodes = [render_node(spec, k, faces=f, variant=variant, cache=cache)
              for k, f in enumerate(needed_faces(spec, path, variant=variant))]
     ms, read_ms = [], []
-    digests = [rg.node_digest(n) for n in nodes]
+    digests = [node_digest(n) for n in nodes]
     with tempfile.TemporaryDirectory() as tmp:
         store = Cache(tmp)
         for i in range(0, path.frames, args.stride):

@@ -33,7 +33,7 @@ from ibr.camera import Camera  # noqa: E402
 from ibr.gl import get_context, renderer_name  # noqa: E402
 from ibr.node import read_node  # noqa: E402
 from ibr.reproject import GpuNode, render  # noqa: E402
-from ibr.triangulate import triangulate  # noqa: E402
+from ibr.triangulation import triangulate  # noqa: E402
 
 
 def load_node(path: Path | None):

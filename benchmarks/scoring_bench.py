@@ -40,7 +40,7 @@ from harness.evaluate import run as ev  # noqa: E402
 from harness import metrics  # noqa: E402
 from harness.score import flip
 from harness.render.cache import Cache  # noqa: E402
-from harness.score.regions import node_digest  # noqa: E402
+from harness.render.cache import node_digest  # noqa: E402
 from harness.scene.spec import load_scene  # noqa: E402
 from harness.render.variant import resolve_variant  # noqa: E402
 from ibr.gl import get_context  # noqa: E402

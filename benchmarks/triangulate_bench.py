@@ -24,10 +24,10 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from ibr.node import read_node  # noqa: E402
-from ibr.triangulate import METHODS, triangulate  # noqa: E402
+from ibr.triangulation import METHODS, triangulate  # noqa: E402
 
 BOUNDS = (0.05, 0.1, 0.25, 0.5, 1.0, 2.0, 4.0)
-"""Error bounds swept (px of reprojection error, see ibr.triangulate)."""
+"""Error bounds swept (px of reprojection error, see ibr.triangulation)."""
 
 
 def synthetic_nodes(size: int) -> dict:

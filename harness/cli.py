@@ -201,7 +201,7 @@ def _add_evaluation(p: argparse.ArgumentParser) -> None:
     from dataclasses import fields
 
     from harness.evaluate.run import ERROR_SPACES, RunConfig
-    from ibr.triangulate import METHODS
+    from ibr.triangulation import METHODS
 
     default = {f.name: f.default for f in fields(RunConfig)}
     p.add_argument("--path", default=None, help="camera path (default: the scene's first)")
@@ -442,7 +442,7 @@ def cmd_stress(args) -> int:
 
 def _add_stress(sub) -> None:
     p = sub.add_parser("stress", help="numerical stress cases (scale, distance, degenerate input, ...)")
-    from ibr.triangulate import DEFAULT_METHOD, METHODS  # after add_parser: `_Outline` stops there
+    from ibr.triangulation import DEFAULT_METHOD, METHODS  # after add_parser: `_Outline` stops there
 
     p.add_argument("--out", type=Path, default=None, help="output folder (default: ./reports/stress/ under the current folder)")
     p.add_argument("--quick", action="store_true", help="the reduced sizes the test suite runs")

@@ -7,18 +7,13 @@ your own with `register_strategy` or `load_plugin`), or several strategies from 
 (`Synthesizer.render_many`, `Synthesizer.render_frame`); `to_display` and `save_png` turn its colour into
 a PNG.
 """
-from ibr.camera import Camera
-from ibr.display import save_png, to_display
-from ibr.gl import get_context
-from ibr.merge import FrameViews, MergeOptions, Synthesizer, View
-from ibr.node import Node, read_node, write_node
-from ibr.strategies import Strategy, WeightParams, load_plugin
-from ibr.strategies import get as get_strategy
-from ibr.strategies import names as strategy_names
-from ibr.strategies import register as register_strategy
-from ibr.tol import tol
-from ibr.triangulate import triangulate
+from ibr.lazy import attach
 
-__all__ = ["Camera", "FrameViews", "MergeOptions", "Node", "Strategy", "Synthesizer", "View", "WeightParams", "get_context",
-           "get_strategy", "load_plugin", "read_node", "register_strategy", "save_png", "strategy_names",
-           "to_display", "tol", "triangulate", "write_node"]
+__getattr__, __dir__, __all__ = attach(__name__, {
+    "Camera": "camera:Camera", "FrameViews": "merge:FrameViews", "MergeOptions": "merge:MergeOptions",
+    "Node": "node:Node", "Strategy": "strategies:Strategy", "Synthesizer": "merge:Synthesizer", "View": "merge:View",
+    "WeightParams": "strategies:WeightParams", "get_context": "gl:get_context", "get_strategy": "strategies:get",
+    "load_plugin": "strategies:load_plugin", "read_node": "node:read_node", "register_strategy": "strategies:register",
+    "save_png": "display:save_png", "strategy_names": "strategies:names", "to_display": "display:to_display",
+    "tol": "tolerances:tol", "triangulate": "triangulation:triangulate", "write_node": "node:write_node",
+})

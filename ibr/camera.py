@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ibr.errors import InputError
-from ibr.tol import tol
+from ibr.tolerances import tol
 
 Vec3 = tuple[float, float, float]
 

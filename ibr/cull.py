@@ -14,7 +14,7 @@ import numpy as np
 
 from ibr.camera import Camera
 from ibr.cubemap import AXIS, RIGHT, UP
-from ibr.tol import tol
+from ibr.tolerances import tol
 
 _SIGNS = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], dtype=np.float64)
 

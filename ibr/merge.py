@@ -62,7 +62,7 @@ from ibr.reproject import (COVERAGE_GLSL, COVERAGE_REAL, FULLSCREEN_VERTEX_SHADE
 from ibr.strategies import (FLAG_BACKGROUND, FLAG_TEAR, MAX_NODES, PAPER_STRATEGIES, SOURCES, STRATEGIES,  # noqa: F401
                             Strategy, WeightParams, compile_merge, registered)
 from ibr.strategies import get as get_strategy
-from ibr.tol import tol
+from ibr.tolerances import tol
 
 
 @dataclass(frozen=True)

@@ -54,7 +54,7 @@ class Mesh:
     stats: MeshStats
     """How the mesh was made and its measured error."""
     skirt: np.ndarray | None = None
-    """True for triangles with a skirt vertex (`ibr.triangulate.skirt_samples`: a background sample
+    """True for triangles with a skirt vertex (`ibr.triangulation.skirt_samples`: a background sample
     next to a silhouette, made geometry), bool (T,); None means none. Such a triangle may reach past
     the silhouette by up to a sample, so merging lets a nearer node's background outrank it."""
 

@@ -9,13 +9,13 @@ fragment shader divides by the axis component, which lands on the face in OpenEX
 (`ibr.cubemap`), and samples the face's layer of a 2D texture array. A fragment of a face's
 triangle looks into that face (its direction is a positive mix of the vertices'), so no fragment
 picks a face. From the node centre the lookup lands on texel centres, so the stored image is
-reproduced. On a cube edge (within `ibr.tol.NumericTolerances.face_tie_rel`) the lookup snaps
+reproduced. On a cube edge (within `ibr.tolerances.NumericTolerances.face_tie_rel`) the lookup snaps
 onto the border texels, which on every face hold the copy of the lowest-index face that holds data
 (`GpuNode`), the copy the mesh's shared vertices hold; triangles never read a skipped face's
 texels. A 2x2 pixel quad whose fragments fall on different faces by that rule samples the base
 level (no mip level means anything across an edge).
 
-Silhouettes against the background: the mesh's skirt (`ibr.triangulate.skirt_samples`) is drawn as
+Silhouettes against the background: the mesh's skirt (`ibr.triangulation.skirt_samples`) is drawn as
 geometry, so the background pass reprojects only the pure background samples (no hit neighbour),
 by direction, and never a silhouette's mixed colour.
 
@@ -67,8 +67,8 @@ from ibr.cull import visible_faces
 from ibr.gl import readback, release_framebuffer
 from ibr.mesh import Mesh
 from ibr.node import Node
-from ibr.tol import tol
-from ibr.triangulate import canonical_index, skirt_samples
+from ibr.tolerances import tol
+from ibr.triangulation import canonical_index, skirt_samples
 
 NEAR_FLOOR = 1e-6
 """Smallest near / far ratio: geometry nearer the eye than this fraction of far is clipped."""
@@ -565,7 +565,7 @@ class GpuNode:
     mesh : Mesh
         The node's triangulation (vertices relative to ``mesh.center``). Each face's triangles are
         textured from that face alone, so they must lie in its pyramid of directions (edges
-        included), as every face's own image-space triangulation (`ibr.triangulate`) does.
+        included), as every face's own image-space triangulation (`ibr.triangulation`) does.
     node : Node
         The node whose colour faces texture the mesh; its centre must be the mesh's.
     node_id : int

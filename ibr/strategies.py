@@ -53,7 +53,7 @@ import numpy as np
 
 from ibr.errors import InputError
 from ibr.reproject import COVERAGE_GLSL, FULLSCREEN_VERTEX_SHADER, glsl_constants
-from ibr.tol import tol
+from ibr.tolerances import tol
 
 if TYPE_CHECKING:
     from ibr.merge import MergeOptions

@@ -31,7 +31,7 @@ from ibr.cubemap import AXIS, RIGHT, UP
 from ibr.errors import InputError
 from ibr.jit import jit
 from ibr.node import Node
-from ibr.tol import tol
+from ibr.tolerances import tol
 
 def seen_margin(size: int) -> float:
     """Relative depth margin of `seen_by` for faces of ``size`` samples (see the module docstring)."""

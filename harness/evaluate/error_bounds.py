@@ -1,8 +1,8 @@
 """Triangulation bounds stated for the views a path takes, in view pixels.
 
-`ibr.triangulate.triangulate` bounds a mesh's error in *node* pixels: the shift ``f * b * |1/Z_mesh - 1/Z|``
+`ibr.triangulation.triangulate` bounds a mesh's error in *node* pixels: the shift ``f * b * |1/Z_mesh - 1/Z|``
 that a viewer translated by the reference baseline ``b`` sees on a face of ``f = (s - 1) / 2`` pixels per
-unit tangent (``f * b`` is `ibr.triangulate.reprojection_scale`). So a node bound of ``e`` px allows an
+unit tangent (``f * b`` is `ibr.triangulation.reprojection_scale`). So a node bound of ``e`` px allows an
 inverse-depth error ``delta <= e / (f * b)`` at every sample. Along a path, the eye sits anywhere from the
 node centre to past ``b``, and its pixels are not the face's, so ``e`` says little about what it sees.
 
@@ -37,7 +37,7 @@ from ibr.cubemap import face_directions
 from ibr.errors import InputError
 from ibr.navigate import nearest_nodes
 from ibr.node import Node
-from ibr.triangulate import reprojection_scale
+from ibr.triangulation import reprojection_scale
 
 FLOOR_PX = 0.01
 """Smallest node-pixel bound `node_error_bounds` returns (a sample almost at the eye)."""
@@ -120,7 +120,7 @@ def node_error_bounds(nodes: Sequence[Node], cameras: Sequence[Camera], *, view_
     Returns
     -------
     tuple of float
-        One ``max_error`` for `ibr.triangulate.triangulate` per node; ``ceiling_px`` for a node no view draws.
+        One ``max_error`` for `ibr.triangulation.triangulate` per node; ``ceiling_px`` for a node no view draws.
     """
     if not (np.isfinite(view_error_px) and view_error_px > 0):
         raise InputError(f"view_error_px must be a finite number of pixels > 0, got {view_error_px}")

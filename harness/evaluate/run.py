@@ -29,14 +29,14 @@ import harness
 from harness import REPO_ROOT
 from harness.score import metrics
 from harness.evaluate.error_bounds import node_error_bounds
-from harness.render.cache import Cache, Expect, cache_key
+from harness.render.cache import Cache, Expect, cache_key, node_digest
 from harness.errors import UserError
 from harness.evaluate.handoff import Handoff, SharedArrays
 from harness.outputs.images import ImageWriter, face_wireframe
 from harness.render.meshes import cached_triangulate
 from harness.score.metrics import Value
 from harness.score.regions import (CACHE_CHANNELS, CLASSES, CODES, REGIONS, SPLIT, Regions, cache_parts, channels_defect,
-                             classify, code_sums, from_channels, node_digest, to_channels)
+                             classify, code_sums, from_channels, to_channels)
 from harness.render.mitsuba import Frame, needed_faces, render_node, render_truth, scene_hash, truth_slot
 from harness.evaluate.results import (Budget, BudgetShare, FrameScore, NodeSummary, NoiseFloor, PixelComparison, PixelError,
                              Provenance, RegionResult, RegionScore, RunResult, SecondNode, StrategyImages,
@@ -53,7 +53,7 @@ from ibr.mesh import Mesh
 from ibr.node import Node
 from ibr.reproject import COVERAGE_REAL
 from ibr.strategies import get as get_strategy
-from ibr.triangulate import DEFAULT_METHOD, METHODS
+from ibr.triangulation import DEFAULT_METHOD, METHODS
 
 REFERENCE = "nearest_node"
 """Name of the reference row: the nearest node alone, with gap fill (`RunResult.reference`)."""
@@ -82,12 +82,12 @@ class RunConfig:
     strategies: tuple[str, ...] = STRATEGIES
     """Strategies to score, in report order."""
     method: str = DEFAULT_METHOD
-    """Triangulation method (`ibr.triangulate.METHODS`)."""
+    """Triangulation method (`ibr.triangulation.METHODS`)."""
     max_error: float = 0.5
     """Triangulation error bound, reprojection pixels (of the space ``error_space`` names)."""
     error_space: str = "node"
     """Where ``max_error``'s pixels are (`ERROR_SPACES`): ``node``, the node centre's face pixels (as
-    `ibr.triangulate.triangulate` takes it); ``path``, the path's view pixels, turned into each node's own
+    `ibr.triangulation.triangulate` takes it); ``path``, the path's view pixels, turned into each node's own
     bound by `harness.evaluate.error_bounds.node_error_bounds` over the frames that draw it."""
     options: MergeOptions = MergeOptions()
     """Merge parameters."""
@@ -427,7 +427,7 @@ class _Gpu:
     """Times the reference alone (`_time_frames`): the same options with one node per view. The scoring phase
     takes the reference's views from ``syn``'s rasterization (`Synthesizer.render_frame`), which equal its."""
     digests: tuple[str, ...]
-    """Each node's content digest (`harness.score.regions.node_digest`), which keys its frames' cached regions."""
+    """Each node's content digest (`harness.render.cache.node_digest`), which keys its frames' cached regions."""
 
 
 def _second(view: View) -> np.ndarray | None:

@@ -48,7 +48,7 @@ from ibr.merge import PAPER_STRATEGIES, STRATEGIES, MergeOptions, Synthesizer
 from ibr.strategies import PAPER_FPS, registered
 from ibr.mesh import Mesh
 from ibr.node import Node
-from ibr.triangulate import triangulate
+from ibr.triangulation import triangulate
 
 TARGETS = {"synthesis_vs_render": 100.0, "warm_run_s": 40.0, "cold_run_s": 120.0, "reprojection_vs_floor": 1.5}
 """Targets on the 2-core reference machine: synthesis >= 100x faster than Mitsuba; the default ``ibr-harness run``
@@ -65,7 +65,7 @@ class Triangulation:
     face_resolution: int
     """Cube face size the nodes are rendered at."""
     method: str
-    """Triangulation method (`ibr.triangulate.METHODS`)."""
+    """Triangulation method (`ibr.triangulation.METHODS`)."""
     max_error: float
     """Error bound, reprojection pixels of ``error_space``."""
     error_space: str = "node"

@@ -31,7 +31,7 @@ from ibr.gl import get_context, readback, renderer_name
 from ibr.mesh import Mesh
 from ibr.node import Node
 from ibr.reproject import GpuNode, render
-from ibr.triangulate import triangulate
+from ibr.triangulation import triangulate
 
 _ROOM_LO, _ROOM_HI = np.array([-2.2, -2.3, -2.6]), np.array([2.8, 2.7, 2.4])
 """The room's corners relative to the node centre (off its middle, so walls are seen obliquely)."""

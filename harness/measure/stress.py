@@ -26,7 +26,7 @@ from ibr.cubemap import face_directions
 from ibr.merge import STRATEGIES, MergeOptions, Synthesizer
 from ibr.node import Node, read_node, write_node
 from ibr.reproject import COVERAGE_REAL, GpuNode, render
-from ibr.triangulate import DEFAULT_METHOD, triangulate
+from ibr.triangulation import DEFAULT_METHOD, triangulate
 
 PSNR_TOL_DB = 0.1
 """Largest PSNR change (any strategy, any frame) a scale or translation may cause."""
@@ -727,7 +727,7 @@ def degenerate_cases(face: int, view: int, *, method: str = DEFAULT_METHOD) -> l
 
 def run_all(*, quick: bool, variant: str, cache, method: str = DEFAULT_METHOD) -> list[Case]:
     """Every stress case at the ``QUICK`` or ``FULL`` sizes, every node triangulated by ``method``
-    (`ibr.triangulate.METHODS`)."""
+    (`ibr.triangulation.METHODS`)."""
     sizes = QUICK if quick else FULL
     face, view = sizes.face, sizes.view
     r = rendered_spheres(sizes, variant=variant, cache=cache)

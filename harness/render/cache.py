@@ -30,6 +30,7 @@ from ibr.atomic import atomic_path
 from ibr.errors import InputError
 from ibr.exr import CHANNELS, read_channels, write_exr_atomic
 from ibr.jit import user_cache_dir
+from ibr.node import Node
 
 CACHE_FORMAT = 1
 """Bump when the meaning of an entry changes, so old entries stop matching."""
@@ -228,3 +229,12 @@ class Cache:
                     p.unlink()
             except FileNotFoundError:
                 pass  # its writer just finished or another process swept it
+
+
+def node_digest(node: Node) -> str:
+    """sha256 of what `harness.score.regions.classify` and the triangulation read of ``node``: its centre, rendered faces, depth, hit mask and normals."""
+    h = hashlib.sha256(np.asarray(node.center, dtype=np.float64).tobytes())
+    h.update(np.asarray(node.faces, dtype=bool).tobytes())
+    for a in (node.depth, node.hit, node.normal):
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()

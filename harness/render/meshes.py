@@ -1,6 +1,6 @@
 """Triangulated nodes kept in the render cache: a warm run reads each node's mesh instead of triangulating it again.
 
-The key covers everything the mesh depends on: the node's every array (`harness.score.regions.node_digest` and its
+The key covers everything the mesh depends on: the node's every array (`harness.render.cache.node_digest` and its
 colour), the method and bound, and the code that makes it (a digest of the ``ibr`` package's sources, and numpy's
 version), so an edit to the triangulation never reads a stale mesh. A read is checked as any cache entry is (key,
 kind) and then as a mesh (`ibr.mesh.mesh_from_arrays`: types, shapes, indices in range); anything else is a miss
@@ -16,11 +16,10 @@ from pathlib import Path
 import numpy as np
 
 import ibr
-from harness.render.cache import Cache, cache_key
-from harness.score.regions import node_digest
+from harness.render.cache import Cache, cache_key, node_digest
 from ibr.mesh import Mesh, mesh_arrays, mesh_from_arrays
 from ibr.node import Node
-from ibr.triangulate import triangulate
+from ibr.triangulation import triangulate
 
 KIND = "mesh"
 """The entries' kind."""
@@ -30,8 +29,9 @@ KIND = "mesh"
 def _code_digest() -> str:
     """sha256 of the ``ibr`` package's sources (the triangulation and all it uses), with numpy's version."""
     h = hashlib.sha256(np.__version__.encode())
-    for path in sorted(Path(ibr.__file__).parent.rglob("*.py")):
-        h.update(path.name.encode() + b"\0" + path.read_bytes())
+    root = Path(ibr.__file__).parent
+    for path in sorted(root.rglob("*.py")):
+        h.update(path.relative_to(root).as_posix().encode() + b"\0" + path.read_bytes())
     return h.hexdigest()
 
 
@@ -51,7 +51,7 @@ def _defect(arrays: dict) -> str | None:
 
 
 def cached_triangulate(node: Node, *, method: str, max_error: float, cache: Cache) -> Mesh:
-    """`ibr.triangulate.triangulate` (no triangle budget), from ``cache`` when it holds the mesh, else made and
+    """`ibr.triangulation.triangulate` (no triangle budget), from ``cache`` when it holds the mesh, else made and
     stored there."""
     key = mesh_key(node, method=method, max_error=max_error)
     arrays = cache.get_arrays(key, kind=KIND, check=_defect)

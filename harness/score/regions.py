@@ -21,7 +21,6 @@ beside the frame (`cache_parts`, `to_channels`, `from_channels`): a warm run cla
 """
 from __future__ import annotations
 
-import hashlib
 import math
 from dataclasses import dataclass
 from typing import Sequence
@@ -32,7 +31,7 @@ from scipy import ndimage
 from ibr.camera import Camera
 from ibr.jit import jit
 from ibr.node import Node
-from ibr.tol import tol
+from ibr.tolerances import tol
 from ibr.visibility import seen_by
 
 CLASSES = ("background", "unseen", "seen_one", "seen_many")
@@ -145,18 +144,9 @@ def classify(depth: np.ndarray, hit: np.ndarray, normal: np.ndarray, *, camera: 
     return Regions(label=label, edges=edges)
 
 
-def node_digest(node: Node) -> str:
-    """sha256 of what `classify` reads of ``node``: its centre, rendered faces, depth, hit mask and normals."""
-    h = hashlib.sha256(np.asarray(node.center, dtype=np.float64).tobytes())
-    h.update(np.asarray(node.faces, dtype=bool).tobytes())
-    for a in (node.depth, node.hit, node.normal):
-        h.update(np.ascontiguousarray(a).tobytes())
-    return h.hexdigest()
-
-
 def cache_parts(truth_key: str, node_digests: Sequence[str]) -> dict:
     """Everything a frame's `Regions` depend on, for `harness.render.cache.cache_key`: the truth frame (its render cache
-    key), its nodes' contents (`node_digest`, in `classify`'s order), and the classification's version and
+    key), its nodes' contents (`harness.render.cache.node_digest`, in `classify`'s order), and the classification's version and
     thresholds."""
     return {"kind": "regions", "truth": truth_key, "nodes": tuple(node_digests), "regions_format": REGIONS_FORMAT,
             "edges": (EDGE_DEPTH_REL, EDGE_NORMAL_DEG),

@@ -12,7 +12,7 @@ from harness.evaluate.run import RunConfig, triangulation_label
 from ibr.camera import Camera
 from ibr.cubemap import face_directions
 from ibr.errors import InputError
-from ibr.triangulate import reprojection_scale, triangulate
+from ibr.triangulation import reprojection_scale, triangulate
 from tests.ibr.synthetic import centred_cube_node, inside_sphere_node
 
 

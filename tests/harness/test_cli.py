@@ -1,7 +1,6 @@
 """The ``scenes`` and ``render`` subcommands: outputs, caching, face skipping, bad input, kills."""
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys

@@ -203,7 +203,7 @@ def test_single_node_tears_are_each_node_drawn_alone(small_run, mitsuba_variant)
     from ibr.merge import STRATEGIES, MergeOptions, Synthesizer
     from ibr.reproject import COVERAGE_REAL
     from tests.ibr.views import assert_views_equal
-    from ibr.triangulate import triangulate
+    from ibr.triangulation import triangulate
 
     spec, result = small_run
     cache = Cache(None)

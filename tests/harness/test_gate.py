@@ -5,7 +5,6 @@ scene (16 px faces, 4 spp, two strategies) through `harness.cli.main`.
 """
 from __future__ import annotations
 
-import copy
 import json
 import xml.etree.ElementTree as ET
 from dataclasses import fields

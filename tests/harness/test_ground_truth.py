@@ -11,7 +11,7 @@ from harness.render.mitsuba import render_node, render_truth
 from harness.scene.spec import load_scene
 from ibr.cubemap import direction_to_face
 from ibr.reproject import COVERAGE_REAL, GpuNode, render
-from ibr.triangulate import triangulate
+from ibr.triangulation import triangulate
 from tests.images import dump_images
 
 pytestmark = pytest.mark.slow  # every test renders nodes and truth frames with Mitsuba

@@ -18,7 +18,7 @@ from harness.outputs.report import region_image
 from harness.outputs.store import CSV_COLUMNS
 from ibr.cubemap import AXIS, direction_to_face
 from ibr.exr import read_channels
-from ibr.triangulate import triangulate
+from ibr.triangulation import triangulate
 from tests.harness.cli_helpers import run_cli
 from tests.ibr.synthetic import OFFCENTRE_SPHERE, offcentre_room_node
 

@@ -11,7 +11,7 @@ from harness.render import meshes
 from harness.render.cache import Cache, CacheWarning
 from harness.measure.raster_floor import room_node
 from ibr.mesh import mesh_arrays
-from ibr.triangulate import triangulate
+from ibr.triangulation import triangulate
 
 
 @pytest.fixture(scope="module")

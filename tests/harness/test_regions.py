@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from harness.render.cache import Cache
+from harness.render.cache import Cache, node_digest
 from harness.score.regions import CLASSES, CODES, REGIONS, Regions, classify, code_sums
 from harness.render.mitsuba import render_node, render_truth
 from harness.scene.spec import load_scene
@@ -72,7 +72,7 @@ def test_regions_survive_the_cache_and_damage_is_named(tmp_path):
     depth, hit, normal, _, _ = truth_points(CAMERA)
     r = classify(depth, hit, normal, camera=CAMERA, nodes=nodes)
     cache = Cache(tmp_path)
-    key = cache_key(**rc.cache_parts("truth-key", [rc.node_digest(n) for n in nodes]))
+    key = cache_key(**rc.cache_parts("truth-key", [node_digest(n) for n in nodes]))
     expect = Expect("regions", hit.shape, channels=rc.CACHE_CHANNELS, check=rc.channels_defect)
     cache.put(key, expect.header(), rc.to_channels(r))
     back = rc.from_channels(cache.get(key, expect=expect)[1])
@@ -86,7 +86,7 @@ def test_regions_survive_the_cache_and_damage_is_named(tmp_path):
     bad["edges"][0, 0] = 0.5
     assert "edges" in rc.channels_defect(bad)
     moved = box_node(64, (0.7, -0.3, 2.5))
-    assert rc.node_digest(moved) != rc.node_digest(nodes[1]) and rc.node_digest(box_node(64)) == rc.node_digest(nodes[0])
+    assert node_digest(moved) != node_digest(nodes[1]) and node_digest(box_node(64)) == node_digest(nodes[0])
 
 
 def _box_xml() -> str:

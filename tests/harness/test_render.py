@@ -12,7 +12,7 @@ from harness.scene.spec import load_scene
 from ibr.camera import Camera
 from ibr.cubemap import AXIS, FACE_NAMES, RIGHT, UP, direction_to_face, face_directions
 from ibr.node import read_node, write_node
-from ibr.tol import tol
+from ibr.tolerances import tol
 from tests.harness.scene.builtin import WALL_RADIANCE, emitter, markers_xml, room_depth, room_xml, write_scene, xml_vec
 from tests.ibr.synthetic import cubic_room_node
 from tests.images import dump_images

@@ -10,7 +10,7 @@ from harness.measure import stress
 from harness.cli import main
 from harness.measure.stress import InvarianceCase, RejectCase, Scene, cast, cast_node, cast_view
 from ibr.camera import Camera
-from ibr.triangulate import DEFAULT_METHOD, triangulate
+from ibr.triangulation import DEFAULT_METHOD, triangulate
 
 CASES = ["scale_1e-3", "scale_1e3", "scale_1e4", "translate_1e5", "translate_1e6", "observer_at_centre",
          "observer_midway", "observer_on_line_beyond", "two_nodes_one_centre", "grazing_surface",

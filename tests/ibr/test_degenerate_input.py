@@ -15,7 +15,7 @@ from ibr.camera import Camera
 from ibr.cubemap import face_directions
 from ibr.merge import STRATEGIES, Synthesizer
 from ibr.node import Node, mask_invalid_depth, read_node, write_node
-from ibr.triangulate import triangulate
+from ibr.triangulation import triangulate
 
 S = 6  # face size: every sample is a few pixels of the view, and each example takes milliseconds
 BAD = [np.nan, np.inf, -np.inf, 0.0, -0.0, -1.0, -1e-30]

@@ -12,7 +12,7 @@ from ibr.mesh import Mesh, MeshStats
 from ibr.navigate import node_weights
 from ibr.node import Node
 from ibr.reproject import COVERAGE_REAL, GpuNode, render
-from ibr.triangulate import triangulate
+from ibr.triangulation import triangulate
 from tests.ibr.synthetic import GREEN, PLANE_FACE, RED, plane_node
 from tests.images import dump_images
 

@@ -18,7 +18,7 @@ from ibr.cubemap import face_directions
 from ibr.merge import STRATEGIES, MergeOptions, Synthesizer
 from ibr.node import Node
 from ibr.reproject import COVERAGE_NONE, COVERAGE_TEAR, GpuNode, render
-from ibr.triangulate import triangulate
+from ibr.triangulation import triangulate
 
 FACE = 128
 VIEW = 64

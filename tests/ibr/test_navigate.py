@@ -8,7 +8,7 @@ from ibr.camera import Camera
 from ibr.merge import MergeOptions, Synthesizer
 from ibr.navigate import WorkingSet, nearest_nodes, node_weights
 from ibr.reproject import GpuNode, render, upload_count
-from ibr.triangulate import triangulate
+from ibr.triangulation import triangulate
 from tests.ibr.synthetic import GREEN, RED, plane_node
 
 

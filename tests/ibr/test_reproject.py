@@ -9,7 +9,7 @@ from ibr.cubemap import AXIS, face_camera, face_directions
 from ibr.mesh import Mesh, MeshStats
 from ibr.node import Node
 from ibr.reproject import COVERAGE_BACKGROUND, COVERAGE_NONE, COVERAGE_REAL, COVERAGE_TEAR, GpuNode, render, upload_count
-from ibr.triangulate import skirt_samples
+from ibr.triangulation import skirt_samples
 from tests.images import dump_images
 from tests.ibr.synthetic import CUBIC_HI, CUBIC_LO, CUBIC_SPHERE_C, CUBIC_SPHERE_R, cubic_room_node
 
@@ -20,7 +20,7 @@ def psnr(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def _triangulate(node: Node, method: str) -> Mesh:
-    from ibr.triangulate import triangulate
+    from ibr.triangulation import triangulate
 
     return triangulate(node, method=method, max_error=0.5)
 

@@ -10,7 +10,7 @@ import pytest
 from ibr.camera import Camera
 from ibr.errors import InputError
 from ibr.merge import STRATEGIES, MergeOptions, Synthesizer
-from ibr.triangulate import triangulate
+from ibr.triangulation import triangulate
 from tests.ibr.synthetic import GREEN, RED, plane_node, room_node, smooth_pattern
 from tests.ibr.views import assert_views_equal
 

@@ -15,7 +15,7 @@ from ibr.cubemap import AXIS, RIGHT, UP, face_camera, face_directions
 from ibr.merge import MergeOptions, Synthesizer
 from ibr.node import Node
 from ibr.reproject import COVERAGE_NONE, GpuNode, render
-from ibr.triangulate import METHODS, skirt_samples, triangulate
+from ibr.triangulation import METHODS, skirt_samples, triangulate
 from tests.images import dump_images
 
 SIZE = 32

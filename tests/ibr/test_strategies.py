@@ -13,8 +13,8 @@ from ibr.camera import Camera
 from ibr.errors import InputError
 from ibr.reproject import COVERAGE_REAL
 from ibr.strategies import Strategy, registry_scope
-from ibr.tol import tol
-from ibr.triangulate import triangulate
+from ibr.tolerances import tol
+from ibr.triangulation import triangulate
 from tests.ibr.synthetic import GREEN, RED, plane_node, room_node, smooth_pattern
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "strategies" / "depth_weighted.py"

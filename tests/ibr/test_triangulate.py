@@ -8,9 +8,8 @@ import pytest
 
 from ibr.cubemap import AXIS, face_directions
 from ibr.node import Node
-from ibr.tol import tol
-from ibr.triangulate import METHODS, reprojection_scale, skirt_samples, triangulate
-from ibr.triangulate.samples import _canonical_hits, _skirt
+from ibr.triangulation import METHODS, reprojection_scale, skirt_samples, triangulate
+from ibr.triangulation.samples import _canonical_hits, _skirt
 from tests.ibr.synthetic import (OFFCENTRE_SPHERE, RED, centred_cube_node, inside_sphere_node, offcentre_room_node,
                                 plane_node)
 

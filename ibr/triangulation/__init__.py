@@ -15,7 +15,7 @@ Four methods turn the six depth maps of a `Node` into one `Mesh`:
   (scipy.spatial.Delaunay) per face, seeded with a coarse grid of samples (face corners included) and both sides of every
   discontinuity; each round inserts, per triangle, its worst sample above the bound (hit
   samples under a dropped triangle first) until every sample is within the bound.
-- ``collapse``: a true bottom-up simplification (`ibr.triangulate.collapse`): the ``bottomup`` quadtree at
+- ``collapse``: a true bottom-up simplification (`ibr.triangulation.collapse`): the ``bottomup`` quadtree at
   ``COLLAPSE_BOUND_FRACTION`` of the bound, then greedy half-edge collapses over all six faces as
   one mesh (smallest resulting error first) while every sample of the new triangles stays within
   that bound (exact integer rasterization), triangles at a silhouette within
@@ -66,8 +66,8 @@ in ``MeshStats.uncovered`` (per face copy) and left out of the measured error; w
 every hit sample has geometry all round, so only a skirt sample can be (a border sample whose
 hit neighbours all lie on the other face).
 """
-from ibr.triangulate.methods import DEFAULT_METHOD, METHODS, triangulate
-from ibr.triangulate.samples import ERROR_UNIT, canonical_index, reprojection_scale, skirt_samples
+from ibr.triangulation.methods import DEFAULT_METHOD, METHODS, triangulate
+from ibr.triangulation.samples import ERROR_UNIT, canonical_index, reprojection_scale, skirt_samples
 
 __all__ = ["DEFAULT_METHOD", "ERROR_UNIT", "METHODS", "canonical_index", "reprojection_scale", "skirt_samples",
            "triangulate"]

@@ -1,5 +1,5 @@
 """Image-space greedy edge collapse of a node's mesh under the reprojection-error bound
-(`ibr.triangulate`'s ``collapse`` method).
+(`ibr.triangulation`'s ``collapse`` method).
 
 The six faces form one mesh over canonical samples (a shared border sample is one vertex), so a
 collapse along a cube edge moves both faces' triangles at once and the two sides of an edge keep
@@ -14,17 +14,17 @@ triangle around ``u``; it is taken greedily, smallest resulting error first, and
 - no new triangle flips or degenerates, or is thinner (smallest angle) than both ``min_angle_deg``
   and the thinnest triangle it replaces;
 - every sample of every new triangle is within the bound (exact integer rasterization, the
-  interpolation of `ibr.triangulate.samples._raster`; a tighter bound, ``edge_frac`` of it, for a triangle
+  interpolation of `ibr.triangulation.samples._raster`; a tighter bound, ``edge_frac`` of it, for a triangle
   with a corner at an end of a discontinuous pair), every pair across a row or column that a
   replaced triangle covered is still covered by one triangle (tears stay tears), and a triangle
   covers an end of a discontinuous pair only if one of its corners is such an end.
 
-The seed is any crack-free mesh without background vertices (`ibr.triangulate` uses its bottom-up
+The seed is any crack-free mesh without background vertices (`ibr.triangulation` uses its bottom-up
 quadtree). Priorities start as a cheap lower bound (the error at ``u`` alone) and a vertex whose
 star changed is queued again at its last exact error; a popped vertex is rasterized for its two
 best targets (lazy greedy), so only collapses near the front of the queue are rasterized; a star
 inside one plane of 1/Z (within float rounding) is bounded without rasterizing. Errors are in
-pixels (`ibr.triangulate`'s unit) and compared after rounding to ``_KEY_QUANTUM``, so ties are
+pixels (`ibr.triangulation`'s unit) and compared after rounding to ``_KEY_QUANTUM``, so ties are
 broken by vertex index rather than by the last bits that a scene's scale changes.
 """
 from __future__ import annotations
@@ -32,8 +32,8 @@ from __future__ import annotations
 import numpy as np
 
 from ibr.jit import jit
-from ibr.triangulate.quadtree import _bottomup
-from ibr.triangulate.samples import _Samples, _dropped, _integer_directions
+from ibr.triangulation.quadtree import _bottomup
+from ibr.triangulation.samples import _Samples, _dropped, _integer_directions
 
 _KEY_QUANTUM = 1e-4
 """Priorities (px) are rounded to this before comparing: a tie is broken by vertex index, not by
@@ -757,7 +757,7 @@ def collapse(*, size: int, canon: np.ndarray, present: np.ndarray, seed: list[np
     Parameters
     ----------
     size : face size s.
-    canon : canonical global index of each sample, int64 (6, s, s) (`ibr.triangulate.samples._Samples`).
+    canon : canonical global index of each sample, int64 (6, s, s) (`ibr.triangulation.samples._Samples`).
     present : which faces hold data, bool (6,).
     seed : per face, (T, 3) face-local sample indices of a crack-free mesh with no background vertex.
     inv_px, stored_px : canonical and stored inverse depth times the error scale (px), float64 (6, s, s).

@@ -1,10 +1,10 @@
-"""``grid``: every sample a vertex, two triangles per cell (`ibr.triangulate`)."""
+"""``grid``: every sample a vertex, two triangles per cell (`ibr.triangulation`)."""
 from __future__ import annotations
 
 
 import numpy as np
 
-from ibr.triangulate.samples import _Samples
+from ibr.triangulation.samples import _Samples
 
 # ---------------------------------------------------------------------------------------------
 # grid

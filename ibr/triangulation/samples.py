@@ -1,6 +1,6 @@
 """A node's samples as every triangulation method sees them: canonical (shared border) samples,
 skirts, discontinuities, the reprojection-error scale, exact rasterization of a triangle's samples and
-assembly of per-face triangles into a `Mesh` (`ibr.triangulate`)."""
+assembly of per-face triangles into a `Mesh` (`ibr.triangulation`)."""
 from __future__ import annotations
 
 import functools
@@ -13,7 +13,7 @@ from scipy import ndimage
 from ibr.cubemap import AXIS, RIGHT, UP
 from ibr.mesh import Mesh, MeshStats
 from ibr.node import Node
-from ibr.tol import tol
+from ibr.tolerances import tol
 
 ERROR_UNIT = "px"
 """Unit of ``max_error`` and of the measured errors: reprojection error in face pixels."""

@@ -1,12 +1,12 @@
 """``topdown``: the paper's greedy insertion into an image-space Delaunay triangulation
-(`ibr.triangulate`)."""
+(`ibr.triangulation`)."""
 from __future__ import annotations
 
 
 import numpy as np
 
 from ibr.errors import InputError
-from ibr.triangulate.samples import _Samples, _border_mask, _dropped, _evaluate, _pair_steps, _pair_valid
+from ibr.triangulation.samples import _Samples, _border_mask, _dropped, _evaluate, _pair_steps, _pair_valid
 
 # ---------------------------------------------------------------------------------------------
 # topdown

@@ -1,4 +1,4 @@
-"""The triangulation methods and `triangulate`, which runs one of them on a node (`ibr.triangulate`)."""
+"""The triangulation methods and `triangulate`, which runs one of them on a node (`ibr.triangulation`)."""
 from __future__ import annotations
 
 import time
@@ -8,11 +8,11 @@ import numpy as np
 from ibr.mesh import Mesh
 from ibr.node import Node
 from ibr.errors import InputError
-from ibr.triangulate.collapse import collapse_method
-from ibr.triangulate.delaunay import _topdown
-from ibr.triangulate.grid import _grid
-from ibr.triangulate.quadtree import _bottomup, _bottomup_budget
-from ibr.triangulate.samples import _assemble, _samples
+from ibr.triangulation.collapse import collapse_method
+from ibr.triangulation.delaunay import _topdown
+from ibr.triangulation.grid import _grid
+from ibr.triangulation.quadtree import _bottomup, _bottomup_budget
+from ibr.triangulation.samples import _assemble, _samples
 
 METHODS = ("topdown", "bottomup", "grid", "collapse")
 """The triangulation methods `triangulate` accepts."""
@@ -32,7 +32,7 @@ def triangulate(node: Node, *, method: str = DEFAULT_METHOD, max_error: float = 
         Delaunay refinement), ``"grid"`` (every sample a vertex) or ``"collapse"`` (the quadtree
         simplified by greedy edge collapse: fewest triangles; no ``max_triangles``).
     max_error : bound on the reprojection error in face pixels for the reference baseline (see
-        `ibr.triangulate`), > 0. ``grid`` ignores it (its error is zero but for seam sharing).
+        `ibr.triangulation`), > 0. ``grid`` ignores it (its error is zero but for seam sharing).
     max_triangles : optional triangle budget (tears included). ``topdown`` stops refining and
         ``bottomup`` coarsens to meet it; the error it achieved is in ``mesh.stats``. InputError if
         the node's borders and silhouettes alone need more.

@@ -17,7 +17,7 @@ class NumericTolerances:
     """Relative depth jump between neighbouring samples that marks a silhouette (tear)."""
     reprojection_baseline_rel: float = 0.1
     """Reference viewer displacement of triangulation's pixel error unit, as a fraction of the
-    node's median planar depth (see `ibr.triangulate`)."""
+    node's median planar depth (see `ibr.triangulation`)."""
     face_tie_rel: float = 1e-5
     """Relative gap between a direction's two largest components under which reprojection treats it
     as on the cube edge and samples the lowest-index face holding data (as shared vertices do)."""

@@ -1,12 +1,12 @@
-"""``bottomup``: a quadtree per face, merged from the full sample grid upwards (`ibr.triangulate`)."""
+"""``bottomup``: a quadtree per face, merged from the full sample grid upwards (`ibr.triangulation`)."""
 from __future__ import annotations
 
 
 import numpy as np
 
 from ibr.errors import InputError
-from ibr.triangulate.grid import _cell_triangles
-from ibr.triangulate.samples import _Samples, _border_mask, _dropped, _evaluate
+from ibr.triangulation.grid import _cell_triangles
+from ibr.triangulation.samples import _Samples, _border_mask, _dropped, _evaluate
 
 # ---------------------------------------------------------------------------------------------
 # bottomup
