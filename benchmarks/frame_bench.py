@@ -33,6 +33,8 @@ from harness.processes import keep_freed_memory  # noqa: E402
 
 keep_freed_memory()  # as the run's processes
 from harness.evaluate import run as ev  # noqa: E402
+from harness.evaluate import scoring  # noqa: E402
+from harness.evaluate.config import REFERENCE_STRATEGY, RunConfig  # noqa: E402
 from harness.render.cache import Cache  # noqa: E402
 from harness.render.cache import node_digest  # noqa: E402
 from harness.render.mitsuba import effective_settings  # noqa: E402
@@ -58,10 +60,10 @@ class _Clock:
         return out
 
 
-def _separate(gpu: ev._Gpu, camera, strategies):
+def _separate(gpu: ev._NodeSynthesis, camera, strategies):
     """The former synthesis: the strategies, the reference and every other node's tears, each drawn again."""
     views = gpu.syn.render_many(camera, strategies)
-    ref = gpu.reference.render(camera, ev.REFERENCE_STRATEGY)
+    ref = gpu.reference.render(camera, REFERENCE_STRATEGY)
     others = [gpu.syn.render_node(k, camera).coverage == COVERAGE_REAL for k in range(len(gpu.nodes))
               if k != ref.nodes[0]]
     return views, ref, others
@@ -79,24 +81,24 @@ def main() -> None:
     variant = resolve_variant(None)
     spec = effective_settings(load_scene(args.scene), variant=variant)
     path = spec.path(args.path)
-    run = ev._Run(spec=spec, path=path, config=ev.RunConfig(), variant=variant, cache=Cache(args.cache), quiet=True)
+    run = ev._Run(spec=spec, path=path, config=RunConfig(), variant=variant, cache=Cache(args.cache), quiet=True)
     nodes, meshes = ev._nodes_and_meshes(run)
     cams = path.cameras()[::args.step]
     ctx, options, strategies = get_context(), run.config.options, run.config.strategies
     clock = _Clock()
     with Synthesizer(ctx, nodes, meshes, options=options) as syn, \
             Synthesizer(ctx, nodes, meshes, options=dataclasses.replace(options, nodes_per_view=1)) as ref:
-        gpu = ev._Gpu(nodes=tuple(nodes), syn=syn, reference=ref, digests=tuple(node_digest(n) for n in nodes))
-        syn.render_frame(cams[0], strategies, nearest=ev.REFERENCE_STRATEGY, real=True)  # compile, upload
+        gpu = ev._NodeSynthesis(nodes=tuple(nodes), syn=syn, reference=ref, digests=tuple(node_digest(n) for n in nodes))
+        syn.render_frame(cams[0], strategies, nearest=REFERENCE_STRATEGY, real=True)  # compile, upload
         _separate(gpu, cams[0], strategies)
         for cam in cams:
             truth = clock.time("truth", run.truth, cam)
-            frame = clock.time("synthesis", syn.render_frame, cam, strategies, nearest=ev.REFERENCE_STRATEGY,
+            frame = clock.time("synthesis", syn.render_frame, cam, strategies, nearest=REFERENCE_STRATEGY,
                                real=True)
             clock.time("synthesis_separate", _separate, gpu, cam, strategies)
-            regions = clock.time("regions", ev._frame_regions, run, gpu, cam, truth, ev.frame_nodes(frame.views))
-            job = clock.time("score_job", ev.score_job, truth, frame.views, frame.nearest, regions, want_maps=False)
-            clock.time("score_frame", ev.score_frame, job)
+            regions = clock.time("regions", ev._frame_regions, run, gpu, cam, truth, scoring.frame_nodes(frame.views))
+            job = clock.time("score_job", scoring.score_job, truth, frame.views, frame.nearest, regions, want_maps=False)
+            clock.time("score_frame", scoring.score_frame, job)
     n = len(cams)
     doc = {"scene": spec.name, "path": path.name, "frames": n,
            "cpu_ms_per_frame": {k: round(v / n * 1e3, 2) for k, v in clock.cpu.items()},

@@ -31,6 +31,7 @@ sys.path.insert(0, str(ROOT))
 
 def _jobs(scene: str, path: str, cache: Path | None, step: int) -> list:
     from harness.evaluate import run as ev
+    from harness.evaluate.config import RunConfig
     from harness.render.cache import Cache
     from harness.render.cache import node_digest
     from harness.render.mitsuba import effective_settings
@@ -42,10 +43,10 @@ def _jobs(scene: str, path: str, cache: Path | None, step: int) -> list:
     variant = resolve_variant(None)
     spec = effective_settings(load_scene(scene), variant=variant)
     p = spec.path(path)
-    run = ev._Run(spec=spec, path=p, config=ev.RunConfig(), variant=variant, cache=Cache(cache), quiet=True)
+    run = ev._Run(spec=spec, path=p, config=RunConfig(), variant=variant, cache=Cache(cache), quiet=True)
     nodes, meshes = ev._nodes_and_meshes(run)
     with Synthesizer(get_context(), nodes, meshes, options=run.config.options) as syn:
-        gpu = ev._Gpu(nodes=tuple(nodes), syn=syn, reference=syn, digests=tuple(node_digest(n) for n in nodes))
+        gpu = ev._NodeSynthesis(nodes=tuple(nodes), syn=syn, reference=syn, digests=tuple(node_digest(n) for n in nodes))
         return [ev._synthesize_frame(run, gpu, cam, want_maps=False).job for cam in p.cameras()[::step]]
 
 
@@ -54,7 +55,7 @@ def _child(blob_path: str, keep: bool, repeats: int) -> None:
     if keep:
         from harness.processes import keep_freed_memory
         keep_freed_memory()
-    from harness.evaluate import run as ev
+    from harness.evaluate import scoring
     from harness.evaluate.handoff import Handoff
 
     blobs = pickle.loads(Path(blob_path).read_bytes())
@@ -62,8 +63,8 @@ def _child(blob_path: str, keep: bool, repeats: int) -> None:
         handed = []
         for b in blobs:
             job = pickle.loads(b)
-            handed.append((ev._stripped(job), handoff.put((job.truth, *job.images))[1]))
-        ev._score_handed(*handed[0])  # compiled loops loaded, first allocations made
+            handed.append((scoring._stripped(job), handoff.put((job.truth, *job.images))[1]))
+        scoring._score_handed(*handed[0])  # compiled loops loaded, first allocations made
 
         def cpu(fn) -> tuple[float, float]:
             best = (float("inf"), float("inf"))
@@ -74,8 +75,8 @@ def _child(blob_path: str, keep: bool, repeats: int) -> None:
                 best = min(best, (u, s), key=sum)
             return best
 
-        pickled = cpu(lambda: [ev.score_frame(pickle.loads(b)) for b in blobs])
-        shared = cpu(lambda: [ev._score_handed(j, a) for j, a in handed])
+        pickled = cpu(lambda: [scoring.score_frame(pickle.loads(b)) for b in blobs])
+        shared = cpu(lambda: [scoring._score_handed(j, a) for j, a in handed])
     n = len(blobs)
     print(json.dumps({name: {"user_ms": round(u / n * 1e3, 1), "sys_ms": round(s / n * 1e3, 1)}
                       for name, (u, s) in (("pickled", pickled), ("handed", shared))}))

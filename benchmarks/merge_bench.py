@@ -40,8 +40,9 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from ibr.gl import get_context, renderer_name  # noqa: E402
-from ibr.merge import PAPER_STRATEGIES, STRATEGIES, MergeOptions, Synthesizer  # noqa: E402
+from ibr.merge import PAPER_STRATEGIES, STRATEGIES, Synthesizer  # noqa: E402
 from ibr.node import read_node  # noqa: E402
+from ibr.options import MergeOptions  # noqa: E402
 from ibr.strategies import PAPER_FPS  # noqa: E402
 from ibr.triangulation import triangulate  # noqa: E402
 

@@ -12,7 +12,7 @@ reading the node's image in each pixel's direction. For each frame asked for, th
   bilinear within the face, clamped at the face's edges (OpenEXR's faces are sampled edge to edge,
   so the border samples are shared with the neighbour face and no cross-face filtering is needed);
 - scores all three against the ground truth (`harness.render.mitsuba.render_truth`) as PSNR of display
-  images (`harness.score.metrics.to_display`, `harness.score.metrics.psnr` with ``data_range=1.0``), over the
+  images (`harness.score.metrics.display_floats`, `harness.score.metrics.psnr` with ``data_range=1.0``), over the
   whole frame and split into geometry and sky (the truth's hit mask).
 
 Writes JSON (atomically, `ibr.atomic.write_text_atomic`) and prints a table::
@@ -48,14 +48,15 @@ from ibr.atomic import write_text_atomic  # noqa: E402
 from ibr.camera import Camera  # noqa: E402
 from ibr.cubemap import direction_to_face  # noqa: E402
 from ibr.gl import get_context, renderer_name  # noqa: E402
-from ibr.merge import MergeOptions, Synthesizer  # noqa: E402
+from ibr.merge import Synthesizer  # noqa: E402
 from ibr.node import Node  # noqa: E402
+from ibr.options import MergeOptions  # noqa: E402
 from ibr.triangulation import triangulate  # noqa: E402
 
 STRATEGIES = ("mesh_layering", "positional_weighted")
 """The strategies compared with the lookup (the issue's node-centre test)."""
 METHOD, MAX_ERROR = "bottomup", 0.5
-"""Triangulation as `harness.evaluate.run.RunConfig` defaults it."""
+"""Triangulation as `harness.evaluate.config.RunConfig` defaults it."""
 
 
 def lookup(node: Node, camera: Camera) -> tuple[np.ndarray, int]:
@@ -161,15 +162,15 @@ def run(scene: str, path_name: str, frames: list[int], cache: Cache, variant: st
             dist = np.linalg.norm(centers - np.asarray(cam.eye, dtype=np.float64), axis=1)
             k = int(np.argmin(dist))
             truth = render_truth(spec, cam, variant=variant, cache=cache)
-            t = metrics.to_display(truth.color)
+            t = metrics.display_floats(truth.color)
             look, absent = lookup(nodes[k], cam)
-            look_d = metrics.to_display(look)
+            look_d = metrics.display_floats(look)
             row = {"frame": i, "eye": [float(x) for x in cam.eye], "node": k, "eye_to_node": float(dist[k]),
                    "geometry_fraction": float(truth.hit.mean()), "lookup_absent_face_pixels": absent,
                    "lookup": _scores(t, look_d, truth.hit)}
             for s in STRATEGIES:
                 v = syn.render(cam, s)
-                img = metrics.to_display(v.color)
+                img = metrics.display_floats(v.color)
                 row[s] = {**_scores(t, img, truth.hit), "psnr_vs_lookup": _psnr(look_d, img),
                           "tear_fraction": float(v.tear.mean()), "background_fraction": float(v.background.mean()),
                           "nodes": [int(n) for n in v.nodes]}

@@ -28,19 +28,27 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
 from harness.render.cache import Cache
-from harness.placement.candidates import build_model
-from harness.evaluate.run import RunConfig, evaluate
+from harness.placement.candidates import arc_positions, build_model
+from harness.evaluate.config import RunConfig
+from harness.evaluate.run import evaluate
 from harness.outputs.html import ENV, figure_uri
-from harness.placement.select import Placement, evenly_spaced, place, predict
+from harness.placement.select import Placement, place, predict
 from harness.render.mitsuba import render_node, validate_nodes
 from harness.scene.spec import PathSpec, SceneSpec, load_scene, with_settings
 from harness.render.variant import resolve_variant
 from ibr.atomic import write_text_atomic
+from ibr.camera import Vec3
 
 METHODS = ("placed", "evenly spaced", "own")
 """The node sets compared: (a), (b), (c)."""
 COUNT_STRATEGIES = ("mesh_layering", "positional_weighted")
 """Strategies the count sweep scores (its PSNR is the better one's); smoothness scores them all."""
+
+
+def evenly_spaced(path: PathSpec, n: int) -> tuple[Vec3, ...]:
+    """``n`` centres evenly spaced along the path's eyes by arc length, each in the middle of its share."""
+    pos, _ = arc_positions(path, (np.arange(n) + 0.5) / n)
+    return tuple(tuple(float(x) for x in p) for p in pos)
 
 
 @dataclass(frozen=True)

@@ -40,8 +40,8 @@ def load_node(path: Path | None):
     """The node at ``path``, else the synthetic room; and a description of it."""
     if path is not None:
         return read_node(path), str(path)
-    from tests.ibr.synthetic import cubic_room_node
-    return cubic_room_node(256), "synthetic near-cubic room with sphere (tests/ibr/synthetic.py), s=256"
+    from ibr.analytic import cubic_room_node
+    return cubic_room_node(256), "synthetic near-cubic room with sphere (ibr.analytic), s=256"
 
 
 def time_sizes(node, mesh, frames: int) -> list[dict]:

@@ -1,4 +1,4 @@
-"""Scoring time per frame: `harness.evaluate.run.score_frame` with SSIM/FLIP map reuse across strategies
+"""Scoring time per frame: `harness.evaluate.scoring.score_frame` with SSIM/FLIP map reuse across strategies
 (`metrics.score_maps_reusing`) and without, and the metric implementations against the ones they replace.
 
 Each frame of ``--scene``/``--path`` (default stonehenge/short) is synthesized as `harness.evaluate.run` does
@@ -37,7 +37,9 @@ keep_freed_memory()
 import numpy as np  # noqa: E402
 
 from harness.evaluate import run as ev  # noqa: E402
-from harness import metrics  # noqa: E402
+from harness.evaluate import scoring  # noqa: E402
+from harness.evaluate.config import RunConfig  # noqa: E402
+from harness.score import metrics  # noqa: E402
 from harness.score import flip
 from harness.render.cache import Cache  # noqa: E402
 from harness.render.cache import node_digest  # noqa: E402
@@ -47,24 +49,24 @@ from ibr.gl import get_context  # noqa: E402
 from ibr.merge import Synthesizer  # noqa: E402
 
 
-def jobs(scene: str, path: str, cache: Path, frames: int | None, step: int) -> tuple[list[ev.ScoreJob], ev.RunConfig]:
+def jobs(scene: str, path: str, cache: Path, frames: int | None, step: int) -> tuple[list[scoring.ScoreJob], RunConfig]:
     spec = load_scene(scene)
     p = spec.path(path)
-    config = ev.RunConfig(workers=0)
+    config = RunConfig(workers=0)
     run = ev._Run(spec=spec, path=p, config=config, variant=resolve_variant(None), cache=Cache(cache), quiet=True)
     nodes, meshes = ev._nodes_and_meshes(run)
     cams = p.cameras()[::step][:frames]
     ctx = get_context()
     with Synthesizer(ctx, nodes, meshes, options=config.options) as syn, \
             Synthesizer(ctx, nodes, meshes, options=dataclasses.replace(config.options, nodes_per_view=1)) as ref:
-        gpu = ev._Gpu(nodes=tuple(nodes), syn=syn, reference=ref, digests=tuple(node_digest(n) for n in nodes))
+        gpu = ev._NodeSynthesis(nodes=tuple(nodes), syn=syn, reference=ref, digests=tuple(node_digest(n) for n in nodes))
         return [ev._synthesize_frame(run, gpu, c, want_maps=False).job for c in cams], config
 
 
-def timed(job: ev.ScoreJob, reuse: bool) -> tuple[float, ev.FrameScores]:
-    ev.REUSE_MAPS = reuse
+def timed(job: scoring.ScoreJob, reuse: bool) -> tuple[float, scoring.ScoredFrame]:
+    scoring.REUSE_MAPS = reuse
     t = time.perf_counter()
-    out = ev.score_frame(job)
+    out = scoring.score_frame(job)
     return time.perf_counter() - t, out
 
 
@@ -93,7 +95,7 @@ def _best(fn, repeats: int) -> tuple[float, object]:
     return best, out
 
 
-def implementations(job: ev.ScoreJob, repeats: int) -> dict[str, float]:
+def implementations(job: scoring.ScoreJob, repeats: int) -> dict[str, float]:
     """Seconds to compute every image's SSIM and FLIP maps of one frame in full: with scikit-image and
     flip-evaluator per image, and with this harness's implementations (the truth's halves once); and the
     largest map differences between the two."""
@@ -161,7 +163,7 @@ def main() -> None:
         first = job.images[0]
         recomputed.append(_recomputed(job.images))
         same_px.append(float(np.mean([np.mean(np.all(im == first, axis=-1)) for im in job.images[1:]])))
-    ev.REUSE_MAPS = True
+    scoring.REUSE_MAPS = True
     h, w = js[0].truth.shape[:2]
     out = dict(scene=a.scene, path=a.path, frames=len(js), step=a.step, size=[w, h], images_per_frame=len(js[0].images),
                strategies=list(config.strategies), repeats=a.repeats, tile=metrics.REUSE_TILE,

@@ -33,7 +33,7 @@ BOUNDS = (0.05, 0.1, 0.25, 0.5, 1.0, 2.0, 4.0)
 def synthetic_nodes(size: int) -> dict:
     """The test suite's analytic nodes: the off-centre box room with a sphere, and the inside
     of a sphere (smooth, no creases)."""
-    from tests.ibr.synthetic import OFFCENTRE_SPHERE, inside_sphere_node, offcentre_room_node
+    from ibr.analytic import OFFCENTRE_SPHERE, inside_sphere_node, offcentre_room_node
 
     return {"room+sphere": offcentre_room_node(size, sphere=OFFCENTRE_SPHERE),
             "inside-sphere": inside_sphere_node(size)}

@@ -30,16 +30,22 @@ from dataclasses import dataclass, replace
 from itertools import product
 from pathlib import Path
 
-from harness.outputs import gate
 from harness.errors import UserError
+from harness.evaluate.config import RunConfig
+from harness.jobs import PreparedRun, evaluate_run, prepare_run, write_run
+from harness.outputs import gate
 from harness.outputs.html import ENV
+from harness.outputs.store import to_document, write_json
+from harness.render import cluster
+from harness.render.mitsuba import scene_hash
+from harness.render.plan import run_plan
 # The scene parser's own checks, so a suite file fails the way a scene file does.
-from harness.scene.spec import (_RENDER_CHECKS, SCENES_DIR, PathSpec, SceneSpec, _check_keys, _table, _tables, _vec3,
-                          load_scene, read_toml)
+from harness.scene.spec import (RENDER_CHECKS, SCENES_DIR, PathSpec, SceneSpec, check_keys, load_scene, read_toml,
+                                toml_table, toml_tables, toml_vec3)
 from ibr.atomic import write_text_atomic
 from ibr.merge import STRATEGIES
 
-TOP_KEYS = ("suite", "run")
+SUITE_KEYS = ("suite", "run")
 """The tables of a suite TOML."""
 SETTING_KEYS = ("face_resolution", "spp", "strategies", "nodes")
 """Keys of ``[suite]``, each also a key of a ``[[run]]`` (which wins)."""
@@ -161,15 +167,15 @@ def load_suite(path: Path | str) -> Suite:
 def parse_suite(data: dict, source: Path) -> Suite:
     """Validate a parsed suite TOML (``source``: the file, for messages and relative scene files)."""
     where = str(source)
-    _check_keys(_table(data, where), TOP_KEYS, f"{where}: top level")
-    defaults = _table(data.get("suite", {}), f"{where}: [suite]")
-    _check_keys(defaults, SETTING_KEYS, f"{where}: [suite]")
-    tables = _tables(data.get("run", []), f"{where}: run", "[[run]] with scenes = [...]")
+    check_keys(toml_table(data, where), SUITE_KEYS, f"{where}: top level")
+    defaults = toml_table(data.get("suite", {}), f"{where}: [suite]")
+    check_keys(defaults, SETTING_KEYS, f"{where}: [suite]")
+    tables = toml_tables(data.get("run", []), f"{where}: run", "[[run]] with scenes = [...]")
     if not tables:
         raise UserError(f'{where}: needs at least one [[run]] with scenes = ["stonehenge", ...]')
     runs: dict[str, SuiteRun] = {}
     for i, table in enumerate(tables):
-        _check_keys(table, RUN_KEYS, f"{where}: run {i}")
+        check_keys(table, RUN_KEYS, f"{where}: run {i}")
         for run in _expand(defaults | table, Path(source), f"{where}: run {i}"):
             if run.name in runs:
                 raise UserError(f"{where}: run {i} repeats the run {run.name!r}; list each scene, path and "
@@ -206,7 +212,7 @@ def _layouts(v: object, what: str) -> list[tuple[tuple[float, float, float], ...
     layouts = _list(v, what)
     if not all(isinstance(layout, list) and layout for layout in layouts):
         raise UserError(f"{what} must be a list of node layouts, each a list of centres: [[[x, y, z], ...], ...]")
-    return [tuple(_vec3(c, f"{what} layout {i} centre {j}") for j, c in enumerate(layout))
+    return [tuple(toml_vec3(c, f"{what} layout {i} centre {j}") for j, c in enumerate(layout))
             for i, layout in enumerate(layouts)]
 
 
@@ -226,7 +232,7 @@ def _expand(table: dict, source: Path, where: str) -> list[SuiteRun]:
             paths = [spec.path(p).name for p in wanted]
         except UserError as e:
             raise UserError(f"{where}: {e}") from None
-        faces, spps = ([_RENDER_CHECKS[k](x, f"{where}: {k}") for x in _list(table.get(k, default), f"{where}: {k}")]
+        faces, spps = ([RENDER_CHECKS[k](x, f"{where}: {k}") for x in _list(table.get(k, default), f"{where}: {k}")]
                        for k, default in (("face_resolution", spec.render.face_resolution), ("spp", spec.render.spp)))
         for path, face, spp, (i, nodes) in product(paths, faces, spps, enumerate(layouts)):
             name = f"{spec.name}-{path}-{face}px-{spp}spp" + ("" if nodes is None else f"-nodes{i}")
@@ -248,37 +254,31 @@ def _scene(name: str, source: Path, where: str) -> SceneSpec:
 
 @dataclass(frozen=True)
 class _Prepared:
-    """A run ready to evaluate: its scene with the run's settings, checked."""
+    """A run of the suite ready to evaluate."""
 
     run: SuiteRun
     """The run."""
-    spec: SceneSpec
-    """The scene with the run's settings (spp as rendered) and nodes."""
-    path: PathSpec
-    """The run's path."""
+    prepared: PreparedRun
+    """Its scene with the run's settings and nodes, and its path, checked."""
+
+    @property
+    def spec(self) -> SceneSpec:
+        return self.prepared.spec
+
+    @property
+    def path(self) -> PathSpec:
+        return self.prepared.path
 
 
 def _prepare(run: SuiteRun, *, variant: str, out: Path, cache_root: Path | None) -> _Prepared:
     """``run``'s scene and path, checked as ``ibr-harness run`` checks them before any work."""
-    from harness.outputs import preflight
-    from harness.render.mitsuba import effective_settings, validate_nodes, validate_path
-    from harness.scene.spec import with_settings
-
-    spec = with_settings(load_scene(run.scene), face_resolution=run.face_resolution, spp=run.spp)
-    if run.nodes is not None:
-        spec = replace(spec, nodes=run.nodes)
-    path = spec.path(run.path)
-    preflight.check(spec, [path], out=out, cache_root=cache_root, writes_renders=False)
-    spec = effective_settings(spec, variant=variant)
-    validate_nodes(spec, variant=variant)
-    validate_path(spec, path, variant=variant)
-    return _Prepared(run=run, spec=spec, path=path)
+    return _Prepared(run=run, prepared=prepare_run(load_scene(run.scene), run.path, face_resolution=run.face_resolution,
+                                                  spp=run.spp, nodes=run.nodes, variant=variant, out=out,
+                                                  cache_root=cache_root))
 
 
 def _baseline(p: _Prepared, g: Gate) -> gate.Baseline:
     """The run's baseline, checked as ``check`` checks one before rendering; UserError if not comparable."""
-    from harness.render.mitsuba import scene_hash
-
     b = gate.load_baseline(g.baselines / f"{p.run.name}.json")
     gate.check_identity(b, scene=p.spec.name, path=p.path.name, scene_hash=scene_hash(p.spec))
     gate.check_strategies(b, p.run.strategies)
@@ -286,24 +286,16 @@ def _baseline(p: _Prepared, g: Gate) -> gate.Baseline:
 
 
 def _evaluate(p: _Prepared, *, variant: str, cache, out, workers: int, quiet: bool):
-    """Evaluate one run and write its metrics.json and report into ``runs/<name>/`` of ``out`` (an
+    """Evaluate one run and write its files into ``runs/<name>/`` of ``out`` (an
     `harness.outputs.folders.OutputDir`); returns the result, its baseline document and its report's link."""
-    from harness.evaluate.run import RunConfig, evaluate
-    from harness.outputs.report import write_report
-    from harness.outputs.store import to_document, write_json
-
-    result = evaluate(p.spec, p.path, config=RunConfig(strategies=p.run.strategies, workers=workers), variant=variant,
-                      cache=cache, progress=False if quiet else None)
-    write_json(out.file(RUNS, p.run.name, "metrics.json"), to_document(result))
-    html, _ = (out.file(RUNS, p.run.name, f"report.{x}") for x in ("html", "md"))  # both kept by `finish`
-    write_report(result, html.parent)
+    result = evaluate_run(p.prepared, RunConfig(strategies=p.run.strategies, workers=workers), variant=variant,
+                          cache=cache, quiet=quiet)
+    html = write_run(out, result, RUNS, p.run.name)
     return result, to_document(result, per_frame=False), html.relative_to(out.root).as_posix()
 
 
 def _outcome(p: _Prepared, result, doc: dict, report: str, g: Gate | None, baseline) -> Outcome:
     """The run's cells and, with a gate, its verdict (or its baseline rewritten)."""
-    from harness.outputs.store import write_json
-
     cells = tuple(Cell(strategy=s.name, psnr=s.psnr.mean, tear_coverage=s.tear_coverage.mean)
                   for s in result.strategies)
     done = Outcome(run=p.run, status=DONE, message="", cells=cells, noise_floor_psnr=result.noise_floor.psnr.mean,
@@ -342,15 +334,12 @@ def run_suite(suite: Suite, *, out, variant: str, cache, scheduler: str | None =
     scheduler : str or None
         Dask scheduler for the renders (`harness.render.cluster.scheduler_address`; None: this process).
     workers : int
-        Scoring processes per run (`harness.evaluate.run.RunConfig.workers`).
+        Scoring processes per run (`harness.evaluate.config.RunConfig.workers`).
     check : Gate or None
         Hold each run to its baseline (or rewrite the baselines); None: just run.
     quiet : bool
         No progress bars.
     """
-    from harness.render import cluster
-    from harness.evaluate.run import RunConfig
-
     prepared = [_prepare(r, variant=variant, out=out.root, cache_root=cache.root) for r in suite.runs]
     skipped, baselines = {}, {}
     for p in prepared:
@@ -362,8 +351,8 @@ def run_suite(suite: Suite, *, out, variant: str, cache, scheduler: str | None =
                                               noise_floor_psnr=None, report=None)
     todo = [p for p in prepared if p.run.name not in skipped]
     # Every run's renders at once: a cluster spreads the whole collection over its workers.
-    cache = cluster.prefetch(scheduler, lambda: [j for p in todo for j in cluster.run_jobs(
-        p.spec, p.path, noise_frames=RunConfig.noise_frames, variant=variant)], variant=variant, cache=cache, quiet=quiet)
+    cache = cluster.prefetch(scheduler, lambda: [j for p in todo for j in cluster.plan_jobs(p.spec, run_plan(
+        p.spec, p.path, noise_frames=RunConfig.noise_frames, variant=variant))], variant=variant, cache=cache, quiet=quiet)
     outcomes = dict(skipped)
     for p in todo:
         result, doc, report = _evaluate(p, variant=variant, cache=cache, out=out, workers=workers, quiet=quiet)
@@ -385,7 +374,7 @@ def _finite(x: float | None) -> float | None:
     return None if x is None or x != x or x in (float("inf"), float("-inf")) else float(x)
 
 
-def document(result: SuiteResult) -> dict:
+def suite_document(result: SuiteResult) -> dict:
     """suite.json: per run its settings, outcome, report and each strategy's mean PSNR and tears (null
     where undefined)."""
     def run_doc(o: Outcome) -> dict:
@@ -438,18 +427,16 @@ gaps. Each run's name links to its report; hover a status for its verdict.</p>
 def write_summary(result: SuiteResult, out) -> None:
     """Write suite.json and suite.html into ``out`` (an `harness.outputs.folders.OutputDir`), atomically, and remove
     the files an earlier suite left under ``runs/``."""
-    from harness.outputs.store import write_json
-
-    doc = document(result)
+    doc = suite_document(result)
     strategies = [s for s in STRATEGIES if any(s in r["strategies"] for r in doc["runs"])]
     verdict = {0: "every run passed", 1: "a regression", 2: "a run is not comparable"}[result.exit_status]
     write_json(out.file("suite.json"), doc)
     write_text_atomic(out.file("suite.html"), _HTML.render(doc=doc, strategies=strategies, verdict=verdict))
-    for suffix in (".json", ".html", ".md"):
+    for suffix in (".json", ".csv", ".html", ".md"):
         out.finish((RUNS,), suffix)
 
 
-def table(result: SuiteResult) -> str:
+def runs_table(result: SuiteResult) -> str:
     """A plain-text table: each run's status, best strategy by PSNR, and what fell short or why."""
     lines = [f"{'run':<36} {'status':<16} {'best PSNR dB':>24}  note"]
     for o in result.outcomes:
@@ -462,7 +449,7 @@ def table(result: SuiteResult) -> str:
     return "\n".join(lines)
 
 
-def summary(result: SuiteResult, out) -> str:
+def suite_summary(result: SuiteResult, out) -> str:
     """The one-line summary the command prints last."""
     counts = {s: sum(o.status == s for o in result.outcomes) for s in STATUSES}
     parts = ", ".join(f"{n} {s}" for s, n in counts.items() if n)

@@ -10,9 +10,9 @@ a PNG.
 from ibr.lazy import attach
 
 __getattr__, __dir__, __all__ = attach(__name__, {
-    "Camera": "camera:Camera", "FrameViews": "merge:FrameViews", "MergeOptions": "merge:MergeOptions",
+    "Camera": "camera:Camera", "FrameViews": "merge:FrameViews", "MergeOptions": "options:MergeOptions",
     "Node": "node:Node", "Strategy": "strategies:Strategy", "Synthesizer": "merge:Synthesizer", "View": "merge:View",
-    "WeightParams": "strategies:WeightParams", "get_context": "gl:get_context", "get_strategy": "strategies:get",
+    "WeightParams": "options:WeightParams", "get_context": "gl:get_context", "get_strategy": "strategies:get",
     "load_plugin": "strategies:load_plugin", "read_node": "node:read_node", "register_strategy": "strategies:register",
     "save_png": "display:save_png", "strategy_names": "strategies:names", "to_display": "display:to_display",
     "tol": "tolerances:tol", "triangulate": "triangulation:triangulate", "write_node": "node:write_node",

@@ -16,24 +16,18 @@ from ibr.errors import InputError
 from ibr.jit import jit
 
 
-def srgb_encode(linear: np.ndarray) -> np.ndarray:
-    """The sRGB transfer curve (IEC 61966-2-1) of values in [0, 1] (clipped), float64."""
-    return _transfer(linear, 1.0, nan_to_num=False)
-
-
 @jit
-def _clipped(v, exposure, scale, nan_to_num):
+def _clipped(v, exposure, scale):
     # numpy's former order of operations (scale, NaN and inf, clip; the curve in `_curve`), so every output is
     # bit for bit what the vectorized formula gives.
     if scale:
         v *= exposure
-    if nan_to_num:
-        if v != v:
-            v = 0.0
-        elif v == np.inf:
-            v = 1.0
-        elif v == -np.inf:
-            v = 0.0
+    if v != v:
+        v = 0.0
+    elif v == np.inf:
+        v = 1.0
+    elif v == -np.inf:
+        v = 0.0
     return min(max(v, 0.0), 1.0)
 
 
@@ -50,9 +44,9 @@ def _power(v: np.ndarray) -> np.ndarray:
 
 
 @jit
-def _clip_kernel(x, exposure, scale, nan_to_num, out):
+def _clip_kernel(x, exposure, scale, out):
     for i in range(x.size):
-        out[i] = _clipped(np.float64(x[i]), exposure, scale, nan_to_num)
+        out[i] = _clipped(np.float64(x[i]), exposure, scale)
 
 
 @jit
@@ -69,7 +63,7 @@ def _changed_kernel(x, base, pixels, clipped):
         if x[p, 0] != base[p, 0] or x[p, 1] != base[p, 1] or x[p, 2] != base[p, 2]:
             pixels[n] = p
             for c in range(3):
-                clipped[3 * n + c] = _clipped(np.float64(x[p, c]), 1.0, False, True)
+                clipped[3 * n + c] = _clipped(np.float64(x[p, c]), 1.0, False)
             n += 1
     return n
 
@@ -82,10 +76,10 @@ def _reusing_kernel(base_out, pixels, clipped, powered, out):
             out[pixels[i], c] = _curve(clipped[3 * i + c], powered[3 * i + c])
 
 
-def _transfer(linear, exposure: float, *, nan_to_num: bool) -> np.ndarray:
+def _transfer(linear, exposure: float) -> np.ndarray:
     a = _float_array(linear).reshape(-1)
     clipped = np.empty(a.shape, dtype=np.float64)
-    _clip_kernel(a, float(exposure), exposure != 1.0, nan_to_num, clipped)
+    _clip_kernel(a, float(exposure), exposure != 1.0, clipped)
     out = np.empty(np.shape(linear), dtype=np.float64)
     _curve_kernel(clipped, _power(clipped), out.reshape(-1))
     return out
@@ -111,7 +105,7 @@ def display_values(linear: np.ndarray, *, exposure: float = 1.0) -> np.ndarray:
         raise InputError(f"expected an HxWx3 image, got shape {shape}; drop alpha or add channels")
     if not (exposure > 0 and math.isfinite(exposure)):
         raise InputError(f"exposure must be a positive finite number, got {exposure}")
-    return _transfer(linear, exposure, nan_to_num=True)
+    return _transfer(linear, exposure)
 
 
 def display_values_reusing(linear: np.ndarray, base: np.ndarray, base_display: np.ndarray) -> np.ndarray:

@@ -36,7 +36,8 @@ per-pixel contribution of each node. Where every weight is zero, a pixel falls b
 average of its close samples; no division is left undefined, so outputs are never NaN.
 
 Each strategy is a record of `ibr.strategies` (its node count, node weights and GLSL merge function);
-its merge shader is generated from the record, so a plugin's strategy runs exactly as a built-in does.
+`ibr.merge_shader` generates its merge shader from the record, so a plugin's strategy runs exactly as a
+built-in does.
 Only the merge pass differs between strategies: `Synthesizer.render_many` rasterizes each node of a
 frame once and runs every strategy's merge on the same slots, with views equal to `Synthesizer.render`'s
 for each strategy alone (see there for how skipped nodes and timings are kept).
@@ -51,50 +52,17 @@ import moderngl
 import numpy as np
 
 from ibr.camera import Camera
-from ibr.errors import InputError
 from ibr.gl import readback, release_framebuffer
+from ibr.merge_shader import FLAG_BACKGROUND, FLAG_TEAR, compile_merge
 from ibr.mesh import Mesh
 from ibr.navigate import WorkingSet, nearest_nodes
 from ibr.node import Node
+from ibr.options import MAX_NODES, MergeOptions, WeightParams
 from ibr.reproject import (COVERAGE_GLSL, COVERAGE_REAL, FULLSCREEN_VERTEX_SHADER, GpuNode, NodeView, Targets,
                            coverage_codes, draw, render)
 # The registry's views keep their old names here: STRATEGIES, PAPER_STRATEGIES and SOURCES.
-from ibr.strategies import (FLAG_BACKGROUND, FLAG_TEAR, MAX_NODES, PAPER_STRATEGIES, SOURCES, STRATEGIES,  # noqa: F401
-                            Strategy, WeightParams, compile_merge, registered)
+from ibr.strategies import PAPER_STRATEGIES, SOURCES, STRATEGIES, Strategy, registered  # noqa: F401
 from ibr.strategies import get as get_strategy
-from ibr.tolerances import tol
-
-
-@dataclass(frozen=True)
-class MergeOptions:
-    """Parameters of the strategies (the defaults are what the harness measures)."""
-
-    depth_tol: float = tol.merge_depth_rel
-    """Relative depth difference under which two nodes' samples are the same surface."""
-    fill_gaps: bool = True
-    """Fill pixels no node covers with real geometry from tear triangles (paper Fig. 14b)."""
-    nodes_per_view: int = 2
-    """How many of the nearest nodes a view combines (the paper: 2)."""
-    knn_k: int = 3
-    """smooth_knn: weights fall to zero at the k-th nearest node (k - 1 nodes contribute)."""
-    soft_sigma: float = 0.02
-    """soft_z: width of the soft depth test, relative to the nearest depth."""
-    soft_exponents: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    """soft_z: exponents of (stretch x quality, nearest depth / depth, 1 / camera distance)."""
-    restrict_secondary: bool = True
-    """Skip a gap-filling node (later nodes in layering, zero-weight ones in blends) when the nodes
-    before it left no gap (same image, less work)."""
-
-    def __post_init__(self) -> None:
-        if not 0 <= self.depth_tol < 1:
-            raise InputError(f"depth_tol must be in [0, 1), got {self.depth_tol}")
-        if not 1 <= self.nodes_per_view <= MAX_NODES:
-            raise InputError(f"nodes_per_view must be 1..{MAX_NODES}, got {self.nodes_per_view}")
-        # k = 2 leaves one contributing node, whose weight is always 1: it would pop.
-        if not 3 <= self.knn_k <= MAX_NODES + 1:
-            raise InputError(f"knn_k must be 3..{MAX_NODES + 1}, got {self.knn_k}")
-        if not self.soft_sigma > 0:
-            raise InputError(f"soft_sigma must be > 0, got {self.soft_sigma}")
 
 
 @dataclass(frozen=True, eq=False)

@@ -1,5 +1,5 @@
-"""Which nodes a view uses, their per-node weights, and the working set that keeps them uploaded
-(paper sections 6 and 7)."""
+"""Which nodes a view uses and the working set that keeps them uploaded (paper sections 6 and 7); their
+per-node weights are the strategy's (`ibr.strategies.Strategy.node_weights`)."""
 from __future__ import annotations
 
 from collections import OrderedDict
@@ -12,7 +12,6 @@ from ibr.errors import InputError
 from ibr.mesh import Mesh
 from ibr.node import Node
 from ibr.reproject import GpuNode
-from ibr.strategies import WeightParams, get
 
 
 def nearest_nodes(centers: np.ndarray, eye, k: int) -> np.ndarray:
@@ -22,32 +21,6 @@ def nearest_nodes(centers: np.ndarray, eye, k: int) -> np.ndarray:
         raise InputError(f"need at least one node per view, got k={k}")
     d = np.linalg.norm(c - np.asarray(eye, dtype=np.float64), axis=1)
     return np.lexsort((np.arange(len(d)), d))[: min(k, len(d))]
-
-
-def node_weights(centers: np.ndarray, eye, strategy: str, *, knn_k: int = 3,
-                 cam_exponent: float = 1.0) -> np.ndarray:
-    """The view-dependent (per node, not per pixel) weights of a strategy for the given nodes
-    (its ``Strategy.weights``).
-
-    Parameters
-    ----------
-    centers : ndarray, shape (n, 3)
-        Centres of the nodes the view uses, nearest first.
-    eye : array_like, shape (3,)
-        The observer.
-    strategy : str
-        A registered strategy's name (`ibr.strategies.names`).
-    knn_k : int, keyword-only
-        smooth_knn's k: the weight reaches zero at the distance of the k-th nearest node.
-    cam_exponent : float, keyword-only
-        soft_z's exponent on 1 / distance.
-
-    Returns
-    -------
-    ndarray, shape (n,)
-        Non-negative weights; for the built-ins they sum to 1 (positional, smooth_knn, soft_z) or are all 1.
-    """
-    return get(strategy).node_weights(centers, eye, WeightParams(knn_k=knn_k, cam_exponent=cam_exponent))
 
 
 class WorkingSet:

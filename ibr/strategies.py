@@ -1,4 +1,4 @@
-"""Merge strategies as records in one registry; the merge shader is generated from the record.
+"""Merge strategies as records in one registry; `ibr.merge_shader` generates the merge shader from the record.
 
 A `Strategy` says what a strategy is (name, source, the paper's fps where the paper gives one),
 which nodes a view draws with it (``nodes``) and with what per-node weights (``weights``), and how
@@ -16,7 +16,7 @@ The GLSL contract
 The merge shader calls it once per pixel where at least one slot holds real geometry (elsewhere the
 shader itself takes the nearest node's gap fill or sky). Slot ``i < n`` holds the ``i``-th nearest
 node the view draws (``n``, a ``const int``, is how many; ``SLOTS`` = `MAX_NODES`). Per slot, a
-``Sample`` (declared by the shader; `SAMPLE_GLSL` is its declaration):
+``Sample`` (declared by the shader; `ibr.merge_shader.SAMPLE_GLSL` is its declaration):
 
 - ``rgb``: the node's linear colour at the pixel;
 - ``coverage``: its coverage code (``COVERAGE_*`` and ``coverage_is(a, code)`` of `ibr.reproject`);
@@ -31,7 +31,7 @@ node the view draws (``n``, a ``const int``, is how many; ``SLOTS`` = `MAX_NODES
 ``w`` arrives all zero; the function sets ``w[i]`` for ``i < n``: slot ``i``'s share of the pixel,
 >= 0, summing to 1. The shader colours the pixel ``sum(w[i] * s[i].rgb)``, flags it real geometry
 and returns ``w`` as the view's per-node contributions. Also in scope: the uniforms ``depth_tol``,
-``soft_sigma`` and ``soft_exp`` (`ibr.merge.MergeOptions`), the constant ``WEIGHT_EPS``, and
+``soft_sigma`` and ``soft_exp`` (`ibr.options.MergeOptions`), the constant ``WEIGHT_EPS``, and
 ``normalize_weights(w, s)``, which divides ``w`` by its sum or, where the sum is at most
 ``WEIGHT_EPS``, gives the close samples equal shares. In a compile error, the line numbers up to the
 length of ``glsl`` are its own lines.
@@ -42,40 +42,23 @@ import importlib.util
 import re
 import sys
 import traceback
-from collections.abc import Collection, Iterator, Mapping, Sequence
-from contextlib import contextmanager
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable
+from typing import Callable
 
-import moderngl
 import numpy as np
 
 from ibr.errors import InputError
-from ibr.reproject import COVERAGE_GLSL, FULLSCREEN_VERTEX_SHADER, glsl_constants
+from ibr.merge_shader import check_glsl
+from ibr.options import MAX_NODES, MergeOptions, WeightParams, knn_node_count, merged_node_count
+from ibr.reproject import glsl_constants
 from ibr.tolerances import tol
 
-if TYPE_CHECKING:
-    from ibr.merge import MergeOptions
-
-MAX_NODES = 4
-"""Most nodes one view combines (the merge shader's texture slots; its weight output is one vec4)."""
-FLAG_REAL, FLAG_TEAR, FLAG_BACKGROUND = 0, 1, 2
-"""What the merge shader says of each output pixel: real geometry, a visibility gap, the background."""
 NAME_PATTERN = re.compile(r"[a-z][a-z0-9_]{0,39}")
 """A strategy name: lower case letters, digits and underscores, starting with a letter (at most 40)."""
 ENTRY = re.compile(r"\bvoid\s+merge_weights\s*\(")
 """How ``glsl`` must define its entry point."""
-
-
-@dataclass(frozen=True)
-class WeightParams:
-    """What per-node weights may depend on besides the node centres and the eye."""
-
-    knn_k: int = 3
-    """smooth_knn's k: its weights reach zero at the distance of the k-th nearest node."""
-    cam_exponent: float = 1.0
-    """soft_z's exponent on 1 / distance to the node."""
 
 
 Weights = Callable[[np.ndarray, np.ndarray, WeightParams], np.ndarray]
@@ -126,16 +109,6 @@ def knn_weights(centers: np.ndarray, eye: np.ndarray, params: WeightParams) -> n
     return w / w.sum()
 
 
-def nodes_per_view(options: MergeOptions) -> int:
-    """``options.nodes_per_view``: the nearest nodes a view combines (the paper: 2)."""
-    return options.nodes_per_view
-
-
-def knn_nodes(options: MergeOptions) -> int:
-    """``options.knn_k - 1``: the k-th nearest node only sets where the weights reach zero."""
-    return options.knn_k - 1
-
-
 @dataclass(frozen=True)
 class Strategy:
     """One merge strategy: its identity, the nodes and per-node weights of a view, its GLSL merge."""
@@ -148,7 +121,7 @@ class Strategy:
     """Its merge: GLSL defining ``merge_weights`` (the module docstring's contract)."""
     weights: Weights = uniform_weights
     """Per-node weights of a view (`Weights`)."""
-    nodes: Callable[[MergeOptions], int] = nodes_per_view
+    nodes: Callable[[MergeOptions], int] = merged_node_count
     """How many of the nearest nodes a view draws, given the options (1 to `MAX_NODES`)."""
     paper_fps: float | None = None
     """Frames per second the paper reports for it (SGI R10000 / Infinite Reality); None if it gives none."""
@@ -220,12 +193,6 @@ def register(strategy: Strategy) -> Strategy:
     return strategy
 
 
-def unregister(name: str) -> None:
-    """Remove strategy ``name`` from the registry."""
-    get(name)
-    del _REGISTRY[name]
-
-
 def get(name: str) -> Strategy:
     """The registered strategy ``name``."""
     s = _REGISTRY.get(name)
@@ -242,17 +209,6 @@ def names() -> tuple[str, ...]:
 def registered() -> tuple[Strategy, ...]:
     """The registered strategies, in registration order."""
     return tuple(_REGISTRY.values())
-
-
-@contextmanager
-def registry_scope() -> Iterator[None]:
-    """Strategies registered inside the block are unregistered when it ends (a notebook's or a test's
-    plugins); the strategies it found stay."""
-    before = set(_REGISTRY)
-    try:
-        yield
-    finally:
-        _drop_all_but(before)
 
 
 def _drop_all_but(kept: set[str]) -> None:
@@ -316,154 +272,6 @@ SOURCES = _Field("source")
 """Name -> source of every registered strategy; a live view."""
 PAPER_FPS = _Field("paper_fps")
 """Name -> the paper's fps, for the strategies it gives one for; a live view."""
-
-
-# ---- the merge shader ------------------------------------------------------------------------
-
-SAMPLE_GLSL = """\
-struct Sample {
-    vec3 rgb;
-    float coverage;
-    float depth;
-    float quality;
-    float stretch;
-    float weight;
-    bool real;
-    bool candidate;
-    bool close;
-};
-"""
-"""The ``Sample`` struct a strategy's ``merge_weights`` receives per slot (the module docstring's contract)."""
-
-_NORMALIZE_GLSL = """\
-void normalize_weights(inout float w[SLOTS], in Sample s[SLOTS]) {
-    float sum = 0.0;
-    for (int i = 0; i < n; ++i) sum += w[i];
-    if (sum > WEIGHT_EPS) {
-        for (int i = 0; i < n; ++i) w[i] /= sum;
-    } else {
-        // Every weight vanished (grazing triangles, q = 0): an even average of the close samples.
-        float m = 0.0;
-        for (int i = 0; i < n; ++i) { w[i] = s[i].close ? 1.0 : 0.0; m += w[i]; }
-        for (int i = 0; i < n; ++i) w[i] /= m;
-    }
-}
-"""
-
-_MERGE_FS = """#version 430
-const int SLOTS = %SLOTS%;
-// Compile-time constants (one program per strategy and node count): llvmpipe then unrolls the
-// loops and keeps the per-slot arrays in registers, where uniforms made it index memory.
-const int n = %N%;
-uniform sampler2D col[SLOTS];   // rgb, coverage (ibr.reproject's codes)
-uniform sampler2D dat[SLOTS];   // planar depth, quality, stretch, node id
-uniform float node_w[SLOTS];
-uniform float depth_tol;
-uniform float soft_sigma;
-uniform vec3 soft_exp;
-layout(location = 0) out vec4 out_color;   // rgb, output flag
-layout(location = 1) out vec4 out_weight;  // weight of each slot
-const float BIG = 3.0e38;
-%CONSTANTS%%COVERAGE%%SAMPLE%%NORMALIZE%#line 1
-%STRATEGY%
-#line %AFTER%
-void main() {
-    ivec2 p = ivec2(gl_FragCoord.xy);
-    vec4 c[SLOTS];
-    vec4 d[SLOTS];
-    for (int i = 0; i < n; ++i) { c[i] = texelFetch(col[i], p, 0); d[i] = texelFetch(dat[i], p, 0); }
-    // Nodes with zero view weight only fill gaps: find whether any preferred node covers the pixel.
-    bool real[SLOTS];
-    bool any_pref = false;
-    bool any_real = false;
-    bool sky_before = false;
-    for (int i = 0; i < n; ++i) {
-        // A skirt triangle may reach up to a sample past its silhouette: where a nearer node saw
-        // the sky in this direction, that node's sky outranks it.
-        real[i] = coverage_is(c[i].a, COVERAGE_REAL) && !(sky_before && coverage_skirt(c[i].a));
-        sky_before = sky_before || coverage_is(c[i].a, COVERAGE_BACKGROUND) || coverage_sky_fill(c[i].a);
-        any_real = any_real || real[i];
-        any_pref = any_pref || (real[i] && node_w[i] > 0.0);
-    }
-    float w[SLOTS] = float[SLOTS](0.0, 0.0, 0.0, 0.0);
-    float flag = FLAG_REAL;
-    if (!any_real) {
-        // No real geometry: the nearest node's own word for the pixel, a gap fill (it lies between
-        // two surfaces that node saw) or its sky; the sky of a farther node is seen along the
-        // direction from there, not from this eye, so it does not outrank a nearer node's gap.
-        flag = FLAG_TEAR;
-        for (int i = 0; i < n; ++i) {
-            bool sky = coverage_is(c[i].a, COVERAGE_BACKGROUND);
-            if (sky || coverage_is(c[i].a, COVERAGE_TEAR)) {
-                w[i] = 1.0;
-                flag = sky ? FLAG_BACKGROUND : FLAG_TEAR;
-                break;
-            }
-        }
-    } else {
-        Sample s[SLOTS];
-        float zmin = BIG;
-        for (int i = 0; i < n; ++i) {
-            bool use = real[i] && (!any_pref || node_w[i] > 0.0);
-            if (use) zmin = min(zmin, d[i].x);
-            s[i] = Sample(c[i].rgb, c[i].a, d[i].x, d[i].y, d[i].z, node_w[i], real[i], use, false);
-        }
-        for (int i = n; i < SLOTS; ++i) s[i] = Sample(vec3(0.0), 0.0, 0.0, 0.0, 0.0, 0.0, false, false, false);
-        float lim = zmin * (1.0 + depth_tol);
-        for (int i = 0; i < n; ++i) s[i].close = s[i].candidate && s[i].depth <= lim;
-        merge_weights(s, zmin, w);
-    }
-    vec3 rgb = vec3(0.0);
-    for (int i = 0; i < n; ++i) rgb += w[i] * c[i].rgb;
-    out_color = vec4(rgb, flag);
-    out_weight = vec4(w[0], w[1], w[2], w[3]);
-}
-"""
-_MERGE_FS = (_MERGE_FS.replace("%SLOTS%", str(MAX_NODES))
-             .replace("%CONSTANTS%", glsl_constants(WEIGHT_EPS=tol.weight_eps, FLAG_REAL=FLAG_REAL,
-                                                    FLAG_TEAR=FLAG_TEAR, FLAG_BACKGROUND=FLAG_BACKGROUND))
-             .replace("%COVERAGE%", COVERAGE_GLSL).replace("%SAMPLE%", SAMPLE_GLSL)
-             .replace("%NORMALIZE%", _NORMALIZE_GLSL))
-
-
-def merge_shader(strategy: Strategy, n: int) -> str:
-    """The merge fragment shader of ``strategy`` for ``n`` nodes (1 to `MAX_NODES`)."""
-    if not 1 <= n <= MAX_NODES:
-        raise InputError(f"a merge combines 1..{MAX_NODES} nodes, got {n}")
-    head, tail = _MERGE_FS.split("%STRATEGY%\n")
-    # The shader's own lines after the strategy's keep their numbers in `_MERGE_FS` (for its errors).
-    after = head.count("\n") + 3
-    return head.replace("%N%", str(n)) + strategy.glsl.rstrip("\n") + "\n" + tail.replace("%AFTER%", str(after))
-
-
-def compile_merge(ctx: moderngl.Context, strategy: Strategy, n: int) -> moderngl.Program:
-    """The merge program of ``strategy`` for ``n`` nodes (its samplers ``col`` and ``dat`` still unbound).
-
-    Raises
-    ------
-    InputError
-        If its GLSL does not compile or link; the message holds the compiler's log on one line.
-    """
-    try:
-        prog = ctx.program(vertex_shader=FULLSCREEN_VERTEX_SHADER, fragment_shader=merge_shader(strategy, n))
-    except moderngl.Error as e:
-        log = " ".join(re.sub(r"={3,}", " ", str(e)).split())
-        lines = strategy.glsl.rstrip("\n").count("\n") + 1
-        raise InputError(f"strategy {strategy.name!r}: its glsl does not compile ({log}); fix merge_weights "
-                         f"(the log's lines 1 to {lines} are its glsl's; ibr.strategies states the contract)") from None
-    return prog
-
-
-def check_glsl(strategy: Strategy, ctx: moderngl.Context | None = None) -> None:
-    """Compile ``strategy``'s merge for every node count now (`compile_merge`), rather than on first use.
-
-    ``ctx``: the GL context (default `ibr.gl.get_context`).
-    """
-    from ibr.gl import get_context
-
-    ctx = ctx or get_context()
-    for n in range(1, MAX_NODES + 1):
-        compile_merge(ctx, strategy, n).release()
 
 
 # ---- plugins -----------------------------------------------------------------------------------
@@ -589,7 +397,7 @@ BUILTINS = (
     Strategy("soft_z", "MPEG RVS (Fachada et al., ICIP 2018) / TMIV blending weights", _SOFT_Z_GLSL,
              weights=camera_distance_weights),
     Strategy("smooth_knn", "Unstructured Lumigraph Rendering (Buehler et al., SIGGRAPH 2001)", _QUALITY_NODE_GLSL,
-             weights=knn_weights, nodes=knn_nodes),
+             weights=knn_weights, nodes=knn_node_count),
 )
 """The paper's four strategies (section 6), then two later ones; `ibr.merge` describes them."""
 for _builtin in BUILTINS:

@@ -1,6 +1,6 @@
 """Shared fixtures: the one GL context (its state reset after each test) and the Mitsuba variant.
 
-Image dumps for failed image tests are in `tests.images`, scene builders in `tests.harness.scene.builtin`
+Image dumps for failed image tests are in `tests.images`, scene builders in `tests.harness.scenes`
 and `tests.ibr.synthetic`: helpers live in modules that are not test modules, so nothing imports one.
 """
 from __future__ import annotations

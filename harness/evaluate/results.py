@@ -281,7 +281,7 @@ class NodeSummary:
     faces: tuple[bool, ...] = (True,) * 6
     """Which faces were rendered (`ibr.node.Node.faces`); a skipped one is empty in both images."""
     wireframe: FaceWireframe | None = None
-    """The triangles of the face with the most (`harness.outputs.images.face_wireframe`); None without triangles."""
+    """The triangles of the face with the most (`harness.evaluate.nodes.face_wireframe`); None without triangles."""
 
 
 @dataclass(frozen=True)

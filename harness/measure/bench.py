@@ -14,7 +14,7 @@ machine):
 - then, as subprocesses, ``ibr-harness run`` cold (a fresh empty cache) and warm (the same again): the
   full default run, or in ``--quick`` mode a tiny one.
 
-`run_bench` returns a `BenchResult` and `document` its bench.json; `harness.measure.bench_report` draws
+`run_bench` returns a `BenchResult` and `bench_document` its bench.json; `harness.measure.bench_report` draws
 the figures and writes bench.json and bench.html.
 """
 from __future__ import annotations
@@ -44,7 +44,8 @@ from harness.render.cache import Cache
 from harness.errors import UserError
 from harness.measure.raster_floor import FloorTiming, measure_floor
 from harness.scene.spec import SceneSpec, load_scene, with_settings
-from ibr.merge import PAPER_STRATEGIES, STRATEGIES, MergeOptions, Synthesizer
+from ibr.merge import PAPER_STRATEGIES, STRATEGIES, Synthesizer
+from ibr.options import MergeOptions
 from ibr.strategies import PAPER_FPS, registered
 from ibr.mesh import Mesh
 from ibr.node import Node
@@ -69,7 +70,7 @@ class Triangulation:
     max_error: float
     """Error bound, reprojection pixels of ``error_space``."""
     error_space: str = "node"
-    """Where ``max_error``'s pixels are (`harness.evaluate.run.ERROR_SPACES`): the node centre's, or the path's
+    """Where ``max_error``'s pixels are (`harness.evaluate.config.ERROR_SPACES`): the node centre's, or the path's
     views' (turned into a bound per node by `harness.evaluate.error_bounds.node_error_bounds`)."""
 
     @property
@@ -267,7 +268,7 @@ class Headline:
     """One node's reprojection over the plain draw of the same triangles, median times, readback included
     (`harness.measure.raster_floor.measure_floor`: 30K triangles at 256 x 256)."""
     scoring_ms_per_frame: float
-    """Median ms to score one frame as ``ibr-harness run`` does (`harness.evaluate.run.score_frame`: every strategy
+    """Median ms to score one frame as ``ibr-harness run`` does (`harness.evaluate.scoring.score_frame`: every strategy
     and the reference; PSNR, SSIM and FLIP, whole and per region), in this process, over the sweep frames."""
 
     @property
@@ -355,7 +356,7 @@ class EndToEnd:
 
 @dataclass(frozen=True)
 class BenchResult:
-    """Everything one bench run measured (`document` gives its bench.json)."""
+    """Everything one bench run measured (`bench_document` gives its bench.json)."""
 
     scene: str
     """Scene name."""
@@ -404,7 +405,7 @@ def _with_note(x) -> dict:
     return {**dataclasses.asdict(x), "note": x.note}
 
 
-def document(result: BenchResult) -> dict:
+def bench_document(result: BenchResult) -> dict:
     """The bench.json document of ``result``."""
     h, t = result.headline, result.plan.paper
     headline = dataclasses.asdict(h)
@@ -512,9 +513,9 @@ class _Sweep:
 
 
 def _scoring_ms(truth, camera, views, reference, nodes) -> float:
-    """ms of `harness.evaluate.run.score_frame` on the frame's strategies' ``views`` and the ``reference`` view (its
+    """ms of `harness.evaluate.scoring.score_frame` on the frame's strategies' ``views`` and the ``reference`` view (its
     regions classified with ``nodes`` beforehand, untimed)."""
-    from harness.evaluate.run import frame_nodes, score_frame, score_job
+    from harness.evaluate.scoring import frame_nodes, score_frame, score_job
     from harness.score.regions import classify
 
     used = frame_nodes(views)
@@ -542,14 +543,14 @@ def _sweep(base: SceneSpec, path, cams, picks, configs: list[_Config], syns, nod
     for i, f in enumerate(tqdm(picks, desc=f"bench {base.name}/{path.name}", unit="frame", disable=None)):
         truth = render_truth(base, cams[f], variant=variant, cache=Cache(None))
         render_ms.append(truth.meta["render_seconds"] * 1e3)
-        t_disp = metrics.to_display(truth.color)
+        t_disp = metrics.display_floats(truth.color)
         views = {}
         for j, c in enumerate(configs):
             v = syns[c.tri, c.nodes].render(cams[f], c.strategy)
             if j in run_views:
                 views[j] = v
             ms[i, j] = v.seconds_total * 1e3, v.seconds_synthesis * 1e3
-            img = metrics.to_display(v.color)
+            img = metrics.display_floats(v.color)
             # Scored in-process between syntheses, so no scoring competes with a timed synthesis.
             scores[i, j] = [x.value if x.value is not None else np.nan for x in (
                 metrics.psnr(t_disp, img, data_range=1.0), metrics.ssim(t_disp, img, data_range=1.0),
@@ -647,7 +648,7 @@ def run_bench(scene: str = "stonehenge", *, quick: bool = False, path: str | Non
     Returns
     -------
     BenchResult
-        `document` turns it into bench.json, `harness.measure.bench_report.write_bench` writes it.
+        `bench_document` turns it into bench.json, `harness.measure.bench_report.write_bench` writes it.
     """
     from harness.render.mitsuba import validate_nodes
 

@@ -13,7 +13,7 @@ from matplotlib import colormaps
 from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter
 
-from harness.measure.bench import TARGETS, BenchPoint, BenchResult, Headline, document
+from harness.measure.bench import TARGETS, BenchPoint, BenchResult, Headline, bench_document
 from harness.outputs.html import ENV, figure_uri, num, place_labels
 from harness.outputs.folders import check_folder
 from harness.outputs.store import write_json
@@ -196,6 +196,6 @@ def write_bench(result: BenchResult, out_dir: Path) -> tuple[Path, Path]:
     check_folder(out_dir, "output folder")
     out_dir.mkdir(parents=True, exist_ok=True)
     html = render_bench_html(result)  # drawn before anything is written: a failure leaves the old files
-    write_json(out_dir / "bench.json", document(result))
+    write_json(out_dir / "bench.json", bench_document(result))
     write_text_atomic(out_dir / "bench.html", html)
     return out_dir / "bench.json", out_dir / "bench.html"

@@ -4,7 +4,7 @@ The cases probe what an image-based renderer gets wrong numerically: scale and d
 origin (float32 cancellation), an observer at or between node centres, grazing and very near or
 far geometry, background at infinity and none at all, odd image sizes and fields of view, and
 broken node files. Scale and translation use real Mitsuba nodes and ground truth (the spheres
-scene, small); the rest use nodes ray-cast analytically here (`cast`), whose truth is exact.
+scene, small); the rest use nodes ray-cast analytically (`ibr.analytic`), whose truth is exact.
 """
 from __future__ import annotations
 
@@ -21,10 +21,11 @@ import numpy as np
 
 from harness.score import metrics
 from harness.score.metrics import Value
+from ibr.analytic import Box, Plane, Sphere, cast_node, ray_cast, smooth_pattern
 from ibr.camera import Camera
-from ibr.cubemap import face_directions
-from ibr.merge import STRATEGIES, MergeOptions, Synthesizer
+from ibr.merge import STRATEGIES, Synthesizer
 from ibr.node import Node, read_node, write_node
+from ibr.options import MergeOptions
 from ibr.reproject import COVERAGE_REAL, GpuNode, render
 from ibr.triangulation import DEFAULT_METHOD, triangulate
 
@@ -284,24 +285,10 @@ QUICK = Sizes(face=32, view=48, frames=2, spp=4)
 FULL = Sizes(face=64, view=64, frames=4, spp=16)
 
 
-# ---- an analytic scene, ray-cast exactly ---------------------------------------------------------
+# ---- analytic scenes (`ibr.analytic`), ray-cast exactly ------------------------------------------
 
-@dataclass(frozen=True)
-class Scene:
-    """Spheres, an optional box room seen from inside and an optional strip of the plane z = 0."""
-
-    spheres: tuple[tuple[tuple[float, float, float], float], ...] = ()
-    """(centre, radius) of each sphere."""
-    room: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
-    """(min corner, max corner) of a closed box around everything, or None (open sky)."""
-    strip: tuple[float, float, float, float] | None = None
-    """(x0, x1, y0, y1) bounds of a rectangle of the plane z = 0, seen from either side, or None."""
-
-
-def pattern(p: np.ndarray) -> np.ndarray:
-    """A smooth procedural texture on world points (..., 3), linear RGB in (0.1, 0.9)."""
-    return (0.5 + 0.4 * np.sin(np.stack([2.1 * p[..., 0] + 1.3 * p[..., 2], 1.7 * p[..., 1] - 0.9 * p[..., 0],
-                                         1.1 * p[..., 2] + 1.9 * p[..., 1] + 0.5], -1))).astype(np.float32)
+_ROOM = (Box((-1.5, -1.0, -1.2), (1.3, 1.1, 1.4)), Sphere((0.5, -0.3, 0.4), 0.35))
+"""A closed room with a sphere in it: no background anywhere."""
 
 
 def sky(d: np.ndarray) -> np.ndarray:
@@ -310,59 +297,17 @@ def sky(d: np.ndarray) -> np.ndarray:
     return (0.45 + 0.3 * u * np.array([1.0, 0.8, -0.6])).astype(np.float32)
 
 
-def cast(scene: Scene, origin, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Ray parameter t (inf on a miss), hit point and unit normal of rays ``origin + t dirs``."""
-    o = np.asarray(origin, dtype=np.float64)
-    d = np.asarray(dirs, dtype=np.float64)
-    t = np.full(d.shape[:-1], np.inf)
-    n = np.zeros(d.shape)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        if scene.room is not None:
-            lo, hi = (np.asarray(x, dtype=np.float64) for x in scene.room)
-            safe = np.where(d == 0, 1.0, d)
-            walls = np.where(d > 0, (hi - o) / safe, np.where(d < 0, (lo - o) / safe, np.inf))
-            axis = np.argmin(walls, axis=-1)
-            t = np.min(walls, axis=-1)
-            n = -np.sign(np.take_along_axis(d, axis[..., None], -1)) * np.eye(3)[axis]
-        for c, r in scene.spheres:
-            oc = o - np.asarray(c, dtype=np.float64)
-            a = np.einsum("...i,...i->...", d, d)
-            b = np.einsum("...i,i->...", d, oc)
-            disc = b * b - a * (oc @ oc - r * r)
-            ts = (-b - np.sqrt(np.maximum(disc, 0.0))) / a
-            ts = np.where((disc > 0) & (ts > 0), ts, np.inf)
-            near = ts < t
-            t = np.where(near, ts, t)
-            n = np.where(near[..., None], (o + ts[..., None] * d - np.asarray(c)) / r, n)
-        if scene.strip is not None:
-            x0, x1, y0, y1 = scene.strip
-            tp = np.where(d[..., 2] != 0, -o[2] / d[..., 2], np.inf)
-            p = o + np.where(np.isfinite(tp), tp, 0.0)[..., None] * d
-            inside = (tp > 0) & (p[..., 0] >= x0) & (p[..., 0] <= x1) & (p[..., 1] >= y0) & (p[..., 1] <= y1)
-            near = inside & (tp < t)
-            t = np.where(near, tp, t)
-            n = np.where(near[..., None], np.array([0.0, 0.0, 1.0]) * np.sign(o[2] or 1.0), n)
-        p = o + np.where(np.isfinite(t), t, 0.0)[..., None] * d
-    return t, p, n
+def _cast_node(scene, center, size: int) -> Node:
+    """The node at ``center`` of ``scene`` (primitives of `ibr.analytic`): exact planar depth, `smooth_pattern`
+    colour, `sky` where it misses."""
+    return cast_node(scene, center, size, shade=smooth_pattern, sky=sky)
 
 
-def cast_node(scene: Scene, center, size: int) -> Node:
-    """The node at ``center`` of ``scene``: exact planar depth, patterned colour, sky where it misses."""
-    d = face_directions(size)  # major component +-1, so the ray parameter is the planar depth
-    t, p, n = cast(scene, center, d)
-    hit = np.isfinite(t)
-    color = np.where(hit[..., None], pattern(p), sky(d))
-    return Node(np.asarray(center, dtype=np.float64), color.astype(np.float32),
-                np.where(hit, t, np.inf).astype(np.float32), hit,
-                np.where(hit[..., None], n, 0.0).astype(np.float32))
-
-
-def cast_view(scene: Scene, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+def _cast_view(scene, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
     """Exact view of ``scene``: linear colour (H, W, 3) and hit mask (H, W)."""
     d = camera.pixel_directions()
-    t, p, _ = cast(scene, camera.eye, d)
-    hit = np.isfinite(t)
-    return np.where(hit[..., None], pattern(p), sky(d)).astype(np.float32), hit
+    h = ray_cast(scene, camera.eye, d)
+    return np.where(h.hit[..., None], smooth_pattern(h.point, h.normal), sky(d)).astype(np.float32), h.hit
 
 
 def _finite_view(v) -> bool:
@@ -386,7 +331,7 @@ def _synthesize(nodes, cameras, strategies=STRATEGIES, *, method: str, options: 
 # ---- scale and distance from the origin (Mitsuba nodes) ----------------------------------------
 
 @dataclass(frozen=True, eq=False)
-class Rendered:
+class RenderedSpheres:
     """Mitsuba nodes of the spheres scene and ground truth along a short path."""
 
     nodes: tuple[Node, ...]
@@ -397,7 +342,7 @@ class Rendered:
     """Display-referred ground truth of each frame."""
 
 
-def rendered_spheres(sizes: Sizes, *, variant: str, cache) -> Rendered:
+def rendered_spheres(sizes: Sizes, *, variant: str, cache) -> RenderedSpheres:
     """The spheres scene rendered small (``sizes``) through the render cache."""
     from harness.render.mitsuba import render_node, render_truth
     from harness.scene.spec import load_scene, with_settings
@@ -406,8 +351,8 @@ def rendered_spheres(sizes: Sizes, *, variant: str, cache) -> Rendered:
     path = dataclasses.replace(spec.path("default"), frames=sizes.frames, resolution=(sizes.view, sizes.view))
     nodes = tuple(render_node(spec, k, variant=variant, cache=cache) for k in range(len(spec.nodes)))
     cams = tuple(path.cameras())
-    truth = tuple(metrics.to_display(render_truth(spec, c, variant=variant, cache=cache).color) for c in cams)
-    return Rendered(nodes, cams, truth)
+    truth = tuple(metrics.display_floats(render_truth(spec, c, variant=variant, cache=cache).color) for c in cams)
+    return RenderedSpheres(nodes, cams, truth)
 
 
 def _psnrs(nodes, cameras, truth, *, method: str) -> tuple[np.ndarray, np.ndarray]:
@@ -418,13 +363,13 @@ def _psnrs(nodes, cameras, truth, *, method: str) -> tuple[np.ndarray, np.ndarra
     images = np.zeros((len(STRATEGIES), len(cameras)) + truth[0].shape)
     for i, (per, t) in enumerate(zip(views, truth)):
         for j, v in enumerate(per):
-            images[j, i] = metrics.to_display(v.color)
+            images[j, i] = metrics.display_floats(v.color)
             p = metrics.psnr(t, images[j, i], data_range=1.0).value
             out[j, i] = np.inf if p is None else p
     return out, images
 
 
-def _moved(r: Rendered, *, scale: float = 1.0, offset=(0.0, 0.0, 0.0)) -> tuple[list[Node], list[Camera]]:
+def _moved(r: RenderedSpheres, *, scale: float = 1.0, offset=(0.0, 0.0, 0.0)) -> tuple[list[Node], list[Camera]]:
     """The nodes and cameras of ``r`` as a renderer of the scene scaled by ``scale`` about the
     origin, then translated by ``offset``, would give them."""
     off = np.asarray(offset, dtype=np.float64)
@@ -434,7 +379,7 @@ def _moved(r: Rendered, *, scale: float = 1.0, offset=(0.0, 0.0, 0.0)) -> tuple[
     return nodes, cams
 
 
-def invariance_cases(r: Rendered, *, method: str = DEFAULT_METHOD) -> list[Case]:
+def invariance_cases(r: RenderedSpheres, *, method: str = DEFAULT_METHOD) -> list[Case]:
     """Scale by 1e-3, 1e3, 1e4 and translate by 1e5, 1e6: every strategy's PSNR within 0.1 dB."""
     base, base_images = _psnrs(r.nodes, r.cameras, r.truth, method=method)
     out = []
@@ -456,7 +401,7 @@ def invariance_cases(r: Rendered, *, method: str = DEFAULT_METHOD) -> list[Case]
 
 # ---- the observer at and between node centres ------------------------------------------------
 
-def observer_cases(r: Rendered, view: int, *, method: str = DEFAULT_METHOD) -> list[Case]:
+def observer_cases(r: RenderedSpheres, view: int, *, method: str = DEFAULT_METHOD) -> list[Case]:
     """At a node centre, midway between two nodes, on their line beyond one, two nodes at one centre."""
     from ibr.gl import get_context
 
@@ -499,8 +444,8 @@ def observer_cases(r: Rendered, view: int, *, method: str = DEFAULT_METHOD) -> l
 def grazing_case(face: int, view: int, *, method: str = DEFAULT_METHOD) -> Case:
     """Two nodes just above a strip of plane they see almost edge-on (|N.V| < 0.1 on every triangle)."""
     # From 0.05 above the plane the strip x in [0.5, 20] lies within 6 degrees of the horizon.
-    scene = Scene(strip=(0.5, 20.0, -1.0, 1.0))
-    nodes = [cast_node(scene, (0.0, y, 0.05), face) for y in (-0.3, 0.3)]
+    scene = (Plane(2, lo=(0.5, -1.0), hi=(20.0, 1.0)),)
+    nodes = [_cast_node(scene, (0.0, y, 0.05), face) for y in (-0.3, 0.3)]
     meshes = [triangulate(n, method=method) for n in nodes]
     # Skirt triangles (sky samples beside the strip, at its depth) face the node, not the plane.
     q = max((float(np.max(m.quality[~m.skirt], initial=0.0)) for m in meshes), default=0.0)
@@ -513,9 +458,9 @@ def grazing_case(face: int, view: int, *, method: str = DEFAULT_METHOD) -> Case:
 
 def depth_range_case(face: int, view: int, *, method: str = DEFAULT_METHOD) -> Case:
     """A sphere 1e-3 from the node centre and walls 1e4 away, in one node; eyes near and far."""
-    scene = Scene(spheres=(((1e-3, 0.0, 0.0), 3e-4), ((1.0, 0.4, -0.2), 0.3)),
-                  room=((-1e4, -1e4, -1e4), (1e4, 1e4, 1e4)))
-    nodes = [cast_node(scene, c, face) for c in ((0.0, 0.0, 0.0), (0.0, 2e-3, 0.0))]
+    scene = (Box((-1e4, -1e4, -1e4), (1e4, 1e4, 1e4)), Sphere((1e-3, 0.0, 0.0), 3e-4),
+             Sphere((1.0, 0.4, -0.2), 0.3))
+    nodes = [_cast_node(scene, c, face) for c in ((0.0, 0.0, 0.0), (0.0, 2e-3, 0.0))]
     cams = [Camera(eye, (1.0, 0.1, 0.0), (0.0, 1.0, 0.0), 60.0, view, view)
             for eye in ((0.0, 0.0, 0.0), (-5e-4, 0.0, 1e-4), (-0.3, 0.1, 0.1), (-50.0, 3.0, 2.0))]
     views = [v for per in _synthesize(nodes, cams, method=method) for v in per]
@@ -530,8 +475,8 @@ def flicker_case(face: int, view: int, *, method: str = DEFAULT_METHOD, frames: 
     """binary_merge's winner along a path creeping 1e-4 of the node distance per frame over a wall."""
     from ibr.gl import get_context
 
-    scene = Scene(strip=(-50.0, 50.0, -50.0, 50.0))
-    nodes = [cast_node(scene, c, face) for c in ((-1.0, 0.2, 2.0), (1.2, -0.1, 2.5))]
+    scene = (Plane(2, lo=(-50.0, -50.0), hi=(50.0, 50.0)),)
+    nodes = [_cast_node(scene, c, face) for c in ((-1.0, 0.2, 2.0), (1.2, -0.1, 2.5))]
     meshes = [triangulate(n, method=method) for n in nodes]
     step = 1e-4 * 2.0
     cams = [Camera((0.1 + i * step, -1.0, 1.8), (0.0, 1.0, -1.0), (0.0, 0.0, 1.0), 60.0, view, view)
@@ -565,10 +510,10 @@ def flicker_case(face: int, view: int, *, method: str = DEFAULT_METHOD, frames: 
 def background_cases(face: int, view: int, *, method: str = DEFAULT_METHOD) -> list[Case]:
     """Open sky around two spheres (background flagged, sky colours right); a closed room (none)."""
     out = []
-    scene = Scene(spheres=(((0.0, 0.0, -3.0), 1.0), ((1.2, 0.5, -4.5), 0.6)))
-    nodes = [cast_node(scene, c, face) for c in ((0.0, 0.0, 0.0), (0.6, 0.2, 0.3))]
+    scene = (Sphere((0.0, 0.0, -3.0), 1.0), Sphere((1.2, 0.5, -4.5), 0.6))
+    nodes = [_cast_node(scene, c, face) for c in ((0.0, 0.0, 0.0), (0.6, 0.2, 0.3))]
     cam = Camera((0.2, 0.1, 0.1), (0.1, 0.0, -1.0), (0.0, 1.0, 0.0), 70.0, view, view)
-    want, hit = cast_view(scene, cam)
+    want, hit = _cast_view(scene, cam)
     vs = _synthesize(nodes, [cam], method=method)[0]
     # Within two node samples of a silhouette the view cannot know which side it is on: the skirt
     # (sky samples next to a hit, drawn as geometry with their mixed colour) is one sample wide, and
@@ -589,15 +534,14 @@ def background_cases(face: int, view: int, *, method: str = DEFAULT_METHOD) -> l
     out.append(SkyCase(name="background_at_infinity",
                        passed=ok and max(errs) < 0.01 and min(flagged) > 0.95 and max(wrong) < 0.02,
                        sky_flagged=min(flagged), geometry_flagged=max(wrong), max_sky_error=max(errs), band_px=band_px))
-    room = Scene(spheres=(((0.5, -0.3, 0.4), 0.35),), room=((-1.5, -1.0, -1.2), (1.3, 1.1, 1.4)))
-    nodes = [cast_node(room, c, face) for c in ((0.0, 0.0, 0.0), (-0.4, 0.3, -0.2))]
+    nodes = [_cast_node(_ROOM, c, face) for c in ((0.0, 0.0, 0.0), (-0.4, 0.3, -0.2))]
     cam = Camera((-0.2, 0.15, -0.1), (0.6, -0.2, 0.5), (0.0, 1.0, 0.0), 90.0, view, view)
-    want, _ = cast_view(room, cam)
+    want, _ = _cast_view(_ROOM, cam)
     vs = _synthesize(nodes, [cam], method=method)[0]
     bg = max(int(v.background.sum()) for v in vs)
     ok = all(_finite_view(v) for v in vs)
-    p = min(metrics.psnr(metrics.to_display(want), metrics.to_display(v.color), data_range=1.0).value or math.inf
-            for v in vs)
+    p = min(metrics.psnr(metrics.display_floats(want), metrics.display_floats(v.color), data_range=1.0).value
+            or math.inf for v in vs)
     out.append(RoomCase(name="enclosed_room_no_background", passed=ok and bg == 0 and p > 25.0, background_pixels=bg,
                         worst_psnr_db=p))
     return out
@@ -617,8 +561,8 @@ def _defined(values: list[Value]) -> bool:
 def size_cases(face: int, *, method: str = DEFAULT_METHOD) -> list[Case]:
     """1x1 and 3x5 faces (rejected), a 7x3 output, fields of view of 170 and 1 degrees."""
     out = []
-    scene = Scene(spheres=(((0.5, -0.3, 0.4), 0.35),), room=((-1.5, -1.0, -1.2), (1.3, 1.1, 1.4)))
-    for name, make in (("face_1x1", lambda: triangulate(cast_node(scene, (0.0, 0.0, 0.0), 1), method=method)),
+    scene = _ROOM
+    for name, make in (("face_1x1", lambda: triangulate(_cast_node(scene, (0.0, 0.0, 0.0), 1), method=method)),
                        ("face_3x5", lambda: Node(np.zeros(3), np.zeros((6, 3, 5, 3)), np.ones((6, 3, 5)),
                                                  np.ones((6, 3, 5), bool), np.zeros((6, 3, 5, 3))))):
         try:
@@ -626,12 +570,12 @@ def size_cases(face: int, *, method: str = DEFAULT_METHOD) -> list[Case]:
             out.append(RejectCase(name=name, passed=False, message=None))
         except ValueError as e:
             out.append(RejectCase(name=name, passed=True, message=str(e)))
-    nodes = [cast_node(scene, c, face) for c in ((0.0, 0.0, 0.0), (-0.4, 0.3, -0.2))]
+    nodes = [_cast_node(scene, c, face) for c in ((0.0, 0.0, 0.0), (-0.4, 0.3, -0.2))]
     for name, fov, w, h in (("output_7x3", 60.0, 7, 3), ("fov_170", 170.0, 64, 48), ("fov_1", 1.0, 32, 32)):
         cam = Camera((-0.1, 0.05, 0.0), (0.6, -0.2, 0.5), (0.0, 1.0, 0.0), fov, w, h)
-        want, _ = cast_view(scene, cam)
+        want, _ = _cast_view(scene, cam)
         vs = _synthesize(nodes, [cam], method=method)[0]
-        vals = [x for v in vs for x in _metric_values(metrics.to_display(want), metrics.to_display(v.color))]
+        vals = [x for v in vs for x in _metric_values(metrics.display_floats(want), metrics.display_floats(v.color))]
         ok = all(_finite_view(v) for v in vs) and _defined(vals)
         psnr = [x.value for x in vals[::3] if x.value is not None]
         undefined = sorted({x.reason for x in vals if x.value is None})
@@ -689,7 +633,7 @@ def _masked_read(path: Path, cam: Camera, want: np.ndarray, *, method: str) -> t
         warnings.simplefilter("always")
         masked = read_node(path, mask_invalid=True)
     vs = _synthesize([masked], [cam], method=method)[0]
-    vals = [x for v in vs for x in _metric_values(want, metrics.to_display(v.color))]
+    vals = [x for v in vs for x in _metric_values(want, metrics.display_floats(v.color))]
     fine = all(_finite_view(v) for v in vs) and _defined(vals) and bool(caught)
     return (str(caught[0].message) if caught else None), fine
 
@@ -697,10 +641,10 @@ def _masked_read(path: Path, cam: Camera, want: np.ndarray, *, method: str) -> t
 def degenerate_cases(face: int, view: int, *, method: str = DEFAULT_METHOD) -> list[Case]:
     """Each broken file is rejected with a ValueError, or masked with a warning when asked, and the
     masked node synthesizes finite views whose metrics are never NaN."""
-    scene = Scene(spheres=(((0.5, -0.3, 0.4), 0.35),), room=((-1.5, -1.0, -1.2), (1.3, 1.1, 1.4)))
-    node = cast_node(scene, (0.0, 0.0, 0.0), face)
+    scene = _ROOM
+    node = _cast_node(scene, (0.0, 0.0, 0.0), face)
     cam = Camera((0.1, 0.05, -0.1), (0.6, -0.2, 0.5), (0.0, 1.0, 0.0), 80.0, view, view)
-    want = metrics.to_display(cast_view(scene, cam)[0])
+    want = metrics.display_floats(_cast_view(scene, cam)[0])
     out = []
     with tempfile.TemporaryDirectory() as tmp:
         good = Path(tmp) / "good.exr"
@@ -741,7 +685,7 @@ def run_all(*, quick: bool, variant: str, cache, method: str = DEFAULT_METHOD) -
     return cases
 
 
-def document(cases: list[Case], *, variant: str, quick: bool, method: str = DEFAULT_METHOD) -> dict:
+def stress_document(cases: list[Case], *, variant: str, quick: bool, method: str = DEFAULT_METHOD) -> dict:
     """stress.json: the cases plus where and how (``method``: the triangulation) they ran."""
     from ibr.gl import renderer_name
 
@@ -756,7 +700,7 @@ def case_document(case: Case) -> dict:
     return {"name": case.name, "passed": case.passed, "figure": case.figure}
 
 
-def table(cases: list[Case]) -> str:
+def cases_table(cases: list[Case]) -> str:
     """A plain-text table of the cases, one per line."""
     w = max(len(c.name) for c in cases)
     return "\n".join(f"{c.name:<{w}}  {'pass' if c.passed else 'FAIL'}  {c.figure}" for c in cases)

@@ -52,18 +52,6 @@ class Tolerances:
                 raise UserError(f"{option} must be a finite number >= 0, got {v!r}; pass e.g. {option} {f.default:g}")
 
 
-def add_tolerance_arguments(parser) -> None:
-    """Add one ``--tolerance-*`` option per `Tolerances` field, default and help from the field."""
-    for f in fields(Tolerances):
-        parser.add_argument(f.metadata["option"], dest=f"tolerance_{f.name}", type=float, default=f.default,
-                            metavar="X", help=f"{f.metadata['help']} (default {f.default:g})")
-
-
-def tolerances_from_args(args) -> Tolerances:
-    """The `Tolerances` of parsed ``--tolerance-*`` options (see `add_tolerance_arguments`)."""
-    return Tolerances(**{f.name: getattr(args, f"tolerance_{f.name}") for f in fields(Tolerances)})
-
-
 @dataclass(frozen=True)
 class Finding:
     """One comparison of the gate."""
@@ -278,7 +266,7 @@ def compare(baseline: Baseline | Mapping, current: Mapping, tolerances: Toleranc
     return out
 
 
-def table(findings: Sequence[Finding], *, failures_only: bool = True) -> str:
+def findings_table(findings: Sequence[Finding], *, failures_only: bool = True) -> str:
     """A plain-text table of the findings."""
     rows = [f for f in findings if not (failures_only and f.passed)]
     if not rows:
@@ -289,11 +277,6 @@ def table(findings: Sequence[Finding], *, failures_only: bool = True) -> str:
         lines.append(f"{f.strategy:<20} {f.metric:<15} {fmt(f.baseline):>12} {fmt(f.current):>12}  "
                      f"{'ok' if f.passed else f.note}")
     return "\n".join(lines)
-
-
-def requested_strategies(option: str | None) -> tuple[str, ...] | None:
-    """The strategies a comma-separated ``--strategies`` names (None: the option was not given)."""
-    return tuple(s.strip() for s in option.split(",") if s.strip()) if option else None
 
 
 @dataclass(frozen=True)

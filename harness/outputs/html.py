@@ -12,6 +12,7 @@ import base64
 import io
 import math
 from collections.abc import Sequence
+from pathlib import Path
 
 import jinja2
 import numpy as np
@@ -46,11 +47,15 @@ th { background: #f1f1ee; font-weight: 600; }
 """
 """The page every report extends; its CSS is the page, heading and table style of every report."""
 
-ENV = jinja2.Environment(loader=jinja2.DictLoader({"page.html": _PAGE}), autoescape=True,
-                         undefined=jinja2.StrictUndefined, trim_blocks=True, lstrip_blocks=True)
+TEMPLATES = Path(__file__).resolve().parent / "report" / "templates"
+"""The folder of the templates kept as files (``report.html.j2``: `harness.outputs.report.document`'s)."""
+
+ENV = jinja2.Environment(loader=jinja2.ChoiceLoader([jinja2.DictLoader({"page.html": _PAGE}),
+                                                     jinja2.FileSystemLoader(TEMPLATES)]),
+                         autoescape=True, undefined=jinja2.StrictUndefined, trim_blocks=True, lstrip_blocks=True)
 """The one jinja environment of the reports (escaping on, an undefined name is an error); report
-templates are built with ``ENV.from_string``, start with ``{% extends "page.html" %}`` and may call
-`num`."""
+templates come from `TEMPLATES` (``ENV.get_template``) or are built with ``ENV.from_string``, start with
+``{% extends "page.html" %}`` and may call `num`."""
 
 
 def num(x: float | None, digits: int, *, scale: float = 1.0) -> str:

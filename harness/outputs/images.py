@@ -1,5 +1,5 @@
-"""A run's pictures outside the report: per-frame image files (``--save-images``) and a node face's
-wireframe (the report draws it over the face).
+"""A run's pictures outside the report: per-frame image files (``--save-images``), and the region map
+colours the report shares.
 
 `ImageWriter` writes, for every frame ``NNNN`` (four digits, as ``render`` names truth frames), under the
 output folder's ``images/``:
@@ -25,17 +25,13 @@ import numpy as np
 
 from harness.errors import UserError
 from harness.outputs.folders import OutputDir
-from harness.score.regions import Regions
-from harness.evaluate.results import FaceWireframe
+from harness.score.regions import CLASSES, Regions
 from ibr.camera import Camera
-from ibr.cubemap import AXIS, RIGHT, UP
-from ibr.display import quantize
-from ibr.display import save_png as display_png
+from ibr.display import quantize, save_png
 from ibr.exr import make_header, write_exr_atomic
-from ibr.mesh import Mesh
 
 if TYPE_CHECKING:
-    from harness.evaluate.run import FrameSynthesis
+    from harness.evaluate.scoring import FrameSynthesis
 
 FOLDER = "images"
 """The subfolder of the output folder that holds the image files."""
@@ -44,10 +40,34 @@ RESERVED = ("truth", "regions")
 SUFFIXES = (".png", ".exr")
 """The kinds of file `ImageWriter` writes (what `OutputDir.finish` sweeps of an earlier run)."""
 
+REGION_COLOURS = {
+    "background": (0.62, 0.75, 0.90),
+    "unseen": (0.85, 0.15, 0.15),
+    "seen_one": (0.97, 0.68, 0.15),
+    "seen_many": (0.22, 0.62, 0.30),
+    "edges": (0.22, 0.22, 0.22),
+    "interior": (0.78, 0.78, 0.76),
+}
+"""Colour of each region (`harness.score.regions.REGIONS`) in the region maps and the budget chart: sky blue
+for background, red for what no node saw, amber for one node, green for several; dark and light grey
+for the edge/interior split."""
+EDGE_HATCH = (0.08, 0.08, 0.08)
+"""Edge pixels of a region map: every other pixel (a checkerboard) in this near-black, over the class colour."""
 
-def save_png(path, display: np.ndarray) -> None:
+
+def save_display_png(path, display: np.ndarray) -> None:
     """Write display values in [0, 1] ((H, W) or (H, W, 3)) as an 8-bit PNG, each the nearest level, atomically."""
-    display_png(path, quantize(display))
+    save_png(path, quantize(display))
+
+
+def region_image(regions: Regions) -> np.ndarray:
+    """A frame's classes in `REGION_COLOURS`, edge pixels hatched: a checkerboard of `EDGE_HATCH`, (H, W, 3)."""
+    colours = np.array([REGION_COLOURS[c] for c in CLASSES])
+    label = np.asarray(regions.label, dtype=np.intp)
+    image = colours[label]
+    ii, jj = np.indices(label.shape)
+    image[np.asarray(regions.edges, dtype=bool) & ((ii + jj) % 2 == 0)] = EDGE_HATCH
+    return image
 
 
 def _camera_header(camera: Camera, **labels: str) -> dict:
@@ -80,49 +100,27 @@ class ImageWriter:
         return self.out.file(FOLDER, *parts)
 
     def write(self, frame: int, synthesis: "FrameSynthesis") -> None:
-        """Every image of frame ``frame`` (`harness.evaluate.run.FrameSynthesis`: its truth, views and regions)."""
+        """Every image of frame ``frame`` (`harness.evaluate.scoring.FrameSynthesis`: its truth, views and regions)."""
         from matplotlib import colormaps
 
         from harness.render.mitsuba import write_frame
 
         name, job, truth = f"{frame:04d}", synthesis.job, synthesis.truth
-        save_png(self._file("truth", f"{name}.png"), job.truth)
+        save_display_png(self._file("truth", f"{name}.png"), job.truth)
         write_frame(self._file("truth", f"{name}.exr"), truth)
         self._write_regions(name, job.regions)
         for s, view, display in zip(self.strategies, synthesis.views, job.images):
             header = _camera_header(truth.camera, strategy=s, frame=frame)
-            save_png(self._file(s, f"{name}.png"), display)
+            save_display_png(self._file(s, f"{name}.png"), display)
             write_exr_atomic(self._file(s, f"{name}.exr"), header, {
                 "RGB": np.ascontiguousarray(view.color, dtype=np.float32),
                 "tear": view.tear.astype(np.float32), "background": view.background.astype(np.float32)})
             sq = squared_error(job.truth, display)
             write_exr_atomic(self._file(s, "error", f"{name}.exr"), header, {"sq_error": sq})
-            save_png(self._file(s, "error", f"{name}.png"), colormaps["magma"](np.sqrt(sq))[..., :3])
+            save_display_png(self._file(s, "error", f"{name}.png"), colormaps["magma"](np.sqrt(sq))[..., :3])
 
     def _write_regions(self, name: str, regions: Regions) -> None:
-        from harness.outputs.report import region_image
-
-        save_png(self._file("regions", f"{name}.png"), region_image(regions))
+        save_display_png(self._file("regions", f"{name}.png"), region_image(regions))
         write_exr_atomic(self._file("regions", f"{name}.exr"), make_header({}), {
             "class": regions.label.astype(np.float32), "edges": regions.edges.astype(np.float32)})
 
-
-def face_wireframe(mesh: Mesh, size: int) -> FaceWireframe | None:
-    """The triangles of the face of ``mesh`` that has the most, on that face's ``size`` x ``size`` samples;
-    None for an empty mesh.
-
-    A vertex lies at ``Z * d`` from the centre with ``d`` its sample direction (major component 1 along
-    the face's axis), so its face coordinates are ``d``'s projection onto the face's right and up vectors.
-    """
-    counts = np.diff(mesh.face_offsets)
-    if not counts.any():
-        return None
-    f = int(np.argmax(counts))
-    tris = mesh.triangles[mesh.face_offsets[f]:mesh.face_offsets[f + 1]]
-    used, local = np.unique(tris, return_inverse=True)
-    v = mesh.vertices[used].astype(np.float64)
-    depth = v @ AXIS[f]
-    u, w = v @ RIGHT[f] / depth, -(v @ UP[f]) / depth
-    points = np.stack([(u + 1.0) / 2.0, (w + 1.0) / 2.0], axis=1) * (size - 1)
-    return FaceWireframe(face=f, points=points.astype(np.float32), triangles=local.reshape(-1, 3).astype(np.int32),
-                         tear=mesh.tear[mesh.face_offsets[f]:mesh.face_offsets[f + 1]].copy())

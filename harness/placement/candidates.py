@@ -36,12 +36,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from harness.errors import UserError
-from harness.render.mitsuba import _INSIDE_DIRS, _back_faces, _load, _Loaded
+from harness.render.mitsuba import INSIDE_DIRS, LoadedScene, back_faces, loaded_scene
 from harness.scene.spec import PathSpec, SceneSpec
 from ibr.camera import Camera
 from ibr.cubemap import face_directions
-from ibr.merge import MergeOptions
 from ibr.node import Node
+from ibr.options import MergeOptions
 from ibr.visibility import seen_by
 
 MIN_WEIGHT = 1e-3
@@ -151,9 +151,9 @@ class _Hits:
     """Unit geometric normal at the hit, float64 (n, 3); zero where nothing is hit."""
 
 
-def cast(loaded: _Loaded, origins: np.ndarray, dirs: np.ndarray) -> _Hits:
-    """Nearest hits of the rays ``origins[i] + t dirs[i]`` (unit ``dirs``), as `harness.render.mitsuba._cast` casts
-    them (one vectorized call; the scalar variant loops), with their distances."""
+def depth_cast(loaded: LoadedScene, origins: np.ndarray, dirs: np.ndarray) -> _Hits:
+    """Nearest hits of the rays ``origins[i] + t dirs[i]`` (unit ``dirs``), with their distances, cast as
+    `harness.render.mitsuba.back_faces` casts its rays (one vectorized call; the scalar variant loops)."""
     import mitsuba as mi
 
     n = len(dirs)
@@ -187,7 +187,7 @@ def _cheap_camera(camera: Camera, size: int) -> Camera:
     return Camera(camera.eye, camera.forward, camera.up, camera.fov, max(1, round(w * f)), max(1, round(h * f)))
 
 
-def frame_samples(loaded: _Loaded, path: PathSpec, settings: PlacementSettings) -> FrameSamples:
+def frame_samples(loaded: LoadedScene, path: PathSpec, settings: PlacementSettings) -> FrameSamples:
     """The hit points of the scored frames' cheap casts, with each point's real-resolution pixel footprint."""
     kept, eyes, points, normals, area, counts = [], [], [], [], [], []
     for i in scored_frames(path, settings.max_frames):
@@ -197,7 +197,7 @@ def frame_samples(loaded: _Loaded, path: PathSpec, settings: PlacementSettings) 
         length = np.linalg.norm(d, axis=1)
         unit = d / length[:, None]
         eye = np.asarray(real.eye)
-        hits = cast(loaded, np.broadcast_to(eye, unit.shape), unit)
+        hits = depth_cast(loaded, np.broadcast_to(eye, unit.shape), unit)
         ok = np.isfinite(hits.t)
         if not ok.any():
             continue
@@ -267,18 +267,18 @@ def _raw_candidates(path: PathSpec, settings: PlacementSettings, scale: float) -
     return out[first], np.array(station)[first], np.array(off, dtype=np.float64)[first]
 
 
-def cube_node(loaded: _Loaded, center: np.ndarray, face_size: int) -> Node:
+def cube_node(loaded: LoadedScene, center: np.ndarray, face_size: int) -> Node:
     """A depth-only cube map (zero colour, geometric normals) at ``center``, ``face_size`` pixels per face."""
     d = face_directions(face_size).reshape(-1, 3)
     length = np.linalg.norm(d, axis=1)
     unit = d / length[:, None]
-    hits = cast(loaded, np.broadcast_to(np.asarray(center, dtype=np.float64), unit.shape), unit)
+    hits = depth_cast(loaded, np.broadcast_to(np.asarray(center, dtype=np.float64), unit.shape), unit)
     shape = (6, face_size, face_size)
     return Node(center, np.zeros(shape + (3,), np.float32), (hits.t / length).reshape(shape),
                 np.isfinite(hits.t).reshape(shape), hits.normal.reshape(shape + (3,)))
 
 
-def _free_weights(loaded: _Loaded, positions: np.ndarray, samples: FrameSamples,
+def _free_weights(loaded: LoadedScene, positions: np.ndarray, samples: FrameSamples,
                   settings: PlacementSettings, margin: float) -> tuple[np.ndarray, np.ndarray, tuple[int, int, int]]:
     """Which ``positions`` are free (inside the bounds, outside objects, ``margin`` from every surface), the
     `density_weight` rows of those that are, and how many each check dropped. One cube map at a time: at
@@ -286,8 +286,8 @@ def _free_weights(loaded: _Loaded, positions: np.ndarray, samples: FrameSamples,
     inside_box = np.all((positions >= loaded.lo) & (positions <= loaded.hi), axis=1)
     free = inside_box.copy()
     if free.any():
-        back = _back_faces(loaded, positions[free])
-        free[np.flatnonzero(free)[back > len(_INSIDE_DIRS) / 2]] = False
+        back = back_faces(loaded, positions[free])
+        free[np.flatnonzero(free)[back > len(INSIDE_DIRS) / 2]] = False
     outside = int(free.sum())
     length = np.linalg.norm(face_directions(settings.face_size), axis=-1)
     rows = []
@@ -330,7 +330,7 @@ def build_model(spec: SceneSpec, path: PathSpec, *, variant: str,
         Sizes of the casts and of the candidate set.
     """
     t0 = time.perf_counter()
-    loaded = _load(spec, variant)
+    loaded = loaded_scene(spec, variant)
     samples = frame_samples(loaded, path, settings)
     scale = float(np.median(np.linalg.norm(samples.points - samples.eyes[samples.frame_of], axis=1)))
     raw, station, offset = _raw_candidates(path, settings, scale)

@@ -47,10 +47,11 @@ from typing import Callable
 
 import numpy as np
 
-from harness.placement.candidates import CostModel, arc_positions, cube_node, density_weight
+from harness.placement.candidates import CostModel, cube_node, density_weight
 from harness.errors import UserError
-from harness.render.mitsuba import _load
+from harness.render.mitsuba import loaded_scene
 from harness.scene.spec import PathSpec, SceneSpec
+from ibr.camera import Vec3
 
 MAX_PLACED = 32
 """Most nodes `place` places (the candidates near a path rarely support more)."""
@@ -69,8 +70,6 @@ lowered PSNR)."""
 _MSE_FLOOR = 1e-12
 """Least predicted MSE (120 dB): a fit with no error left stays finite."""
 """Improvement under which a refinement move is not taken (rounding of float sums)."""
-
-Vec3 = tuple[float, float, float]
 
 
 @dataclass(frozen=True)
@@ -273,21 +272,15 @@ def place(model: CostModel, nodes: int, *, stop: Callable[[Selection], bool] | N
                      refinement_trials=trials, seconds=time.perf_counter() - t0)
 
 
-def evenly_spaced(path: PathSpec, n: int) -> tuple[Vec3, ...]:
-    """``n`` centres evenly spaced along the path's eyes by arc length, each in the middle of its share."""
-    pos, _ = arc_positions(path, (np.arange(n) + 0.5) / n)
-    return tuple(tuple(float(x) for x in p) for p in pos)
-
-
 def predict(spec: SceneSpec, model: CostModel, centers, *, variant: str) -> Selection:
     """What the cost model predicts for any node centres (e.g. evenly spaced, or the scene's own)."""
     c = np.asarray(centers, dtype=np.float64).reshape(-1, 3)
-    loaded = _load(spec, variant)
+    loaded = loaded_scene(spec, variant)
     w = np.stack([density_weight(cube_node(loaded, p, model.settings.face_size), model.samples) for p in c])
     return _predicted(c, (-1,) * len(c), float(model.point_weight @ w.max(axis=0)), _rule(model, w > 0, c)[0])
 
 
-def describe(placement: Placement, selection: Selection, path: PathSpec) -> str:
+def describe_placement(placement: Placement, selection: Selection, path: PathSpec) -> str:
     """The placed scene's comment: what was placed and the coverage the cost model predicts."""
     m, s = placement.model, selection
     k = m.settings.nodes_per_view

@@ -34,7 +34,7 @@ from ibr.node import Node
 
 CACHE_FORMAT = 1
 """Bump when the meaning of an entry changes, so old entries stop matching."""
-ENV_VAR = "IBR_HARNESS_CACHE"
+CACHE_ENV = "IBR_HARNESS_CACHE"
 """The environment variable naming the cache folder (``--cache-dir`` wins over it)."""
 TEMP_SUFFIX = ".tmp.exr"
 """Suffix `ibr.exr.write_exr_atomic` gives its temporary files."""
@@ -124,7 +124,7 @@ class Cache:
         """The cache at ``cache_dir``, else ``$IBR_HARNESS_CACHE``, else the user's cache folder (`default_dir`)."""
         if not enabled:
             return cls(None)
-        return cls(cache_dir or os.environ.get(ENV_VAR) or default_dir())
+        return cls(cache_dir or os.environ.get(CACHE_ENV) or default_dir())
 
     def path(self, key: str) -> Path:
         """Where the entry for ``key`` lives (whether or not it exists)."""

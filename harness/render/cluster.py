@@ -59,13 +59,14 @@ from tqdm import tqdm
 
 from harness.render.cache import Cache, CacheStats
 from harness.errors import UserError
-from harness.render.mitsuba import (RENDER_FORMAT, Slot, needed_faces, node_face_slot, render_node, render_truth, scene_hash,
+from harness.render.mitsuba import (RENDER_FORMAT, Slot, node_face_slot, render_node, render_truth, scene_hash,
                             store_render, truth_slot)
+from harness.render.plan import RenderPlan, run_plan
 from harness.scene.spec import PathSpec, SceneSpec
 from harness.processes import PR_SET_PDEATHSIG
 from ibr.camera import Camera
 
-ENV_VAR = "IBR_HARNESS_SCHEDULER"
+SCHEDULER_ENV = "IBR_HARNESS_SCHEDULER"
 """The environment variable naming the scheduler (``--scheduler`` wins over it)."""
 LOCAL = "local"
 """The address that starts a `distributed.LocalCluster` on this machine for the command."""
@@ -116,15 +117,12 @@ def truth_jobs(spec: SceneSpec, cameras: Sequence[Camera], *, seed: int | None =
     return [TruthJob(spec=spec, camera=c, seed=seed) for c in cameras]
 
 
-def run_jobs(spec: SceneSpec, path: PathSpec, *, noise_frames: int, variant: str) -> list[Job]:
-    """Every render `harness.evaluate.run.evaluate` makes for ``path``: the node faces the path can see,
-    each frame's truth, and the noise floor's second renders (seed + 1)."""
-    from harness.evaluate.run import noise_frame_indices
-
-    cams = path.cameras()
-    noise = [cams[i] for i in noise_frame_indices(len(cams), noise_frames)]
-    return [*node_jobs(spec, needed_faces(spec, path, variant=variant)), *truth_jobs(spec, cams),
-            *truth_jobs(spec, noise, seed=spec.render.seed + 1)]
+def plan_jobs(spec: SceneSpec, plan: RenderPlan) -> list[Job]:
+    """Every render of ``plan`` (`harness.render.plan.run_plan`) as jobs: the node faces, each frame's truth and
+    the noise floor's second renders."""
+    noise = [plan.cameras[i] for i in plan.noise_frames]
+    return [*node_jobs(spec, plan.faces), *truth_jobs(spec, plan.cameras),
+            *truth_jobs(spec, noise, seed=plan.noise_seed)]
 
 
 # ---- what travels ----------------------------------------------------------------------------
@@ -428,14 +426,7 @@ class Session:
 
 def scheduler_address(option: str | None) -> str | None:
     """``--scheduler``, else ``$IBR_HARNESS_SCHEDULER``, else None (render in this process)."""
-    return option or os.environ.get(ENV_VAR) or None
-
-
-def add_argument(parser) -> None:
-    """The ``--scheduler`` option of the commands that render."""
-    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                        help=f"render on this Dask scheduler (tcp://host:8786; '{LOCAL}': a local cluster on this "
-                             f"machine); default ${ENV_VAR}, else in this process")
+    return option or os.environ.get(SCHEDULER_ENV) or None
 
 
 def local_workers() -> int:
@@ -480,8 +471,8 @@ def prefetch_render(option: str | None, spec: SceneSpec, faces, paths: Sequence[
 
 def prefetch_run(option: str | None, spec: SceneSpec, path: PathSpec, *, noise_frames: int, variant: str,
                  cache: Cache, quiet: bool = False) -> Cache:
-    """`prefetch` for an evaluation of ``path`` (`run_jobs`)."""
-    return prefetch(option, lambda: run_jobs(spec, path, noise_frames=noise_frames, variant=variant),
+    """`prefetch` for an evaluation of ``path`` (`harness.render.plan.run_plan`)."""
+    return prefetch(option, lambda: plan_jobs(spec, run_plan(spec, path, noise_frames=noise_frames, variant=variant)),
                     variant=variant, cache=cache, quiet=quiet)
 
 
@@ -514,7 +505,7 @@ def _client(address: str):
         client = Client(address, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
     except (OSError, ValueError, TypeError) as e:
         raise UserError(f"cannot reach the Dask scheduler at {address} ({' '.join(str(e).split())[:120]}); start one "
-                        f"there with `dask scheduler`, or fix --scheduler / ${ENV_VAR}") from None
+                        f"there with `dask scheduler`, or fix --scheduler / ${SCHEDULER_ENV}") from None
     try:
         try:
             client.wait_for_workers(1, timeout=WORKER_WAIT_S)
@@ -561,15 +552,15 @@ def exported(option: str | None) -> Iterator[None]:
     if option is None:
         yield
         return
-    before = os.environ.get(ENV_VAR)
-    os.environ[ENV_VAR] = option
+    before = os.environ.get(SCHEDULER_ENV)
+    os.environ[SCHEDULER_ENV] = option
     try:
         yield
     finally:
         if before is None:
-            os.environ.pop(ENV_VAR, None)
+            os.environ.pop(SCHEDULER_ENV, None)
         else:
-            os.environ[ENV_VAR] = before
+            os.environ[SCHEDULER_ENV] = before
 
 
 # ---- a cluster of processes on this machine (tests and benchmarks) ----------------------------

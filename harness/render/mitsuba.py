@@ -35,7 +35,7 @@ RENDER_FORMAT = 3
 """Version of the render passes; part of every cache key."""
 NEAR_CLIP_REL = 1e-4
 """Near clip distance as a fraction of the scene's bounding-box diagonal."""
-_INSIDE_DIRS = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]]
+INSIDE_DIRS = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]]
                         + [[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64)
 """Rays cast from a node centre to decide whether it lies inside a closed object."""
 
@@ -149,15 +149,6 @@ def read_frame(path) -> Frame:
 
 # ---- the scene ----------------------------------------------------------------------------
 
-def referenced_files(xml: Path) -> list[Path]:
-    """Files a Mitsuba XML loads besides itself: includes (recursively), then the files plugins name.
-
-    See `harness.scene.files` for how Mitsuba finds them and for ``$parameter`` substitution.
-    """
-    files = scene_files(xml)
-    return [*files.includes, *files.data]
-
-
 def _scene_files(spec: SceneSpec) -> SceneFiles:
     xml = Path(spec.mitsuba)
     if not xml.is_file():
@@ -175,7 +166,7 @@ def scene_hash(spec: SceneSpec) -> str:
 
 
 @dataclass(frozen=True)
-class _Loaded:
+class LoadedScene:
     """A Mitsuba scene loaded for one variant, with what every pass needs to know about it."""
 
     scene: object
@@ -190,7 +181,7 @@ class _Loaded:
     """Every emitter is a point, spot or directional light: no ray, so no BSDF-sampled one, can hit them."""
 
 
-_SCENES: dict[tuple[str, str], _Loaded] = {}
+_SCENES: dict[tuple[str, str], LoadedScene] = {}
 """Loaded scenes by (content hash, variant): each scene is parsed once per process."""
 _VALIDATED: set[tuple] = set()
 """(content hash, variant, node centres or path) already checked by `validate_nodes` / `validate_path`."""
@@ -206,7 +197,9 @@ def _use_variant(variant: str):
     return mi
 
 
-def _load(spec: SceneSpec, variant: str) -> _Loaded:
+def loaded_scene(spec: SceneSpec, variant: str) -> LoadedScene:
+    """``spec``'s Mitsuba scene loaded for ``variant``, parsed once per process; UserError if Mitsuba cannot load it
+    or it has no geometry."""
     mi = _use_variant(variant)
     files = _scene_files(spec)
     key = (content_hash(files), variant)
@@ -224,17 +217,11 @@ def _load(spec: SceneSpec, variant: str) -> _Loaded:
         warn_float32_precision(Path(spec.mitsuba), lo, hi)
         diag = float(np.linalg.norm(hi - lo))
         delta = all(mi.has_flag(e.flags(), mi.EmitterFlags.Delta) for e in scene.emitters())
-        _SCENES[key] = _Loaded(scene, lo, hi, NEAR_CLIP_REL * diag, delta_lights_only=delta)
+        _SCENES[key] = LoadedScene(scene, lo, hi, NEAR_CLIP_REL * diag, delta_lights_only=delta)
     return _SCENES[key]
 
 
-def scene_bounds(spec: SceneSpec, *, variant: str) -> tuple[np.ndarray, np.ndarray]:
-    """The scene's bounding box (min corner, max corner)."""
-    s = _load(spec, variant)
-    return s.lo.copy(), s.hi.copy()
-
-
-def _cast(loaded: _Loaded, origins: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _cast(loaded: LoadedScene, origins: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Hit flags (n,) and geometric normals (n, 3) of the rays ``origins[i] + t dirs[i]`` (both (n, 3))."""
     import mitsuba as mi
 
@@ -251,13 +238,13 @@ def _cast(loaded: _Loaded, origins: np.ndarray, dirs: np.ndarray) -> tuple[np.nd
     return np.array(si.is_valid()).reshape(n), np.array(si.n).reshape(3, n).T
 
 
-def _back_faces(loaded: _Loaded, points: np.ndarray) -> np.ndarray:
-    """Per point (n, 3), how many of the `_INSIDE_DIRS` rays cast from it hit a back face (n,).
+def back_faces(loaded: LoadedScene, points: np.ndarray) -> np.ndarray:
+    """Per point (n, 3), how many of the `INSIDE_DIRS` rays cast from it hit a back face (n,).
 
     Inside a closed mesh every ray does (ray . normal > 0); outside, open geometry (a single-sided
     wall seen from behind) may turn a few rays, not most: more than half means inside an object.
     """
-    dirs = _INSIDE_DIRS / np.linalg.norm(_INSIDE_DIRS, axis=1, keepdims=True)
+    dirs = INSIDE_DIRS / np.linalg.norm(INSIDE_DIRS, axis=1, keepdims=True)
     n, m = len(points), len(dirs)
     rays = np.tile(dirs, (n, 1))
     hits, normals = _cast(loaded, np.repeat(np.asarray(points, dtype=np.float64), m, axis=0), rays)
@@ -267,9 +254,9 @@ def _back_faces(loaded: _Loaded, points: np.ndarray) -> np.ndarray:
 def validate_nodes(spec: SceneSpec, *, variant: str) -> None:
     """UserError unless every node centre lies inside the scene bounds and outside all objects.
 
-    A centre counts as inside an object when most rays cast from it hit a back face (`_back_faces`).
+    A centre counts as inside an object when most rays cast from it hit a back face (`back_faces`).
     """
-    loaded = _load(spec, variant)
+    loaded = loaded_scene(spec, variant)
     key = (scene_hash(spec), variant, spec.nodes)
     if key in _VALIDATED:
         return
@@ -279,10 +266,10 @@ def validate_nodes(spec: SceneSpec, *, variant: str) -> None:
             raise UserError(f"{spec.source}: node {k} centre {tuple(c.tolist())} is outside the scene bounds "
                             f"{tuple(np.round(loaded.lo, 6).tolist())}..{tuple(np.round(loaded.hi, 6).tolist())}; "
                             "move it inside")
-    back = _back_faces(loaded, centres)
-    for k in np.nonzero(back > len(_INSIDE_DIRS) / 2)[0]:
+    back = back_faces(loaded, centres)
+    for k in np.nonzero(back > len(INSIDE_DIRS) / 2)[0]:
         raise UserError(f"{spec.source}: node {k} centre {tuple(centres[k].tolist())} is inside an object "
-                        f"({int(back[k])} of {len(_INSIDE_DIRS)} rays hit a back face); move it into free space")
+                        f"({int(back[k])} of {len(INSIDE_DIRS)} rays hit a back face); move it into free space")
     _VALIDATED.add(key)
 
 
@@ -300,14 +287,14 @@ def validate_path(spec: SceneSpec, path: PathSpec, *, variant: str) -> None:
     a camera may look at the scene from outside. Paths longer than `MAX_PATH_EYES` frames are
     checked at that many evenly spaced frames plus their keys.
     """
-    loaded = _load(spec, variant)
+    loaded = loaded_scene(spec, variant)
     key = (scene_hash(spec), variant, path)
     if key in _VALIDATED:
         return
     frames = _path_frames(path)
     eyes = np.array([path.camera(int(i)).eye for i in frames] + [k.eye for k in path.keys], dtype=np.float64)
-    back = _back_faces(loaded, eyes)
-    bad = np.nonzero(back > len(_INSIDE_DIRS) / 2)[0]
+    back = back_faces(loaded, eyes)
+    bad = np.nonzero(back > len(INSIDE_DIRS) / 2)[0]
     if bad.size:
         j = int(bad[0])
         eye = tuple(round(float(v), 6) for v in eyes[j])
@@ -318,7 +305,7 @@ def validate_path(spec: SceneSpec, path: PathSpec, *, variant: str) -> None:
         else:
             what, keys = f"key {j - len(frames)} eye {eye}", f"key {j - len(frames)}"
         raise UserError(f"{spec.source}: path {path.name!r} {what} is inside an object ({int(back[j])} of "
-                        f"{len(_INSIDE_DIRS)} rays hit a back face); move {keys} so the camera stays in free space")
+                        f"{len(INSIDE_DIRS)} rays hit a back face); move {keys} so the camera stays in free space")
     _VALIDATED.add(key)
 
 
@@ -376,7 +363,7 @@ def effective_settings(spec: SceneSpec, *, variant: str) -> SceneSpec:
     return replace(spec, render=replace(spec.render, spp=effective_spp(spec.render.spp, variant=variant)))
 
 
-def _render(loaded: _Loaded, cameras: list[Camera], integrator: dict, *, spp: int, seed: int,
+def _render(loaded: LoadedScene, cameras: list[Camera], integrator: dict, *, spp: int, seed: int,
             geometry: bool) -> list[np.ndarray]:
     """One Mitsuba render of ``cameras`` (equal sizes) through a batch sensor; one array per camera."""
     import mitsuba as mi
@@ -408,7 +395,7 @@ def _render(loaded: _Loaded, cameras: list[Camera], integrator: dict, *, spp: in
     return [img[:, i * w:(i + 1) * w] for i in range(len(cameras))]
 
 
-def _geometry(loaded: _Loaded, cameras: list[Camera]) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+def _geometry(loaded: LoadedScene, cameras: list[Camera]) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """Planar depth, hit mask and normal for each camera (pixel-centre rays)."""
     out = []
     for cam, a in zip(cameras, _render(loaded, cameras, {"type": "aov", "aovs": "dd:depth,nn:sh_normal"},
@@ -421,7 +408,7 @@ def _geometry(loaded: _Loaded, cameras: list[Camera]) -> list[tuple[np.ndarray, 
     return out
 
 
-def _integrator(spec: SceneSpec, loaded: _Loaded) -> dict:
+def _integrator(spec: SceneSpec, loaded: LoadedScene) -> dict:
     r = spec.render
     if r.integrator == "path":
         return {"type": "path", "max_depth": r.max_depth}
@@ -433,7 +420,7 @@ def _integrator(spec: SceneSpec, loaded: _Loaded) -> dict:
     return {"type": r.integrator}
 
 
-def _color(loaded: _Loaded, camera: Camera, spec: SceneSpec, seed: int) -> np.ndarray:
+def _color(loaded: LoadedScene, camera: Camera, spec: SceneSpec, seed: int) -> np.ndarray:
     a = _render(loaded, [camera], _integrator(spec, loaded), spp=spec.render.spp, seed=seed, geometry=False)[0]
     return a[..., :3].astype(np.float32)
 
@@ -488,7 +475,7 @@ def render_node(spec: SceneSpec, k: int, *, faces=None, variant: str, cache: Cac
     if len(faces) != 6:
         raise UserError(f"faces must list 6 flags (+X, -X, +Y, -Y, +Z, -Z), got {[bool(f) for f in faces]}")
     spec = effective_settings(spec, variant=variant)
-    loaded = _load(spec, variant)
+    loaded = loaded_scene(spec, variant)
     validate_nodes(spec, variant=variant)
     s, center = spec.render.face_resolution, np.asarray(spec.nodes[k], dtype=np.float64)
     color, depth = np.zeros((6, s, s, 3), np.float32), np.full((6, s, s), np.inf, np.float32)
@@ -513,7 +500,7 @@ def render_node(spec: SceneSpec, k: int, *, faces=None, variant: str, cache: Cac
     return Node(center, color, depth, hit, normal, faces, meta)
 
 
-def _fresh_faces(loaded: _Loaded, spec: SceneSpec, k: int, missing: list[int],
+def _fresh_faces(loaded: LoadedScene, spec: SceneSpec, k: int, missing: list[int],
                  progress: Callable[[int], None] | None) -> dict[int, tuple]:
     """Colour, depth, hit and normal of node ``k``'s ``missing`` faces; UserError if one is unusable."""
     if not missing:
@@ -548,7 +535,7 @@ def render_truth(spec: SceneSpec, camera: Camera, *, variant: str, cache: Cache,
         # The time Mitsuba took when the entry was made: a cached frame still knows its cost.
         seconds = _stored_seconds(entry[0])
     else:
-        loaded = _load(spec, variant)  # on a miss only: finding the loaded scene stats and hashes its files
+        loaded = loaded_scene(spec, variant)  # on a miss only: finding the loaded scene stats and hashes its files
         t0 = time.perf_counter()
         depth, hit, normal = _geometry(loaded, [camera])[0]
         color = _color(loaded, camera, spec, seed)
@@ -574,7 +561,7 @@ def face_depth_bound(spec: SceneSpec, k: int, *, variant: str) -> np.ndarray:
     """Per face, the largest planar depth any geometry can have: the farthest bbox corner (6,)."""
     from ibr.cubemap import AXIS
 
-    loaded = _load(spec, variant)
+    loaded = loaded_scene(spec, variant)
     corners = np.array([[x, y, z] for x in (loaded.lo[0], loaded.hi[0]) for y in (loaded.lo[1], loaded.hi[1])
                         for z in (loaded.lo[2], loaded.hi[2])]) - np.asarray(spec.nodes[k])
     return np.maximum((corners @ AXIS.T).max(axis=0), 0.0)

@@ -141,7 +141,7 @@ class SceneSpec:
                         + ", ".join(p.name for p in self.paths))
 
 
-TOP_KEYS = ("scene", "render", "node", "path")
+SCENE_FILE_KEYS = ("scene", "render", "node", "path")
 """The tables of a scene TOML."""
 SCENE_KEYS = ("mitsuba",)
 """Keys of ``[scene]``."""
@@ -256,7 +256,7 @@ def _show(v: object) -> str:
     return reprlib.repr(v)
 
 
-def _check_keys(table: dict, valid: tuple[str, ...], where: str) -> None:
+def check_keys(table: dict, valid: tuple[str, ...], where: str) -> None:
     """Raise naming every key of ``table`` not in ``valid``, each with the nearest valid key."""
     unknown = sorted(str(k) for k in table if k not in valid)
     if unknown:
@@ -267,13 +267,15 @@ def _check_keys(table: dict, valid: tuple[str, ...], where: str) -> None:
         raise UserError(f"{where}: unknown key {', '.join(named)}; valid keys are {', '.join(valid)}")
 
 
-def _table(v: object, what: str) -> dict:
+def toml_table(v: object, what: str) -> dict:
+    """``v``, a TOML table; raise naming ``what`` if it is something else."""
     if not isinstance(v, dict):
         raise UserError(f"{what} must be a table, got {_show(v)}")
     return v
 
 
-def _tables(v: object, what: str, example: str) -> list[dict]:
+def toml_tables(v: object, what: str, example: str) -> list[dict]:
+    """``v``, an array of TOML tables; raise naming ``what`` with ``example`` if it is something else."""
     if not isinstance(v, list) or not all(isinstance(t, dict) for t in v):
         raise UserError(f"{what} must be an array of tables ({example}), got {_show(v)}")
     return v
@@ -290,7 +292,8 @@ def _number(v: object) -> float | None:
     return x if math.isfinite(x) else None
 
 
-def _vec3(v: object, what: str) -> tuple[float, float, float]:
+def toml_vec3(v: object, what: str) -> tuple[float, float, float]:
+    """``v``, three finite numbers, as floats; raise naming ``what`` if it is something else."""
     t = tuple(_number(x) for x in v) if isinstance(v, (list, tuple)) else ()
     if len(t) != 3 or None in t:
         raise UserError(f"{what} must be 3 finite numbers like [0.0, 1.0, 0.0], got {_show(v)}")
@@ -309,7 +312,7 @@ def _integrator(v: object, what: str) -> str:
     return v
 
 
-_RENDER_CHECKS: dict[str, Callable[[object, str], Any]] = {
+RENDER_CHECKS: dict[str, Callable[[object, str], Any]] = {
     "face_resolution": lambda v, w: _int_in(v, 1, MAX_RESOLUTION, w),
     "spp": lambda v, w: _int_in(v, 1, MAX_SPP, w),
     "integrator": _integrator,
@@ -337,13 +340,13 @@ def parse_scene(data: dict, source: Path) -> SceneSpec:
     source = Path(source)
     where = str(source)
     name = plain_name(source.stem, f"{where}: the scene name (the file name without .toml)")
-    _check_keys(_table(data, where), TOP_KEYS, f"{where}: top level")
+    check_keys(toml_table(data, where), SCENE_FILE_KEYS, f"{where}: top level")
     if "scene" not in data:
         raise UserError(f'{where}: needs a [scene] table with mitsuba = "file.xml"')
     xml = _parse_mitsuba(data["scene"], source, where)
     render = _parse_render(data.get("render", {}), where)
     nodes = _parse_nodes(data.get("node", []), where)
-    tables = _tables(data.get("path", []), f"{where}: path", "[[path]] with name, frames and keys")
+    tables = toml_tables(data.get("path", []), f"{where}: path", "[[path]] with name, frames and keys")
     if not tables:
         raise UserError(f"{where}: needs at least one [[path]] with name, frames and keys")
     paths: list[PathSpec] = []
@@ -359,8 +362,8 @@ def parse_scene(data: dict, source: Path) -> SceneSpec:
 
 
 def _parse_mitsuba(scene: object, source: Path, where: str) -> Path:
-    scene = _table(scene, f"{where}: [scene]")
-    _check_keys(scene, SCENE_KEYS, f"{where}: [scene]")
+    scene = toml_table(scene, f"{where}: [scene]")
+    check_keys(scene, SCENE_KEYS, f"{where}: [scene]")
     m = scene.get("mitsuba")
     if not isinstance(m, str) or not m or _has_control(m):
         raise UserError(f'{where}: [scene] needs mitsuba = "file.xml" (relative to the TOML file), got {_show(m)}')
@@ -371,23 +374,23 @@ def _parse_mitsuba(scene: object, source: Path, where: str) -> Path:
 
 
 def _parse_render(r: object, where: str) -> RenderSettings:
-    r = _table(r, f"{where}: [render]")
-    _check_keys(r, RENDER_KEYS, f"{where}: [render]")
-    return RenderSettings(**{k: _RENDER_CHECKS[k](v, f"{where}: render.{k}") for k, v in r.items()})
+    r = toml_table(r, f"{where}: [render]")
+    check_keys(r, RENDER_KEYS, f"{where}: [render]")
+    return RenderSettings(**{k: RENDER_CHECKS[k](v, f"{where}: render.{k}") for k, v in r.items()})
 
 
 def _parse_nodes(v: object, where: str) -> tuple[tuple[float, float, float], ...]:
-    nodes = _tables(v, f"{where}: node", "[[node]] with center = [x, y, z], not [node]")
+    nodes = toml_tables(v, f"{where}: node", "[[node]] with center = [x, y, z], not [node]")
     if not nodes:
         raise UserError(f"{where}: needs at least one [[node]] with center = [x, y, z]")
     for i, n in enumerate(nodes):
-        _check_keys(n, NODE_KEYS, f"{where}: node {i}")
-    return tuple(_vec3(n.get("center"), f"{where}: node {i} center") for i, n in enumerate(nodes))
+        check_keys(n, NODE_KEYS, f"{where}: node {i}")
+    return tuple(toml_vec3(n.get("center"), f"{where}: node {i} center") for i, n in enumerate(nodes))
 
 
 def _parse_path(p: dict, i: int, where: str) -> PathSpec:
     w = f"{where}: path {i}"
-    _check_keys(p, PATH_KEYS, w)
+    check_keys(p, PATH_KEYS, w)
     if "name" not in p:
         raise UserError(f'{w}: needs name = "..."')
     name = plain_name(p["name"], f"{w}: name")
@@ -403,7 +406,7 @@ def _parse_path(p: dict, i: int, where: str) -> PathSpec:
     res = (_int_in(res[0], 1, MAX_RESOLUTION, f"{w}: resolution width"),
            _int_in(res[1], 1, MAX_RESOLUTION, f"{w}: resolution height"))
     example = "keys = [{eye = [...], look_at = [...]}, ...]"
-    keys = tuple(_parse_key(k, j, w, fov, res) for j, k in enumerate(_tables(p.get("keys", []), f"{w}: keys",
+    keys = tuple(_parse_key(k, j, w, fov, res) for j, k in enumerate(toml_tables(p.get("keys", []), f"{w}: keys",
                                                                              example)))
     if not keys:
         raise UserError(f"{w}: needs {example}")
@@ -413,10 +416,10 @@ def _parse_path(p: dict, i: int, where: str) -> PathSpec:
 
 def _parse_key(k: dict, j: int, w: str, fov: float, res: tuple[int, int]) -> Key:
     where = f"{w}: key {j}"
-    _check_keys(k, KEY_KEYS, where)
+    check_keys(k, KEY_KEYS, where)
     if any(n not in k for n in _KEY_REQUIRED):
         raise UserError(f"{where}: needs {' and '.join(_KEY_REQUIRED)}, like {{eye = [0, 0, 0], look_at = [0, 0, 1]}}")
-    key = Key(**{n: _vec3(v, f"{where} {n}") for n, v in k.items()})
+    key = Key(**{n: toml_vec3(v, f"{where} {n}") for n, v in k.items()})
     if key.look_at == key.eye:
         raise UserError(f"{where}: look_at is the eye {key.eye}; make it the point the camera faces")
     # The key's own camera: Camera decides which directions and ups it takes (one that overflows
@@ -448,6 +451,6 @@ def with_settings(spec: SceneSpec, **overrides) -> SceneSpec:
 
     Each override passes the check a ``[render]`` value of a scene file passes.
     """
-    _check_keys(overrides, RENDER_KEYS, "render setting override")
-    given = {k: _RENDER_CHECKS[k](v, f"--{k.replace('_', '-')}") for k, v in overrides.items() if v is not None}
+    check_keys(overrides, RENDER_KEYS, "render setting override")
+    given = {k: RENDER_CHECKS[k](v, f"--{k.replace('_', '-')}") for k, v in overrides.items() if v is not None}
     return replace(spec, render=replace(spec.render, **given))

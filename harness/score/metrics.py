@@ -1,6 +1,6 @@
 """Image metrics on display-referred images: PSNR, SSIM (Wang et al.), FLIP and tear coverage.
 
-Every metric compares *display* images: linear renders go through `to_display` (exposure, clip to
+Every metric compares *display* images: linear renders go through `display_floats` (exposure, clip to
 [0, 1], then the sRGB transfer curve; `ibr.display` holds it), the same for ground truth and
 synthesis, so the numbers are what a person sees on an sRGB screen. Metrics are in the scikit-image
 manner: images positional, options keyword-only, explicit ``data_range``, float64 accumulation.
@@ -46,7 +46,7 @@ class Value:
         return cls(float(x)) if math.isfinite(x) else cls(None, why_not_finite)
 
 
-to_display = display_values
+display_floats = display_values
 """Display-referred float image in [0, 1] (`ibr.display.display_values`, the one home of the transfer):
 what every metric compares and every harness picture shows."""
 

@@ -135,3 +135,20 @@ def around_wall_scene(folder: Path, **kwargs) -> Path:
     shapes = "\n".join([room_xml(), box_xml(*WALL_BOX, radiance=(0.2, 0.2, 0.6)),
                         box_xml(*BEHIND, radiance=(0.9, 0.6, 0.1))])
     return write_scene(folder, shapes, nodes=[(0.0, -0.5, 2.6)], paths=[AROUND_PATH], name="around", **kwargs)
+
+
+def referenced_files(xml: Path) -> list[Path]:
+    """Files a Mitsuba XML loads besides itself, as the scene hash finds them: includes (recursively), then the
+    files plugins name (`harness.scene.files.scene_files`)."""
+    from harness.scene.files import scene_files
+
+    files = scene_files(xml)
+    return [*files.includes, *files.data]
+
+
+def scene_bounds(spec, *, variant: str) -> tuple[np.ndarray, np.ndarray]:
+    """The scene's bounding box (min corner, max corner), as Mitsuba loads ``spec``'s scene for ``variant``."""
+    from harness.render.mitsuba import loaded_scene
+
+    loaded = loaded_scene(spec, variant)
+    return loaded.lo.copy(), loaded.hi.copy()

@@ -12,7 +12,7 @@ from harness.measure import bench_report
 from harness.measure.bench import pareto_front
 from harness.cli import main
 from harness.measure.raster_floor import FloorTiming
-from harness.outputs.report import PAPER_FPS
+from ibr.strategies import PAPER_FPS
 from ibr.merge import PAPER_STRATEGIES, STRATEGIES
 
 POINT_KEYS = ["face_resolution", "method", "max_error_px", "label", "nodes", "strategy", "triangles",
@@ -63,7 +63,7 @@ def _result() -> bench.BenchResult:
 
 def test_document_keeps_the_bench_json_keys():
     result = _result()
-    doc = bench.document(result)
+    doc = bench.bench_document(result)
     assert list(doc) == DOCUMENT_KEYS
     assert list(doc["headline"]) == HEADLINE_KEYS and all(list(p) == POINT_KEYS for p in doc["points"])
     assert doc["headline"]["paper_triangulation"] == {"method": "bottomup", "max_error_px": 0.5,
@@ -84,7 +84,7 @@ def test_document_keeps_the_bench_json_keys():
 
 def test_write_bench_writes_both_files_from_a_typed_result(tmp_path):
     json_path, html_path = bench_report.write_bench(_result(), tmp_path / "out")
-    assert json.loads(json_path.read_text()) == bench.document(_result())
+    assert json.loads(json_path.read_text()) == bench.bench_document(_result())
     html = html_path.read_text()
     assert len(re.findall(r'<img[^>]*\ssrc="data:image/png;base64,', html)) == 3
     assert "<td>\u2014</td>" in html  # the undefined PSNR

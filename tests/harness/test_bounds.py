@@ -8,12 +8,13 @@ import pytest
 
 from harness.evaluate.error_bounds import node_error_bounds, view_gain
 from harness.errors import UserError
-from harness.evaluate.run import RunConfig, triangulation_label
+from harness.evaluate.config import RunConfig, triangulation_label
+from ibr.analytic import inside_sphere_node
 from ibr.camera import Camera
 from ibr.cubemap import face_directions
 from ibr.errors import InputError
 from ibr.triangulation import reprojection_scale, triangulate
-from tests.ibr.synthetic import centred_cube_node, inside_sphere_node
+from tests.ibr.synthetic import centred_cube_node
 
 
 def _mesh_depth(mesh, d: np.ndarray) -> np.ndarray:

@@ -12,13 +12,13 @@ import warnings
 import numpy as np
 import pytest
 
-from harness.render.cache import ENV_VAR, STALE_TEMP_S, Cache, CacheWarning, cache_key
+from harness.render.cache import CACHE_ENV, STALE_TEMP_S, Cache, CacheWarning, cache_key
 from harness.errors import UserError
 from harness.render.mitsuba import effective_settings, effective_spp, render_node, render_truth
 from harness.scene.spec import load_scene
 from ibr.camera import Camera
 from ibr.node import read_channels, write_exr_atomic
-from tests.harness.scene.builtin import markers_xml, write_scene
+from tests.harness.scenes import markers_xml, write_scene
 
 C = (0.1, 0.2, -0.3)
 
@@ -108,7 +108,7 @@ def test_cache_key_covers_every_part_and_float_digits():
 
 
 def test_default_folder_honours_the_environment(tmp_path, monkeypatch):
-    monkeypatch.setenv(ENV_VAR, str(tmp_path / "env"))
+    monkeypatch.setenv(CACHE_ENV, str(tmp_path / "env"))
     assert Cache.default().root == tmp_path / "env"
     assert Cache.default(tmp_path / "arg").root == tmp_path / "arg"
     assert Cache.default(enabled=False).root is None

@@ -14,7 +14,7 @@ from harness.render.cache import Cache
 from harness.cli import main
 from ibr.node import read_channels
 from tests.harness.cli_helpers import run_cli
-from tests.harness.scene.builtin import NODES, PATHS, markers_xml, room_xml, write_scene
+from tests.harness.scenes import NODES, PATHS, markers_xml, room_xml, write_scene
 
 pytestmark = pytest.mark.slow  # every test runs an ibr-harness command, most of them render
 

@@ -18,6 +18,7 @@ from distributed.diagnostics.plugin import SchedulerPlugin
 
 from harness.render import cluster
 from harness.render.cache import Cache
+from harness.render.plan import run_plan
 from harness.errors import UserError
 from harness.scene.files import content_hash, scene_files
 from harness.scene.spec import SCENES_DIR, load_scene
@@ -46,7 +47,7 @@ def reference(scene, tmp_path_factory, mitsuba_variant):
     """The scene's render in this process: its output folder and its cache folder."""
     root = tmp_path_factory.mktemp("local")
     with pytest.MonkeyPatch.context() as mp:
-        mp.delenv(cluster.ENV_VAR, raising=False)
+        mp.delenv(cluster.SCHEDULER_ENV, raising=False)
         assert _render(scene, root) == 0
     return root
 
@@ -103,7 +104,7 @@ def test_renders_through_two_workers_are_pixel_identical_to_a_local_render(scene
     from distributed import Client
 
     capsys.readouterr()
-    monkeypatch.setenv(cluster.ENV_VAR, workers.address)  # the variable names the scheduler, as --scheduler does
+    monkeypatch.setenv(cluster.SCHEDULER_ENV, workers.address)  # the variable names the scheduler, as --scheduler does
     assert _render(scene, tmp_path) == 0
     line = capsys.readouterr().out.strip().splitlines()[-1]
     assert _assert_identical(tmp_path / "out", reference / "out") == 2 + 24  # two nodes, 24 frames
@@ -117,7 +118,7 @@ def test_renders_through_two_workers_are_pixel_identical_to_a_local_render(scene
     rendered = int(line.split(": ")[1].split(" rendered")[0])
     assert rendered == len(Cache(tmp_path / "cache").entries()) and ", 0 from cache" in line
     # Everything cached: the scheduler is not needed, nor even contacted (nothing listens on port 1).
-    monkeypatch.setenv(cluster.ENV_VAR, "tcp://127.0.0.1:1")
+    monkeypatch.setenv(cluster.SCHEDULER_ENV, "tcp://127.0.0.1:1")
     assert _render(scene, tmp_path) == 0
 
 
@@ -196,14 +197,15 @@ def test_an_unreachable_scheduler_is_one_line_exit_2(mitsuba_variant, tmp_path, 
 
 
 def test_every_render_of_a_run_is_a_task(workers, mitsuba_variant, tmp_path):
-    from harness.evaluate.run import RunConfig, evaluate
+    from harness.evaluate.config import RunConfig
+    from harness.evaluate.run import evaluate
     from harness.render.mitsuba import effective_settings
     from harness.scene.spec import with_settings
 
     spec = effective_settings(with_settings(load_scene("torus"), face_resolution=32, spp=4), variant=mitsuba_variant)
     path, config = spec.path("short"), RunConfig(strategies=("mesh_layering",), workers=0, noise_frames=2)
     cache = Cache(tmp_path)
-    jobs = cluster.run_jobs(spec, path, noise_frames=config.noise_frames, variant=mitsuba_variant)
+    jobs = cluster.plan_jobs(spec, run_plan(spec, path, noise_frames=config.noise_frames, variant=mitsuba_variant))
     with cluster.session(workers.address, variant=mitsuba_variant, cache=cache, quiet=True) as s:
         rendered = s.prefetch(jobs)
         assert s.prefetch(jobs) == 0  # all there now

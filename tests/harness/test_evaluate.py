@@ -7,7 +7,9 @@ import pytest
 
 from harness.score import metrics
 from harness.render.cache import Cache
-from harness.evaluate.run import REFERENCE, RunConfig, ScoreJob, evaluate, score_frame
+from harness.evaluate.config import REFERENCE, RunConfig
+from harness.evaluate.run import evaluate
+from harness.evaluate.scoring import ScoreJob, score_frame
 from harness.score.regions import CLASSES, REGIONS, Regions
 from harness.scene.spec import with_settings
 from harness.errors import UserError
@@ -198,9 +200,11 @@ def test_single_node_tears_are_each_node_drawn_alone(small_run, mitsuba_variant)
     import dataclasses
 
     from harness.evaluate import run as ev
+    from harness.evaluate.config import REFERENCE_STRATEGY
     from harness.render.mitsuba import needed_faces, render_node, render_truth
     from ibr.gl import get_context
-    from ibr.merge import STRATEGIES, MergeOptions, Synthesizer
+    from ibr.merge import STRATEGIES, Synthesizer
+    from ibr.options import MergeOptions
     from ibr.reproject import COVERAGE_REAL
     from tests.ibr.views import assert_views_equal
     from ibr.triangulation import triangulate
@@ -213,11 +217,11 @@ def test_single_node_tears_are_each_node_drawn_alone(small_run, mitsuba_variant)
     options = MergeOptions()
     with Synthesizer(get_context(), nodes, meshes, options=options) as syn, \
             Synthesizer(get_context(), nodes, meshes, options=dataclasses.replace(options, nodes_per_view=1)) as ref:
-        gpu = ev._Gpu(nodes=tuple(nodes), syn=syn, reference=ref, digests=())
+        gpu = ev._NodeSynthesis(nodes=tuple(nodes), syn=syn, reference=ref, digests=())
         for i, cam in enumerate(spec.path("short").cameras()):
             truth = render_truth(spec, cam, variant=mitsuba_variant, cache=cache)
-            frame = syn.render_frame(cam, STRATEGIES, nearest=ev.REFERENCE_STRATEGY, real=True)
-            assert_views_equal(frame.nearest, ref.render(cam, ev.REFERENCE_STRATEGY), f"reference, frame {i}")
+            frame = syn.render_frame(cam, STRATEGIES, nearest=REFERENCE_STRATEGY, real=True)
+            assert_views_equal(frame.nearest, ref.render(cam, REFERENCE_STRATEGY), f"reference, frame {i}")
             got = ev._single_node_tears(gpu, cam, truth, frame)
             want = tuple(metrics.tear_coverage(syn.render_node(k, cam).coverage == COVERAGE_REAL, truth.hit)
                          for k in range(len(nodes)))

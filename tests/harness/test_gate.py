@@ -13,7 +13,8 @@ from pathlib import Path
 import pytest
 
 from harness.outputs import gate
-from harness.cli import build_parser, main
+from harness.cli import build_parser, main, options, parse_args
+from harness.cli import check as check_command
 from harness.errors import UserError
 from harness.outputs.folders import check_file
 from tests.harness.cli_helpers import run_cli
@@ -152,7 +153,7 @@ def test_baseline_strategy_left_out_of_the_run_is_bad_input():
     with pytest.raises(UserError, match="leaves out: b; include them in --strategies"):
         gate.compare(doc(), current)
     with pytest.raises(UserError, match="leaves out: b"):
-        gate.check_strategies(gate.parse_baseline(doc(), "b.json"), gate.requested_strategies("a, "))
+        gate.check_strategies(gate.parse_baseline(doc(), "b.json"), options.requested_strategies("a, "))
 
 
 def test_strategies_beyond_the_baseline_are_not_checked():
@@ -187,10 +188,10 @@ def test_each_tolerance_applies_to_its_metric(field_name, metric, delta):
 def test_table_is_unchanged():
     worse = doc()
     worse["strategies"]["a"]["psnr"] = 29.0
-    assert gate.table(gate.compare(doc(), worse)).splitlines() == [
+    assert gate.findings_table(gate.compare(doc(), worse)).splitlines() == [
         "strategy             metric              baseline      current  note",
         "a                    psnr                 30.0000      29.0000  worse by 1 (tolerance 0.5)"]
-    assert gate.table(gate.compare(doc(), doc())) == "all checks passed"
+    assert gate.findings_table(gate.compare(doc(), doc())) == "all checks passed"
 
 
 # ---- tolerances ---------------------------------------------------------------------------------
@@ -203,10 +204,10 @@ def test_bad_tolerance_is_bad_input(field_name, value):
 
 
 def test_tolerance_options_take_defaults_and_help_from_the_dataclass():
-    args = build_parser().parse_args(["check", "spheres", "--baseline", "b.json", "--tolerance-ssim", "0.1"])
-    t = gate.tolerances_from_args(args)
+    args = parse_args(["check", "spheres", "--baseline", "b.json", "--tolerance-ssim", "0.1"])
+    t = options.tolerances(args)
     assert t == gate.Tolerances(ssim=0.1)
-    check = build_parser()._subparsers._group_actions[0].choices["check"]
+    check = build_parser(check_command)._subparsers._group_actions[0].choices["check"]
     for f in fields(gate.Tolerances):
         action = next(a for a in check._actions if f.metadata["option"] in a.option_strings)
         assert action.default == f.default and f"(default {f.default:g})" in action.help

@@ -6,7 +6,7 @@ import pytest
 from scipy import ndimage
 
 from harness.render.cache import Cache
-from harness.score.metrics import psnr, ssim, to_display
+from harness.score.metrics import psnr, ssim, display_floats
 from harness.render.mitsuba import render_node, render_truth
 from harness.scene.spec import load_scene
 from ibr.cubemap import direction_to_face
@@ -44,13 +44,13 @@ def test_psnr_rises_as_the_error_bound_tightens(gl_ctx, mitsuba_variant, cache, 
     node = render_node(spec, 0, variant=mitsuba_variant, cache=cache)
     cam = path.camera(3)
     truth = render_truth(spec, cam, variant=mitsuba_variant, cache=cache)
-    t = to_display(truth.color)
+    t = display_floats(truth.color)
     scores = []
     for bound in (1.0, 0.25, 0.05):
         view, mesh = _single_view(gl_ctx, node, cam, method="topdown", max_error=bound)
         # Judge the geometry both see, so that a bound's effect is not hidden by tears.
         both = (view.coverage == COVERAGE_REAL) & truth.hit
-        scores.append((bound, mesh.num_triangles, psnr(t, to_display(view.color), data_range=1.0, mask=both).value))
+        scores.append((bound, mesh.num_triangles, psnr(t, display_floats(view.color), data_range=1.0, mask=both).value))
     p = [x[2] for x in scores]
     # Each tighter bound does at least as well (0.15 dB slack: Monte Carlo noise of a 16 spp truth).
     assert all(b >= a - 0.15 for a, b in zip(p, p[1:])), scores
@@ -104,7 +104,7 @@ def test_checkerboard_seen_obliquely_matches_ground_truth(gl_ctx, mitsuba_varian
     # The plane is planar: a coarse bound gives a few big triangles, the case double perspective breaks.
     view, mesh = _single_view(gl_ctx, node, cam, method="bottomup", max_error=2.0)
     both = (view.coverage == COVERAGE_REAL) & truth.hit
-    t, v = to_display(truth.color), to_display(view.color)
+    t, v = display_floats(truth.color), display_floats(view.color)
     p = psnr(t, v, data_range=1.0, mask=both).value
     s = ssim(t, v, data_range=1.0, mask=both).value
     if p < 23 or s < 0.92:

@@ -10,17 +10,17 @@ import pytest
 from PIL import Image
 
 from harness.cli import main
-from harness.outputs.images import face_wireframe
-from harness.score.metrics import psnr, to_display
+from harness.evaluate.nodes import face_wireframe
+from harness.score.metrics import psnr, display_floats
 from harness.score.regions import CLASSES, Regions
 from harness.render.mitsuba import read_frame
-from harness.outputs.report import region_image
+from harness.outputs.images import region_image
 from harness.outputs.store import CSV_COLUMNS
+from ibr.analytic import OFFCENTRE_SPHERE, offcentre_room_node
 from ibr.cubemap import AXIS, direction_to_face
 from ibr.exr import read_channels
 from ibr.triangulation import triangulate
 from tests.harness.cli_helpers import run_cli
-from tests.ibr.synthetic import OFFCENTRE_SPHERE, offcentre_room_node
 
 STRATEGIES = ("mesh_layering", "weighted_blending")
 SMALL = ("--path", "short", "--face-resolution", "32", "--spp", "4", "--workers", "0")
@@ -63,7 +63,7 @@ def test_saved_images_reproduce_the_reported_psnr(saved):
             name, reported = f"{entry['frame']:04d}", entry["psnr"]
             truth = read_frame(out / "images" / "truth" / f"{name}.exr")
             # linear EXRs through the scoring's display transform: the same numbers, to rounding
-            exr = psnr(to_display(truth.color), to_display(_rgb(out / "images" / s / f"{name}.exr")), data_range=1.0)
+            exr = psnr(display_floats(truth.color), display_floats(_rgb(out / "images" / s / f"{name}.exr")), data_range=1.0)
             assert exr.value == pytest.approx(reported, abs=1e-6)
             png = psnr(_png(out / "images" / "truth" / f"{name}.png"), _png(out / "images" / s / f"{name}.png"),
                        data_range=1.0)

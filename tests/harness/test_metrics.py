@@ -96,12 +96,12 @@ def test_tear_coverage_counts_uncovered_geometry_only():
 
 def test_display_transform_is_srgb_and_rejects_bad_input():
     lin = np.array([[[0.0, 0.0031308, 1.0]]])
-    np.testing.assert_allclose(metrics.to_display(lin)[0, 0], [0.0, 12.92 * 0.0031308, 1.0], atol=1e-12)
-    assert metrics.to_display(np.full((1, 1, 3), np.nan)).max() == 0.0
+    np.testing.assert_allclose(metrics.display_floats(lin)[0, 0], [0.0, 12.92 * 0.0031308, 1.0], atol=1e-12)
+    assert metrics.display_floats(np.full((1, 1, 3), np.nan)).max() == 0.0
     with pytest.raises(ValueError, match="HxWx3"):
-        metrics.to_display(np.zeros((2, 2)))
+        metrics.display_floats(np.zeros((2, 2)))
     with pytest.raises(ValueError, match="exposure"):
-        metrics.to_display(np.zeros((2, 2, 3)), exposure=-1)
+        metrics.display_floats(np.zeros((2, 2, 3)), exposure=-1)
 
 
 def test_small_images_have_undefined_ssim_not_a_crash():

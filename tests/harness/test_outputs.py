@@ -12,10 +12,10 @@ import pytest
 
 from harness.cli import main
 from harness.errors import UserError
-from harness.render.cache import ENV_VAR, Cache
+from harness.render.cache import CACHE_ENV, Cache
 from harness.outputs.folders import COMMITTED_BASELINES, OutputDir, check_folder, default_out
 from tests.harness.cli_helpers import run_cli
-from tests.harness.scene.builtin import NODES, PATHS, room_xml, write_scene
+from tests.harness.scenes import NODES, PATHS, room_xml, write_scene
 
 REPO = Path(__file__).resolve().parents[2]
 READ_ONLY = Path("/sys/ibr-harness-out")
@@ -194,14 +194,14 @@ def test_default_output_folder_is_under_the_current_folder(tmp_path, monkeypatch
 
 
 def test_default_cache_is_the_users_cache_folder(tmp_path, monkeypatch):
-    monkeypatch.delenv(ENV_VAR, raising=False)
+    monkeypatch.delenv(CACHE_ENV, raising=False)
     monkeypatch.setenv("HOME", str(tmp_path / "home"))
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
     assert Cache.default().root == tmp_path / "xdg" / "ibr-harness"
     for unset in ("", "relative/cache"):  # unset, or relative: the XDG spec says to ignore it
         monkeypatch.setenv("XDG_CACHE_HOME", unset)
         assert Cache.default().root == tmp_path / "home" / ".cache" / "ibr-harness"
-    monkeypatch.setenv(ENV_VAR, str(tmp_path / "env"))
+    monkeypatch.setenv(CACHE_ENV, str(tmp_path / "env"))
     assert Cache.default().root == tmp_path / "env"
     assert Cache.default(tmp_path / "arg").root == tmp_path / "arg"
 

@@ -11,12 +11,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from harness.placement.candidates import PlacementSettings, build_model
+from harness.placement.candidates import PlacementSettings, arc_positions, build_model
 from harness.placement.scene_toml import load_for_placement, mitsuba_reference
-from harness.placement.select import Goal, evenly_spaced, place
+from harness.placement.select import Goal, place
 from harness.scene.spec import load_scene
 from tests.harness.cli_helpers import run_cli
-from tests.harness.scene.builtin import (AROUND_PATH, BEHIND, BESIDE_BOXES, NODES, PATHS, ROOM, WALL_BOX,
+from tests.harness.scenes import (AROUND_PATH, BEHIND, BESIDE_BOXES, NODES, PATHS, ROOM, WALL_BOX,
                                   around_wall_scene, beside_boxes_scene, room_xml, write_scene)
 
 SMALL = PlacementSettings(face_size=16, frame_size=16, stations=8)
@@ -102,12 +102,13 @@ def test_placed_nodes_see_behind_the_wall_the_path_walks_around(tmp_path, mitsub
     assert np.mean(np.array(front.frame_coverage)[last]) < np.mean(np.array(chosen.frame_coverage)[last]) - 0.1
 
 
-def test_evenly_spaced_nodes_split_the_walk_by_arc_length():
+def test_arc_positions_split_the_walk_by_arc_length():
     from harness.scene.spec import Key, PathSpec
 
     keys = (Key((0.0, 0.0, 0.0), (0.0, 0.0, -1.0)), Key((4.0, 0.0, 0.0), (4.0, 0.0, -1.0)))
     path = PathSpec("p", 5, 60.0, (8, 8), keys)
-    np.testing.assert_allclose(evenly_spaced(path, 2), [(1.0, 0.0, 0.0), (3.0, 0.0, 0.0)])
+    pos, _ = arc_positions(path, np.array([0.25, 0.75]))
+    np.testing.assert_allclose(pos, [(1.0, 0.0, 0.0), (3.0, 0.0, 0.0)])
 
 
 def test_mitsuba_reference_is_relative_within_a_tree_else_absolute():

@@ -8,8 +8,8 @@ import pytest
 
 from harness.measure import bench
 from ibr import strategies
-from ibr.strategies import registry_scope
 from tests.harness.cli_helpers import run_cli
+from tests.ibr.registry import registry_scope
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "strategies" / "depth_weighted.py"
 SMALL = ("--face-resolution", "32", "--spp", "4")

@@ -10,7 +10,7 @@ from harness.score.regions import CLASSES, CODES, REGIONS, Regions, classify, co
 from harness.render.mitsuba import render_node, render_truth
 from harness.scene.spec import load_scene
 from ibr.camera import Camera
-from tests.harness.scene.builtin import emitter, room_xml, write_scene
+from tests.harness.scenes import emitter, room_xml, write_scene
 from tests.ibr.open_room import BOX, NODE, band, box_node, exactly_visible, truth_points
 
 SIDE_NODE = (0.7, -0.3, 2.4)

@@ -9,12 +9,12 @@ from harness.errors import UserError
 from harness.render.mitsuba import (Frame, needed_faces, read_frame, render_node, render_truth, scene_hash,
                             validate_nodes, write_frame)
 from harness.scene.spec import load_scene
+from ibr.analytic import cubic_room_node
 from ibr.camera import Camera
 from ibr.cubemap import AXIS, FACE_NAMES, RIGHT, UP, direction_to_face, face_directions
 from ibr.node import read_node, write_node
 from ibr.tolerances import tol
-from tests.harness.scene.builtin import WALL_RADIANCE, emitter, markers_xml, room_depth, room_xml, write_scene, xml_vec
-from tests.ibr.synthetic import cubic_room_node
+from tests.harness.scenes import WALL_RADIANCE, emitter, markers_xml, room_depth, room_xml, write_scene, xml_vec
 from tests.images import dump_images
 
 pytestmark = pytest.mark.slow  # every test renders with Mitsuba
@@ -217,10 +217,10 @@ _LIT_BOXES = ('<shape type="rectangle"><transform name="to_world"><scale value="
 def test_direct_drops_bsdf_samples_only_where_they_add_nothing(tmp_path, mitsuba_variant, lights, delta):
     # With delta lights alone a BSDF-sampled ray hits no emitter: the image without those samples must equal
     # Mitsuba's default `direct` bit for bit. An area light or an environment is found by them: kept.
-    from harness.render.mitsuba import _integrator, _load, _render
+    from harness.render.mitsuba import _integrator, _render, loaded_scene
 
     spec = load_scene(write_scene(tmp_path, _LIT_BOXES + lights, nodes=[(0.0, 0.0, 0.0)], spp=16))
-    loaded = _load(spec, mitsuba_variant)
+    loaded = loaded_scene(spec, mitsuba_variant)
     assert loaded.delta_lights_only is delta
     cam = Camera((0.3, 0.5, -1.0), (0.0, 0.0, 2.0), (0.0, 1.0, 0.0), 70.0, 32, 24)
     ours, default, lean = (_render(loaded, [cam], integ, spp=16, seed=5, geometry=False)[0]

@@ -11,6 +11,9 @@ import numpy as np
 import pytest
 
 from harness.outputs import report
+from harness.outputs.html import DASH
+from harness.outputs.images import EDGE_HATCH, REGION_COLOURS, region_image
+from harness.outputs.report import document, pictures, tables
 from harness.score.metrics import Value
 from harness.score.regions import CLASSES, REGIONS, Regions
 from harness.evaluate.results import (Budget, BudgetShare, FaceWireframe, FrameScore, NodeSummary, NoiseFloor, PixelComparison,
@@ -20,6 +23,7 @@ from harness.score.stats import mean_ci, paired
 from ibr.camera import Camera
 from ibr.cubemap import FACE_NAMES, unfold
 from ibr.merge import PAPER_STRATEGIES
+from ibr.strategies import PAPER_FPS
 from tests.harness.browser import CHROMIUM, MISSING, screenshot
 
 NAMES = ("mesh_layering", "weighted_blending", "soft_z")
@@ -190,7 +194,7 @@ def test_html_names_strategies_and_explains_undefined_values(written):
     for name in NAMES:
         assert name in text
     # the frame where soft_z's PSNR is undefined: a dash whose tooltip gives the reason
-    assert f'<span title="{UNDEFINED}">{report.DASH}</span>' in text
+    assert f'<span title="{UNDEFINED}">{DASH}</span>' in text
     # the strategy table says the mean left that frame out, and why
     assert f"the others are undefined: {UNDEFINED}" in text
     headings = re.findall(r'<h2 id="[\w-]+">(.*?)</h2>', text)
@@ -203,13 +207,13 @@ def test_html_names_strategies_and_explains_undefined_values(written):
                   "triangulation", "package_version", "git_commit", "created", "uploads"):
         assert f">{field}</th>" in text
     # the paper's fps appears next to ours for the paper strategies only
-    assert tuple(report.PAPER_FPS) == PAPER_STRATEGIES
+    assert tuple(PAPER_FPS) == PAPER_STRATEGIES
     assert ">9.59</span>" in text and ">3.58</span>" in text and ">4.27</span>" not in text
 
 
 def test_summary_names_best_and_respects_uncertainty():
     result = _run_result()
-    text = report.summary(result)
+    text = report.report_summary(result)
     assert text.startswith("Best by mean PSNR: soft_z")  # 34 dB against 30 and 32, 0.5 dB noise
     assert "significantly better than mesh_layering" in text and "tied" not in text
     # two strategies whose per-frame difference straddles zero are a tie, not a win
@@ -221,11 +225,11 @@ def test_summary_names_best_and_respects_uncertainty():
     tie = dataclasses.replace(result, strategies=(a, b_close),
                               comparisons=(paired(a.name, vals_a, b.name, jitter),))
     assert tie.comparisons[0].verdict == "tie"
-    assert "tied with" in report.summary(tie) and "significantly" not in report.summary(tie)
+    assert "tied with" in report.report_summary(tie) and "significantly" not in report.report_summary(tie)
     # a best strategy whose interval reaches the noise floor is flagged: its lead there is noise
     assert "noise floor" not in text
     floor = dataclasses.replace(result.noise_floor, psnr=mean_ci([33.0, 34.0]))
-    assert "reaches the noise floor" in report.summary(dataclasses.replace(result, noise_floor=floor))
+    assert "reaches the noise floor" in report.report_summary(dataclasses.replace(result, noise_floor=floor))
 
 
 def test_markdown_has_table_floor_ratio_and_relative_links(written):
@@ -250,7 +254,7 @@ def test_failure_while_drawing_keeps_previous_report(tmp_path, monkeypatch):
     def broken(*args, **kwargs):
         raise RuntimeError("template failed")
 
-    monkeypatch.setattr(report._HTML, "render", broken)
+    monkeypatch.setattr(document._HTML, "render", broken)
     with pytest.raises(RuntimeError, match="template failed"):
         report.write_report(_run_result(), tmp_path)
     assert (tmp_path / "report.html").read_text() == "old html"
@@ -268,8 +272,8 @@ def test_interrupt_while_writing_leaves_no_temporary(tmp_path, monkeypatch):
     import ibr.atomic
 
     monkeypatch.setattr(ibr.atomic.os, "replace", interrupted)
-    monkeypatch.setattr(report, "render_html", lambda result: "new html")
-    monkeypatch.setattr(report, "render_markdown", lambda result: "new md")
+    monkeypatch.setattr(document, "render_html", lambda result: "new html")
+    monkeypatch.setattr(document, "render_markdown", lambda result: "new md")
     with pytest.raises(KeyboardInterrupt):
         report.write_report(_run_result(), tmp_path)
     assert (tmp_path / "report.html").read_text() == "old html"
@@ -281,8 +285,8 @@ def test_interrupt_while_writing_leaves_no_temporary(tmp_path, monkeypatch):
 
 def test_undefined_mean_shows_dash_with_every_reason():
     frames = [Value(None, "empty mask"), Value(None, "identical images")]
-    cell = report._estimate_cell(mean_ci([None, None]), 2, frames)
-    assert cell.text == report.DASH and cell.ci == ""
+    cell = tables._estimate_cell(mean_ci([None, None]), 2, frames)
+    assert cell.text == DASH and cell.ci == ""
     assert cell.title == "undefined on every frame: empty mask; identical images"
 
 
@@ -359,7 +363,7 @@ def test_comparisons_table_has_outcome_and_differing_pixels(written):
         assert f'<td class="reading">{r.outcome}</td>' in table
         assert f">{r.differing.text}</span>" in table and f">{r.diff_differing.text}</span>" in table
     # the summary still reads the verdict: soft_z beats the others
-    assert "significantly better than" in report.summary(result)
+    assert "significantly better than" in report.report_summary(result)
 
 
 def test_region_table_numbers_and_null_reasons(written):
@@ -373,7 +377,7 @@ def test_region_table_numbers_and_null_reasons(written):
             assert cells[col["fraction"]].text == f"{100 * r.fraction:.1f} %"
             if region == "background":
                 # empty on every frame: dashes whose tooltips give the reason
-                assert cells[col["PSNR pooled (dB)"]].text == report.DASH
+                assert cells[col["PSNR pooled (dB)"]].text == DASH
                 assert cells[col["PSNR pooled (dB)"]].title == EMPTY_PATH
                 assert cells[col["PSNR (dB)"]].title == f"undefined on every frame: {EMPTY_FRAME}"
                 continue
@@ -381,7 +385,7 @@ def test_region_table_numbers_and_null_reasons(written):
             assert cells[col["PSNR pooled (dB)"]].text == f"{r.psnr_pooled.value:.2f}"
             assert cells[col["SSIM"]].text == f"{r.ssim.mean:.4f}" and cells[col["FLIP"]].text == f"{r.flip.mean:.4f}"
     table = _section(_html(written), "Regions")
-    assert table.count(f'<span title="{EMPTY_PATH}">{report.DASH}</span>') == len(groups)
+    assert table.count(f'<span title="{EMPTY_PATH}">{DASH}</span>') == len(groups)
     for region in REGIONS:
         assert table.count(f"</span>{region}</span>") == len(groups)
 
@@ -443,12 +447,12 @@ def test_strips_are_labelled_and_show_region_maps_with_a_legend(written):
 def test_region_image_colours_and_hatches_edges():
     label = np.array([[0, 1], [2, 3]], dtype=np.int8)
     edges = np.array([[False, False], [True, True]])
-    image = report.region_image(Regions(label=label, edges=edges))
-    np.testing.assert_allclose(image[0, 0], report.REGION_COLOURS["background"])
-    np.testing.assert_allclose(image[0, 1], report.REGION_COLOURS["unseen"])
-    np.testing.assert_allclose(image[1, 0], report.REGION_COLOURS["seen_one"])  # (1 + 0) odd: class colour
-    np.testing.assert_allclose(image[1, 1], report.EDGE_HATCH)  # (1 + 1) even: the hatch
-    assert set(report.REGION_COLOURS) == set(REGIONS)
+    image = region_image(Regions(label=label, edges=edges))
+    np.testing.assert_allclose(image[0, 0], REGION_COLOURS["background"])
+    np.testing.assert_allclose(image[0, 1], REGION_COLOURS["unseen"])
+    np.testing.assert_allclose(image[1, 0], REGION_COLOURS["seen_one"])  # (1 + 0) odd: class colour
+    np.testing.assert_allclose(image[1, 1], EDGE_HATCH)  # (1 + 1) even: the hatch
+    assert set(REGION_COLOURS) == set(REGIONS)
 
 
 def test_top_view_is_drawn_in_the_plane_of_largest_spread(written):
@@ -530,7 +534,7 @@ def test_node_figure_names_faces_and_marks_skipped_ones(written):
     size = node.color_image.shape[0] // 3
     ax = Figure().subplots()
     ax.imshow(node.color_image)
-    report._label_faces(ax, node, size)
+    pictures._label_faces(ax, node, size)
     texts = {t.get_text(): t.get_position() for t in ax.texts}
     assert set(texts) == {"+X", "-X", "+Y", "-Y", "+Z", "-Z\nskipped"}
     for f, (r, c) in report.face_tiles(size).items():

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 from harness.errors import UserError
-from harness.render.mitsuba import NEAR_CLIP_REL, referenced_files, scene_bounds, scene_hash, validate_path
+from harness.render.mitsuba import NEAR_CLIP_REL, scene_hash, validate_path
 from harness.scene.files import FLOAT32_SPACING_REL, PrecisionWarning
 from harness.scene.builtin import _torus_ply
 from harness.scene.spec import load_scene
-from tests.harness.scene.builtin import room_xml, write_scene
+from tests.harness.scenes import referenced_files, room_xml, scene_bounds, write_scene
 
 SECRET = "SECRET-CONTENT-1234"
 

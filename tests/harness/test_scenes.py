@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from harness.scene.builtin import BUILTINS, describe, main, write_scenes
+from harness.scene.builtin import BUILTIN_SCENES, describe_scene, regenerate_scenes, write_scenes
 from harness.scene.spec import SCENES_DIR, builtin_names, load_scene
 from ibr.camera import Camera
 from ibr.cubemap import FACE_NAMES, face_camera
@@ -65,7 +65,7 @@ def loaded(mitsuba_variant):
 
 def test_builtin_names_are_the_generated_scenes():
     assert builtin_names() == sorted(NAMES)
-    assert [b().name for b in BUILTINS] == NAMES  # stonehenge, the default, first
+    assert [b().name for b in BUILTIN_SCENES] == NAMES  # stonehenge, the default, first
 
 
 @pytest.mark.slow
@@ -102,7 +102,7 @@ def test_path_eyes_are_in_free_space(loaded, name):
 
 def test_committed_files_are_what_the_generator_writes(tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
-    assert main(["--out", str(a)]) == 0
+    assert regenerate_scenes(["--out", str(a)]) == 0
     written = write_scenes(b)
     names = sorted(p.name for p in written)
     assert names == sorted(p.name for p in a.iterdir())
@@ -137,7 +137,7 @@ def test_default_path_starts_at_node_0(name):
 @pytest.mark.parametrize("name", NAMES)
 def test_describe_mentions_every_node_and_path(name):
     spec = load_scene(name)
-    text = describe(spec)
+    text = describe_scene(spec)
     assert name in text and f"{spec.render.spp} spp" in text
     for i in range(len(spec.nodes)):
         assert f"node {i}:" in text

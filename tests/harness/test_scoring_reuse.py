@@ -9,7 +9,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from harness.evaluate import run as ev
+from harness.evaluate import scoring
+from harness.evaluate.config import RunConfig
+from harness.evaluate.run import evaluate
 from harness.score import metrics
 from harness.score.regions import Regions
 
@@ -105,17 +107,17 @@ def test_score_is_unchanged_by_reuse(monkeypatch):
     truth, variants = _images(64, 72)
     images = tuple(variants[k] for k in ("base", "patch", "identical", "border", "corners", "different",
                                          "one_pixel"))
-    ScoreJob = ev.ScoreJob
+    ScoreJob = scoring.ScoreJob
     fields = {f.name for f in dataclasses.fields(ScoreJob)}
     truth_, hit, label, edges, reals = _job(truth, images)
     kw = dict(truth=truth_, hit=hit, images=images, reals=reals,
               regions=Regions(label=label, edges=edges) if "regions" in fields else None,
               second=tuple(None for _ in images[:-1]), want_maps=True)
     job = ScoreJob(**{k: v for k, v in kw.items() if k in fields})
-    monkeypatch.setattr(ev, "REUSE_MAPS", True)
-    reused = ev.score_frame(job)
-    monkeypatch.setattr(ev, "REUSE_MAPS", False)
-    full = ev.score_frame(job)
+    monkeypatch.setattr(scoring, "REUSE_MAPS", True)
+    reused = scoring.score_frame(job)
+    monkeypatch.setattr(scoring, "REUSE_MAPS", False)
+    full = scoring.score_frame(job)
     for a, b in zip(reused.strategies + (reused.reference,), full.strategies + (full.reference,)):
         _same(a.score, b.score)
         np.testing.assert_allclose(a.error, b.error, rtol=0, atol=FLIP_TOL)
@@ -182,9 +184,9 @@ def test_evaluate_metrics_are_unchanged_by_reuse(mitsuba_variant, tmp_path, monk
     cache = Cache(tmp_path / "cache")
     docs = []
     for reuse in (True, False):
-        monkeypatch.setattr(ev, "REUSE_MAPS", reuse)
-        result = ev.evaluate(spec, spec.path("short"), config=ev.RunConfig(noise_frames=2, workers=0),
-                             variant=mitsuba_variant, cache=cache, progress=False)
+        monkeypatch.setattr(scoring, "REUSE_MAPS", reuse)
+        result = evaluate(spec, spec.path("short"), config=RunConfig(noise_frames=2, workers=0),
+                          variant=mitsuba_variant, cache=cache, progress=False)
         docs.append(to_document(result))
     _walk(*docs)
 

@@ -8,7 +8,8 @@ import pytest
 
 from harness.measure import stress
 from harness.cli import main
-from harness.measure.stress import InvarianceCase, RejectCase, Scene, cast, cast_node, cast_view
+from harness.measure.stress import InvarianceCase, RejectCase, _cast_node, _cast_view
+from ibr.analytic import Box, Sphere, ray_cast
 from ibr.camera import Camera
 from ibr.triangulation import DEFAULT_METHOD, triangulate
 
@@ -74,14 +75,14 @@ def test_scale_and_translation_figures_are_within_a_tenth_of_a_db(quick_run):
 
 def test_moved_nodes_are_what_casting_the_moved_scene_gives():
     """The scale and translation cases move node data; that must equal rendering the moved scene."""
-    scene = Scene(spheres=(((0.5, -0.3, 0.4), 0.35),), room=((-1.5, -1.0, -1.2), (1.3, 1.1, 1.4)))
+    scene = (Box((-1.5, -1.0, -1.2), (1.3, 1.1, 1.4)), Sphere((0.5, -0.3, 0.4), 0.35))
     s, off = 1e3, np.array([1e5, -7.1e4, 4.3e4])
-    moved = Scene(spheres=((tuple(np.array((0.5, -0.3, 0.4)) * s + off), 0.35 * s),),
-                  room=(tuple(np.array((-1.5, -1.0, -1.2)) * s + off), tuple(np.array((1.3, 1.1, 1.4)) * s + off)))
-    a = cast_node(scene, (0.1, 0.2, -0.1), 16)
-    r = stress.Rendered((a,), (Camera((0.0, 0.1, 0.0), (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), 60.0, 8, 8),), ())
+    moved = (Box(np.array((-1.5, -1.0, -1.2)) * s + off, np.array((1.3, 1.1, 1.4)) * s + off),
+             Sphere(np.array((0.5, -0.3, 0.4)) * s + off, 0.35 * s))
+    a = _cast_node(scene, (0.1, 0.2, -0.1), 16)
+    r = stress.RenderedSpheres((a,), (Camera((0.0, 0.1, 0.0), (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), 60.0, 8, 8),), ())
     (got,), (cam,) = stress._moved(r, scale=s, offset=off)
-    want = cast_node(moved, np.array((0.1, 0.2, -0.1)) * s + off, 16)
+    want = _cast_node(moved, np.array((0.1, 0.2, -0.1)) * s + off, 16)
     np.testing.assert_allclose(got.center, want.center, rtol=1e-15)
     np.testing.assert_array_equal(got.hit, want.hit)
     # float32 depth: the moved scene's depth is s times the original's up to one rounding each.
@@ -91,24 +92,23 @@ def test_moved_nodes_are_what_casting_the_moved_scene_gives():
 
 def test_cast_gives_exact_planar_depth_and_sky():
     """The analytic caster behind most cases: walls at known distances, spheres along their axis."""
-    room = Scene(room=((-1.0, -2.0, -3.0), (4.0, 5.0, 6.0)))
-    n = cast_node(room, (0.0, 0.0, 0.0), 9)
+    room = (Box((-1.0, -2.0, -3.0), (4.0, 5.0, 6.0)),)
+    n = _cast_node(room, (0.0, 0.0, 0.0), 9)
     # Face centres look straight down the axes: planar depth is the distance to each wall.
     np.testing.assert_allclose(n.depth[:, 4, 4], [4.0, 1.0, 5.0, 2.0, 6.0, 3.0], rtol=1e-7)
     assert n.hit.all()
-    t, p, normal = cast(Scene(spheres=(((0.0, 0.0, -5.0), 1.0),)), (0.0, 0.0, 0.0),
-                        np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]))
-    np.testing.assert_allclose(t[0], 4.0)
-    np.testing.assert_allclose(normal[0], [0.0, 0.0, 1.0])
-    assert np.isinf(t[1])
-    color, hit = cast_view(Scene(), Camera((0.0, 0.0, 0.0), (0.0, 0.0, -1.0), (0.0, 1.0, 0.0), 40.0, 5, 4))
+    h = ray_cast((Sphere((0.0, 0.0, -5.0), 1.0),), (0.0, 0.0, 0.0), np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]))
+    np.testing.assert_allclose(h.t[0], 4.0)
+    np.testing.assert_allclose(h.normal[0], [0.0, 0.0, 1.0])
+    assert np.isinf(h.t[1])
+    color, hit = _cast_view((), Camera((0.0, 0.0, 0.0), (0.0, 0.0, -1.0), (0.0, 1.0, 0.0), 40.0, 5, 4))
     assert not hit.any()
     np.testing.assert_allclose(color[2, 2], stress.sky(np.array([0.0, 0.0, -1.0])), atol=0.05)
 
 
 def test_reports_show_failures():
     cases = [RejectCase(name="a_case", passed=True, message="fine"), RejectCase(name="b", passed=False, message="x | y")]
-    t = stress.table(cases)
+    t = stress.cases_table(cases)
     assert "a_case  pass  rejected: fine" in t and "FAIL" in t.splitlines()[1]
     md = stress.markdown({"quick": True, "method": "topdown", "variant": "v", "gl_renderer": "g", "machine": "m",
                           "cases": [stress.case_document(c) for c in cases]})

@@ -8,7 +8,6 @@ import pytest
 from PIL import Image
 
 import ibr
-from harness.score import metrics
 from ibr.display import display_values, display_values_reusing, quantize
 from ibr.errors import InputError
 
@@ -20,7 +19,6 @@ def test_to_display_is_the_srgb_curve_rounded_to_8_bits():
     codes = np.array([[[0, 10, 188], [118, 255, 255], [0, 0, 7]]], dtype=np.uint8)
     np.testing.assert_array_equal(ibr.to_display(linear), codes)
     np.testing.assert_array_equal(ibr.to_display(linear / 4, exposure=4.0), codes)
-    assert metrics.to_display is display_values  # the harness scores what ibr shows
     np.testing.assert_array_equal(quantize(np.array([-0.5, 0.0, 0.5 / 255, 0.7 / 255, 0.5, 1.0, 3.0])),
                                   [0, 0, 0, 1, 128, 255, 255])  # nearest code; ties to even (0.5 -> 127.5 -> 128)
 

@@ -15,8 +15,9 @@ import pytest
 
 from ibr.camera import Camera
 from ibr.cubemap import face_directions
-from ibr.merge import STRATEGIES, MergeOptions, Synthesizer
+from ibr.merge import STRATEGIES, Synthesizer
 from ibr.node import Node
+from ibr.options import MergeOptions
 from ibr.reproject import COVERAGE_NONE, COVERAGE_TEAR, GpuNode, render
 from ibr.triangulation import triangulate
 

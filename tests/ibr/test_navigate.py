@@ -5,9 +5,11 @@ import numpy as np
 import pytest
 
 from ibr.camera import Camera
-from ibr.merge import MergeOptions, Synthesizer
-from ibr.navigate import WorkingSet, nearest_nodes, node_weights
+from ibr.merge import Synthesizer
+from ibr.navigate import WorkingSet, nearest_nodes
+from ibr.options import MergeOptions, WeightParams
 from ibr.reproject import GpuNode, render, upload_count
+from ibr.strategies import get as get_strategy
 from ibr.triangulation import triangulate
 from tests.ibr.synthetic import GREEN, RED, plane_node
 
@@ -20,28 +22,33 @@ def test_nearest_nodes_orders_by_distance_and_breaks_ties_by_index():
         nearest_nodes(centers, (0, 0, 0), 0)
 
 
-# ---- node_weights -----------------------------------------------------------------------------
+# ---- node weights -----------------------------------------------------------------------------
+
+def _node_weights(centers, eye, strategy: str, *, knn_k: int = 3) -> np.ndarray:
+    """Strategy ``strategy``'s weights of ``centers`` seen from ``eye`` (its record's, as `Synthesizer` takes them)."""
+    return get_strategy(strategy).node_weights(centers, eye, WeightParams(knn_k=knn_k))
+
 
 def test_positional_t_is_the_normalised_inverse_distance():
     rng = np.random.default_rng(3)
     centers = rng.normal(size=(2, 3)) * 4
     for eye in rng.normal(size=(20, 3)) * 4:
         d1, d2 = np.linalg.norm(centers - eye, axis=1)
-        np.testing.assert_allclose(node_weights(centers, eye, "positional_weighted"),
+        np.testing.assert_allclose(_node_weights(centers, eye, "positional_weighted"),
                                    [d2 / (d1 + d2), d1 / (d1 + d2)], rtol=1e-12)
     # At a node centre: exactly that node (no 1 - 1e-17 left to the other).
-    w = node_weights(centers, centers[0], "positional_weighted")
+    w = _node_weights(centers, centers[0], "positional_weighted")
     assert w[0] == 1.0 and w[1] == 0.0
     # Two nodes at one centre, the observer there: an even split, not a division by zero.
     same = np.array([[1.0, 2.0, 3.0], [1.0, 2.0, 3.0]])
-    np.testing.assert_array_equal(node_weights(same, same[0], "positional_weighted"), [0.5, 0.5])
+    np.testing.assert_array_equal(_node_weights(same, same[0], "positional_weighted"), [0.5, 0.5])
     for strategy in ("soft_z", "smooth_knn"):
-        w = node_weights(same, same[0], strategy)
+        w = _node_weights(same, same[0], strategy)
         assert np.all(np.isfinite(w)) and w.sum() == pytest.approx(1.0), strategy
     for strategy in ("mesh_layering", "binary_merge", "weighted_blending"):
-        np.testing.assert_array_equal(node_weights(centers, centers[1], strategy), [1.0, 1.0])
+        np.testing.assert_array_equal(_node_weights(centers, centers[1], strategy), [1.0, 1.0])
     with pytest.raises(ValueError, match="unknown strategy"):
-        node_weights(centers, centers[0], "nearest")
+        _node_weights(centers, centers[0], "nearest")
 
 
 def _line_nodes(n: int) -> np.ndarray:
@@ -52,7 +59,7 @@ def _full_weights(centers, eye, strategy, k):
     """Per node of the scene (zero for the nodes a view does not use), as `Synthesizer` assigns them."""
     ring = nearest_nodes(centers, eye, k)
     w = np.zeros(len(centers))
-    w[ring] = node_weights(centers[ring], eye, strategy, knn_k=k)
+    w[ring] = _node_weights(centers[ring], eye, strategy, knn_k=k)
     return w
 
 
@@ -62,7 +69,7 @@ def test_smooth_knn_weight_of_the_kth_node_is_zero():
     for eye in rng.uniform(-1, 9, size=(30, 3)) * (1, 0.3, 0.3):
         for k in (2, 3, 4):
             ring = nearest_nodes(centers, eye, k)
-            w = node_weights(centers[ring], eye, "smooth_knn", knn_k=k)
+            w = _node_weights(centers[ring], eye, "smooth_knn", knn_k=k)
             assert w[k - 1] == 0.0
             assert w.sum() == pytest.approx(1.0) and np.all(w >= 0)
             assert np.all(np.diff(w[: k - 1]) <= 1e-12)  # nearer nodes weigh more

@@ -9,8 +9,8 @@ from PIL import Image
 from skimage.metrics import peak_signal_noise_ratio
 
 import ibr
+from ibr.analytic import Box, cast_node, smooth_pattern
 from ibr.display import display_values
-from tests.ibr.synthetic import room_node, smooth_pattern
 
 README = Path(__file__).resolve().parents[2] / "README.md"
 LO, HI = np.array([-5.0, 0.0, -7.0]), np.array([5.0, 5.0, 4.0])
@@ -29,7 +29,7 @@ def _example() -> str:
 
 
 def _world(c: np.ndarray):
-    """The room's texture in world coordinates, for a node at ``c`` (room_node passes points relative to it)."""
+    """The room's texture in world coordinates, for a node at ``c`` (cast_node passes points relative to it)."""
     return lambda p, n: smooth_pattern(p + c, n)
 
 
@@ -49,7 +49,7 @@ def test_the_readme_python_example_runs_and_saves_the_view(tmp_path, monkeypatch
     code = _example()
     folder = tmp_path / "reports" / "stonehenge" / "nodes"
     for k, c in enumerate(CENTRES):
-        ibr.write_node(folder / f"{k}.exr", room_node(64, lo=LO - c, hi=HI - c, center=c, pattern=_world(c)))
+        ibr.write_node(folder / f"{k}.exr", cast_node([Box(LO - c, HI - c)], c, 64, shade=_world(c), relative=True))
     monkeypatch.chdir(tmp_path)
     scope = {"__name__": "readme_example"}
     exec(compile(code, f"{README}: Python API", "exec"), scope)

@@ -1,5 +1,6 @@
 """`Synthesizer.render_many`: every node rasterized once per frame for all strategies, each
-strategy's view exactly what `Synthesizer.render` gives it alone (and so the run's metrics)."""
+strategy's view exactly what `Synthesizer.render` gives it alone (and so the run's metrics:
+tests/integration/test_run_shared_raster.py)."""
 from __future__ import annotations
 
 import dataclasses
@@ -7,11 +8,13 @@ import dataclasses
 import numpy as np
 import pytest
 
+from ibr.analytic import Box, Sphere, cast_node, smooth_pattern
 from ibr.camera import Camera
 from ibr.errors import InputError
-from ibr.merge import STRATEGIES, MergeOptions, Synthesizer
+from ibr.merge import STRATEGIES, Synthesizer
+from ibr.options import MergeOptions
 from ibr.triangulation import triangulate
-from tests.ibr.synthetic import GREEN, RED, plane_node, room_node, smooth_pattern
+from tests.ibr.synthetic import GREEN, RED, plane_node
 from tests.ibr.views import assert_views_equal
 
 ROOM_LO, ROOM_HI = np.array([-3.0, -2.0, -4.0]), np.array([3.0, 2.5, 4.0])
@@ -33,8 +36,8 @@ than the others; the rest share one."""
 
 
 def _room():
-    nodes = [room_node(24, lo=ROOM_LO - c, hi=ROOM_HI - c, center=c, sphere=(SPHERE[0] - c, SPHERE[1]),
-                       pattern=smooth_pattern) for c in map(np.asarray, ROOM_CENTRES)]
+    nodes = [cast_node((Box(ROOM_LO - c, ROOM_HI - c), Sphere(SPHERE[0] - c, SPHERE[1])), c, 24, shade=smooth_pattern,
+                       relative=True) for c in map(np.asarray, ROOM_CENTRES)]
     return nodes, [triangulate(n, method="bottomup", max_error=0.5) for n in nodes]
 
 
@@ -160,78 +163,3 @@ def test_shared_draw_time_is_split(gl_ctx):
         wall = time.perf_counter() - t0
     total = sum(v.seconds_total for v in views)
     assert 0 < total <= wall
-
-
-# ---- the run's metrics: shared rasterization against one rasterization per strategy ------------
-
-_TIMINGS = frozenset({"ms_synthesis", "ms_total", "ms_per_frame", "render_ms_per_frame", "seconds", "created",
-                      "fps", "render_over_synthesis"})
-"""Fields of a run's results (and keys of its metrics.json) that are timings, derived from them, or the
-clock: the two paths may differ there only."""
-
-
-def _assert_same(a, b, where: str) -> None:
-    """``a`` and ``b`` (results: dataclasses, tuples, dicts, arrays, numbers) equal but for `_TIMINGS`."""
-    if dataclasses.is_dataclass(a) and not isinstance(a, type):
-        assert type(a) is type(b), where
-        for f in dataclasses.fields(a):
-            if f.name not in _TIMINGS:
-                _assert_same(getattr(a, f.name), getattr(b, f.name), f"{where}.{f.name}")
-    elif isinstance(a, (tuple, list)):
-        assert isinstance(b, (tuple, list)) and len(a) == len(b), where
-        for i, (x, y) in enumerate(zip(a, b)):
-            _assert_same(x, y, f"{where}[{i}]")
-    elif isinstance(a, dict):
-        assert isinstance(b, dict) and a.keys() == b.keys(), where
-        for k in a:
-            if k not in _TIMINGS:
-                _assert_same(a[k], b[k], f"{where}[{k!r}]")
-    elif isinstance(a, np.ndarray):
-        np.testing.assert_array_equal(a, b, err_msg=where)
-    elif isinstance(a, float) and np.isnan(a):
-        assert isinstance(b, float) and np.isnan(b), where
-    else:
-        assert a == b, f"{where}: {a!r} != {b!r}"
-
-
-@pytest.mark.slow
-def test_run_metrics_equal_the_per_strategy_path(gl_ctx, mitsuba_variant, tmp_path, monkeypatch):
-    """harness.evaluate.run on spheres/short, shared rasterization against `render` per strategy: every
-    metric, image and count per strategy identical, timings aside."""
-    from harness.render.cache import Cache
-    from harness.evaluate.run import RunConfig, evaluate
-    from harness.scene.spec import load_scene, with_settings
-    from harness.outputs.store import to_document
-
-    spec = with_settings(load_scene("spheres"), face_resolution=16, spp=4)
-    cache = Cache(tmp_path / "cache")
-    config = RunConfig(noise_frames=2, workers=0)
-
-    def run():
-        return evaluate(spec, spec.path("short"), config=config, variant=mitsuba_variant, cache=cache,
-                        progress=False)
-
-    shared_calls = []
-    render_frame = Synthesizer.render_frame
-
-    def counted(self, camera, strategies, **kw):
-        shared_calls.append(len(strategies))
-        return render_frame(self, camera, strategies, **kw)
-
-    monkeypatch.setattr(Synthesizer, "render_frame", counted)
-    shared = run()
-    assert max(shared_calls) == len(STRATEGIES)  # the scoring phase took the shared path
-
-    # The per-strategy path: one rasterization per strategy, as `render` does, and the reference and the
-    # nodes' tears from a rasterization of the nearest node alone (the others then drawn by render_node).
-    def per_strategy(self, camera, strategies, **kw):
-        frame = render_frame(self, camera, (), **kw)
-        return dataclasses.replace(frame, views=tuple(render_frame(self, camera, (s,)).views[0] for s in strategies))
-
-    monkeypatch.setattr(Synthesizer, "render_frame", per_strategy)
-    alone = run()
-    assert [s.name for s in shared.strategies] == list(STRATEGIES)
-    for a, b in zip(shared.strategies, alone.strategies):
-        _assert_same(a, b, a.name)
-    _assert_same(shared, alone, "run")
-    _assert_same(to_document(shared), to_document(alone), "metrics.json")

@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 
 from ibr.cubemap import AXIS, RIGHT, UP, face_camera, face_directions
-from ibr.merge import MergeOptions, Synthesizer
+from ibr.merge import Synthesizer
 from ibr.node import Node
+from ibr.options import MergeOptions
 from ibr.reproject import COVERAGE_NONE, GpuNode, render
 from ibr.triangulation import METHODS, skirt_samples, triangulate
 from tests.images import dump_images

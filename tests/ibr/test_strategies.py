@@ -8,14 +8,16 @@ import numpy as np
 import pytest
 
 import ibr
-from ibr import merge, strategies
+from ibr import merge, merge_shader, options, strategies
+from ibr.analytic import Box, Sphere, cast_node, smooth_pattern
 from ibr.camera import Camera
 from ibr.errors import InputError
 from ibr.reproject import COVERAGE_REAL
-from ibr.strategies import Strategy, registry_scope
+from ibr.strategies import Strategy
 from ibr.tolerances import tol
 from ibr.triangulation import triangulate
-from tests.ibr.synthetic import GREEN, RED, plane_node, room_node, smooth_pattern
+from tests.ibr.registry import registry_scope, unregister
+from tests.ibr.synthetic import GREEN, RED, plane_node
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "strategies" / "depth_weighted.py"
 BUILTINS = ("mesh_layering", "binary_merge", "weighted_blending", "positional_weighted", "soft_z", "smooth_knn")
@@ -36,8 +38,8 @@ def scope():
 
 @pytest.fixture(scope="module")
 def room():
-    nodes = [room_node(24, lo=ROOM_LO - c, hi=ROOM_HI - c, center=c, sphere=(SPHERE[0] - c, SPHERE[1]),
-                       pattern=smooth_pattern) for c in CENTRES]
+    nodes = [cast_node((Box(ROOM_LO - c, ROOM_HI - c), Sphere(SPHERE[0] - c, SPHERE[1])), c, 24, shade=smooth_pattern,
+                       relative=True) for c in CENTRES]
     return nodes, [triangulate(n, method="bottomup", max_error=0.5) for n in nodes]
 
 
@@ -53,7 +55,7 @@ def test_builtins_register_in_order_and_the_views_read_the_registry_live(scope):
     assert merge.STRATEGIES[-1] == "mine" and len(merge.STRATEGIES) == n + 1
     assert merge.PAPER_STRATEGIES[-1] == "mine" and merge.SOURCES["mine"] == "a test"
     assert ibr.get_strategy("mine").paper_fps == 1.0
-    strategies.unregister("mine")
+    unregister("mine")
     assert "mine" not in merge.STRATEGIES and "mine" not in merge.SOURCES
 
 
@@ -81,7 +83,7 @@ def test_glsl_that_does_not_compile_reports_its_own_line_and_the_fix(gl_ctx, sco
     ibr.register_strategy(bad)  # registering checks the record; the GLSL compiles on first use
     with pytest.raises(InputError, match=r"'broken': its glsl does not compile \(.*:2\(\d+\): error: `nope' "
                                          r"undeclared\); fix merge_weights \(the log's lines 1 to 2 are its glsl's"):
-        strategies.check_glsl(bad, gl_ctx)
+        merge_shader.check_glsl(bad, gl_ctx)
     nodes = [plane_node((0.0, 0.0, 3.0), RED)]
     with ibr.Synthesizer(gl_ctx, nodes, [triangulate(nodes[0], method="grid")]) as syn:
         cam = Camera((0.0, 0.0, 2.0), (0.0, 0.3, -1.0), (0.0, 1.0, 0.0), 60.0, 16, 16)
@@ -97,7 +99,7 @@ def test_a_strategy_asking_for_impossible_nodes_or_weights_is_an_input_error(gl_
     cam = Camera((1.0, 0.0, 2.0), (0.0, 0.3, -1.0), (0.0, 1.0, 0.0), 60.0, 16, 16)
     with pytest.raises(InputError, match="'no_nodes' asks for 0 nodes per view"):
         ibr.Synthesizer(gl_ctx, nodes, [triangulate(n, method="grid") for n in nodes])
-    strategies.unregister("no_nodes")
+    unregister("no_nodes")
     with ibr.Synthesizer(gl_ctx, nodes, [triangulate(n, method="grid") for n in nodes]) as syn:
         with pytest.raises(InputError, match="'negative': weights\\(\\) must return 2 finite weights >= 0"):
             syn.render(cam, "negative")
@@ -155,8 +157,8 @@ def test_a_plugin_view_is_what_its_glsl_says(gl_ctx, scope, room, plugin):
     with ibr.Synthesizer(gl_ctx, nodes, meshes) as syn:
         view = syn.render(cam, name)
         alone = [syn.render_node(k, cam) for k in view.nodes]
-    node_w = record.node_weights(np.array([nodes[k].center for k in view.nodes]), eye, strategies.WeightParams())
-    real, colour, w, deeper = _numpy_merge(alone, node_w, weights_of, merge.MergeOptions().depth_tol)
+    node_w = record.node_weights(np.array([nodes[k].center for k in view.nodes]), eye, options.WeightParams())
+    real, colour, w, deeper = _numpy_merge(alone, node_w, weights_of, options.MergeOptions().depth_tol)
     assert real.mean() > 0.95 and deeper.mean() > 0.05  # both nodes real, at different depths, on many pixels
     assert ((w > 0.05) & (w < 0.95)).any(-1).mean() > 0.2  # a blend, not one node's image
     np.testing.assert_allclose(view.contributions[real], w[real], atol=2e-5)

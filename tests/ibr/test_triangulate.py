@@ -6,12 +6,12 @@ import dataclasses
 import numpy as np
 import pytest
 
+from ibr.analytic import OFFCENTRE_SPHERE, inside_sphere_node, offcentre_room_node
 from ibr.cubemap import AXIS, face_directions
 from ibr.node import Node
 from ibr.triangulation import METHODS, reprojection_scale, skirt_samples, triangulate
 from ibr.triangulation.samples import _canonical_hits, _skirt
-from tests.ibr.synthetic import (OFFCENTRE_SPHERE, RED, centred_cube_node, inside_sphere_node, offcentre_room_node,
-                                plane_node)
+from tests.ibr.synthetic import RED, centred_cube_node, plane_node
 
 
 def on_sphere(points: np.ndarray) -> np.ndarray:
