@@ -155,7 +155,7 @@ def run(frames: int | None, node_dir: Path, method: str, max_error: float, max_t
                     "met": bool(all(rows[s]["fps"] >= TARGET_FPS for s in PAPER_STRATEGIES)
                                 and all(rows[s]["ratio_to_mesh_layering"] <= TARGET_RATIO for s in PAPER_STRATEGIES))},
         "renderer": renderer_name(),
-        # The 2-core machine is shared: fps scale with what else runs (the ratios hold better).
+        # On a shared machine fps scale with what else runs (the ratios hold better).
         "load_average_1min": os.getloadavg()[0],
         "lp_num_threads": os.environ.get("LP_NUM_THREADS"),
         "cpu_count": os.cpu_count(),

@@ -19,10 +19,10 @@ WATCH_INTERVAL_S = 0.5
 """Where prctl is missing, how often a worker checks that its parent is alive."""
 OMP_ENV = {"OMP_WAIT_POLICY": "PASSIVE", "OPENBLAS_NUM_THREADS": "1"}
 """Thread settings for processes that score: OpenMP threads (the SciPy stack's) otherwise spin between calls
-and starve llvmpipe and each other (measured on 2 cores: warm stonehenge/paper 4:52 -> 3:47, same numbers);
-OpenBLAS's threads, which `harness.score.flip`'s filters run on, spin-wait the same way: on the shared 2-core
-machine one 256 x 256 filter pass took 7 ms with two threads, 0.6 ms with one. Set before the runtimes load
-(the command line does it first thing); a value the user set wins."""
+and starve llvmpipe and each other (a warm run takes longer and scores the same: `ibr-harness bench` times
+warm runs); OpenBLAS's threads spin-wait the same way, so an image-sized product runs faster on one thread
+than on two on a loaded machine. Set before the runtimes load (the command line does it first thing); a
+value the user set wins."""
 
 
 def quiet_openmp() -> None:
@@ -41,9 +41,9 @@ def keep_freed_memory() -> None:
     """Make glibc's malloc keep freed memory for the next allocation, instead of unmapping every large block.
 
     A frame's scoring allocates and frees tens of image-sized (0.5-1.5 MB) temporaries; by default glibc maps
-    each one afresh and unmaps it when freed, and the kernel zero-fills its pages again on first touch: 16-23 ms
-    of system time per frame against none (`benchmarks/handoff_bench.py`, 13 stonehenge frames), a sixth of
-    the scoring's CPU. Nothing happens off glibc."""
+    each one afresh and unmaps it when freed, and the kernel zero-fills its pages again on first touch: system
+    time on every frame, a sizeable share of the scoring's CPU, that kept memory saves
+    (`benchmarks/handoff_bench.py` measures both ways). Nothing happens off glibc."""
     try:
         libc = ctypes.CDLL(None)
         libc.mallopt(M_MMAP_THRESHOLD, HEAP_KEEP_BYTES)

@@ -289,12 +289,13 @@ def checker_pattern(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
     return 0.2 + 0.6 * check * np.array([1.0, 0.8, 0.6]) + 0.1 * np.abs(normals)
 
 
-def smooth_pattern(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
+def smooth_pattern(points: np.ndarray, normals: np.ndarray, *, normal_phase: float = 0.0) -> np.ndarray:
     """A smooth procedural texture of ``points`` (..., 3), linear RGB in (0.1, 0.9): a `Shade` that node
-    samples resolve (no edges inside a face); ``normals`` are not used."""
+    samples resolve (no edges inside a face); ``normals`` shift its phase by ``normal_phase`` per unit
+    (0: not used), so surfaces meeting at a crease differ in colour."""
     p = points
     return 0.5 + 0.4 * np.sin(np.stack([2.1 * p[..., 0] + 1.3 * p[..., 2], 1.7 * p[..., 1] - 0.9 * p[..., 0],
-                                        1.1 * p[..., 2] + 1.9 * p[..., 1] + 0.5], -1))
+                                        1.1 * p[..., 2] + 1.9 * p[..., 1] + 0.5], -1) + normal_phase * normals)
 
 
 # ---- reference scenes: shared by the ibr tests and the benchmarks --------------------------------

@@ -18,8 +18,8 @@ from ibr.jit import jit
 
 @jit
 def _clipped(v, exposure, scale):
-    # numpy's former order of operations (scale, NaN and inf, clip; the curve in `_curve`), so every output is
-    # bit for bit what the vectorized formula gives.
+    # The vectorized numpy formula's order of operations (scale, NaN and inf, clip; the curve in `_curve`), so
+    # every output is bit for bit what that formula gives.
     if scale:
         v *= exposure
     if v != v:
@@ -174,7 +174,7 @@ def encode_png(image: np.ndarray) -> bytes:
     if not (a.ndim == 2 or (a.ndim == 3 and a.shape[2] in (3, 4))) or a.size == 0:
         raise InputError(f"a PNG takes an HxW, HxWx3 or HxWx4 image, got shape {a.shape}")
     buf = io.BytesIO()
-    # zlib level 1: six times faster than the default 6, and as small on rendered frames within a few percent.
+    # zlib level 1: much faster than the default 6, and nearly as small on rendered frames.
     Image.fromarray(np.ascontiguousarray(a)).save(buf, format="PNG", compress_level=1)
     return buf.getvalue()
 

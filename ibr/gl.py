@@ -55,7 +55,8 @@ def readback(fbo: moderngl.Framebuffer, *, attachment: int = 0, components: int 
         moderngl dtype: ``"f4"``, ``"u1"``, ``"i4"`` or ``"u4"``.
     out : numpy.ndarray, optional
         A C-contiguous (H, W, components) array of that dtype to read into, kept between frames:
-        a frame's fresh arrays cost page faults (at 512 x 512 they were most of a view's readback).
+        a frame's fresh arrays cost page faults, most of a large view's readback (`benchmarks/reproject_bench.py`
+        times views with their readback).
         The result is then a top-down view of ``out``, valid until its next use.
 
     Returns

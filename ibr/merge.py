@@ -26,9 +26,9 @@ A skirt triangle (``Mesh.skirt``: geometry made of the background samples along 
 reach up to a sample past the silhouette: where a nearer node (earlier slot) saw the sky, that sky
 outranks it, so at a node centre no other node's skirt covers the node's own sky. So does the sky a
 nearer node fills in behind its own silhouette against the sky (`ibr.reproject`'s background pass):
-without it, the strip beside each silhouette that the eye's parallax reveals went to the farther
-node's gap fill or skirt (stonehenge, short path: two-node strategies 13.7 dB on background pixels
-against 22.6 dB for the nearest node alone).
+without it, the strip beside each silhouette that the eye's parallax reveals would go to the farther
+node's gap fill or skirt, and two-node strategies would fall far below the nearest node alone on
+background pixels (the ``background`` region of an ``ibr-harness run`` report).
 
 Every strategy takes any number of nodes, up to `MAX_NODES` per view, and returns a `View`: the
 colour, the tear mask (pixels that no node covered with real geometry, before gap fill) and the

@@ -22,8 +22,8 @@ by direction, and never a silhouette's mixed colour.
 Per-triangle data costs nothing per vertex: the face and the tear and skirt flags are uniforms per
 draw call (triangles are drawn in ranges of one kind and face) and the static quality |N.V| is
 computed per fragment from screen-space derivatives of the position (the triangle's exact plane).
-Fetching per-triangle data through ``gl_PrimitiveID`` cost ~1 ms per 30K-triangle frame on
-llvmpipe; duplicating vertices, more.
+Fetching per-triangle data through ``gl_PrimitiveID`` costs a share of every frame on llvmpipe, and
+duplicating vertices more (`benchmarks/reproject_bench.py` times a frame).
 
 Depth: moderngl only offers a 24-bit fixed-point depth buffer (no float depth, no clip control for
 reversed Z; llvmpipe has both extensions, moderngl 5.13 exposes neither), so the shader writes a
@@ -34,19 +34,18 @@ plane and a linear one everything close to the eye.
 The ``depth`` output is the linear planar view depth in float32, written to a colour target: clip
 w, which the fragment shader reads as ``1 / gl_FragCoord.w`` (no varying of its own).
 
-Cost (llvmpipe, 2 cores, one node of 30K triangles at 256 x 256, `harness.measure.raster_floor.measure_floor`):
-2.6-2.75x the plain untextured draw of the same triangles (2.75-2.85x while each fragment picked
-its face). Of ~9.5 ms a frame against the floor's ~3.7: rasterization and shading ~5.5 ms (the
-floor's ~1.8), vertex shading and binning on the calling thread ~1.7 ms (~1.4), the readback into
-`NodeView`'s six arrays ~1 ms (the floor reads one target, ~0.2 ms), culling ~0.4 ms and the other
-Python ~0.4 ms. In the rasterization the texture lookup is ~1.5 ms (0.4x) and the second float
-target ~0.6 ms (0.2x: the floor's own shader drawing into both targets); the rest is spread over
+Cost: a small multiple of the plain untextured draw of the same triangles (the bench's
+``reprojection_vs_floor``, `harness.measure.raster_floor.measure_floor`; `benchmarks/reprojection_breakdown.py`
+splits it up). Rasterization and shading take most of a frame, then vertex shading and binning on the
+calling thread and the readback into `NodeView`'s six arrays (the floor reads one target); culling and
+the other Python are small. In the rasterization the texture lookup and the second float target (the
+floor's own shader drawing into both targets shows it) are the largest parts; the rest is spread over
 the quality, sample, mip, seam and log-depth arithmetic, no piece of which (nor ``gl_FragDepth``,
-which disables early depth rejection) measured 0.05x alone. A fragment shader that only writes
-constants still measures ~1.85x: the two targets, the varyings and the per-frame Python and
+which disables early depth rejection) matters alone. A fragment shader that only writes constants
+still costs well above the floor: the two targets, the varyings and the per-frame Python and
 readback. The geometry shader costs little (few tears), and culling saves no time on llvmpipe,
-only triangles. Shading once per pixel after a geometry pass instead (deferred) measured the same
-as shading in place.
+only triangles. Shading once per pixel after a geometry pass instead (deferred) costs the same as
+shading in place.
 
 Numerics: vertices stay relative to the node centre (float32-safe); the model-view matrix is
 built in float64 from the camera relative to the centre and cast to float32 afterwards, so a
@@ -679,7 +678,7 @@ class GpuNode:
         near = 0.5 * math.sqrt(float(np.min((gap * gap).sum(axis=1)))) / math.sqrt(1.0 + tx * tx + ty * ty)
         near = max(near, NEAR_FLOOR * far)
         # Every point in the frustum lies deeper than 2 * near: with far below that, the mesh is
-        # all beside the frustum (found by tests/ibr/test_degenerate_input.py: near > far raised).
+        # all beside the frustum, and near > far would raise (tests/ibr/test_degenerate_input.py).
         return (near, far) if 2.0 * near < far else None
 
     def draw_ranges(self, faces: np.ndarray) -> tuple[list[tuple[int, int, bool, bool, int]], int]:
@@ -803,7 +802,7 @@ def coverage_codes(alpha: np.ndarray) -> np.ndarray:
 
 def _read_view(targets: Targets, node_id: int, faces_drawn: int, triangles_drawn: int, t0: float) -> NodeView:
     """A `NodeView` of drawn ``targets`` (``t0``: when `render` began). GL picks the channels: it
-    converts them far faster than numpy copies strided ones (4 ms at 512 x 512)."""
+    converts them far faster than numpy copies strided ones (`benchmarks/reproject_bench.py` times the readback)."""
     fbo = targets.framebuffer
     coverage = coverage_codes(readback(fbo, attachment=0, out=targets._rgba)[..., 3])
     color = np.ascontiguousarray(readback(fbo, attachment=0, components=3, out=targets._rgb))

@@ -26,8 +26,8 @@ class NumericTolerances:
     by more than 1 / gap_stretch beyond what a pure rotation at the node centre would."""
     mip_lod_bias: float = -1.0
     """Added to log2(samples per pixel) when a view shrinks a node: mip filtering is wider than the
-    ground truth's box filter, and -1 matched it best (stonehenge short path: 19.95 dB against
-    19.62 dB at 0 and 19.83 dB without mipmaps)."""
+    ground truth's box filter, and -1 matched it best on stonehenge's short path, better than 0 and
+    than no mipmaps (``ibr-harness run stonehenge --path short`` scores it)."""
     weight_eps: float = 1e-8
     """Sum of blend weights under which a pixel falls back to the nearest sample."""
     sky_weight_eps: float = 1e-6

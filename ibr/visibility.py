@@ -40,9 +40,9 @@ def seen_margin(size: int) -> float:
 
 @jit
 def _seen_kernel(flat, depth, hit, normal, rendered, size, margin_rel, normal_min_sq, axis, right, up, seen):
-    # Per point, as the vectorized test did it (the same float64 operations in the same order): its face and
-    # cell (`ibr.cubemap.direction_to_face`'s face choice and fractions), a corner at its depth, else the
-    # corners' tangent planes.
+    # Per point, in a fixed order of float64 operations (another order changes answers in the last bit): its
+    # face and cell (`ibr.cubemap.direction_to_face`'s face choice and fractions), a corner at its depth, else
+    # the corners' tangent planes.
     s1 = size - 1
     last = max(size - 2, 0)
     for i in range(flat.shape[0]):

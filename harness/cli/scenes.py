@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 
+from harness.cli import options
 from harness.scene.builtin import describe_scene
 from harness.scene.spec import builtin_names, load_scene
 
@@ -13,6 +14,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Describe every built-in scene."""
+    options.start(args)
     for name in builtin_names():
         print(describe_scene(load_scene(name)))
     return 0

@@ -58,12 +58,11 @@ class RunConfig:
     workers: int = 2
     """Processes scoring frames while the GPU synthesizes the next ones (0: score in-process). Each scores on
     one thread (`harness.processes.OMP_ENV`), so on 2 cores two keep both busy while the synthesis waits for
-    them: warm stonehenge/paper took 210 and 229 s with 2 against 218 and 296 s with 1, runs interleaved on the
-    shared machine at load 4.5 to 8."""
+    them, and a warm run is faster than with one (time ``ibr-harness run --workers`` both ways)."""
     timed_frames: int = 25
     """Frames (evenly spaced) timed again on an idle machine; the others' times are NaN. Each costs every
-    strategy's whole frame once more (about 0.16 s for stonehenge's six and the reference); 25 give a frame
-    time's mean to a few percent on a quiet machine."""
+    strategy's whole frame once more (the reference's too), so a couple of dozen keep that small while
+    giving a frame time's mean to a few percent on a quiet machine."""
     equivalence_db: float = EQUIVALENCE_DB
     """Practical-equivalence margin of paired PSNR verdicts, dB: smaller differences are ties."""
 

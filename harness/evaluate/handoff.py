@@ -1,10 +1,11 @@
 """Large arrays handed to worker processes through shared memory, not through pickles.
 
 A frame's display images are about 10 MB (eight 256 x 256 x 3 float64 arrays): pickling them for a scoring
-worker cost the run's main process 14 ms per frame (`benchmarks/handoff_bench.py`), on the path every frame
-waits for, and the pipe copies them twice more. Here the process that owns a `Handoff` copies the arrays
-into one of a few shared-memory blocks it made (about 1 ms), and the job carries only a `SharedArrays`: the
-block's name and where each array lies. The worker maps the block once and reads the arrays in place.
+worker costs the run's main process time on the path every frame waits for (`benchmarks/handoff_bench.py`
+times it), and the pipe copies them twice more. Here the process that owns a `Handoff` copies the arrays
+into one of a few shared-memory blocks it made (one copy, far cheaper), and the job carries only a
+`SharedArrays`: the block's name and where each array lies. The worker maps the block once and reads
+the arrays in place.
 """
 from __future__ import annotations
 

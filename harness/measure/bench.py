@@ -102,7 +102,8 @@ class BenchPlan:
 
 def full_plan() -> BenchPlan:
     """The full bench: the ``paper`` path, every 10th frame, 128/256/512 px faces (several minutes)."""
-    # topdown 0.005 px gives 12.1K + 15.8K = 27.9K triangles for stonehenge's two nodes (the paper: ~30K).
+    # topdown 0.005 px comes nearest the paper's ~30K triangles for stonehenge's two nodes (bench.json's
+    # paper_triangles counts them).
     paper = Triangulation(256, "topdown", 0.005)
     sweep = (Triangulation(256, "topdown", 0.05), Triangulation(256, "topdown", 0.5),
              Triangulation(256, "bottomup", 0.1), Triangulation(256, "bottomup", 0.5),

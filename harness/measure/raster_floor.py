@@ -17,6 +17,7 @@ usual size.
 """
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass
@@ -25,18 +26,13 @@ import moderngl
 import numpy as np
 
 from harness.errors import UserError
+from ibr.analytic import CUBIC_HI, CUBIC_LO, CUBIC_SPHERE_C, CUBIC_SPHERE_R, Box, Sphere, cast_node, smooth_pattern
 from ibr.camera import Camera
-from ibr.cubemap import face_directions
 from ibr.gl import get_context, readback, renderer_name
 from ibr.mesh import Mesh
 from ibr.node import Node
 from ibr.reproject import GpuNode, render
 from ibr.triangulation import triangulate
-
-_ROOM_LO, _ROOM_HI = np.array([-2.2, -2.3, -2.6]), np.array([2.8, 2.7, 2.4])
-"""The room's corners relative to the node centre (off its middle, so walls are seen obliquely)."""
-_SPHERE_C, _SPHERE_R = np.array([0.9, -0.3, 1.0]), 0.45
-"""A sphere in the room (centre relative to the node centre, radius): silhouettes, tears."""
 
 _FLOOR_VS = """
 #version 330
@@ -72,26 +68,11 @@ class FloorTiming:
 
 
 def room_node(face: int) -> Node:
-    """The analytic room with its sphere as a node at the origin, ``face`` samples per cube face,
-    coloured by a smooth pattern of position and normal."""
-    d = face_directions(face)  # major component +-1: the ray parameter is the planar depth
-    step = np.where(d > 0, _ROOM_HI, _ROOM_LO) / np.where(d == 0, 1.0, d)
-    to_wall = np.where(d == 0, np.inf, step)
-    axis = np.argmin(to_wall, axis=-1)
-    t = np.take_along_axis(to_wall, axis[..., None], -1)[..., 0]
-    normal = -np.sign(np.take_along_axis(d, axis[..., None], -1)) * np.eye(3)[axis]
-    b = d @ _SPHERE_C
-    a = np.einsum("...i,...i", d, d)
-    disc = b * b - a * (_SPHERE_C @ _SPHERE_C - _SPHERE_R ** 2)
-    ts = (b - np.sqrt(np.maximum(disc, 0.0))) / a
-    on_sphere = (disc > 0) & (ts > 0) & (ts < t)
-    t = np.where(on_sphere, ts, t)
-    p = d * t[..., None]
-    normal = np.where(on_sphere[..., None], (p - _SPHERE_C) / _SPHERE_R, normal)
-    color = 0.5 + 0.4 * np.sin(np.stack([2.1 * p[..., 0] + 1.3 * p[..., 2], 1.7 * p[..., 1] - 0.9 * p[..., 0],
-                                         1.1 * p[..., 2] + 1.9 * p[..., 1] + 0.5], -1) + 0.3 * normal)
-    return Node(np.zeros(3), color.astype(np.float32), t.astype(np.float32), np.ones(t.shape, dtype=bool),
-                normal.astype(np.float32))
+    """The analytic room with its sphere (`ibr.analytic.cubic_room_node`'s scene) as a node at the origin,
+    ``face`` samples per cube face, coloured by a smooth pattern of position and normal."""
+    scene = (Box(CUBIC_LO, CUBIC_HI), Sphere(CUBIC_SPHERE_C, CUBIC_SPHERE_R))
+    return cast_node(scene, np.zeros(3), face, shade=functools.partial(smooth_pattern, normal_phase=0.3),
+                     relative=True)
 
 
 def room_mesh(triangles: int) -> Mesh:
@@ -185,7 +166,7 @@ def measure_floor(*, triangles: int = 30000, size: int = 256, repeats: int = 40,
     Returns
     -------
     FloorTiming
-        Both medians and their ratio; a few seconds at the defaults on two cores.
+        Both medians and their ratio (quick at the defaults: `ibr-harness bench` runs it in either mode).
 
     Raises
     ------
@@ -198,7 +179,7 @@ def measure_floor(*, triangles: int = 30000, size: int = 256, repeats: int = 40,
             raise UserError(f"{name} must be an integer >= {low}, got {value!r}")
     ctx = get_context()
     mesh = room_mesh(triangles)
-    cameras = path_cameras(repeats, size, 0.3 * float(np.min(_ROOM_HI)))
+    cameras = path_cameras(repeats, size, 0.3 * float(np.min(CUBIC_HI)))
     with GpuNode(ctx, mesh, room_node(texture_face)) as g, FloorDraw(g, size) as floor:
         reprojection, plain = (float(np.median(t)) for t in interleaved_times([lambda c: render(g, c), floor], cameras))
     return FloorTiming(reprojection_ms=1e3 * reprojection, floor_ms=1e3 * plain, ratio=reprojection / plain,

@@ -24,7 +24,8 @@ TRUTH_PEAK_BYTES = 144
 EXR_BYTES = 16
 """Disk per sample of a node face or truth pixel: 8 float32 channels (32 bytes) at a ZIP ratio of 2."""
 REPORT_BYTES = 128 * 1024
-"""Disk for a run's metrics.json and reports (measured: 140 KB for the smallest, 1 strategy, 3 frames of 24x16)."""
+"""Disk for a run's metrics.json and reports (a lower bound: the smallest run, 1 strategy and 3 frames of 24x16,
+writes a little more)."""
 
 
 @dataclass(frozen=True)

@@ -52,11 +52,12 @@ _GRAZING_COS = 1e-3
 
 @dataclass(frozen=True)
 class PlacementSettings:
-    """Sizes of the cost model and of the selection (defaults: stonehenge/paper's 8 nodes in well under 60 s)."""
+    """Sizes of the cost model and of the selection (the defaults place stonehenge/paper's 8 nodes quickly:
+    `benchmarks/placement_bench.py` times it)."""
 
     face_size: int = 96
     """Cube face size of the candidates' cheap casts, pixels: a sample cell must be finer than the parallax
-    slivers a node off the eye leaves beside silhouettes (at 40 px, a cell of 2.3 degrees hid them)."""
+    slivers a node off the eye leaves beside silhouettes (much coarser faces hid them)."""
     frame_size: int = 40
     """Long side of the path frames' cheap casts, pixels (the aspect ratio is the path's)."""
     max_frames: int = 48
@@ -66,7 +67,8 @@ class PlacementSettings:
     lateral: tuple[float, ...] = (0.05, 0.1)
     """Lateral offsets of candidates from the path, fractions of the scene scale (both sides). Farther nodes
     see more in the cost model but, as the run draws them (stretched, magnified), leave more tears than
-    they fill: on stonehenge/paper, offsets up to 0.25 gave 3.8% tears with 3 nodes, these 1.4%."""
+    they fill: wider offsets left stonehenge/paper with more tears (`benchmarks/placement_bench.py` reports
+    the tears per node count)."""
     vertical: tuple[float, ...] = (0.05,)
     """Vertical offsets of candidates from the path, fractions of the scene scale (up and down)."""
     clearance: float = 0.02

@@ -25,13 +25,11 @@ cache:
   process's, and a probe render with the run's variant (`harness.render.variant.renders`: workers with a
   GPU render ``cuda_ad_rgb`` when the run uses it).
 
-No address means this process, not a local cluster: on the 2-core reference machine a
-`distributed.LocalCluster` was slower for every job measured, small or large
-(``benchmarks/cluster_bench.py``, a cold ``ibr-harness render stonehenge``): the short path (2 nodes,
-6 frames) took 3.8 s in-process and 11.8 s on a LocalCluster; the paper path (250 frames) 325 s and
-486 s. Mitsuba's LLVM backend already renders each image on every core, so worker processes only add
-their start (a process, Mitsuba's import, the scene's load) and each image's trip through the
-scheduler (3.5 ms a task).
+No address means this process, not a local cluster: on one machine a `distributed.LocalCluster` is
+slower, for short and long paths alike (``benchmarks/cluster_bench.py`` times a cold ``ibr-harness
+render`` both ways). Mitsuba's LLVM backend already renders each image on every core, so worker processes
+only add their start (a process, Mitsuba's import, the scene's load) and each image's trip through the
+scheduler (the benchmark's overhead per task).
 """
 from __future__ import annotations
 

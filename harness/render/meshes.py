@@ -26,10 +26,10 @@ KIND = "mesh"
 
 
 @functools.cache
-def _code_digest() -> str:
-    """sha256 of the ``ibr`` package's sources (the triangulation and all it uses), with numpy's version."""
+def sources_digest(root: Path) -> str:
+    """sha256 of the Python sources under ``root``, each by its path relative to ``root`` (two modules of the
+    same name in different folders are two files) and content, with numpy's version."""
     h = hashlib.sha256(np.__version__.encode())
-    root = Path(ibr.__file__).parent
     for path in sorted(root.rglob("*.py")):
         h.update(path.relative_to(root).as_posix().encode() + b"\0" + path.read_bytes())
     return h.hexdigest()
@@ -39,7 +39,7 @@ def mesh_key(node: Node, *, method: str, max_error: float) -> str:
     """The cache key of ``node``'s mesh by ``method`` at ``max_error``."""
     color = hashlib.sha256(np.ascontiguousarray(node.color, dtype=np.float32).tobytes()).hexdigest()
     return cache_key(kind=KIND, node=node_digest(node), color=color, size=node.size, method=method,
-                     max_error=float(max_error), code=_code_digest())
+                     max_error=float(max_error), code=sources_digest(Path(ibr.__file__).parent))
 
 
 def _defect(arrays: dict) -> str | None:

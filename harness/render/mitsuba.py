@@ -332,7 +332,7 @@ def _interrupted(e: BaseException | None) -> bool:
 
 
 def _color_sampler(spp: int) -> dict:
-    # low-discrepancy: ~20 dB less noise than independent
+    # low-discrepancy: far less noise than independent at the same spp (a run's noise floor measures it)
     return {"type": "ldsampler", "sample_count": spp}
 
 
@@ -415,7 +415,7 @@ def _integrator(spec: SceneSpec, loaded: LoadedScene) -> dict:
     if r.integrator == "direct" and loaded.delta_lights_only:
         # `direct` draws a BSDF sample after its emitter sample, and with delta lights alone it can only add zero:
         # dropping it leaves every image bit for bit the same (the emitter sample's dimensions come first) and
-        # saves a ray cast per sample, 10% of a stonehenge frame.
+        # saves a ray cast per sample (`benchmarks/render_bench.py` times a frame).
         return {"type": "direct", "emitter_samples": 1, "bsdf_samples": 0}
     return {"type": r.integrator}
 

@@ -47,7 +47,7 @@ _warned: list[str] = []
 def _may_have_cuda() -> bool:
     """Whether a CUDA driver may be here: the library Dr.Jit loads (``libcuda``, or the one
     ``DRJIT_LIBCUDA_PATH`` names) or NVIDIA's device node; without either the CUDA probe cannot
-    succeed, so it is not started (it would cost every command a second)."""
+    succeed, so it is not started (it would cost every command a probe for nothing)."""
     return (bool(os.environ.get("DRJIT_LIBCUDA_PATH")) or os.path.exists("/dev/nvidiactl")
             or ctypes.util.find_library("cuda") is not None)
 
@@ -60,8 +60,8 @@ def _start(variant: str) -> subprocess.Popen:
 def start_probes() -> None:
     """Start the probes `best_variant` will ask for, in child processes, without waiting for them.
 
-    The command line calls it first, for a command that picks its variant itself, so a probe (most of a second:
-    an interpreter that imports Mitsuba and renders) runs on the other core while the command imports and reads
+    The command line calls it first, for a command that picks its variant itself, so a probe (an interpreter
+    that imports Mitsuba and renders) runs on the other core while the command imports and reads
     its inputs, instead of after them.
     """
     for variant in ORDER:

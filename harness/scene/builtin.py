@@ -5,8 +5,9 @@ mesh files. The geometry is procedural, but the written files are plain inputs l
 Every scene is lit by two ``directional`` emitters (a key and a weaker fill, so shadows are not
 black) and nothing else. With the ``direct`` integrator the only randomness is then pixel
 antialiasing and the per-sample choice between the two lights, which a low-discrepancy sampler
-evens out: two renders of each scene's first path frame at its own spp with different seeds agree
-to 38-46 dB PSNR with ``ldsampler``, against 21-27 dB with the default ``independent`` sampler.
+evens out: two renders of a frame at the scene's own spp with different seeds agree far more closely
+with ``ldsampler`` than with the default ``independent`` sampler (a run's noise floor compares two such
+renders).
 """
 from __future__ import annotations
 

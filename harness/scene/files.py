@@ -1,6 +1,6 @@
 """The files a Mitsuba 3 XML scene loads, found the way Mitsuba finds them, and their content hash.
 
-Mitsuba's rules (3.9.1, each checked with ``mi.load_file``; ``tests/harness/test_scenefile.py``):
+Mitsuba's rules (3.9.1, each checked with ``mi.load_file``; ``tests/harness/scene/test_files.py``):
 
 - ``$name`` in any attribute value is replaced by a parameter's value; ``<default name value>``
   declares one for the elements after it, includes included, unless it is already set. Longer
@@ -36,7 +36,8 @@ FLOAT32_SPACING_REL = 1e-4
 """Largest float32 spacing at the scene's distance from the origin, as a fraction of its bounding-box
 diagonal, before `warn_float32_precision` warns. Equal to ``harness.render.mitsuba.NEAR_CLIP_REL``: the near
 clip is that fraction of the diagonal, and coordinates coarser than it break the geometry pass
-(measured: shadows vanish at an offset of 1e6, the noise floor is 11.6 dB at 1e7)."""
+(far enough from the origin shadows vanish and the noise floor collapses; `ibr-harness stress` translates
+a scene away from the origin)."""
 _EXCERPT_CHARS = 120
 """Longest part of a Mitsuba error message that `load_error_summary` passes on."""
 

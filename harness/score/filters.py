@@ -5,11 +5,11 @@ plane) in SIMD while every sum keeps a fixed order of operations:
 
 - `gaussian_reflect` is scipy.ndimage's ``correlate1d`` for a symmetric kernel in ``reflect`` mode, operation
   for operation (the centre tap, then each pair of mirrored samples added before their weight multiplies them,
-  outermost pair first), so SSIM keeps scikit-image's values bit for bit; 4 times faster than ndimage on
-  256 x 256 planes (1.6 against 7.6 ms for SSIM's nine planes).
+  outermost pair first), so SSIM keeps scikit-image's values bit for bit, faster than ndimage
+  (`benchmarks/scoring_bench.py` times the SSIM maps against scikit-image's).
 - `correlate_edge` is the plain left-to-right sum with clamp-to-edge borders, in float32, as FLIP's
-  filters are (its values equal the earlier BLAS products to float32 rounding); several times faster than
-  those products.
+  filters are (its values equal BLAS matrix products of the same kernels to float32 rounding, and it
+  is faster than those products).
 
 numba compiles them at their first call, once per machine (`ibr.jit`: a few seconds).
 """
@@ -34,7 +34,7 @@ def _reflect(j: int, n: int) -> int:
 @jit
 def _sym_rows(a, half, out):
     # half[0] is the centre weight, half[j] the weight of the samples j away on either side. The taps are
-    # written out (radius 5): a loop over them kept the compiler from running across the line in SIMD (5x slower).
+    # written out (radius 5): a loop over them kept the compiler from running across the line in SIMD.
     planes, rows, n = a.shape
     h0, h1, h2, h3, h4, h5 = half[0], half[1], half[2], half[3], half[4], half[5]
     line = np.empty(n + 10, a.dtype)

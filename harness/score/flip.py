@@ -16,14 +16,14 @@ What differs is how, not what:
 - Each power (the sRGB curve's, CIELab's cube root, ``** q_c``, ``** q_f``, ``** (1 - feature)``) is numpy's
   float32 ``power`` over a whole plane between compiled per-pixel loops (`_power`): SIMD code where the CPU has
   it (AVX-512; within one unit in the last place of ``powf``), ``powf`` itself elsewhere; q_f's 1/2 and the cube
-  root are numpy's ``sqrt`` and ``cbrt``. A frame's scoring took 10-17% less CPU on an AVX-512 machine than with
-  ``powf`` inside the loops.
+  root are numpy's ``sqrt`` and ``cbrt``. On an AVX-512 machine a frame's scoring takes less CPU than with
+  ``powf`` inside the loops (`benchmarks/scoring_bench.py` times a frame's scoring).
 
 The maps equal flip-evaluator's to float32 rounding: identical inputs give identical zeros, and the
-rest agree to a few units of the float32 HyAB distance (``tests/harness/test_flip.py`` checks both
-against flip-evaluator, which stays the test's independent implementation). Measured on 256x256 on
-the reference machine: 5.6 ms per test image (`prepare` and `flip_map`) against 86 ms for flip-evaluator
-(whose reference half is also redone per call), and 11.8 ms for the earlier numpy and BLAS version.
+rest agree to a few units of the float32 HyAB distance (``tests/harness/score/test_flip.py`` checks both
+against flip-evaluator, which stays the test's independent implementation). A test image costs far less
+here than in flip-evaluator, which also redoes the reference half per call (`benchmarks/scoring_bench.py`
+times both).
 """
 from __future__ import annotations
 
@@ -106,10 +106,10 @@ def _separable(a: np.ndarray, kernel: np.ndarray) -> np.ndarray:
 
 
 def _power(base: np.ndarray, exponent) -> np.ndarray:
-    """``base ** exponent`` in float32, elementwise, by numpy: where the CPU has SIMD code for it (AVX-512) four to
-    six times the compiled loops' scalar ``powf`` and within one unit in the last place of it; elsewhere that same
-    ``powf``. The kernels below leave each power to it and do the rest around it. The exponents 1/2 (q_f) and
-    1/3 (CIELab's) are numpy's ``sqrt`` and ``cbrt``, four and five times ``power``'s speed: the square root
+    """``base ** exponent`` in float32, elementwise, by numpy: where the CPU has SIMD code for it (AVX-512) several
+    times faster than the compiled loops' scalar ``powf`` and within one unit in the last place of it; elsewhere
+    that same ``powf``. The kernels below leave each power to it and do the rest around it. The exponents 1/2 (q_f)
+    and 1/3 (CIELab's) are numpy's ``sqrt`` and ``cbrt``, faster still than ``power``: the square root
     correctly rounded, the cube root within an ulp of the true one (``powf`` raises to float32's 1/3, 1e-8
     above it)."""
     if np.ndim(exponent) == 0 and exponent == F(0.5):
@@ -253,8 +253,8 @@ class Prepared:
 
 def prepare(srgb: np.ndarray) -> Prepared:
     """The `Prepared` half of an sRGB display image (H, W, 3), values in [0, 1] (clipped)."""
-    # One image at a time: preparing a frame's seven together was slower (13 against 9.5 ms an image, their
-    # planes no longer fit the cache).
+    # One image at a time: a frame's seven prepared together are slower (their planes no longer fit the
+    # cache).
     y, cx, cz = _ycxcz(srgb)
     return Prepared(lab=_filtered_lab(y, cx, cz), features=_features(y))
 

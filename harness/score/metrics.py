@@ -53,7 +53,7 @@ what every metric compares and every harness picture shows."""
 
 def channel_sum(a: np.ndarray) -> np.ndarray:
     """``a.sum(axis=-1)`` of an (H, W, C) array, bit for bit (channels added left to right, as numpy does), without
-    numpy's per-pixel reduction loop: ten times faster for three channels."""
+    numpy's per-pixel reduction loop, which is slow for as few as three channels."""
     out = a[..., 0].copy() if a.shape[-1] == 1 else a[..., 0] + a[..., 1]
     for c in range(2, a.shape[-1]):
         out += a[..., c]
@@ -185,7 +185,7 @@ def ssim_full_map(truth: SsimTruth, test: np.ndarray, *, data_range: float) -> n
     scikit-image's `structural_similarity` (Gaussian weights, sigma 1.5, population covariance, ``full=True``)
     with the reference's half shared: the same filters and the same arithmetic, in the same order (doubling
     and squaring are exact, so they may move), so the map equals scikit-image's bit for bit
-    (tests/harness/test_metrics.py).
+    (tests/harness/score/test_metrics.py).
     """
     return _ssim_map(truth.mean, truth.mean_sq, truth.variance, truth.image, _planes(test), data_range=data_range,
                      margin=0)

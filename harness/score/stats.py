@@ -72,9 +72,9 @@ def mean_ci(values, *, confidence: float = 0.95, bounds=UNBOUNDED) -> Estimate:
 
     Notes
     -----
-    Unbounded, the interval is Student's t, ``m +- t(n-1) * s / sqrt(n)``, exactly as before bounds
-    existed. With a bound, the same t interval is built on a scale where the bound is at infinity
-    and mapped back (delta method), so it can never leave the range:
+    Unbounded, the interval is the plain Student's t, ``m +- t(n-1) * s / sqrt(n)``. With a bound,
+    the same t interval is built on a scale where the bound is at infinity and mapped back (delta
+    method), so it can never leave the range:
 
     - both ends finite: logit of ``u = (m - lo) / (hi - lo)``, half-width
       ``t * s / sqrt(n) / ((hi - lo) * u * (1 - u))``;
@@ -99,7 +99,8 @@ def mean_ci(values, *, confidence: float = 0.95, bounds=UNBOUNDED) -> Estimate:
     if x.size < 2:
         return Estimate(m, None, None, 1)
     sem = float(x.std(ddof=1)) / math.sqrt(x.size)
-    # Student's t quantile: scipy.stats.t.ppf's own function, without importing scipy.stats (0.5 s in each process).
+    # Student's t quantile: scipy.stats.t.ppf's own function, without importing scipy.stats (a slow import in
+    # every process).
     h = float(special.stdtrit(x.size - 1, 0.5 + confidence / 2)) * sem
     a, b = _transformed(m, h, lo, hi)
     return Estimate(m, min(max(a, lo), hi), min(max(b, lo), hi), int(x.size))

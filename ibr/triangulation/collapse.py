@@ -37,8 +37,8 @@ from ibr.triangulation.samples import _Samples, _dropped, _integer_directions
 
 _KEY_QUANTUM = 1e-4
 """Priorities (px) are rounded to this before comparing: a tie is broken by vertex index, not by
-the last bits of float arithmetic that a scene's scale changes (float32 depths scaled by 1e3 move
-the errors by ~3e-7 px)."""
+the last bits of float arithmetic that a scene's scale changes (float32 depths of a scaled scene move
+the errors far less than this)."""
 
 
 @jit
@@ -838,8 +838,9 @@ the whole budget everywhere costs image quality for few triangles."""
 COLLAPSE_EDGE_FRACTION = 0.02
 """...and at this fraction of that for triangles with a corner at an end of a discontinuous pair (the
 surface at a silhouette, and the tears): the image is sensitive to depth there. On spheres/short at
-max_error 0.5 (best strategy; bottomup 29.34 dB): 0.02 gives 29.2 dB with 2223 triangles on node 0,
-0.1 28.9 dB with 1743, 1 27.4 dB with 1297 (topdown: 28.30 dB, 2634)."""
+max_error 0.5, larger fractions save triangles but lose PSNR, and this one stays close to bottomup's
+PSNR with fewer triangles than topdown (``ibr-harness run spheres --path short --method collapse``
+scores it; `benchmarks/triangulate_bench.py` counts triangles per method)."""
 
 COLLAPSE_MIN_ANGLE_DEG = 12
 """``collapse`` makes no triangle thinner than this (unless the ones it replaces were): long

@@ -2,16 +2,16 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import pytest
 
+from harness import REPO_ROOT
 from harness.measure import bench
 from ibr import strategies
 from tests.harness.cli_helpers import run_cli
 from tests.ibr.registry import registry_scope
 
-EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "strategies" / "depth_weighted.py"
+EXAMPLE = REPO_ROOT / "examples" / "strategies" / "depth_weighted.py"
 SMALL = ("--face-resolution", "32", "--spp", "4")
 
 

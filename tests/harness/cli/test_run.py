@@ -7,13 +7,13 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
 
+from harness import REPO_ROOT
 from tests.harness.cli_helpers import run_cli
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = REPO_ROOT
 SMALL = ("--face-resolution", "32", "--spp", "4", "--workers", "0")
 
 

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from harness import REPO_ROOT
 from harness.outputs import gate
 from harness.cli import build_parser, main, options, parse_args
 from harness.cli import check as check_command
@@ -19,7 +20,7 @@ from harness.errors import UserError
 from harness.outputs.folders import check_file
 from tests.harness.cli_helpers import run_cli
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = REPO_ROOT
 COMMITTED = sorted((REPO / "reports" / "baselines").glob("*.json"))
 
 

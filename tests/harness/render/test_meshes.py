@@ -9,15 +9,15 @@ import pytest
 
 from harness.render import meshes
 from harness.render.cache import Cache, CacheWarning
-from harness.measure.raster_floor import room_node
+from ibr.analytic import cubic_room_node
 from ibr.mesh import mesh_arrays
 from ibr.triangulation import triangulate
 
 
 @pytest.fixture(scope="module")
 def node():
-    """The analytic room with its sphere (`harness.measure.raster_floor.room_node`): silhouettes, tears, no renderer."""
-    return room_node(33)
+    """The analytic room with its sphere (`ibr.analytic.cubic_room_node`): silhouettes, tears, no renderer."""
+    return cubic_room_node(33)
 
 
 def _assert_same(a, b) -> None:
@@ -51,7 +51,7 @@ def test_the_key_holds_everything_the_mesh_depends_on(node):
     others = [meshes.mesh_key(node, method="topdown", max_error=0.5), meshes.mesh_key(node, method="bottomup",
               max_error=0.25), meshes.mesh_key(brighter, method="bottomup", max_error=0.5),
               meshes.mesh_key(moved, method="bottomup", max_error=0.5)]
-    assert key == meshes.mesh_key(room_node(33), method="bottomup", max_error=0.5)
+    assert key == meshes.mesh_key(cubic_room_node(33), method="bottomup", max_error=0.5)
     assert len({key, *others}) == 5
 
 
@@ -91,3 +91,18 @@ def test_a_damaged_entry_warns_once_and_is_made_again(node, tmp_path, damage, pr
 def test_without_a_cache_folder_nothing_is_kept(node):
     mesh = meshes.cached_triangulate(node, method="bottomup", max_error=0.5, cache=Cache(None))
     _assert_same(mesh, triangulate(node, method="bottomup", max_error=0.5))
+
+
+def test_the_sources_digest_tells_a_moved_module_from_the_old_layout(tmp_path):
+    """Each source counts by its path in the package: moving a module to another folder changes the key,
+    where hashing bare names (the same names, in the same order) would not."""
+    def digest(layout: dict[str, str]) -> str:
+        root = tmp_path / str(len(list(tmp_path.iterdir())))
+        for name, text in layout.items():
+            (root / name).parent.mkdir(parents=True, exist_ok=True)
+            (root / name).write_text(text)
+        return meshes.sources_digest(root)
+
+    before = digest({"a/m.py": "x = 1", "c/n.py": "y = 2"})
+    assert digest({"b/m.py": "x = 1", "c/n.py": "y = 2"}) != before
+    assert digest({"a/m.py": "x = 1", "c/n.py": "y = 2"}) == before

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from harness import REPO_ROOT
 from harness.cli import main
 from harness.errors import UserError
 from harness.render.cache import CACHE_ENV, Cache
@@ -17,7 +18,7 @@ from harness.outputs.folders import COMMITTED_BASELINES, OutputDir, check_folder
 from tests.harness.cli_helpers import run_cli
 from tests.harness.scenes import NODES, PATHS, room_xml, write_scene
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = REPO_ROOT
 READ_ONLY = Path("/sys/ibr-harness-out")
 """A folder no one can create, root included (sysfs refuses new files)."""
 

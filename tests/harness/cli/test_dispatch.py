@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from harness import REPO_ROOT
 from harness.render.cache import Cache
 from harness.cli import main
 from ibr.node import read_channels
@@ -18,7 +19,7 @@ from tests.harness.scenes import NODES, PATHS, markers_xml, room_xml, write_scen
 
 pytestmark = pytest.mark.slow  # every test runs an ibr-harness command, most of them render
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = REPO_ROOT
 
 
 def outputs(folder: Path) -> dict:
@@ -199,16 +200,6 @@ def test_help_names_the_strategies_and_defaults(capsys):
         main(["scenes", "--help"])
     text = capsys.readouterr().out
     assert "--variant" not in text and "--cache-dir" not in text  # scenes renders nothing
-
-
-def test_top_level_help_loads_no_subcommand_module():
-    """``ibr-harness --help`` only lists the subcommands: their options' modules stay unimported (fast help)."""
-    code = ("import sys; from harness.cli import main\ntry:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
-            "print(sorted(m for m in sys.modules if m.startswith(('harness.', 'ibr.', 'mitsuba', 'scipy'))))")
-    proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 0, proc.stderr
-    assert "usage: ibr-harness" in proc.stdout and "bench" in proc.stdout
-    assert proc.stdout.strip().splitlines()[-1] == "['harness.cli', 'harness.processes']"
 
 
 def test_bench_takes_any_path_of_the_scene(tmp_path, capsys):

@@ -5,11 +5,11 @@ from __future__ import annotations
 import subprocess
 import sys
 from multiprocessing.shared_memory import SharedMemory
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+from harness import REPO_ROOT
 from harness.evaluate.handoff import Handoff, SharedArrays
 from harness.processes import tied_pool
 
@@ -69,7 +69,7 @@ for _ in range(3):
 def test_keep_freed_memory_serves_image_sized_blocks_from_the_heap():
     def from_heap(keep: bool) -> list[int]:
         out = subprocess.run([sys.executable, "-c", _IN_HEAP.format(keep=keep)], capture_output=True, text=True,
-                             check=True, cwd=Path(__file__).resolve().parents[2]).stdout
+                             check=True, cwd=REPO_ROOT).stdout
         return [int(x) for x in out.split()]
 
     # By default the first is a mapping of its own (unmapped again when freed, zero-filled again when next made).
