@@ -75,6 +75,14 @@ def mitsuba_variant():
     return resolve_variant()
 
 
+@pytest.fixture(scope="session")
+def render_cache(tmp_path_factory):
+    """One render cache folder for the session: each small test scene's nodes and truth frames are rendered by
+    the first test that needs them and read from the cache by the others. Only for tests where the cache is a
+    means, not what they check (entries are content-addressed and every read is checked)."""
+    return tmp_path_factory.mktemp("render-cache")
+
+
 def pytest_collection_modifyitems(config, items):
     """Every test that needs the Mitsuba variant (itself or through a fixture) renders: mark it slow."""
     for item in items:

@@ -23,10 +23,11 @@ def scope():
 
 
 @pytest.mark.slow
-def test_a_plugin_strategy_runs_and_shows_in_metrics_and_report(tmp_path, capsys, mitsuba_variant, scope):
+def test_a_plugin_strategy_runs_and_shows_in_metrics_and_report(tmp_path, capsys, mitsuba_variant, scope,
+                                                                render_cache):
     out = tmp_path / "out"
     # One scoring worker process: the workers score images, they need no registry.
-    rc, _, err = run_cli(capsys, "run", "spheres", "--path", "short", "--out", out, "--cache-dir", tmp_path / "cache",
+    rc, _, err = run_cli(capsys, "run", "spheres", "--path", "short", "--out", out, "--cache-dir", render_cache,
                          "--plugin", EXAMPLE, "--strategies", "mesh_layering,depth_weighted",
                          "--variant", mitsuba_variant, "--workers", "1", *SMALL)
     assert rc == 0, err

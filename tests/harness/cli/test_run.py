@@ -18,10 +18,10 @@ SMALL = ("--face-resolution", "32", "--spp", "4", "--workers", "0")
 
 
 @pytest.mark.slow
-def test_run_writes_metrics_and_reports(tmp_path, capsys, mitsuba_variant):
+def test_run_writes_metrics_and_reports(tmp_path, capsys, mitsuba_variant, render_cache):
     out = tmp_path / "out"
     rc, stdout, err = run_cli(capsys, "run", "spheres", "--path", "short", "--out", out, "--cache-dir",
-                              tmp_path / "cache", "--strategies", "mesh_layering,positional_weighted",
+                              render_cache, "--strategies", "mesh_layering,positional_weighted",
                               "--variant", mitsuba_variant, *SMALL)
     assert rc == 0, err
     doc = json.loads((out / "metrics.json").read_text())

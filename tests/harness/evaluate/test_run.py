@@ -22,9 +22,9 @@ from ibr.merge import STRATEGIES
 
 
 @pytest.fixture(scope="module")
-def small_run(mitsuba_variant, tmp_path_factory):
+def small_run(mitsuba_variant, render_cache):
     spec = with_settings(load_scene("spheres"), face_resolution=32, spp=4)
-    cache = Cache(tmp_path_factory.mktemp("cache"))
+    cache = Cache(render_cache)
     result = evaluate(spec, spec.path("short"), config=RunConfig(noise_frames=2, workers=0),
                       variant=mitsuba_variant, cache=cache, progress=False)
     return spec, result

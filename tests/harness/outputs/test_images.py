@@ -38,11 +38,11 @@ def _rgb(path) -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def saved(tmp_path_factory, mitsuba_variant):
+def saved(tmp_path_factory, mitsuba_variant, render_cache):
     """A run with --save-images: its output folder and metrics.json."""
     tmp = tmp_path_factory.mktemp("saved")
     out = tmp / "out"
-    assert main(["-q", "run", "spheres", "--out", str(out), "--cache-dir", str(tmp / "cache"), "--strategies",
+    assert main(["-q", "run", "spheres", "--out", str(out), "--cache-dir", str(render_cache), "--strategies",
                  ",".join(STRATEGIES), "--variant", mitsuba_variant, "--save-images", *SMALL]) == 0
     return out, json.loads((out / "metrics.json").read_text())
 
@@ -101,13 +101,13 @@ def test_frames_csv_holds_the_per_frame_numbers(saved):
         assert [float(row[f"eye_{a}"]) for a in "xyz"] == entry["eye"]
 
 
-def test_a_run_without_save_images_removes_the_earlier_ones(saved, tmp_path, capsys, mitsuba_variant):
+def test_a_run_without_save_images_removes_the_earlier_ones(saved, tmp_path, capsys, mitsuba_variant, render_cache):
     import shutil
 
     out = tmp_path / "out"
     shutil.copytree(saved[0], out)
     (out / "notes.txt").write_text("mine")
-    rc, _, err = run_cli(capsys, "-q", "run", "spheres", "--out", out, "--cache-dir", tmp_path / "cache",
+    rc, _, err = run_cli(capsys, "-q", "run", "spheres", "--out", out, "--cache-dir", render_cache,
                          "--strategies", STRATEGIES[0], "--variant", mitsuba_variant, *SMALL)
     assert rc == 0, err
     assert not (out / "images").exists() and (out / "notes.txt").read_text() == "mine"
@@ -137,9 +137,9 @@ def test_face_wireframe_lies_on_the_faces_samples():
     np.testing.assert_allclose(mesh.vertices[used] @ AXIS[w.face], node.depth[w.face, r, c], rtol=1e-5)
 
 
-def test_check_saves_images_to_its_out(tmp_path, capsys, mitsuba_variant):
+def test_check_saves_images_to_its_out(tmp_path, capsys, mitsuba_variant, render_cache):
     common = ("check", "spheres", "--baseline", tmp_path / "base.json", "--update-baseline", "--cache-dir",
-              tmp_path / "cache", "--strategies", STRATEGIES[0], "--variant", mitsuba_variant, *SMALL)
+              render_cache, "--strategies", STRATEGIES[0], "--variant", mitsuba_variant, *SMALL)
     rc, _, err = run_cli(capsys, *common, "--out", tmp_path / "imgs")
     assert rc == 2 and "--save-images" in err  # --out alone would write nothing
     rc, _, err = run_cli(capsys, "-q", *common, "--out", tmp_path / "imgs", "--save-images")

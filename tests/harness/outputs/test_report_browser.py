@@ -68,10 +68,10 @@ def _with_script(html, script: str, name: str):
 
 
 @pytest.fixture(scope="module")
-def report(tmp_path_factory, mitsuba_variant):
+def report(tmp_path_factory, mitsuba_variant, render_cache):
     """report.html of a small real run of two strategies."""
     tmp = tmp_path_factory.mktemp("browser")
-    rc = main(["-q", "run", "spheres", "--path", "short", "--out", str(tmp / "out"), "--cache-dir", str(tmp / "cache"),
+    rc = main(["-q", "run", "spheres", "--path", "short", "--out", str(tmp / "out"), "--cache-dir", str(render_cache),
                "--strategies", ",".join(STRATEGIES), "--variant", mitsuba_variant, "--face-resolution", "32",
                "--spp", "4", "--workers", "0"])
     assert rc == 0
