@@ -12,8 +12,10 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import signal
 import sys
+import threading
 
 import harness
 from harness.outputs.folders import ENVIRONMENT_ERRNOS
@@ -21,7 +23,7 @@ from harness.processes import keep_freed_memory, quiet_openmp
 from harness.render.variant import start_probes
 from ibr.errors import InputError
 
-__all__ = ["COMMANDS", "EXIT_CODES", "PROG", "build_parser", "main", "parse_args"]
+__all__ = ["COMMANDS", "EXIT_CODES", "PROG", "build_parser", "interrupted", "main", "parse_args"]
 
 PROG = "ibr-harness"
 EXIT_CODES = {0: "ok", 1: "a regression or a failed stress case (comparable, and worse)",
@@ -80,8 +82,28 @@ def parse_args(argv) -> argparse.Namespace:
     return args
 
 
-def _terminated(signum, frame) -> None:
-    raise KeyboardInterrupt  # SIGTERM unwinds like Ctrl-C: temporary files go, workers are shut down
+CALLBACK_MODULES = ("llvmlite",)
+"""Packages whose Python code runs inside C callbacks (ctypes): an exception raised there is printed and
+ignored, and the library is left in a broken state (numba's compiler then crashes the process)."""
+REDELIVER_S = 0.05
+"""How long a signal that arrived inside such a callback waits before it is delivered again."""
+
+
+def _in_callback(frame) -> bool:
+    while frame is not None:
+        if any(f"{os.sep}{name}{os.sep}" in frame.f_code.co_filename for name in CALLBACK_MODULES):
+            return True
+        frame = frame.f_back
+    return False
+
+
+def interrupted(signum, frame) -> None:
+    """Ctrl-C and SIGTERM unwind the command (temporary files go, workers are shut down), but never from inside
+    a C callback, where the exception would be lost: there the signal is sent again a moment later."""
+    if _in_callback(frame):
+        threading.Timer(REDELIVER_S, os.kill, (os.getpid(), signum)).start()
+        return
+    raise KeyboardInterrupt
 
 
 def _one_line(message: str) -> int:
@@ -96,7 +118,7 @@ def main(argv=None) -> int:
     args = parse_args(sys.argv[1:] if argv is None else list(argv))
     if getattr(args, "variant", "") is None:  # a command that picks the Mitsuba variant itself
         start_probes()
-    previous = signal.signal(signal.SIGTERM, _terminated)
+    previous = {s: signal.signal(s, interrupted) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         return args.run(args)
     except InputError as e:  # UserError included; any other ValueError is a bug and keeps its traceback
@@ -114,4 +136,5 @@ def main(argv=None) -> int:
               file=sys.stderr)
         return 130
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for s, handler in previous.items():
+            signal.signal(s, handler)

@@ -31,8 +31,8 @@ from harness.evaluate.results import NoiseFloor, Provenance, RunResult, Strategy
 from harness.evaluate.scoring import FrameSynthesis, Scorer, ScoredFrame, frame_nodes, score_frame, score_job
 from harness.render.cache import Cache, Expect, cache_key, node_digest
 from harness.render.meshes import cached_triangulate
-from harness.render.mitsuba import Frame, needed_faces, render_node, render_truth, scene_hash, truth_slot
-from harness.render.plan import noise_frame_indices
+from harness.render.mitsuba import Frame, render_node, render_truth, scene_hash, truth_slot
+from harness.render.plan import RenderPlan, run_plan
 from harness.scene.spec import PathSpec, SceneSpec
 from harness.score import metrics
 from harness.score.metrics import Value
@@ -66,6 +66,8 @@ class _Run:
     """Mitsuba variant."""
     cache: Cache
     """Render cache."""
+    plan: RenderPlan
+    """Every render the run needs (`harness.render.plan.run_plan`)."""
     quiet: bool | None
     """tqdm's ``disable``: None hides the progress bars only off a terminal."""
     images: FrameWriter | None = None
@@ -108,9 +110,8 @@ def _git_commit() -> str | None:
 
 def _nodes_and_meshes(run: _Run) -> tuple[list[Node], list[Mesh]]:
     """Each node rendered (only the faces the path can see) or taken from the cache, triangulated once."""
-    faces = needed_faces(run.spec, run.path, variant=run.variant)
     nodes = [render_node(run.spec, k, faces=f, variant=run.variant, cache=run.cache)
-             for k, f in enumerate(run.bar(faces, "nodes", "node"))]
+             for k, f in enumerate(run.bar(run.plan.faces, "nodes", "node"))]
     c = run.config
     if c.error_space == "node":
         bounds = (c.max_error,) * len(nodes)
@@ -258,7 +259,7 @@ def _time_frames(run: _Run, gpu: _NodeSynthesis, cams: list[Camera]) -> np.ndarr
     return ms
 
 
-def _render_truths(run: _Run, cams: list[Camera]) -> None:
+def _render_truths(run: _Run) -> None:
     """Every ground-truth frame the run reads and the cache lacks, the noise floor's second seeds beside their
     frames, rendered into the cache before anything else of the run works.
 
@@ -268,9 +269,7 @@ def _render_truths(run: _Run, cams: list[Camera]) -> None:
     """
     if run.cache.root is None:
         return
-    noise = set(noise_frame_indices(len(cams), run.config.noise_frames))
-    seeds = [(cam, seed) for i, cam in enumerate(cams)
-             for seed in ((None, run.spec.render.seed + 1) if i in noise else (None,))]
+    seeds = run.plan.truth_renders()
     # Presence only: reading each entry here would read every entry twice; `render_truth` checks it when read.
     missing = [(cam, seed) for cam, seed in seeds
                if not run.cache.holds(truth_slot(run.spec, cam, variant=run.variant, seed=seed).key)]
@@ -280,12 +279,12 @@ def _render_truths(run: _Run, cams: list[Camera]) -> None:
 
 def _noise_floor(run: _Run, cams: list[Camera]) -> NoiseFloor:
     """Ground truth against a second render with another seed, on evenly spaced frames."""
-    picks = noise_frame_indices(len(cams), run.config.noise_frames)
+    picks = run.plan.noise_frames
     psnr, ssim, flip = [], [], []
     sq_error, values = 0.0, 0
     for i in run.bar(picks, "noise floor", "frame"):
         a = metrics.display_floats(run.truth(cams[i]).color)
-        b = metrics.display_floats(run.truth(cams[i], seed=run.spec.render.seed + 1).color)
+        b = metrics.display_floats(run.truth(cams[i], seed=run.plan.noise_seed).color)
         psnr.append(metrics.psnr(a, b, data_range=1.0).value)
         ssim.append(metrics.ssim(a, b, data_range=1.0).value)
         flip.append(metrics.flip(a, b)[0].value)
@@ -326,10 +325,11 @@ def evaluate(spec: SceneSpec, path: PathSpec, *, config: RunConfig = RunConfig()
         Writes every frame's truth, syntheses, error and region maps (`harness.outputs.images`); None: no files.
     """
     run = _Run(spec=spec, path=path, config=config, variant=variant, cache=cache,
+               plan=run_plan(spec, path, noise_frames=config.noise_frames, variant=variant),
                quiet=None if progress is None else not progress, images=images)
     with Scorer(config.workers) as scorer:
         nodes, meshes = _nodes_and_meshes(run)
-        cams = path.cameras()
+        cams = list(run.plan.cameras)
         ctx = get_context()
         with Synthesizer(ctx, nodes, meshes, options=config.options) as syn, \
                 Synthesizer(ctx, nodes, meshes, options=dataclasses.replace(config.options, nodes_per_view=1),
@@ -337,7 +337,7 @@ def evaluate(spec: SceneSpec, path: PathSpec, *, config: RunConfig = RunConfig()
             gpu = _NodeSynthesis(nodes=tuple(nodes), syn=syn, reference=ref,
                                  digests=tuple(node_digest(n) for n in nodes))
             summaries = tuple(node_summary(k, n, m, syn) for k, (n, m) in enumerate(zip(nodes, meshes)))
-            _render_truths(run, cams)
+            _render_truths(run)
             synthesis = _synthesize_and_score(run, gpu, cams, scorer)
             scorer.close()  # the timing pass wants the cores to itself
             strips = _strips(run, gpu, cams, synthesis)

@@ -1,6 +1,7 @@
 """The ``scenes`` and ``render`` subcommands: outputs, caching, face skipping, bad input, kills."""
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -12,7 +13,7 @@ import pytest
 
 from harness import REPO_ROOT
 from harness.render.cache import Cache
-from harness.cli import main
+from harness.cli import interrupted, main
 from ibr.node import read_channels
 from tests.harness.cli_helpers import run_cli
 from tests.harness.scenes import NODES, PATHS, markers_xml, room_xml, write_scene
@@ -213,3 +214,21 @@ def test_bench_takes_any_path_of_the_scene(tmp_path, capsys):
     rc, _, err = run_cli(capsys, "bench", "spheres", "--path", "nowhere", "--out", tmp_path / "out", "--cache-dir",
                          tmp_path / "cache")
     assert rc == 2 and "has no path 'nowhere'" in err
+
+
+def test_a_signal_inside_a_c_callback_is_delivered_again_outside_it():
+    """A KeyboardInterrupt raised in llvmlite's ctypes callbacks (numba loading or compiling code) would be printed
+    and ignored, and leave numba's compiler broken: the handler sends the signal again instead, and it interrupts
+    once the callback has returned."""
+    callback = os.path.join(os.sep, "site-packages", "llvmlite", "binding", "executionengine.py")
+    namespace = {"signal": signal, "sys": sys}
+    exec(compile("def callback(handler):\n    handler(signal.SIGTERM, sys._getframe())\n", callback, "exec"), namespace)
+    previous = signal.signal(signal.SIGTERM, interrupted)
+    try:
+        namespace["callback"](interrupted)  # returns: nothing raised inside the callback
+        with pytest.raises(KeyboardInterrupt):
+            time.sleep(5)  # the signal sent again arrives here
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    with pytest.raises(KeyboardInterrupt):
+        interrupted(signal.SIGTERM, sys._getframe())
