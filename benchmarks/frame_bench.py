@@ -42,7 +42,7 @@ from harness.scene.spec import load_scene  # noqa: E402
 from harness.render.variant import resolve_variant  # noqa: E402
 from ibr.gl import get_context  # noqa: E402
 from ibr.merge import Synthesizer  # noqa: E402
-from ibr.reproject import COVERAGE_REAL  # noqa: E402
+from ibr.glsl import COVERAGE_REAL  # noqa: E402
 
 
 class _Clock:

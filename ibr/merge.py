@@ -58,8 +58,8 @@ from ibr.mesh import Mesh
 from ibr.navigate import WorkingSet, nearest_nodes
 from ibr.node import Node
 from ibr.options import MAX_NODES, MergeOptions, WeightParams
-from ibr.reproject import (COVERAGE_GLSL, COVERAGE_REAL, FULLSCREEN_VERTEX_SHADER, GpuNode, NodeView, Targets,
-                           coverage_codes, draw, render)
+from ibr.reproject import GpuNode, NodeView, Targets, coverage_codes, draw, render
+from ibr.glsl import COVERAGE_GLSL, COVERAGE_REAL, FULLSCREEN_VERTEX_SHADER
 # The registry's views keep their old names here: STRATEGIES, PAPER_STRATEGIES and SOURCES.
 from ibr.strategies import PAPER_STRATEGIES, SOURCES, STRATEGIES, Strategy, registered  # noqa: F401
 from ibr.strategies import get as get_strategy

@@ -17,7 +17,7 @@ import moderngl
 
 from ibr.errors import InputError
 from ibr.options import MAX_NODES
-from ibr.reproject import COVERAGE_GLSL, FULLSCREEN_VERTEX_SHADER, glsl_constants
+from ibr.glsl import COVERAGE_GLSL, FULLSCREEN_VERTEX_SHADER, glsl_constants
 from ibr.tolerances import tol
 
 FLAG_REAL, FLAG_TEAR, FLAG_BACKGROUND = 0, 1, 2

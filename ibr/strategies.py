@@ -52,7 +52,7 @@ import numpy as np
 from ibr.errors import InputError
 from ibr.merge_shader import check_glsl
 from ibr.options import MAX_NODES, MergeOptions, WeightParams, knn_node_count, merged_node_count
-from ibr.reproject import glsl_constants
+from ibr.glsl import glsl_constants
 from ibr.tolerances import tol
 
 NAME_PATTERN = re.compile(r"[a-z][a-z0-9_]{0,39}")

@@ -11,7 +11,7 @@ from ibr.cubemap import AXIS, RIGHT, UP, face_camera, unfold
 from ibr.merge import Synthesizer
 from ibr.mesh import Mesh
 from ibr.node import Node
-from ibr.reproject import COVERAGE_REAL
+from ibr.glsl import COVERAGE_REAL
 
 
 def node_summary(k: int, node: Node, mesh: Mesh, syn: Synthesizer) -> NodeSummary:

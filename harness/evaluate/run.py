@@ -44,7 +44,7 @@ from ibr.gl import get_context, renderer_name
 from ibr.merge import FrameViews, Synthesizer
 from ibr.mesh import Mesh
 from ibr.node import Node
-from ibr.reproject import COVERAGE_REAL
+from ibr.glsl import COVERAGE_REAL
 from ibr.strategies import get as get_strategy
 
 WORST_REASONS = ("worst PSNR", "2nd-worst PSNR")

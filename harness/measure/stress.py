@@ -26,7 +26,8 @@ from ibr.camera import Camera
 from ibr.merge import STRATEGIES, Synthesizer
 from ibr.node import Node, read_node, write_node
 from ibr.options import MergeOptions
-from ibr.reproject import COVERAGE_REAL, GpuNode, render
+from ibr.reproject import GpuNode, render
+from ibr.glsl import COVERAGE_REAL
 from ibr.triangulation import DEFAULT_METHOD, triangulate
 
 PSNR_TOL_DB = 0.1

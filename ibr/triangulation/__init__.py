@@ -66,8 +66,17 @@ in ``MeshStats.uncovered`` (per face copy) and left out of the measured error; w
 every hit sample has geometry all round, so only a skirt sample can be (a border sample whose
 hit neighbours all lie on the other face).
 """
-from ibr.triangulation.methods import DEFAULT_METHOD, METHODS, triangulate
-from ibr.triangulation.samples import ERROR_UNIT, canonical_index, reprojection_scale, skirt_samples
+from ibr.lazy import attach
 
-__all__ = ["DEFAULT_METHOD", "ERROR_UNIT", "METHODS", "canonical_index", "reprojection_scale", "skirt_samples",
-           "triangulate"]
+METHODS = ("topdown", "bottomup", "grid", "collapse")
+"""The triangulation methods `triangulate` accepts."""
+
+DEFAULT_METHOD = "bottomup"
+"""The method `triangulate` uses unless told (and every command that triangulates)."""
+
+__getattr__, __dir__, _lazy = attach(__name__, {
+    "ERROR_UNIT": "samples:ERROR_UNIT", "canonical_index": "samples:canonical_index",
+    "reprojection_scale": "samples:reprojection_scale", "skirt_samples": "samples:skirt_samples",
+    "triangulate": "methods:triangulate",
+})
+__all__ = sorted([*_lazy, "DEFAULT_METHOD", "METHODS"])

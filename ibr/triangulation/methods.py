@@ -8,17 +8,13 @@ import numpy as np
 from ibr.mesh import Mesh
 from ibr.node import Node
 from ibr.errors import InputError
+from ibr.triangulation import DEFAULT_METHOD, METHODS
 from ibr.triangulation.collapse import collapse_method
 from ibr.triangulation.delaunay import _topdown
 from ibr.triangulation.grid import _grid
 from ibr.triangulation.quadtree import _bottomup, _bottomup_budget
 from ibr.triangulation.samples import _assemble, _samples
 
-METHODS = ("topdown", "bottomup", "grid", "collapse")
-"""The triangulation methods `triangulate` accepts."""
-
-DEFAULT_METHOD = "bottomup"
-"""The method `triangulate` uses unless told (and every command that triangulates)."""
 
 
 def triangulate(node: Node, *, method: str = DEFAULT_METHOD, max_error: float = 0.5,

@@ -10,7 +10,8 @@ from ibr.merge import PAPER_STRATEGIES, STRATEGIES, Synthesizer
 from ibr.mesh import Mesh, MeshStats
 from ibr.node import Node
 from ibr.options import MergeOptions, WeightParams
-from ibr.reproject import COVERAGE_REAL, GpuNode, render
+from ibr.reproject import GpuNode, render
+from ibr.glsl import COVERAGE_REAL
 from ibr.strategies import get as get_strategy
 from ibr.triangulation import triangulate
 from tests.ibr.synthetic import GREEN, PLANE_FACE, RED, plane_node

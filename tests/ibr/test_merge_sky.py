@@ -18,7 +18,8 @@ from ibr.cubemap import face_directions
 from ibr.merge import STRATEGIES, Synthesizer
 from ibr.node import Node
 from ibr.options import MergeOptions
-from ibr.reproject import COVERAGE_NONE, COVERAGE_TEAR, GpuNode, render
+from ibr.reproject import GpuNode, render
+from ibr.glsl import COVERAGE_NONE, COVERAGE_TEAR
 from ibr.triangulation import triangulate
 
 FACE = 128

@@ -9,7 +9,8 @@ from ibr.camera import Camera
 from ibr.cubemap import AXIS, face_camera, face_directions
 from ibr.mesh import Mesh, MeshStats
 from ibr.node import Node
-from ibr.reproject import COVERAGE_NONE, COVERAGE_REAL, COVERAGE_TEAR, GpuNode, render, upload_count
+from ibr.reproject import GpuNode, render, upload_count
+from ibr.glsl import COVERAGE_NONE, COVERAGE_REAL, COVERAGE_TEAR
 from tests.images import dump_images
 
 

@@ -93,7 +93,7 @@ def test_every_strategy_equals_its_own_render(gl_ctx, scene, option):
 def test_the_nearest_node_and_real_geometry_come_from_the_same_rasterization(gl_ctx, scene, option):
     """`render_frame`'s nearest-node view equals a one-node synthesizer's render, and each drawn node's real
     geometry equals `render_node`'s, pixel for pixel (each slot is drawn under its node's own planes)."""
-    from ibr.reproject import COVERAGE_REAL
+    from ibr.glsl import COVERAGE_REAL
 
     name, (nodes, meshes) = scene
     options = OPTIONS[option]

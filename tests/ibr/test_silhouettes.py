@@ -15,7 +15,8 @@ from ibr.cubemap import AXIS, RIGHT, UP, face_camera, face_directions
 from ibr.merge import Synthesizer
 from ibr.node import Node
 from ibr.options import MergeOptions
-from ibr.reproject import COVERAGE_NONE, GpuNode, render
+from ibr.reproject import GpuNode, render
+from ibr.glsl import COVERAGE_NONE
 from ibr.triangulation import METHODS, skirt_samples, triangulate
 from tests.images import dump_images
 

@@ -12,7 +12,7 @@ from ibr import merge, merge_shader, options, strategies
 from ibr.analytic import Box, Sphere, cast_node, smooth_pattern
 from ibr.camera import Camera
 from ibr.errors import InputError
-from ibr.reproject import COVERAGE_REAL
+from ibr.glsl import COVERAGE_REAL
 from ibr.strategies import Strategy
 from ibr.tolerances import tol
 from ibr.triangulation import triangulate

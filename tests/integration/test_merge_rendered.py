@@ -10,7 +10,8 @@ import pytest
 from ibr.camera import Camera
 from ibr.merge import STRATEGIES, Synthesizer
 from ibr.options import MergeOptions
-from ibr.reproject import COVERAGE_REAL, GpuNode, render
+from ibr.reproject import GpuNode, render
+from ibr.glsl import COVERAGE_REAL
 from ibr.triangulation import triangulate
 from tests.images import dump_images
 

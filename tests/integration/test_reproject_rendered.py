@@ -8,7 +8,8 @@ import pytest
 from ibr.cubemap import face_camera
 from ibr.mesh import Mesh
 from ibr.node import Node
-from ibr.reproject import COVERAGE_BACKGROUND, COVERAGE_NONE, COVERAGE_REAL, COVERAGE_TEAR, GpuNode, render
+from ibr.reproject import GpuNode, render
+from ibr.glsl import COVERAGE_BACKGROUND, COVERAGE_NONE, COVERAGE_REAL, COVERAGE_TEAR
 from ibr.triangulation import skirt_samples
 from tests.images import dump_images
 

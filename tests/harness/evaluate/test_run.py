@@ -205,7 +205,7 @@ def test_single_node_tears_are_each_node_drawn_alone(small_run, mitsuba_variant)
     from ibr.gl import get_context
     from ibr.merge import STRATEGIES, Synthesizer
     from ibr.options import MergeOptions
-    from ibr.reproject import COVERAGE_REAL
+    from ibr.glsl import COVERAGE_REAL
     from tests.ibr.views import assert_views_equal
     from ibr.triangulation import triangulate
 

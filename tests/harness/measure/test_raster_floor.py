@@ -10,7 +10,8 @@ from harness.errors import UserError
 from harness.measure.raster_floor import FloorDraw, measure_floor, path_cameras, room_mesh, room_node
 from ibr.cubemap import face_directions
 from ibr.gl import renderer_name
-from ibr.reproject import COVERAGE_NONE, GpuNode, render
+from ibr.reproject import GpuNode, render
+from ibr.glsl import COVERAGE_NONE
 
 
 def test_measurement_is_consistent(gl_ctx):

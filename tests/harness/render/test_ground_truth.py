@@ -10,7 +10,8 @@ from harness.score.metrics import psnr, ssim, display_floats
 from harness.render.mitsuba import render_node, render_truth
 from harness.scene.spec import load_scene
 from ibr.cubemap import direction_to_face
-from ibr.reproject import COVERAGE_REAL, GpuNode, render
+from ibr.reproject import GpuNode, render
+from ibr.glsl import COVERAGE_REAL
 from ibr.triangulation import triangulate
 from tests.images import dump_images
 
