@@ -392,36 +392,7 @@ def suite_document(result: SuiteResult) -> dict:
             "exit_status": result.exit_status, "runs": [run_doc(o) for o in result.outcomes]}
 
 
-_HTML = ENV.from_string("""{% extends "page.html" %}
-{% block title %}suite {{ doc.suite }}{% endblock %}
-{% block style %}
-td { white-space: nowrap; } td.name { text-align: left; } td.status { text-align: left; }
-.passed { color: #1a7f37; } .regression { color: #c62828; font-weight: 600; }
-.not-comparable { color: #b26a00; font-weight: 600; }
-th.group { text-align: center; border-left: 2px solid #e4e4e0; } td.first { border-left: 2px solid #e4e4e0; }
-p.note { color: #555; max-width: 60em; }
-{% endblock %}
-{% block body %}
-<h1>Suite {{ doc.suite }}</h1>
-<p>{{ doc.runs | length }} runs of <code>{{ doc.source }}</code>, Mitsuba {{ doc.variant }}, {{ doc.created }}.
-{% if doc.gated %}Verdict: <strong>{{ verdict }}</strong>.{% endif %}</p>
-<table>
-<tr><th rowspan="2">run</th><th rowspan="2">faces</th><th rowspan="2">spp</th><th rowspan="2">noise floor dB</th>
-{% for s in strategies %}<th class="group" colspan="2">{{ s }}</th>{% endfor %}<th rowspan="2">status</th></tr>
-<tr>{% for s in strategies %}<th class="group">PSNR dB</th><th>tears</th>{% endfor %}</tr>
-{% for r in doc.runs %}
-<tr><td class="name">{% if r.report %}<a href="{{ r.report }}">{{ r.name }}</a>{% else %}{{ r.name }}{% endif %}</td>
-<td>{{ r.face_resolution }}</td><td>{{ r.spp }}</td><td>{{ num(r.noise_floor_psnr, 2) }}</td>
-{% for s in strategies %}{% set c = r.strategies.get(s) %}
-<td class="first">{{ num(c.psnr if c else None, 2) }}</td><td>{{ percent(c.tear_coverage if c else None, 2) }}</td>
-{% endfor %}
-<td class="status {{ r.status | replace(' ', '-') }}" title="{{ r.message }}">{{ r.status }}</td></tr>
-{% endfor %}
-</table>
-<p class="note">PSNR: mean over the run's frames; tears: mean share of the geometry pixels that are visibility
-gaps. Each run's name links to its report; hover a status for its verdict.</p>
-{% endblock %}
-""")
+_HTML = ENV.get_template("suite.html.j2")
 
 
 def write_summary(result: SuiteResult, out) -> None:

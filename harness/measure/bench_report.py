@@ -110,60 +110,7 @@ def time_figure(result: BenchResult) -> str:
     return figure_uri(fig)
 
 
-_HTML = ENV.from_string("""{% extends "page.html" %}
-{% block title %}{{ d.scene }} — ibr-harness bench{% endblock %}
-{% block style %}
-td.l { text-align: left; font-family: monospace; }
-tr.front td { background: #eef3fa; font-weight: 600; }
-img { max-width: 100%; }
-{% endblock %}
-{% block body %}
-<h1>{{ d.scene }}: run time against error{% if d.quick %} (quick){% endif %}</h1>
-<p>{{ d.machine.cpu }}, {{ d.machine.cores }} cores; OpenGL {{ d.machine.gl_renderer }}; Mitsuba
-{{ d.machine.variant }}; load average {{ num(d.machine.load_average_start, 1) }} at the start,
-{{ num(d.machine.load_average_end, 1) }} at the end; {{ d.created }}. {{ d.timing_note }}. {{ d.frames.note }} ({{ d.frames.sweep_frames|length }} of
-{{ d.frames.path_frames }} frames of path <code>{{ d.frames.path }}</code>, {{ d.frames.resolution|join("x") }}).</p>
-<h2>Headline</h2>
-<table>
-<tr><th class="l">measure</th><th>ours</th><th>target</th><th>met</th></tr>
-{% for name, value, target, met in headline %}
-<tr><td class="l">{{ name }}</td><td>{{ value }}</td><td>{{ target }}</td><td>{{ met }}</td></tr>
-{% endfor %}
-</table>
-<h2>Run time against error</h2>
-<p>One point per configuration; the Pareto front (nothing both faster and better) is joined and, in the
-table, highlighted (PSNR front). Ringed points (labels ending in <em>view</em>) state their bound in the
-path's view pixels, turned into each node's own bound over the frames that draw it (<code>harness.evaluate.error_bounds</code>);
-the others in the node centre's face pixels.</p>
-<img src="{{ pareto }}" alt="Pareto plot">
-<table>
-<tr><th class="l">triangulation</th><th>nodes</th><th class="l">strategy</th><th>triangles</th><th>PSNR</th>
-<th>SSIM</th><th>FLIP</th><th>ms / frame (median)</th><th>preprocess s</th><th>triangle MB</th><th>texture MB</th></tr>
-{% for p in d.points %}
-<tr{% if p.pareto %} class="front"{% endif %}><td class="l">{{ p.label }}</td><td>{{ p.nodes }}</td>
-<td class="l">{{ p.strategy }}</td><td>{{ p.triangles }}</td><td>{{ num(p.psnr, 2) }}</td><td>{{ num(p.ssim, 4) }}</td>
-<td>{{ num(p.flip, 4) }}</td><td>{{ num(p.ms_per_frame, 2) }}</td><td>{{ num(p.preprocess_s, 2) }}</td>
-<td>{{ num(p.triangle_bytes / 1e6, 2) }}</td><td>{{ num(p.texture_bytes / 1e6, 1) }}</td></tr>
-{% endfor %}
-</table>
-<h2>The paper's table</h2>
-<p>{{ d.headline.paper_triangles }} triangles ({{ d.headline.paper_triangulation.method }}
-{{ d.headline.paper_triangulation.max_error }} px, {{ d.headline.paper_triangulation.face_resolution }} px
-faces), every frame of the path.</p>
-<img src="{{ fps }}" alt="fps against the paper">
-<table><tr><th class="l">strategy</th><th>paper fps</th><th>our fps</th><th>ours / paper</th></tr>
-{% for s, paper, ours in fps_rows %}
-<tr><td class="l">{{ s }}</td><td>{{ num(paper, 2) }}</td><td>{{ num(ours, 1) }}</td><td>{{ num(ours / paper, 1) }}</td></tr>
-{% endfor %}
-</table>
-<h2>Synthesis against rendering; end to end</h2>
-<p>Mitsuba at {{ d.render.spp }} spp: {{ num(d.render.ms_per_frame, 1) }} ms per frame. {{ d.render.note }}.
-End to end: <code>{{ d.end_to_end.command }}</code>; {{ d.end_to_end.note }}.</p>
-<img src="{{ times }}" alt="render and run times">
-<p>Peak RSS (MB) after each phase:
-{% for k, v in d.memory_peak_rss_bytes.items() %}{{ k }} {{ num(v / 1e6, 0) }}{% if not loop.last %}, {% endif %}{% endfor %}.</p>
-{% endblock %}
-""")
+_HTML = ENV.get_template("bench.html.j2")
 
 
 def _headline_rows(h: Headline, *, quick: bool) -> list[tuple[str, str, str, str]]:

@@ -1,7 +1,7 @@
 """What the self-contained HTML reports share: the jinja environment and page, CSS, numbers, pictures.
 
 Both report.html of a run (`harness.outputs.report`) and bench.html (`harness.measure.bench_report`) extend the page
-``page.html`` of `ENV`: it holds the document head and the CSS they share; a report fills the
+``page.html.j2`` of `ENV`: it holds the document head and the CSS they share; a report fills the
 blocks ``title``, ``style`` (its own CSS) and ``body``. Pictures are embedded as base64 PNG data URIs,
 so a report needs no other file and no network (a script, where one has it, is inline). `place_labels`
 labels the points of a plot without overlaps.
@@ -23,39 +23,14 @@ from matplotlib.transforms import Bbox
 DASH = "\u2014"
 """What an undefined number shows as."""
 
-_PAGE = """<!DOCTYPE html>
-<html lang="en">
-<head>
-<meta charset="utf-8">
-<title>{% block title %}{% endblock %}</title>
-<style>
-body { font: 15px/1.5 system-ui, -apple-system, "Segoe UI", "DejaVu Sans", sans-serif; color: #222;
-       margin: 0 auto; max-width: 1320px; padding: 1.2em 1.6em 4em; background: #fcfcfb; }
-h1 { font-size: 1.7em; margin: 0.2em 0 0.1em; }
-h2 { font-size: 1.25em; margin-top: 2em; border-bottom: 2px solid #e4e4e0; padding-bottom: 0.2em; }
-h3 { font-size: 1.05em; margin: 1.2em 0 0.4em; }
-table { border-collapse: collapse; margin: 0.6em 0; font-variant-numeric: tabular-nums; }
-th, td { padding: 0.28em 0.65em; border-bottom: 1px solid #e4e4e0; text-align: right; vertical-align: top; }
-th { background: #f1f1ee; font-weight: 600; }
-{% block style %}{% endblock %}
-</style>
-</head>
-<body>
-{% block body %}{% endblock %}
-</body>
-</html>
-"""
-"""The page every report extends; its CSS is the page, heading and table style of every report."""
+TEMPLATES = Path(__file__).resolve().parent / "templates"
+"""The templates: ``page.html.j2``, the page every document extends (the document head and the CSS of pages,
+headings and tables), and one per document (report, bench, suite)."""
 
-TEMPLATES = Path(__file__).resolve().parent / "report" / "templates"
-"""The folder of the templates kept as files (``report.html.j2``: `harness.outputs.report.document`'s)."""
-
-ENV = jinja2.Environment(loader=jinja2.ChoiceLoader([jinja2.DictLoader({"page.html": _PAGE}),
-                                                     jinja2.FileSystemLoader(TEMPLATES)]),
+ENV = jinja2.Environment(loader=jinja2.FileSystemLoader(TEMPLATES),
                          autoescape=True, undefined=jinja2.StrictUndefined, trim_blocks=True, lstrip_blocks=True)
-"""The one jinja environment of the reports (escaping on, an undefined name is an error); report
-templates come from `TEMPLATES` (``ENV.get_template``) or are built with ``ENV.from_string``, start with
-``{% extends "page.html" %}`` and may call `num`."""
+"""The one jinja environment of the reports (escaping on, an undefined name is an error); templates come from
+`TEMPLATES` (``ENV.get_template``), start with ``{% extends "page.html.j2" %}`` and may call `num`."""
 
 
 def num(x: float | None, digits: int, *, scale: float = 1.0) -> str:

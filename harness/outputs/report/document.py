@@ -6,7 +6,7 @@ comparisons (outcome, where the images differ), the region table, the error budg
 merging help?", the metric curves, a top view of nodes and path, the picture strips (each labelled with why
 its frame is pictured, with the frame's region map and a slider over truth and synthesis), triangle quality
 (cube faces named, skipped faces marked, a face's wireframe), node contributions, noise floor, run time and
-provenance. Its template is ``templates/report.html.j2``, loaded through the reports' shared environment
+provenance. Its template is ``harness/outputs/templates/report.html.j2``, loaded through the reports' shared environment
 (`harness.outputs.html.ENV`).
 """
 from __future__ import annotations
@@ -47,7 +47,7 @@ SECTIONS = (
 
 
 _HTML = ENV.get_template("report.html.j2")
-"""The report.html template (`harness/outputs/report/templates/report.html.j2`)."""
+"""The report.html template (`harness/outputs/templates/report.html.j2`)."""
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,167 @@
+"""The options several commands share, and what a command does with them first."""
+from __future__ import annotations
+
+import argparse
+from dataclasses import fields
+from pathlib import Path
+
+import mitsuba as mi
+
+from harness import jobs
+from harness.evaluate.config import ERROR_SPACES, REFERENCE, RunConfig
+from harness.evaluate.results import RunResult
+from harness.outputs.folders import OutputDir, check_folder
+from harness.outputs.gate import Tolerances
+from harness.placement.scene_toml import load_for_placement
+from harness.placement.select import AUTO_MAX_NODES, AUTO_MAX_TEARS
+from harness.render.cache import Cache
+from harness.render.cluster import LOCAL, SCHEDULER_ENV
+from harness.render.variant import resolve_variant
+from harness.scene.spec import PathSpec, SceneSpec, load_scene
+from ibr.strategies import load_plugin
+from ibr.triangulation import METHODS
+
+MITSUBA_LOG = ("Error", "Warn", "Info", "Debug")
+"""Mitsuba's log level by ``-v`` count: errors only by default (its warnings, such as the sampler rounding
+spp up, would interleave with the progress bars), warnings with -v, and so on."""
+
+
+def add_common(p: argparse.ArgumentParser) -> None:
+    """``--variant``, ``--cache-dir`` and ``--no-cache``: the options of every command that renders."""
+    p.add_argument("--variant", default=None,
+                   help="Mitsuba variant (default: cuda_ad_rgb where a GPU renders it, else llvm_ad_rgb if it works "
+                        "here, else scalar_rgb)")
+    p.add_argument("--cache-dir", type=Path, default=None,
+                   help="render cache folder (default: $IBR_HARNESS_CACHE, else $XDG_CACHE_HOME/ibr-harness, "
+                        "else ~/.cache/ibr-harness)")
+    p.add_argument("--no-cache", action="store_true", help="render everything, store nothing")
+
+
+def add_scheduler(p: argparse.ArgumentParser) -> None:
+    """``--scheduler``: where the command's renders run (`harness.render.cluster`)."""
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help=f"render on this Dask scheduler (tcp://host:8786; '{LOCAL}': a local cluster on this "
+                        f"machine); default ${SCHEDULER_ENV}, else in this process")
+
+
+def add_plugins(p: argparse.ArgumentParser) -> None:
+    """``--plugin FILE.py`` (repeatable): strategies of one's own (`ibr.strategies.load_plugin`)."""
+    p.add_argument("--plugin", action="append", type=Path, default=[], metavar="FILE.py",
+                   help="a Python file that registers merge strategies (ibr.register_strategy); they join "
+                        "--strategies and the report like the built-ins (repeatable; examples/strategies/)")
+
+
+def add_nodes_auto(p: argparse.ArgumentParser) -> None:
+    """``--nodes auto``: nodes placed for the path instead of the scene's own."""
+    p.add_argument("--nodes", choices=("auto",), default=None,
+                   help=f"auto: place the nodes for --path (default the first path) instead of the scene's own: the "
+                        f"fewest predicted to keep tears under {100 * AUTO_MAX_TEARS:g}%%, at most {AUTO_MAX_NODES} (as "
+                        f"`place --max-tears {AUTO_MAX_TEARS:g} --max-nodes {AUTO_MAX_NODES}`); writes placed.toml to the "
+                        "output folder")
+
+
+def add_tolerances(p: argparse.ArgumentParser) -> None:
+    """One ``--tolerance-*`` option per `harness.outputs.gate.Tolerances` field, default and help from the field."""
+    for f in fields(Tolerances):
+        p.add_argument(f.metadata["option"], dest=f"tolerance_{f.name}", type=float, default=f.default,
+                       metavar="X", help=f"{f.metadata['help']} (default {f.default:g})")
+
+
+def tolerances(args: argparse.Namespace) -> Tolerances:
+    """The `Tolerances` of parsed ``--tolerance-*`` options (`add_tolerances`)."""
+    return Tolerances(**{f.name: getattr(args, f"tolerance_{f.name}") for f in fields(Tolerances)})
+
+
+def add_evaluation(p: argparse.ArgumentParser) -> None:
+    """The options of an evaluation; their defaults are `harness.evaluate.config.RunConfig`'s own."""
+    default = {f.name: f.default for f in fields(RunConfig)}
+    p.add_argument("--path", default=None, help="camera path (default: the scene's first)")
+    p.add_argument("--strategies", default=None,
+                   help=f"comma-separated strategies, of {', '.join(default['strategies'])} (default: all of them)")
+    p.add_argument("--method", default=default["method"],
+                   help=f"triangulation method: {', '.join(METHODS)} (default %(default)s, a quadtree; the paper's "
+                        "is topdown, adaptive Delaunay; collapse: edge collapse, the fewest triangles)")
+    p.add_argument("--max-error", type=float, default=default["max_error"],
+                   help="triangulation error bound, pixels of --error-space (default %(default)s)")
+    p.add_argument("--error-space", choices=ERROR_SPACES, default=default["error_space"],
+                   help="where --max-error's pixels are: node (the node centre's face pixels) or path (the "
+                        "path's view pixels, turned into a bound per node) (default %(default)s)")
+    p.add_argument("--face-resolution", type=int, default=None, help="override the scene's cube face size")
+    p.add_argument("--spp", type=int, default=None, help="override the scene's samples per pixel")
+    p.add_argument("--workers", type=int, default=default["workers"],
+                   help="scoring processes (default %(default)s; 0 scores in-process)")
+    p.add_argument("--equivalence-db", type=float, default=default["equivalence_db"],
+                   help="paired PSNR differences within this many dB read 'tied in practice' (default %(default)s)")
+    p.add_argument("--save-images", action="store_true",
+                   help="also write every frame's truth, syntheses, error and region maps (PNG and EXR) under "
+                        "<out>/images/")
+    add_plugins(p)
+    add_common(p)
+    add_scheduler(p)
+
+
+def requested_strategies(option: str | None) -> tuple[str, ...] | None:
+    """The strategies a comma-separated ``--strategies`` names (None: the option was not given)."""
+    return tuple(s.strip() for s in option.split(",") if s.strip()) if option else None
+
+
+def run_config(args: argparse.Namespace) -> RunConfig:
+    """The `RunConfig` of the evaluation options a command has (`add_evaluation`; ``place`` has only
+    ``--strategies``); the others keep RunConfig's defaults."""
+    given = {f.name: getattr(args, f.name) for f in fields(RunConfig)
+             if f.name != "strategies" and f.name in vars(args)}
+    strategies = requested_strategies(args.strategies)
+    return RunConfig(**given, **({} if strategies is None else {"strategies": strategies}))
+
+
+def start(args: argparse.Namespace) -> None:
+    """What every command does first: Mitsuba's log level from ``-v``, and every ``--plugin`` file imported,
+    so its strategies are registered before any option is checked."""
+    mi.set_log_level(getattr(mi.LogLevel, MITSUBA_LOG[min(args.verbose, len(MITSUBA_LOG) - 1)]))
+    for path in getattr(args, "plugin", ()):
+        load_plugin(path, reserved=(REFERENCE,))
+
+
+def cache(args: argparse.Namespace) -> Cache:
+    """The render cache of ``--cache-dir`` and ``--no-cache``."""
+    return Cache.default(args.cache_dir, enabled=not args.no_cache)
+
+
+def checked_cache(args: argparse.Namespace, out: Path) -> Cache:
+    """`check_folder` on ``out`` (``--out``) and the cache folder, before any work; returns the cache."""
+    check_folder(out, "--out")
+    c = cache(args)
+    if c.root is not None:
+        check_folder(c.root, "--cache-dir")
+    return c
+
+
+def scene(args: argparse.Namespace) -> SceneSpec:
+    """The scene ``args.scene``; with ``--nodes auto`` it may have no nodes of its own."""
+    return load_for_placement(args.scene) if args.nodes == "auto" else load_scene(args.scene)
+
+
+def nodes_as_asked(args: argparse.Namespace, spec: SceneSpec, path: PathSpec, out: OutputDir) -> SceneSpec:
+    """``spec`` itself, or with ``--nodes auto`` with nodes placed for ``path`` (placed.toml written to ``out``),
+    said in one line."""
+    if args.nodes != "auto":
+        return spec
+    auto = jobs.auto_nodes(spec, path, variant=resolve_variant(args.variant), out=out)
+    selection = auto.placement.final
+    print(f"placed {len(selection.centers)} node(s) for path {path.name!r}: predicted tears "
+          f"{selection.tears:.2%}; scene with these nodes: {auto.scene_file}")
+    return auto.spec
+
+
+def evaluate_as_asked(args: argparse.Namespace, named: SceneSpec,
+                      out: OutputDir | None) -> tuple[jobs.PreparedRun, RunResult]:
+    """What the evaluation options ask for of ``named`` (the loaded ``args.scene``), checked before any work
+    (``out``, the output folder, with the cache folder); with ``--save-images`` the frames' images go to ``out``."""
+    config = run_config(args)
+    c = cache(args)
+    variant = resolve_variant(args.variant)
+    prepared = jobs.prepare_run(named, args.path, face_resolution=args.face_resolution, spp=args.spp, variant=variant,
+                                out=None if out is None else out.root, cache_root=c.root)
+    result = jobs.evaluate_run(prepared, config, variant=variant, cache=c, scheduler=args.scheduler, quiet=args.quiet,
+                               out=out, save_images=args.save_images)
+    return prepared, result

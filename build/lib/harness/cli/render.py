@@ -1,0 +1,50 @@
+"""``ibr-harness render``: a scene's nodes and ground truth, rendered or from the cache, written out."""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from harness import jobs
+from harness.cli import options
+from harness.outputs import preflight
+from harness.outputs.folders import OutputDir, default_out
+from harness.render import cluster
+from harness.render.mitsuba import needed_faces, skipped_names, validate_nodes, validate_path
+from harness.render.variant import resolve_variant
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scene", help="built-in scene name or a scene TOML file")
+    p.add_argument("--path", default=None, help="only this path's frames (and only the node faces it can see)")
+    p.add_argument("--out", type=Path, default=None,
+                   help="output folder (default: ./reports/<scene>/ under the current folder)")
+    options.add_nodes_auto(p)
+    options.add_common(p)
+    options.add_scheduler(p)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Render (or take from the cache) the nodes and ground truth of a scene's paths."""
+    options.start(args)
+    spec = options.scene(args)
+    paths = [spec.path(args.path)] if args.path else list(spec.paths)
+    out = OutputDir(args.out or default_out(spec.name))
+    spec = options.nodes_as_asked(args, spec, spec.path(args.path), out)
+    cache = options.cache(args)
+    preflight.check(spec, paths, out=out.root, cache_root=cache.root, writes_renders=True)
+    variant = resolve_variant(args.variant)
+    validate_nodes(spec, variant=variant)  # every input check happens before anything is written
+    for path in paths:
+        validate_path(spec, path, variant=variant)
+    faces = needed_faces(spec, paths[0], variant=variant) if args.path else [(True,) * 6] * len(spec.nodes)
+    for k, f in enumerate(faces):
+        if not all(f):
+            print(f"node {k}: skipped faces {skipped_names(f)} (not seen by path {paths[0].name!r})")
+    cache = cluster.prefetch_render(args.scheduler, spec, faces, paths, variant=variant, cache=cache, quiet=args.quiet)
+    stale = jobs.write_renders(spec, faces, paths, variant=variant, cache=cache, out=out, quiet=args.quiet)
+    s = cache.stats
+    print(f"{spec.name}: {s.misses} rendered, {s.hits} from cache ({variant}); "
+          f"{len(faces)} node(s) and {sum(p.frames for p in paths)} truth frame(s) in {out.root}"
+          + (f"; removed {len(stale)} file(s) of an earlier run" if stale else ""))
+    return 0
+

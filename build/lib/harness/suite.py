@@ -1,0 +1,427 @@
+"""Scene suites: a collection of runs (scenes x paths x settings), one summary, one verdict.
+
+A suite TOML lists runs; strict like a scene TOML (`harness.scene.spec`): an unknown key, a wrong type or
+value, an unknown scene, path or strategy raises `UserError` naming the file and the fix::
+
+    [suite]                      # optional: settings every [[run]] takes unless it sets its own
+    face_resolution = 64         # cube face size, or a list of sizes (one run each)
+    spp = 16                     # samples per pixel, or a list
+    strategies = ["mesh_layering", "positional_weighted"]   # scored in every run (default: all)
+
+    [[run]]
+    scenes = ["stonehenge", "spheres"]  # built-in names or scene TOMLs (relative to the suite file)
+    paths = ["short"]                   # default: each scene's first path
+    nodes = [[[-1.5, 1.7, 0.5], [1.5, 1.7, 0.5]]]  # node layouts, one run each (one scene only)
+
+Each ``[[run]]`` expands into scenes x paths x face resolutions x spp x node layouts; each run is named
+``<scene>-<path>-<face>px-<spp>spp`` (``-nodes<i>`` for the i-th layout). `run_suite` renders every
+run's images first, all together (over a Dask cluster where a scheduler is given:
+`harness.render.cluster`), then evaluates the runs one by one into ``runs/<name>/`` (metrics.json,
+report.html, report.md) and writes ``suite.json`` and ``suite.html`` (a run x strategy table of PSNR
+and tears, each row linking to its report). With a `Gate`, each run is compared with its baseline
+``<baselines>/<name>.json`` by `harness.outputs.gate`; a run whose baseline is missing or of something else
+is "not comparable" and is not evaluated. The suite's exit status: 2 if any run is not comparable,
+else 1 if any regressed, else 0.
+"""
+from __future__ import annotations
+
+import datetime
+from dataclasses import dataclass, replace
+from itertools import product
+from pathlib import Path
+
+from harness.errors import UserError
+from harness.evaluate.config import RunConfig
+from harness.jobs import PreparedRun, evaluate_run, prepare_run, write_run
+from harness.outputs import gate
+from harness.outputs.html import ENV
+from harness.outputs.store import to_document, write_json
+from harness.render import cluster
+from harness.render.mitsuba import scene_hash
+from harness.render.plan import run_plan
+# The scene parser's own checks, so a suite file fails the way a scene file does.
+from harness.scene.spec import (RENDER_CHECKS, SCENES_DIR, PathSpec, SceneSpec, check_keys, load_scene, read_toml,
+                                toml_table, toml_tables, toml_vec3)
+from ibr.atomic import write_text_atomic
+from ibr.merge import STRATEGIES
+
+SUITE_KEYS = ("suite", "run")
+"""The tables of a suite TOML."""
+SETTING_KEYS = ("face_resolution", "spp", "strategies", "nodes")
+"""Keys of ``[suite]``, each also a key of a ``[[run]]`` (which wins)."""
+RUN_KEYS = ("scenes", "paths", *SETTING_KEYS)
+"""Keys of each ``[[run]]``."""
+RUNS = "runs"
+"""The subfolder of a suite's output folder that holds one folder per run."""
+DONE, PASSED, REGRESSION, NOT_COMPARABLE, WRITTEN = "done", "passed", "regression", "not comparable", "baseline written"
+STATUSES = (DONE, PASSED, REGRESSION, NOT_COMPARABLE, WRITTEN)
+"""A run's outcome: evaluated (no gate); compared and within tolerance; compared and worse; not comparable
+with its baseline (not evaluated, or its settings differ); its baseline rewritten."""
+
+
+@dataclass(frozen=True)
+class SuiteRun:
+    """One run of a suite: a scene's path at one set of settings."""
+
+    name: str
+    """Unique plain name: ``<scene>-<path>-<face>px-<spp>spp`` (``-nodes<i>``); its folder and baseline."""
+    scene: str
+    """Built-in scene name, or the absolute path of a scene TOML."""
+    path: str
+    """Camera path name."""
+    face_resolution: int
+    """Cube face size."""
+    spp: int
+    """Samples per pixel asked for (Mitsuba may round it up: `harness.render.mitsuba.effective_spp`)."""
+    strategies: tuple[str, ...]
+    """Strategies scored."""
+    nodes: tuple[tuple[float, float, float], ...] | None
+    """Node centres replacing the scene's (None: the scene's own)."""
+
+
+@dataclass(frozen=True)
+class Suite:
+    """A parsed suite file."""
+
+    source: Path
+    """The suite TOML."""
+    name: str
+    """Its stem."""
+    runs: tuple[SuiteRun, ...]
+    """Every run, in file order."""
+
+
+@dataclass(frozen=True)
+class Gate:
+    """How `run_suite` holds each run to a baseline."""
+
+    baselines: Path
+    """Folder of baselines, ``<run name>.json`` each."""
+    update: bool
+    """Rewrite the baselines from this suite's runs instead of comparing."""
+    tolerances: gate.Tolerances
+    """How far each metric may worsen."""
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One strategy of one run, as the summary shows it."""
+
+    strategy: str
+    """Strategy name."""
+    psnr: float | None
+    """Mean PSNR over the frames, dB (None: undefined)."""
+    tear_coverage: float | None
+    """Mean tear coverage, a fraction of the geometry pixels (None: undefined)."""
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What became of one run."""
+
+    run: SuiteRun
+    """The run."""
+    status: str
+    """One of `STATUSES`."""
+    message: str
+    """The verdict's summary, why it is not comparable, or ''."""
+    cells: tuple[Cell, ...]
+    """Per strategy; empty when the run was not evaluated."""
+    noise_floor_psnr: float | None
+    """The run's noise floor, mean PSNR dB (None: not evaluated or undefined)."""
+    report: str | None
+    """Its report.html relative to the suite's folder (None: not evaluated)."""
+    failed: tuple[gate.Finding, ...] = ()
+    """The checks out of tolerance (a regression)."""
+
+
+@dataclass(frozen=True)
+class SuiteResult:
+    """A whole suite's outcome."""
+
+    suite: Suite
+    """The suite."""
+    variant: str
+    """Mitsuba variant of every run."""
+    created: str
+    """When it ran (UTC, ISO 8601)."""
+    gated: bool
+    """Whether the runs were held to baselines (``suite check``)."""
+    outcomes: tuple[Outcome, ...]
+    """Per run, in suite order."""
+
+    @property
+    def exit_status(self) -> int:
+        """2 if any run is not comparable, else 1 if any regressed, else 0."""
+        statuses = {o.status for o in self.outcomes}
+        return 2 if NOT_COMPARABLE in statuses else 1 if REGRESSION in statuses else 0
+
+
+# ---- parsing -------------------------------------------------------------------------------
+
+def load_suite(path: Path | str) -> Suite:
+    """The suite in the TOML file ``path``; UserError naming the problem and the fix."""
+    return parse_suite(read_toml(Path(path), "suite file"), Path(path))
+
+
+def parse_suite(data: dict, source: Path) -> Suite:
+    """Validate a parsed suite TOML (``source``: the file, for messages and relative scene files)."""
+    where = str(source)
+    check_keys(toml_table(data, where), SUITE_KEYS, f"{where}: top level")
+    defaults = toml_table(data.get("suite", {}), f"{where}: [suite]")
+    check_keys(defaults, SETTING_KEYS, f"{where}: [suite]")
+    tables = toml_tables(data.get("run", []), f"{where}: run", "[[run]] with scenes = [...]")
+    if not tables:
+        raise UserError(f'{where}: needs at least one [[run]] with scenes = ["stonehenge", ...]')
+    runs: dict[str, SuiteRun] = {}
+    for i, table in enumerate(tables):
+        check_keys(table, RUN_KEYS, f"{where}: run {i}")
+        for run in _expand(defaults | table, Path(source), f"{where}: run {i}"):
+            if run.name in runs:
+                raise UserError(f"{where}: run {i} repeats the run {run.name!r}; list each scene, path and "
+                                "setting once")
+            runs[run.name] = run
+    return Suite(source=Path(source).resolve(), name=Path(source).stem, runs=tuple(runs.values()))
+
+
+def _list(v: object, what: str) -> list:
+    """``v`` as a non-empty list (a single value stands for a list of one)."""
+    items = v if isinstance(v, list) else [v]
+    if not items:
+        raise UserError(f"{what} must not be an empty list")
+    return items
+
+
+def _names(v: object, what: str) -> list[str]:
+    items = _list(v, what)
+    if not all(isinstance(x, str) and x for x in items):
+        raise UserError(f"{what} must be a list of names like [\"stonehenge\"], got {items!r:.80}")
+    return items
+
+
+def _strategies(v: object, what: str) -> tuple[str, ...]:
+    names = _names(v, what)
+    bad = [s for s in names if s not in STRATEGIES]
+    if bad or len(set(names)) != len(names):
+        raise UserError(f"{what}: {'unknown ' + ', '.join(bad) if bad else 'a strategy is listed twice'}; "
+                        f"list each once, from {', '.join(STRATEGIES)}")
+    return tuple(names)
+
+
+def _layouts(v: object, what: str) -> list[tuple[tuple[float, float, float], ...]]:
+    layouts = _list(v, what)
+    if not all(isinstance(layout, list) and layout for layout in layouts):
+        raise UserError(f"{what} must be a list of node layouts, each a list of centres: [[[x, y, z], ...], ...]")
+    return [tuple(toml_vec3(c, f"{what} layout {i} centre {j}") for j, c in enumerate(layout))
+            for i, layout in enumerate(layouts)]
+
+
+def _expand(table: dict, source: Path, where: str) -> list[SuiteRun]:
+    """The runs of one ``[[run]]`` (its keys over ``[suite]``'s)."""
+    if "scenes" not in table:
+        raise UserError(f'{where}: needs scenes = ["stonehenge", ...] (built-in names or scene TOML files)')
+    specs = [_scene(s, source, where) for s in _names(table["scenes"], f"{where}: scenes")]
+    layouts = _layouts(table["nodes"], f"{where}: nodes") if "nodes" in table else [None]
+    if "nodes" in table and len(specs) > 1:
+        raise UserError(f"{where}: nodes are centres in one scene's coordinates; give them in a [[run]] of one scene")
+    strategies = _strategies(table["strategies"], f"{where}: strategies") if "strategies" in table else STRATEGIES
+    runs = []
+    for spec in specs:
+        wanted = _names(table["paths"], f"{where}: paths") if "paths" in table else [spec.paths[0].name]
+        try:
+            paths = [spec.path(p).name for p in wanted]
+        except UserError as e:
+            raise UserError(f"{where}: {e}") from None
+        faces, spps = ([RENDER_CHECKS[k](x, f"{where}: {k}") for x in _list(table.get(k, default), f"{where}: {k}")]
+                       for k, default in (("face_resolution", spec.render.face_resolution), ("spp", spec.render.spp)))
+        for path, face, spp, (i, nodes) in product(paths, faces, spps, enumerate(layouts)):
+            name = f"{spec.name}-{path}-{face}px-{spp}spp" + ("" if nodes is None else f"-nodes{i}")
+            scene = spec.name if spec.source.parent == SCENES_DIR.resolve() else str(spec.source)
+            runs.append(SuiteRun(name=name, scene=scene, path=path, face_resolution=face, spp=spp,
+                                 strategies=strategies, nodes=nodes))
+    return runs
+
+
+def _scene(name: str, source: Path, where: str) -> SceneSpec:
+    """The scene ``name`` names: a built-in, or a TOML file relative to the suite's folder."""
+    try:
+        return load_scene(source.parent / name if name.endswith(".toml") else name)
+    except UserError as e:
+        raise UserError(f"{where}: {e}") from None
+
+
+# ---- running ---------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class _Prepared:
+    """A run of the suite ready to evaluate."""
+
+    run: SuiteRun
+    """The run."""
+    prepared: PreparedRun
+    """Its scene with the run's settings and nodes, and its path, checked."""
+
+    @property
+    def spec(self) -> SceneSpec:
+        return self.prepared.spec
+
+    @property
+    def path(self) -> PathSpec:
+        return self.prepared.path
+
+
+def _prepare(run: SuiteRun, *, variant: str, out: Path, cache_root: Path | None) -> _Prepared:
+    """``run``'s scene and path, checked as ``ibr-harness run`` checks them before any work."""
+    return _Prepared(run=run, prepared=prepare_run(load_scene(run.scene), run.path, face_resolution=run.face_resolution,
+                                                  spp=run.spp, nodes=run.nodes, variant=variant, out=out,
+                                                  cache_root=cache_root))
+
+
+def _baseline(p: _Prepared, g: Gate) -> gate.Baseline:
+    """The run's baseline, checked as ``check`` checks one before rendering; UserError if not comparable."""
+    b = gate.load_baseline(g.baselines / f"{p.run.name}.json")
+    gate.check_identity(b, scene=p.spec.name, path=p.path.name, scene_hash=scene_hash(p.spec))
+    gate.check_strategies(b, p.run.strategies)
+    return b
+
+
+def _evaluate(p: _Prepared, *, variant: str, cache, out, workers: int, quiet: bool):
+    """Evaluate one run and write its files into ``runs/<name>/`` of ``out`` (an
+    `harness.outputs.folders.OutputDir`); returns the result, its baseline document and its report's link."""
+    result = evaluate_run(p.prepared, RunConfig(strategies=p.run.strategies, workers=workers), variant=variant,
+                          cache=cache, quiet=quiet)
+    html = write_run(out, result, RUNS, p.run.name)
+    return result, to_document(result, per_frame=False), html.relative_to(out.root).as_posix()
+
+
+def _outcome(p: _Prepared, result, doc: dict, report: str, g: Gate | None, baseline) -> Outcome:
+    """The run's cells and, with a gate, its verdict (or its baseline rewritten)."""
+    cells = tuple(Cell(strategy=s.name, psnr=s.psnr.mean, tear_coverage=s.tear_coverage.mean)
+                  for s in result.strategies)
+    done = Outcome(run=p.run, status=DONE, message="", cells=cells, noise_floor_psnr=result.noise_floor.psnr.mean,
+                   report=report)
+    if g is None:
+        return done
+    if g.update:
+        target = g.baselines / f"{p.run.name}.json"
+        write_json(target, doc)
+        return replace(done, status=WRITTEN, message=str(target))
+    try:
+        findings = tuple(gate.compare(baseline, doc, g.tolerances))
+    except UserError as e:  # other settings: comparable only once run
+        return replace(done, status=NOT_COMPARABLE, message=str(e))
+    verdict = gate.Verdict(scene=p.spec.name, path=p.path.name, baseline=baseline.source, tolerances=g.tolerances,
+                           findings=findings)
+    return replace(done, status=PASSED if verdict.passed else REGRESSION, message=verdict.summary(),
+                   failed=verdict.failed)
+
+
+def run_suite(suite: Suite, *, out, variant: str, cache, scheduler: str | None = None, workers: int = 1,
+              check: Gate | None = None, quiet: bool = False) -> SuiteResult:
+    """Render, evaluate and (with ``check``) gate every run of ``suite``; write suite.json and suite.html.
+
+    Parameters
+    ----------
+    suite : Suite
+        The runs.
+    out : harness.outputs.folders.OutputDir
+        The suite's output folder: ``runs/<name>/`` per run, ``suite.json``, ``suite.html``; files an
+        earlier suite left under ``runs/`` are removed.
+    variant : str
+        Mitsuba variant of every run.
+    cache : harness.render.cache.Cache
+        Render cache.
+    scheduler : str or None
+        Dask scheduler for the renders (`harness.render.cluster.scheduler_address`; None: this process).
+    workers : int
+        Scoring processes per run (`harness.evaluate.config.RunConfig.workers`).
+    check : Gate or None
+        Hold each run to its baseline (or rewrite the baselines); None: just run.
+    quiet : bool
+        No progress bars.
+    """
+    prepared = [_prepare(r, variant=variant, out=out.root, cache_root=cache.root) for r in suite.runs]
+    skipped, baselines = {}, {}
+    for p in prepared:
+        if check is not None and not check.update:
+            try:
+                baselines[p.run.name] = _baseline(p, check)
+            except UserError as e:
+                skipped[p.run.name] = Outcome(run=p.run, status=NOT_COMPARABLE, message=str(e), cells=(),
+                                              noise_floor_psnr=None, report=None)
+    todo = [p for p in prepared if p.run.name not in skipped]
+    # Every run's renders at once: a cluster spreads the whole collection over its workers.
+    cache = cluster.prefetch(scheduler, lambda: [j for p in todo for j in cluster.plan_jobs(p.spec, run_plan(
+        p.spec, p.path, noise_frames=RunConfig.noise_frames, variant=variant))], variant=variant, cache=cache, quiet=quiet)
+    outcomes = dict(skipped)
+    for p in todo:
+        result, doc, report = _evaluate(p, variant=variant, cache=cache, out=out, workers=workers, quiet=quiet)
+        outcomes[p.run.name] = _outcome(p, result, doc, report, check, baselines.get(p.run.name))
+    created = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+    result = SuiteResult(suite=suite, variant=variant, created=created, gated=check is not None and not check.update,
+                         outcomes=tuple(outcomes[r.name] for r in suite.runs))
+    write_summary(result, out)
+    return result
+
+
+# ---- the summary -----------------------------------------------------------------------------
+
+SUMMARY_FORMAT = 1
+"""Version of suite.json."""
+
+
+def _finite(x: float | None) -> float | None:
+    return None if x is None or x != x or x in (float("inf"), float("-inf")) else float(x)
+
+
+def suite_document(result: SuiteResult) -> dict:
+    """suite.json: per run its settings, outcome, report and each strategy's mean PSNR and tears (null
+    where undefined)."""
+    def run_doc(o: Outcome) -> dict:
+        r = o.run
+        return {"name": r.name, "scene": r.scene, "path": r.path, "face_resolution": r.face_resolution, "spp": r.spp,
+                "nodes": None if r.nodes is None else [list(c) for c in r.nodes], "status": o.status,
+                "message": o.message, "report": o.report, "noise_floor_psnr": _finite(o.noise_floor_psnr),
+                "strategies": {c.strategy: {"psnr": _finite(c.psnr), "tear_coverage": _finite(c.tear_coverage)}
+                               for c in o.cells},
+                "failed": [{"strategy": f.strategy, "metric": f.metric, "baseline": f.baseline,
+                            "current": _finite(f.current), "note": f.note} for f in o.failed]}
+
+    return {"format": SUMMARY_FORMAT, "suite": result.suite.name, "source": str(result.suite.source),
+            "created": result.created, "variant": result.variant, "gated": result.gated,
+            "exit_status": result.exit_status, "runs": [run_doc(o) for o in result.outcomes]}
+
+
+_HTML = ENV.get_template("suite.html.j2")
+
+
+def write_summary(result: SuiteResult, out) -> None:
+    """Write suite.json and suite.html into ``out`` (an `harness.outputs.folders.OutputDir`), atomically, and remove
+    the files an earlier suite left under ``runs/``."""
+    doc = suite_document(result)
+    strategies = [s for s in STRATEGIES if any(s in r["strategies"] for r in doc["runs"])]
+    verdict = {0: "every run passed", 1: "a regression", 2: "a run is not comparable"}[result.exit_status]
+    write_json(out.file("suite.json"), doc)
+    write_text_atomic(out.file("suite.html"), _HTML.render(doc=doc, strategies=strategies, verdict=verdict))
+    for suffix in (".json", ".csv", ".html", ".md"):
+        out.finish((RUNS,), suffix)
+
+
+def runs_table(result: SuiteResult) -> str:
+    """A plain-text table: each run's status, best strategy by PSNR, and what fell short or why."""
+    lines = [f"{'run':<36} {'status':<16} {'best PSNR dB':>24}  note"]
+    for o in result.outcomes:
+        defined = [c for c in o.cells if c.psnr is not None]
+        best = max(defined, key=lambda c: c.psnr, default=None)
+        shown = "" if best is None else f"{best.strategy} {best.psnr:.2f}"
+        note = "; ".join(f"{f.strategy} {f.metric}: {f.note}" for f in o.failed) or \
+            (o.message if o.status == NOT_COMPARABLE else "")
+        lines.append(f"{o.run.name:<36} {o.status:<16} {shown:>24}  {note}")
+    return "\n".join(lines)
+
+
+def suite_summary(result: SuiteResult, out) -> str:
+    """The one-line summary the command prints last."""
+    counts = {s: sum(o.status == s for o in result.outcomes) for s in STATUSES}
+    parts = ", ".join(f"{n} {s}" for s, n in counts.items() if n)
+    return f"suite {result.suite.name}: {len(result.outcomes)} runs ({parts}); summary: {out.file('suite.html')}"

@@ -1,0 +1,404 @@
+"""Merge strategies as records in one registry; `ibr.merge_shader` generates the merge shader from the record.
+
+A `Strategy` says what a strategy is (name, source, the paper's fps where the paper gives one),
+which nodes a view draws with it (``nodes``) and with what per-node weights (``weights``), and how
+it merges them per pixel: ``glsl``, the source of one GLSL function. The six built-ins register
+at import through `register`, as plugins do (`load_plugin` imports a Python file that calls
+`register`); `get`, `names` and `registered` read the registry in registration order, and
+`STRATEGIES`, `PAPER_STRATEGIES`, `SOURCES` and `PAPER_FPS` are live views of it.
+
+The GLSL contract
+-----------------
+``glsl`` defines::
+
+    void merge_weights(in Sample s[SLOTS], in float zmin, inout float w[SLOTS])
+
+The merge shader calls it once per pixel where at least one slot holds real geometry (elsewhere the
+shader itself takes the nearest node's gap fill or sky). Slot ``i < n`` holds the ``i``-th nearest
+node the view draws (``n``, a ``const int``, is how many; ``SLOTS`` = `MAX_NODES`). Per slot, a
+``Sample`` (declared by the shader; `ibr.merge_shader.SAMPLE_GLSL` is its declaration):
+
+- ``rgb``: the node's linear colour at the pixel;
+- ``coverage``: its coverage code (``COVERAGE_*`` and ``coverage_is(a, code)`` of `ibr.reproject`);
+- ``depth``: planar depth of its surface along the view's axis (eye-space z);
+- ``quality``: the paper's static quality |N.V| (section 6.2; V from the node centre), in [0, 1];
+- ``stretch``: node samples per view pixel, at most 1 (below 1 the node's texture is magnified);
+- ``weight``: the node's weight, from ``Strategy.weights``, >= 0;
+- ``real``: real geometry that counts here (a silhouette skirt behind a nearer node's sky does not);
+- ``candidate``: real, and of a node with positive weight unless no such node is real here;
+- ``close``: a candidate at most ``depth_tol`` (relative) behind ``zmin``, the nearest candidate's depth.
+
+``w`` arrives all zero; the function sets ``w[i]`` for ``i < n``: slot ``i``'s share of the pixel,
+>= 0, summing to 1. The shader colours the pixel ``sum(w[i] * s[i].rgb)``, flags it real geometry
+and returns ``w`` as the view's per-node contributions. Also in scope: the uniforms ``depth_tol``,
+``soft_sigma`` and ``soft_exp`` (`ibr.options.MergeOptions`), the constant ``WEIGHT_EPS``, and
+``normalize_weights(w, s)``, which divides ``w`` by its sum or, where the sum is at most
+``WEIGHT_EPS``, gives the close samples equal shares. In a compile error, the line numbers up to the
+length of ``glsl`` are its own lines.
+"""
+from __future__ import annotations
+
+import importlib.util
+import re
+import sys
+import traceback
+from collections.abc import Collection, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from ibr.errors import InputError
+from ibr.merge_shader import check_glsl
+from ibr.options import MAX_NODES, MergeOptions, WeightParams, knn_node_count, merged_node_count
+from ibr.glsl import glsl_constants
+from ibr.tolerances import tol
+
+NAME_PATTERN = re.compile(r"[a-z][a-z0-9_]{0,39}")
+"""A strategy name: lower case letters, digits and underscores, starting with a letter (at most 40)."""
+ENTRY = re.compile(r"\bvoid\s+merge_weights\s*\(")
+"""How ``glsl`` must define its entry point."""
+
+
+Weights = Callable[[np.ndarray, np.ndarray, WeightParams], np.ndarray]
+"""``weights(centers, eye, params)``: centres (n, 3) of the nodes nearest the eye, nearest first (those
+the view draws, then the rest of the ``params.knn_k`` nearest), the eye (3,), float64; returns one
+weight per centre, >= 0."""
+
+
+def _distances(centers: np.ndarray, eye: np.ndarray) -> tuple[np.ndarray, float]:
+    """Eye-to-node distances and the distance under which the eye is at a node centre."""
+    d = np.linalg.norm(np.asarray(centers, dtype=np.float64).reshape(-1, 3) - np.asarray(eye, dtype=np.float64),
+                       axis=1)
+    return d, max(float(d.max()), 1.0) * tol.at_node_rel
+
+
+def uniform_weights(centers: np.ndarray, eye: np.ndarray, params: WeightParams) -> np.ndarray:
+    """Every node weighs 1."""
+    return np.ones(len(np.asarray(centers).reshape(-1, 3)))
+
+
+def inverse_distance_weights(centers: np.ndarray, eye: np.ndarray, params: WeightParams) -> np.ndarray:
+    """The paper's t_i (section 6.4): normalised 1 / distance; at a node centre, that node alone (two
+    nodes at one centre share it equally)."""
+    d, scale = _distances(centers, eye)
+    at = d <= scale
+    if at.any():
+        return at / at.sum()
+    w = 1.0 / d
+    return w / w.sum()
+
+
+def camera_distance_weights(centers: np.ndarray, eye: np.ndarray, params: WeightParams) -> np.ndarray:
+    """soft_z's camera term: normalised 1 / distance ** ``params.cam_exponent`` (finite at a centre)."""
+    d, scale = _distances(centers, eye)
+    w = 1.0 / np.maximum(d, scale) ** params.cam_exponent
+    return w / w.sum()
+
+
+def knn_weights(centers: np.ndarray, eye: np.ndarray, params: WeightParams) -> np.ndarray:
+    """The Unstructured Lumigraph's 1 - d_i / d_k, normalised: zero at the k-th nearest node's distance
+    (beyond the last node: twice its distance), so a node enters or leaves the k-set with weight 0."""
+    d, scale = _distances(centers, eye)
+    k = params.knn_k
+    thr = d[k - 1] if len(d) >= k else 2.0 * float(d.max()) + scale
+    w = np.clip(1.0 - d / max(thr, scale), 0.0, None)
+    if w.sum() <= 0:
+        w = (d <= d.min() + scale).astype(np.float64)
+    return w / w.sum()
+
+
+@dataclass(frozen=True)
+class Strategy:
+    """One merge strategy: its identity, the nodes and per-node weights of a view, its GLSL merge."""
+
+    name: str
+    """Plain name (`NAME_PATTERN`): how ``--strategies``, metrics.json and the reports call it."""
+    source: str
+    """Where it comes from (a citation)."""
+    glsl: str
+    """Its merge: GLSL defining ``merge_weights`` (the module docstring's contract)."""
+    weights: Weights = uniform_weights
+    """Per-node weights of a view (`Weights`)."""
+    nodes: Callable[[MergeOptions], int] = merged_node_count
+    """How many of the nearest nodes a view draws, given the options (1 to `MAX_NODES`)."""
+    paper_fps: float | None = None
+    """Frames per second the paper reports for it (SGI R10000 / Infinite Reality); None if it gives none."""
+    layered: bool = False
+    """Every node after the first only fills what the nodes before it left without real geometry, so
+    the draw may skip a node where they left no gap (mesh layering)."""
+    bench_sweep: bool = False
+    """``ibr-harness bench`` scores every configuration of its sweep with it (not only the paper's)."""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not NAME_PATTERN.fullmatch(self.name):
+            raise InputError(f"strategy name {self.name!r} is not a plain name; use lower case letters, digits "
+                             f"and underscores, starting with a letter (at most 40)")
+        if not isinstance(self.source, str) or not self.source.strip():
+            raise InputError(f"strategy {self.name!r} has no source; cite where it comes from")
+        if not isinstance(self.glsl, str) or not ENTRY.search(self.glsl):
+            raise InputError(f"strategy {self.name!r}: its glsl must define void merge_weights(in Sample "
+                             f"s[SLOTS], in float zmin, inout float w[SLOTS]) (see ibr.strategies)")
+        for field in ("weights", "nodes"):
+            if not callable(getattr(self, field)):
+                raise InputError(f"strategy {self.name!r}: {field} must be a function, got "
+                                 f"{type(getattr(self, field)).__name__}")
+        fps = self.paper_fps
+        if fps is not None and (isinstance(fps, bool) or not isinstance(fps, (int, float)) or not 0 < fps < np.inf):
+            raise InputError(f"strategy {self.name!r}: paper_fps must be a positive number or None, got {fps!r}")
+        for field in ("layered", "bench_sweep"):
+            if not isinstance(getattr(self, field), bool):
+                raise InputError(f"strategy {self.name!r}: {field} must be True or False")
+
+    def node_count(self, options: MergeOptions) -> int:
+        """How many nodes a view draws with ``options`` (``nodes``, checked)."""
+        k = self.nodes(options)
+        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 1 <= k <= MAX_NODES:
+            raise InputError(f"strategy {self.name!r} asks for {k!r} nodes per view; its nodes() must return "
+                             f"1..{MAX_NODES}")
+        return int(k)
+
+    def node_weights(self, centers: np.ndarray, eye, params: WeightParams) -> np.ndarray:
+        """``weights`` of ``centers`` seen from ``eye``, checked: one finite weight >= 0 per centre."""
+        c = np.asarray(centers, dtype=np.float64).reshape(-1, 3)
+        w = np.asarray(self.weights(c, np.asarray(eye, dtype=np.float64), params), dtype=np.float64)
+        if w.shape != (len(c),) or not np.all(np.isfinite(w)) or np.any(w < 0):
+            raise InputError(f"strategy {self.name!r}: weights() must return {len(c)} finite weights >= 0, got "
+                             f"{np.array2string(w, precision=4)}")
+        return w
+
+
+# ---- the registry ----------------------------------------------------------------------------
+
+_REGISTRY: dict[str, Strategy] = {}
+
+
+def register(strategy: Strategy) -> Strategy:
+    """Add ``strategy`` to the registry (after the ones there) and return it.
+
+    Raises
+    ------
+    InputError
+        If it is no `Strategy` or its name is taken. Its GLSL compiles on first use (`check_glsl`
+        compiles it now).
+    """
+    if not isinstance(strategy, Strategy):
+        raise InputError(f"register takes an ibr.Strategy, got {type(strategy).__name__}")
+    old = _REGISTRY.get(strategy.name)
+    if old is not None:
+        raise InputError(f"a strategy named {strategy.name!r} is already registered ({old.source}); give the "
+                         f"new one another name")
+    _REGISTRY[strategy.name] = strategy
+    return strategy
+
+
+def get(name: str) -> Strategy:
+    """The registered strategy ``name``."""
+    s = _REGISTRY.get(name)
+    if s is None:
+        raise InputError(f"unknown strategy {name!r}; choose one of {', '.join(_REGISTRY)}")
+    return s
+
+
+def names() -> tuple[str, ...]:
+    """Names of the registered strategies, in registration order."""
+    return tuple(_REGISTRY)
+
+
+def registered() -> tuple[Strategy, ...]:
+    """The registered strategies, in registration order."""
+    return tuple(_REGISTRY.values())
+
+
+def _drop_all_but(kept: set[str]) -> None:
+    """Unregister every strategy whose name is not in ``kept``."""
+    for name in [n for n in _REGISTRY if n not in kept]:
+        del _REGISTRY[name]
+
+
+class _Names(Sequence):
+    """Names of the registered strategies that ``keep`` accepts, in registration order, read live."""
+
+    def __init__(self, keep: Callable[[Strategy], bool]) -> None:
+        self._keep = keep
+
+    def _now(self) -> tuple[str, ...]:
+        return tuple(s.name for s in _REGISTRY.values() if self._keep(s))
+
+    def __getitem__(self, i):
+        return self._now()[i]
+
+    def __len__(self) -> int:
+        return len(self._now())
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, Sequence) and not isinstance(other, str) and self._now() == tuple(other)
+
+    def __hash__(self) -> int:
+        return hash(self._now())
+
+    def __repr__(self) -> str:
+        return repr(self._now())
+
+
+class _Field(Mapping):
+    """Name -> ``field`` of the registered strategies where it is not None, in registration order, read live."""
+
+    def __init__(self, field: str) -> None:
+        self._field = field
+
+    def _now(self) -> dict:
+        return {s.name: getattr(s, self._field) for s in _REGISTRY.values() if getattr(s, self._field) is not None}
+
+    def __getitem__(self, name: str):
+        return self._now()[name]
+
+    def __iter__(self):
+        return iter(self._now())
+
+    def __len__(self) -> int:
+        return len(self._now())
+
+    def __repr__(self) -> str:
+        return repr(self._now())
+
+
+STRATEGIES = _Names(lambda s: True)
+"""Names of every registered strategy (the built-ins first), in registration order; a live view."""
+PAPER_STRATEGIES = _Names(lambda s: s.paper_fps is not None)
+"""The strategies the paper gives an fps for: its section 6's four, in its order; a live view."""
+SOURCES = _Field("source")
+"""Name -> source of every registered strategy; a live view."""
+PAPER_FPS = _Field("paper_fps")
+"""Name -> the paper's fps, for the strategies it gives one for; a live view."""
+
+
+# ---- plugins -----------------------------------------------------------------------------------
+
+def load_plugin(path, *, reserved: Collection[str] = ()) -> tuple[str, ...]:
+    """Import the Python file ``path``, which registers strategies (`register`); check each one's GLSL.
+
+    Parameters
+    ----------
+    path : str or Path
+        A ``.py`` file.
+    reserved : collection of str, keyword-only
+        Names the caller uses for rows of its own (the harness's reference row), which a plugin may not take.
+
+    Returns
+    -------
+    tuple of str
+        The names it registered, in its order.
+
+    Raises
+    ------
+    InputError
+        The file is missing, fails to import, registers nothing, an invalid, clashing or reserved strategy,
+        or GLSL that does not compile. Whatever it registered is unregistered again.
+    """
+    p = Path(path)
+    if not p.is_file() or p.suffix != ".py":
+        raise InputError(f"plugin {p} is not a Python file; pass the path of a .py file that calls "
+                         f"ibr.register_strategy")
+    before = set(_REGISTRY)
+    try:
+        _import_file(p)
+        added = tuple(n for n in _REGISTRY if n not in before)
+        if not added:
+            raise InputError(f"plugin {p} registered no strategy; call ibr.register_strategy(ibr.Strategy(...)) in it")
+        for name in added:
+            if name in reserved:
+                raise InputError(f"plugin {p}: the name {name!r} is taken by a row of the harness's own; rename it")
+            check_glsl(_REGISTRY[name])
+    except BaseException:
+        _drop_all_but(before)
+        raise
+    return added
+
+
+def _import_file(p: Path) -> None:
+    """Run the module in file ``p``; its failures become one-line `InputError`s naming the file and line."""
+    module_name = f"ibr_plugin_{re.sub(r'[^0-9a-zA-Z_]', '_', p.stem)}_{abs(hash(str(p.resolve()))):x}"
+    spec = importlib.util.spec_from_file_location(module_name, p)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[module_name] = module  # dataclasses and pickling look their module up here
+    try:
+        spec.loader.exec_module(module)
+    except InputError as e:
+        sys.modules.pop(module_name, None)
+        raise InputError(f"plugin {p}: {e}") from None
+    except Exception as e:
+        sys.modules.pop(module_name, None)
+        frames = [f for f in traceback.extract_tb(e.__traceback__) if Path(f.filename) == p]
+        line = getattr(e, "lineno", None) if isinstance(e, SyntaxError) else (frames[-1].lineno if frames else None)
+        where = f" (line {line})" if line else ""
+        raise InputError(f"plugin {p} failed to import{where}: {type(e).__name__}: {e}; fix the file") from None
+
+
+# ---- the built-ins -----------------------------------------------------------------------------
+
+_LAYERING_GLSL = """\
+// Layering: the first node (nearest first) with real geometry.
+void merge_weights(in Sample s[SLOTS], in float zmin, inout float w[SLOTS]) {
+    for (int i = 0; i < n; ++i)
+        if (s[i].real) { w[i] = 1.0; break; }
+}
+"""
+
+_BINARY_GLSL = """\
+// Of the close samples, the highest triangle quality |N.V| wins.
+void merge_weights(in Sample s[SLOTS], in float zmin, inout float w[SLOTS]) {
+    int best = -1;
+    float qb = -1.0;
+    for (int i = 0; i < n; ++i)
+        if (s[i].close && s[i].quality > qb) { qb = s[i].quality; best = i; }
+    w[best] = 1.0;
+}
+"""
+
+_QUALITY_GLSL = """\
+// The close samples blend as sum(q p) / sum(q).
+void merge_weights(in Sample s[SLOTS], in float zmin, inout float w[SLOTS]) {
+    for (int i = 0; i < n; ++i) w[i] = s[i].close ? s[i].quality : 0.0;
+    normalize_weights(w, s);
+}
+"""
+
+_QUALITY_NODE_GLSL = """\
+// The close samples blend by quality times their node's weight.
+void merge_weights(in Sample s[SLOTS], in float zmin, inout float w[SLOTS]) {
+    for (int i = 0; i < n; ++i) w[i] = s[i].close ? s[i].quality * s[i].weight : 0.0;
+    normalize_weights(w, s);
+}
+"""
+
+_SOFT_Z_GLSL = glsl_constants(SOFT_WEIGHT_FLOOR=tol.soft_weight_floor) + """\
+// Every candidate: a soft depth test times (stretch x quality, nearest depth / depth) raised to
+// exponents, times the node's weight (1 / camera distance, raised to its exponent).
+void merge_weights(in Sample s[SLOTS], in float zmin, inout float w[SLOTS]) {
+    for (int i = 0; i < n; ++i) {
+        if (!s[i].candidate) continue;
+        float r = (s[i].depth - zmin) / (soft_sigma * zmin);
+        w[i] = exp(-r * r) * pow(max(s[i].stretch * s[i].quality, SOFT_WEIGHT_FLOOR), soft_exp.x)
+             * pow(zmin / s[i].depth, soft_exp.y) * s[i].weight;
+    }
+    normalize_weights(w, s);
+}
+"""
+
+_DARSA = "Darsa et al. 1997, section "
+BUILTINS = (
+    Strategy("mesh_layering", _DARSA + "6.1", _LAYERING_GLSL, paper_fps=9.59, layered=True, bench_sweep=True),
+    Strategy("binary_merge", _DARSA + "6.2", _BINARY_GLSL, paper_fps=4.27),
+    Strategy("weighted_blending", _DARSA + "6.3", _QUALITY_GLSL, paper_fps=3.58),
+    Strategy("positional_weighted", _DARSA + "6.4", _QUALITY_NODE_GLSL, weights=inverse_distance_weights,
+             paper_fps=3.53, bench_sweep=True),
+    Strategy("soft_z", "MPEG RVS (Fachada et al., ICIP 2018) / TMIV blending weights", _SOFT_Z_GLSL,
+             weights=camera_distance_weights),
+    Strategy("smooth_knn", "Unstructured Lumigraph Rendering (Buehler et al., SIGGRAPH 2001)", _QUALITY_NODE_GLSL,
+             weights=knn_weights, nodes=knn_node_count),
+)
+"""The paper's four strategies (section 6), then two later ones; `ibr.merge` describes them."""
+for _builtin in BUILTINS:
+    register(_builtin)
