@@ -7,7 +7,7 @@ from pathlib import Path
 from harness.cli import options
 from harness.errors import UserError
 from harness.evaluate.config import RunConfig
-from harness.outputs import gate
+from harness.outputs import gate, images
 from harness.outputs.folders import OutputDir, check_file, default_out
 from harness.outputs.store import to_document, write_json
 from harness.render.mitsuba import scene_hash
@@ -52,7 +52,8 @@ def run(args: argparse.Namespace) -> int:
         gate.check_strategies(baseline, options.requested_strategies(args.strategies) or RunConfig.strategies)
     out = None
     if args.save_images:
-        out = OutputDir(args.out or default_out(named.name, named.path(args.path).name, "check"))
+        out = OutputDir(args.out or default_out(named.name, named.path(args.path).name, "check")).refuse_links(
+            images.FOLDER)
     prepared, result = options.evaluate_as_asked(args, named, out)
     spec, path = prepared.spec, prepared.path
     doc = to_document(result, per_frame=False)

@@ -28,7 +28,7 @@ def run(args: argparse.Namespace) -> int:
     options.start(args)
     spec = options.scene(args)
     paths = [spec.path(args.path)] if args.path else list(spec.paths)
-    out = OutputDir(args.out or default_out(spec.name))
+    out = OutputDir(args.out or default_out(spec.name)).refuse_links("nodes", "truth")
     spec = options.nodes_as_asked(args, spec, spec.path(args.path), out)
     cache = options.cache(args)
     preflight.check(spec, paths, out=out.root, cache_root=cache.root, writes_renders=True)

@@ -6,6 +6,7 @@ from pathlib import Path
 
 from harness import jobs
 from harness.cli import options
+from harness.outputs import images
 from harness.outputs.folders import OutputDir, default_out
 
 
@@ -22,7 +23,7 @@ def run(args: argparse.Namespace) -> int:
     options.start(args)
     named = options.scene(args)
     # --out, else ./reports/<scene>/<path>/ under the current folder (both names plain: checked by the spec)
-    out = OutputDir(args.out or default_out(named.name, named.path(args.path).name))
+    out = OutputDir(args.out or default_out(named.name, named.path(args.path).name)).refuse_links(images.FOLDER)
     named = options.nodes_as_asked(args, named, named.path(args.path), out)
     prepared, result = options.evaluate_as_asked(args, named, out)
     html = jobs.write_run(out, result)

@@ -44,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
     if checking and args.update_baseline:
         check_folder(args.baseline, "--baseline")
     s = suite.load_suite(args.suite_file if checking else args.first)
-    out = OutputDir(args.out or default_out("suites", s.name))
+    out = OutputDir(args.out or default_out("suites", s.name)).refuse_links(suite.RUNS)
     cache = options.checked_cache(args, out.root)
     result = suite.run_suite(s, out=out, variant=resolve_variant(args.variant), cache=cache, scheduler=args.scheduler,
                              workers=args.workers, check=gate, quiet=args.quiet)

@@ -122,21 +122,34 @@ class OutputDir:
         self.written.add(resolved)
         return target
 
+    def refuse_links(self, *subfolders: str) -> "OutputDir":
+        """UserError if one of this run's ``subfolders`` is a symbolic link: the run would write, and remove an
+        earlier run's files, wherever it points. Checked before any work; returns self."""
+        for sub in subfolders:
+            if (self.root / sub).is_symlink():
+                raise UserError(f"{self.what} {self.root}: {sub}/ is a symbolic link to {(self.root / sub).resolve()}; "
+                                f"remove the link or pass another {self.what}")
+        return self
+
     def finish(self, subfolders: tuple[str, ...], suffix: str) -> list[Path]:
         """Remove files ending in ``suffix`` under ``subfolders`` that this run did not write.
 
         Returns the files removed; folders left empty are removed too, ``subfolders`` themselves included.
+        Nothing that resolves outside the folder is removed: a subfolder that is a link is left alone, and so is
+        every file reached through a link.
         """
         removed = []
+        root = self.root.resolve()
         for sub in subfolders:
             top = self.root / sub
-            if not top.is_dir():
+            if top.is_symlink() or not top.is_dir():
                 continue
             for p in sorted(top.rglob(f"*{suffix}"), reverse=True):
-                if p.is_file() and p.resolve() not in self.written:
+                resolved = p.resolve()
+                if p.is_file() and not p.is_symlink() and resolved.is_relative_to(root) and resolved not in self.written:
                     p.unlink()
                     removed.append(p)
-            for d in [*sorted((d for d in top.rglob("*") if d.is_dir()), reverse=True), top]:
+            for d in [*sorted((d for d in top.rglob("*") if d.is_dir() and not d.is_symlink()), reverse=True), top]:
                 if not any(d.iterdir()):
                     d.rmdir()
         return removed

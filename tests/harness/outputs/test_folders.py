@@ -213,3 +213,40 @@ def test_a_missing_baseline_points_to_the_committed_one_of_that_name(tmp_path, c
                          "reports/baselines/stonehenge-short.json")
     assert rc == 2 and "does not exist" in err
     assert str(COMMITTED_BASELINES / "stonehenge-short.json") in err, err
+
+
+def _outside_with_images(tmp_path: Path) -> Path:
+    outside = tmp_path / "elsewhere"
+    (outside / "deep").mkdir(parents=True)
+    for name in ("a.png", "b.exr", "deep/c.png"):
+        (outside / name).write_bytes(b"the user's")
+    return outside
+
+
+def test_finish_removes_nothing_that_resolves_outside_the_folder(tmp_path):
+    outside = _outside_with_images(tmp_path)
+    out = OutputDir(tmp_path / "out")
+    (out.root / "images").mkdir(parents=True)
+    (out.root / "images" / "old.png").write_bytes(b"an earlier run's")
+    (out.root / "images" / "linked").symlink_to(outside, target_is_directory=True)
+    (out.root / "images" / "one.png").symlink_to(outside / "a.png")
+    assert out.finish(("images",), ".png") == [out.root / "images" / "old.png"]
+    (out.root / "nodes").symlink_to(outside, target_is_directory=True)
+    assert out.finish(("nodes",), ".exr") == []
+    assert sorted(p.relative_to(outside).as_posix() for p in outside.rglob("*.*")) == ["a.png", "b.exr", "deep/c.png"]
+    with pytest.raises(UserError, match="nodes/ is a symbolic link"):
+        out.refuse_links("images", "nodes")
+
+
+@pytest.mark.parametrize("argv, link", [
+    (("run", "spheres", "--path", "short"), "images"),
+    (("render", "spheres", "--path", "short"), "truth"),
+])
+def test_a_linked_subfolder_of_out_is_refused_before_any_work(argv, link, tmp_path, capsys):
+    outside = _outside_with_images(tmp_path)
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out" / link).symlink_to(outside, target_is_directory=True)
+    rc, _, err = run_cli(capsys, *argv, "--out", tmp_path / "out", "--cache-dir", tmp_path / "cache")
+    assert rc == 2 and f"{link}/ is a symbolic link" in err and len(err.strip().splitlines()) == 1, err
+    assert sorted(p.relative_to(outside).as_posix() for p in outside.rglob("*.*")) == ["a.png", "b.exr", "deep/c.png"]
+    assert not (tmp_path / "cache").exists()
