@@ -328,11 +328,14 @@ def _import_file(p: Path) -> None:
     except InputError as e:
         sys.modules.pop(module_name, None)
         raise InputError(f"plugin {p}: {e}") from None
-    except Exception as e:
+    except (Exception, SystemExit) as e:  # a plugin's exit is its failure too: never the command's own status
         sys.modules.pop(module_name, None)
         frames = [f for f in traceback.extract_tb(e.__traceback__) if Path(f.filename) == p]
         line = getattr(e, "lineno", None) if isinstance(e, SyntaxError) else (frames[-1].lineno if frames else None)
         where = f" (line {line})" if line else ""
+        if isinstance(e, SystemExit):
+            raise InputError(f"plugin {p} exited while being imported{where} (sys.exit({e.code!r})); a plugin only "
+                             "registers strategies: remove the exit") from None
         raise InputError(f"plugin {p} failed to import{where}: {type(e).__name__}: {e}; fix the file") from None
 
 

@@ -169,6 +169,8 @@ def test_load_plugin_refuses_bad_files_and_leaves_the_registry_as_it_was(tmp_pat
     files = {
         "syntax.py": "import ibr\ndef broken(:\n",
         "raises.py": "import ibr\n\nraise RuntimeError('no GPU here')\n",
+        "exits.py": "import sys\nsys.exit(0)\n",
+        "says.py": "import ibr\nraise SystemExit('done')\n",
         "empty.py": "import ibr\n",
         "clash.py": ("import ibr\nG = " + repr(PASS_GLSL) + "\nibr.register_strategy(ibr.Strategy('first_ok', 'x', G))\n"
                      "ibr.register_strategy(ibr.Strategy('mesh_layering', 'x', G))\n"),
@@ -181,6 +183,8 @@ def test_load_plugin_refuses_bad_files_and_leaves_the_registry_as_it_was(tmp_pat
     for path, message in ((tmp_path / "missing.py", "is not a Python file"), (tmp_path / "notes.txt", "is not a Python"),
                           (tmp_path / "syntax.py", r"failed to import \(line 2\): SyntaxError"),
                           (tmp_path / "raises.py", r"failed to import \(line 3\): RuntimeError: no GPU here"),
+                          (tmp_path / "exits.py", r"exited while being imported \(line 2\) \(sys.exit\(0\)\)"),
+                          (tmp_path / "says.py", r"exited while being imported \(line 2\) \(sys.exit\('done'\)\)"),
                           (tmp_path / "empty.py", "registered no strategy; call ibr.register_strategy"),
                           (tmp_path / "clash.py", "clash.py: a strategy named 'mesh_layering' is already registered"),
                           (tmp_path / "reserved.py", "'nearest_node' is taken by a row of the harness's own")):

@@ -46,6 +46,8 @@ def test_a_plugin_strategy_runs_and_shows_in_metrics_and_report(tmp_path, capsys
      "in float zmin, inout float w[SLOTS]) { w[0] = nope; }'))\n", "its glsl does not compile"),
     ("import ibr\nibr.register_strategy(ibr.Strategy('soft_z', 'x', 'void merge_weights() {}'))\n",
      "'soft_z' is already registered"),
+    ("import sys\nsys.exit(0)\n", "exited while being imported (line 2) (sys.exit(0))"),
+    ("raise SystemExit('regression!')\n", "exited while being imported (line 1)"),
 ])
 def test_a_bad_plugin_is_one_line_and_exit_2_before_any_render(tmp_path, capsys, scope, text, message):
     plugin = tmp_path / "mine.py"
@@ -67,3 +69,15 @@ def test_the_bench_scores_a_plugin_on_the_paper_configuration(scope):
     assert paper == list(strategies.names()) and paper[-1] == "depth_weighted"
     swept = {c.strategy for c in configs if c.tri != plan.paper and c.nodes == 2}
     assert swept == {s.name for s in strategies.registered() if s.bench_sweep} == {"mesh_layering", "positional_weighted"}
+
+
+def test_a_plugin_that_exits_cannot_pass_or_fail_the_gate(tmp_path, capsys, scope):
+    """``sys.exit(0)`` in a plugin made ``check`` exit 0 having checked nothing, and ``SystemExit("msg")`` exit 1,
+    which reads as a regression: a plugin's exit is bad input."""
+    plugin = tmp_path / "quits.py"
+    for code in ("0", "'stop'"):
+        plugin.write_text(f"import sys\nsys.exit({code})\n")
+        rc, _, err = run_cli(capsys, "check", "spheres", "--plugin", plugin, "--baseline", tmp_path / "nowhere.json",
+                             "--cache-dir", tmp_path / "cache")
+        assert rc == 2 and "exited while being imported" in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "cache").exists()
