@@ -37,6 +37,13 @@ def _check_options(args: argparse.Namespace) -> None:
                            ("--junit", args.junit)):
         if target:
             check_file(target, option)
+    named = [(option, Path(path).resolve()) for option, path in (("--baseline", args.baseline), ("--json", args.json),
+                                                                 ("--junit", args.junit)) if path is not None]
+    for k, (option, path) in enumerate(named):
+        for other, other_path in named[:k]:
+            if path == other_path:
+                raise UserError(f"{other} and {option} name the same file {path}; one would overwrite the other: "
+                                f"pass another {option}")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -8,7 +8,7 @@ from pathlib import Path
 import mitsuba as mi
 
 from harness import jobs
-from harness.evaluate.config import ERROR_SPACES, REFERENCE, RunConfig
+from harness.evaluate.config import ERROR_SPACES, REFERENCE, WORKERS_PER_CORE, RunConfig
 from harness.evaluate.results import RunResult
 from harness.outputs.folders import OutputDir, check_folder
 from harness.outputs.gate import Tolerances
@@ -89,7 +89,7 @@ def add_evaluation(p: argparse.ArgumentParser) -> None:
     p.add_argument("--face-resolution", type=int, default=None, help="override the scene's cube face size")
     p.add_argument("--spp", type=int, default=None, help="override the scene's samples per pixel")
     p.add_argument("--workers", type=int, default=default["workers"],
-                   help="scoring processes (default %(default)s; 0 scores in-process)")
+                   help=f"scoring processes (default %(default)s; 0 scores in-process; at most {WORKERS_PER_CORE} per core)")
     p.add_argument("--equivalence-db", type=float, default=default["equivalence_db"],
                    help="paired PSNR differences within this many dB read 'tied in practice' (default %(default)s)")
     p.add_argument("--save-images", action="store_true",

@@ -8,6 +8,7 @@ strategies, merge options and triangulation methods) need ibr's registry and mer
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Protocol
 
@@ -35,6 +36,15 @@ ERROR_SPACES = ("node", "path")
 METRIC_BOUNDS = {"psnr": UNBOUNDED, "ssim": (-1.0, 1.0), "flip": (0.0, 1.0), "tear_coverage": (0.0, 1.0),
                  "ms": (0.0, math.inf)}
 """Each metric's range: its confidence intervals stay inside it (`harness.score.stats.mean_ci`)."""
+
+
+WORKERS_PER_CORE = 4
+"""Most scoring processes per core: each holds a copy of the scoring state, and more only wait for the cores."""
+
+
+def max_workers() -> int:
+    """The most scoring processes a run may ask for on this machine (`WORKERS_PER_CORE` per core)."""
+    return WORKERS_PER_CORE * (os.cpu_count() or 1)
 
 
 @dataclass(frozen=True)
@@ -80,6 +90,9 @@ class RunConfig:
             raise UserError(f"unknown error space {self.error_space!r}; choose one of {', '.join(ERROR_SPACES)}")
         if self.noise_frames < 1 or self.workers < 0 or self.timed_frames < 1:
             raise UserError("noise_frames and timed_frames must be >= 1 and workers >= 0")
+        if self.workers > max_workers():
+            raise UserError(f"--workers {self.workers} is more scoring processes than this machine can run "
+                            f"({os.cpu_count() or 1} cores); pass at most {max_workers()}")
         if not (math.isfinite(self.equivalence_db) and self.equivalence_db >= 0):
             raise UserError(f"the equivalence margin must be a finite number of dB >= 0 (e.g. 0.1), "
                             f"got {self.equivalence_db}")

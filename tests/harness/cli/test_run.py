@@ -42,14 +42,21 @@ def test_run_writes_metrics_and_reports(tmp_path, capsys, mitsuba_variant, rende
     (("check", "spheres", "--baseline", "{tmp}/missing.json"), "does not exist"),
     (("check", "spheres", "--baseline", "{tmp}/bad.json"), "not readable JSON"),
     (("run", "spheres", "--out", "{tmp}/afile"), "is a file"),
+    (("run", "spheres", "--workers", "100000"), "more scoring processes than this machine can run"),
+    (("check", "spheres", "--baseline", "{tmp}/base.json", "--json", "{tmp}/base.json"),
+     "--baseline and --json name the same file"),
+    (("check", "spheres", "--baseline", "{tmp}/base.json", "--json", "{tmp}/v.json", "--junit", "{tmp}/./v.json"),
+     "--json and --junit name the same file"),
 ])
 def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, message):
     (tmp_path / "bad.json").write_text("[1, 2")
     (tmp_path / "afile").write_text("x")
+    (tmp_path / "base.json").write_text("{}")
     rc, _, err = run_cli(capsys, *(a.format(tmp=tmp_path) for a in argv), "--cache-dir", tmp_path / "cache")
     assert rc == 2
     assert len(err.strip().splitlines()) == 1 and message in err, err
     assert not (tmp_path / "cache").exists() or not any((tmp_path / "cache").rglob("*.exr"))
+    assert (tmp_path / "base.json").read_text() == "{}"  # an input is never written
 
 
 @pytest.mark.slow
