@@ -18,14 +18,19 @@ Each ``[[run]]`` expands into scenes x paths x face resolutions x spp x node lay
 run's images first, all together (over a Dask cluster where a scheduler is given:
 `harness.render.cluster`), then evaluates the runs one by one into ``runs/<name>/`` (metrics.json,
 report.html, report.md) and writes ``suite.json`` and ``suite.html`` (a run x strategy table of PSNR
-and tears, each row linking to its report). With a `Gate`, each run is compared with its baseline
-``<baselines>/<name>.json`` by `harness.outputs.gate`; a run whose baseline is missing or of something else
-is "not comparable" and is not evaluated. The suite's exit status: 2 if any run is not comparable,
-else 1 if any regressed, else 0.
+and tears, each row linking to its report, and the rankings over runs: `pool_runs`). With a `Gate`, each
+run is compared with its baseline ``<baselines>/<name>.json`` by `harness.outputs.gate`; a run whose
+baseline is missing or of something else is "not comparable" and is not evaluated. The suite's exit
+status: 2 if any run is not comparable, else 1 if any regressed, else 0.
+
+Frames along one path are far from independent, so one run rarely settles which of two strategies is
+better; runs of other scenes and paths are (close to) independent samples. The rankings pool each run's
+mean paired PSNR difference over the runs, paired by run, with a Student t interval over runs.
 """
 from __future__ import annotations
 
 import datetime
+from collections.abc import Iterable
 from dataclasses import dataclass, replace
 from itertools import product
 from pathlib import Path
@@ -39,6 +44,7 @@ from harness.outputs.store import to_document, write_json
 from harness.render import cluster
 from harness.render.mitsuba import scene_hash
 from harness.render.plan import run_plan
+from harness.score.stats import INCONCLUSIVE, TIED, Comparison, Estimate, decide, mean_ci
 # The scene parser's own checks, so a suite file fails the way a scene file does.
 from harness.scene.spec import (RENDER_CHECKS, SCENES_DIR, PathSpec, SceneSpec, check_keys, load_scene, read_toml,
                                 toml_table, toml_tables, toml_vec3)
@@ -57,6 +63,12 @@ DONE, PASSED, REGRESSION, NOT_COMPARABLE, WRITTEN = "done", "passed", "regressio
 STATUSES = (DONE, PASSED, REGRESSION, NOT_COMPARABLE, WRITTEN)
 """A run's outcome: evaluated (no gate); compared and within tolerance; compared and worse; not comparable
 with its baseline (not evaluated, or its settings differ); its baseline rewritten."""
+MIN_POOLED_RUNS = 2
+"""Fewest runs a pooled comparison ranks on (with a defined difference): a t interval over runs needs two."""
+RANKINGS_METHOD = ("mean over runs of each run's mean paired per-frame PSNR difference; 95% Student t interval "
+                   "over runs, which are treated as independent; each run's own interval respects its frames' "
+                   "serial dependence")
+"""How the rankings' pooled interval is formed (suite.json's ``rankings_method``, said under suite.html's table)."""
 
 
 @dataclass(frozen=True)
@@ -116,6 +128,110 @@ class Cell:
 
 
 @dataclass(frozen=True)
+class RunDiff:
+    """One run's paired PSNR comparison of two strategies, as much of it as the rankings pool."""
+
+    a: str
+    """First strategy."""
+    b: str
+    """Second strategy."""
+    mean: float | None
+    """The run's mean per-frame PSNR difference a - b, dB (None: no frame where both are defined)."""
+    outcome: str
+    """The run's own outcome (`Comparison.outcome`)."""
+    winner: str | None
+    """The run's own winner (`Comparison.winner`)."""
+    margin: float
+    """The run's practical-equivalence margin, dB."""
+
+
+def run_diffs(comparisons: tuple[Comparison, ...]) -> tuple[RunDiff, ...]:
+    """What the rankings keep of a run's paired comparisons (`harness.evaluate.results.RunResult.comparisons`)."""
+    return tuple(RunDiff(a=c.a, b=c.b, mean=c.diff.mean, outcome=c.outcome, winner=c.winner, margin=c.margin)
+                 for c in comparisons)
+
+
+@dataclass(frozen=True)
+class PooledComparison:
+    """Two strategies' PSNR difference a - b pooled over the runs that compared them, paired by run."""
+
+    a: str
+    """First strategy."""
+    b: str
+    """Second strategy."""
+    runs: int
+    """Runs that compared the two."""
+    diff: Estimate
+    """Mean over those runs of each run's mean difference a - b, dB, with its 95% Student t interval over
+    runs (``n``: the runs whose difference is defined)."""
+    margin: float
+    """Practical-equivalence margin, dB: the runs' own."""
+    a_wins: int
+    """Runs whose own comparison found a better."""
+    b_wins: int
+    """Runs whose own comparison found b better."""
+    ties: int
+    """Runs whose own comparison was tied in practice."""
+    undecided: int
+    """Runs whose own comparison was neither (inconclusive, or too few or too correlated frames)."""
+
+    @property
+    def evidence_short(self) -> str | None:
+        """Why it ranks nothing: fewer than `MIN_POOLED_RUNS` runs with a defined difference (no interval);
+        else None. The runs' frame counts play no part: each run is one sample."""
+        n = self.diff.n
+        if n >= MIN_POOLED_RUNS:
+            return None
+        return (f"{INCONCLUSIVE}: {n} run{'' if n == 1 else 's'} with a defined difference; pooling needs "
+                f"{MIN_POOLED_RUNS}, add scenes or paths")
+
+    @property
+    def winner(self) -> str | None:
+        """The better strategy over runs, by `Comparison.winner`'s rule (`harness.score.stats.decide`)."""
+        return decide(self.a, self.b, self.diff, margin=self.margin, short=self.evidence_short)[0]
+
+    @property
+    def outcome(self) -> str:
+        """In `Comparison.outcome`'s words: ``'<winner> better'``, else `evidence_short`, else `TIED` when the
+        whole interval lies within +-margin, else `INCONCLUSIVE`."""
+        return decide(self.a, self.b, self.diff, margin=self.margin, short=self.evidence_short)[1]
+
+
+def _pooled(a: str, b: str, diffs: list[RunDiff]) -> PooledComparison:
+    """The pair (a, b) over ``diffs``, one per run; a run that compared them as (b, a) enters negated."""
+    margins = {d.margin for d in diffs}
+    if len(margins) != 1:
+        raise ValueError(f"runs compared {a} and {b} with different equivalence margins {sorted(margins)}")
+    means = [d.mean if d.a == a or d.mean is None else -d.mean for d in diffs]
+    a_wins, b_wins = sum(d.winner == a for d in diffs), sum(d.winner == b for d in diffs)
+    ties = sum(d.outcome == TIED for d in diffs)
+    return PooledComparison(a=a, b=b, runs=len(diffs), diff=mean_ci(means, serial=False), margin=margins.pop(),
+                            a_wins=a_wins, b_wins=b_wins, ties=ties, undecided=len(diffs) - a_wins - b_wins - ties)
+
+
+def pool_runs(runs: Iterable[tuple[RunDiff, ...]]) -> tuple[PooledComparison, ...]:
+    """The rankings: every two strategies that at least `MIN_POOLED_RUNS` runs compared, pooled over those runs.
+
+    Parameters
+    ----------
+    runs : iterable of tuple of RunDiff
+        Per evaluated run, its paired comparisons (`run_diffs`), each pair at most once.
+
+    Returns
+    -------
+    tuple of PooledComparison
+        In the order the pairs first appear, each the way round it first appears. The pooled difference is
+        `RANKINGS_METHOD`: runs of other scenes and paths are (close to) independent samples, so the plain
+        t interval over their means (``mean_ci(..., serial=False)``) holds, whatever each run's frames did.
+    """
+    pairs: dict[tuple[str, str], list[RunDiff]] = {}
+    for diffs in runs:
+        for d in diffs:
+            pairs.setdefault((d.b, d.a) if (d.b, d.a) in pairs else (d.a, d.b), []).append(d)
+    return tuple(_pooled(a, b, ds) for (a, b), ds in pairs.items() if len(ds) >= MIN_POOLED_RUNS)
+
+
+@dataclass(frozen=True)
 class Outcome:
     """What became of one run."""
 
@@ -133,6 +249,8 @@ class Outcome:
     """Its report.html relative to the suite's folder (None: not evaluated)."""
     failed: tuple[gate.Finding, ...] = ()
     """The checks out of tolerance (a regression)."""
+    diffs: tuple[RunDiff, ...] = ()
+    """Its paired PSNR comparisons, for the rankings; empty when the run was not evaluated."""
 
 
 @dataclass(frozen=True)
@@ -149,6 +267,8 @@ class SuiteResult:
     """Whether the runs were held to baselines (``suite check``)."""
     outcomes: tuple[Outcome, ...]
     """Per run, in suite order."""
+    rankings: tuple[PooledComparison, ...] = ()
+    """Every two strategies compared by at least `MIN_POOLED_RUNS` runs, pooled over them (`pool_runs`)."""
 
     @property
     def exit_status(self) -> int:
@@ -299,7 +419,7 @@ def _outcome(p: _Prepared, result, doc: dict, report: str, g: Gate | None, basel
     cells = tuple(Cell(strategy=s.name, psnr=s.psnr.mean, tear_coverage=s.tear_coverage.mean)
                   for s in result.strategies)
     done = Outcome(run=p.run, status=DONE, message="", cells=cells, noise_floor_psnr=result.noise_floor.psnr.mean,
-                   report=report)
+                   report=report, diffs=run_diffs(result.comparisons))
     if g is None:
         return done
     if g.update:
@@ -358,8 +478,9 @@ def run_suite(suite: Suite, *, out, variant: str, cache, scheduler: str | None =
         result, doc, report = _evaluate(p, variant=variant, cache=cache, out=out, workers=workers, quiet=quiet)
         outcomes[p.run.name] = _outcome(p, result, doc, report, check, baselines.get(p.run.name))
     created = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+    ordered = tuple(outcomes[r.name] for r in suite.runs)
     result = SuiteResult(suite=suite, variant=variant, created=created, gated=check is not None and not check.update,
-                         outcomes=tuple(outcomes[r.name] for r in suite.runs))
+                         outcomes=ordered, rankings=pool_runs(o.diffs for o in ordered))
     write_summary(result, out)
     return result
 
@@ -374,9 +495,17 @@ def _finite(x: float | None) -> float | None:
     return None if x is None or x != x or x in (float("inf"), float("-inf")) else float(x)
 
 
+def _ranking_doc(p: PooledComparison) -> dict:
+    """One entry of suite.json's ``rankings``."""
+    return {"a": p.a, "b": p.b, "runs": p.runs, "runs_pooled": p.diff.n, "psnr_diff": _finite(p.diff.mean),
+            "psnr_diff_ci95": [_finite(p.diff.lo), _finite(p.diff.hi)], "winner": p.winner, "outcome": p.outcome,
+            "equivalence_db": p.margin, "runs_a_better": p.a_wins, "runs_b_better": p.b_wins, "runs_tied": p.ties,
+            "runs_undecided": p.undecided}
+
+
 def suite_document(result: SuiteResult) -> dict:
     """suite.json: per run its settings, outcome, report and each strategy's mean PSNR and tears (null
-    where undefined)."""
+    where undefined); the rankings over runs and how they are formed (`RANKINGS_METHOD`)."""
     def run_doc(o: Outcome) -> dict:
         r = o.run
         return {"name": r.name, "scene": r.scene, "path": r.path, "face_resolution": r.face_resolution, "spp": r.spp,
@@ -389,7 +518,8 @@ def suite_document(result: SuiteResult) -> dict:
 
     return {"format": SUMMARY_FORMAT, "suite": result.suite.name, "source": str(result.suite.source),
             "created": result.created, "variant": result.variant, "gated": result.gated,
-            "exit_status": result.exit_status, "runs": [run_doc(o) for o in result.outcomes]}
+            "exit_status": result.exit_status, "runs": [run_doc(o) for o in result.outcomes],
+            "rankings_method": RANKINGS_METHOD, "rankings": [_ranking_doc(p) for p in result.rankings]}
 
 
 _HTML = ENV.get_template("suite.html.j2")
@@ -421,7 +551,11 @@ def runs_table(result: SuiteResult) -> str:
 
 
 def suite_summary(result: SuiteResult, out) -> str:
-    """The one-line summary the command prints last."""
+    """The one-line summary the command prints last: the runs' statuses and how many pairs the rankings settle."""
     counts = {s: sum(o.status == s for o in result.outcomes) for s in STATUSES}
     parts = ", ".join(f"{n} {s}" for s, n in counts.items() if n)
-    return f"suite {result.suite.name}: {len(result.outcomes)} runs ({parts}); summary: {out.file('suite.html')}"
+    ranked = result.rankings
+    pooled = "" if not ranked else (f"; over runs {sum(p.winner is not None for p in ranked)} of {len(ranked)} "
+                                    f"strategy pairs ranked, {sum(p.outcome == TIED for p in ranked)} {TIED}")
+    return (f"suite {result.suite.name}: {len(result.outcomes)} runs ({parts}){pooled}; "
+            f"summary: {out.file('suite.html')}")

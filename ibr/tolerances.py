@@ -14,7 +14,8 @@ class NumericTolerances:
     merge_depth_rel: float = 0.02
     """Relative depth difference under which two nodes' samples are the same surface."""
     discontinuity_rel: float = 0.04
-    """Relative depth jump between neighbouring samples that marks a silhouette (tear)."""
+    """Relative depth jump between neighbouring samples that marks a silhouette (tear); `ibr.visibility.seen_by`
+    carries no surface across such a jump to a point behind the nearer side."""
     reprojection_baseline_rel: float = 0.1
     """Reference viewer displacement of triangulation's pixel error unit, as a fraction of the
     node's median planar depth (see `ibr.triangulation`)."""

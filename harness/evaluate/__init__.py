@@ -4,7 +4,8 @@ and the records a run produces (`RunResult` and the rest of `harness.evaluate.re
 from ibr.lazy import attach
 
 __getattr__, __dir__, __all__ = attach(__name__, {
-    "Budget": "results:Budget", "BudgetShare": "results:BudgetShare", "ERROR_SPACES": "config:ERROR_SPACES",
+    "Budget": "results:Budget", "Diagnostic": "results:Diagnostic", "NoiseCorrected": "results:NoiseCorrected",
+    "diagnose": "diagnostics:diagnose", "frame_magnification": "diagnostics:frame_magnification", "BudgetShare": "results:BudgetShare", "ERROR_SPACES": "config:ERROR_SPACES",
     "FaceWireframe": "results:FaceWireframe", "FrameScore": "results:FrameScore",
     "FrameSynthesis": "scoring:FrameSynthesis", "FrameWriter": "config:FrameWriter", "Handoff": "handoff:Handoff",
     "NodeSummary": "results:NodeSummary", "NoiseFloor": "results:NoiseFloor",

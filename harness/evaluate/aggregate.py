@@ -8,13 +8,13 @@ import itertools
 
 import numpy as np
 
-from harness.evaluate.config import METRIC_BOUNDS, REFERENCE, REFERENCE_SOURCE
-from harness.evaluate.results import (Budget, BudgetShare, FrameScore, PixelComparison, RegionResult, SecondNode,
-                                      StrategyResult)
+from harness.evaluate.config import METRIC_BOUNDS, REFERENCE, REFERENCE_SOURCE, time_estimate
+from harness.evaluate.results import (Budget, BudgetShare, FrameScore, NoiseCorrected, NoiseFloor, PixelComparison,
+                                      RegionResult, SecondNode, StrategyResult)
 from harness.evaluate.scoring import ScoredFrame, pooled_psnr
 from harness.score import metrics
 from harness.score.metrics import Value
-from harness.score.regions import CLASSES, REGIONS, SPLIT
+from harness.score.regions import CLASSES, REGIONS, SPLIT, VIEW_DEPENDENT
 from harness.score.stats import Comparison, Estimate, mean_ci, paired
 from ibr.merge import SOURCES
 
@@ -30,24 +30,59 @@ def _region_result(k: int, frames: tuple[FrameScore, ...]) -> RegionResult:
                         pixels=n, mse=se / (3 * n) if n else None)
 
 
-def _budget(frames: tuple[FrameScore, ...], regions: tuple[RegionResult, ...], noise_mse: float | None) -> Budget:
-    """Each region's share of the squared error and the pooled PSNR with that region at the noise floor."""
+def _region_noise(noise: NoiseFloor | None, k: int) -> float | None:
+    """The truth's noise variance per value in region ``REGIONS[k]``: the region's own, else the pooled one."""
+    if noise is None or noise.variance is None:
+        return None
+    v = noise.region_variance[k] if k < len(noise.region_variance) else None
+    return noise.variance if v is None else v
+
+
+def _budget(frames: tuple[FrameScore, ...], regions: tuple[RegionResult, ...], noise: NoiseFloor | None) -> Budget:
+    """Each region's share of the squared error and the pooled PSNR with that region synthesized perfectly."""
     total, values = sum(f.sq_error for f in frames), 3 * sum(f.pixels for f in frames)
     pooled = metrics.psnr_of_mse(total / values, data_range=1.0)
 
-    def share(r: RegionResult) -> BudgetShare:
+    def share(k: int, r: RegionResult) -> BudgetShare:
         se = 0.0 if r.mse is None else r.mse * 3 * r.pixels
-        if r.mse is None or noise_mse is None:
+        target = _region_noise(noise, k)
+        if r.mse is None or target is None:
             fixed = Value(None, "region empty on every frame" if r.mse is None else "no noise floor measured")
-        else:  # a region already below the floor keeps its own error
-            fixed = metrics.psnr_of_mse((total - se + min(r.mse, noise_mse) * 3 * r.pixels) / values, data_range=1.0)
+        else:  # a region already below its noise keeps its own error
+            fixed = metrics.psnr_of_mse((total - se + min(r.mse, target) * 3 * r.pixels) / values, data_range=1.0)
         gain = fixed.value - pooled.value if fixed.value is not None and pooled.value is not None else None
-        return BudgetShare(region=r.name, share=se / total if total > 0 else None, psnr_if_at_floor=fixed,
+        return BudgetShare(region=r.name, share=se / total if total > 0 else None, psnr_if_perfect=fixed,
                            gain_db=gain)
 
-    by_name = {r.name: r for r in regions}
-    return Budget(psnr_pooled=pooled, noise_mse=noise_mse, classes=tuple(share(by_name[c]) for c in CLASSES),
-                  split=tuple(share(by_name[c]) for c in SPLIT))
+    shares = {r.name: share(k, r) for k, r in enumerate(regions)}
+    return Budget(psnr_pooled=pooled, noise_variance=None if noise is None else noise.variance,
+                  classes=tuple(shares[c] for c in CLASSES), split=tuple(shares[c] for c in SPLIT),
+                  view_dependent=shares[VIEW_DEPENDENT])
+
+
+def _frame_noise(f: FrameScore, noise: NoiseFloor) -> float:
+    """The truth's noise in frame ``f``'s squared error: each class's variance times the frame's values in it."""
+    if not f.regions:
+        return noise.variance * 3 * f.pixels
+    return sum(_region_noise(noise, k) * 3 * f.regions[k].pixels for k in range(len(CLASSES)))
+
+
+def _noise_corrected(frames: tuple[FrameScore, ...], noise: NoiseFloor) -> NoiseCorrected | None:
+    """The strategy's PSNRs against the clean image (`NoiseCorrected`); None without a noise floor."""
+    if noise.variance is None or not frames:
+        return None
+    clean = [f.sq_error - _frame_noise(f, noise) for f in frames]
+    within = "the error is within the truth's own Monte Carlo noise (its squared error less the noise is not " \
+             "above zero): raise spp to resolve it"
+    total = sum(clean)
+    pooled = pooled_psnr(total, sum(f.pixels for f in frames), "no frames") if total > 0 else Value(None, within)
+    below = sum(not c > 0 for c in clean)
+    if below:
+        psnr, why = mean_ci([]), f"on {below} of {len(frames)} frames {within}"
+    else:
+        psnr, why = mean_ci([pooled_psnr(c, f.pixels, "no pixels").value for c, f in zip(clean, frames)]), None
+    return NoiseCorrected(psnr_pooled=pooled, psnr_pooled_at_least=None if total > 0 else noise.resolvable_psnr.value,
+                          psnr=psnr, psnr_reason=why)
 
 
 def _second_node(frames: tuple[FrameScore, ...]) -> SecondNode | None:
@@ -62,7 +97,7 @@ def _second_node(frames: tuple[FrameScore, ...]) -> SecondNode | None:
                       psnr_nearest_alone=pooled_psnr(sum(e.sq_error_other for e in errs), n, why))
 
 
-def _strategy_result(name: str, source: str, frames: tuple[FrameScore, ...], noise_mse: float | None) -> StrategyResult:
+def _strategy_result(name: str, source: str, frames: tuple[FrameScore, ...], noise: NoiseFloor) -> StrategyResult:
     """``name``'s frames, their means with 95% intervals, and its pooled, per-region and budget scores."""
     def ci(attr: str) -> Estimate:
         return mean_ci([getattr(f, attr).value for f in frames], bounds=METRIC_BOUNDS[attr])
@@ -70,24 +105,26 @@ def _strategy_result(name: str, source: str, frames: tuple[FrameScore, ...], noi
     regions = tuple(_region_result(k, frames) for k in range(len(REGIONS)))
     return StrategyResult(name=name, source=source, frames=frames, psnr=ci("psnr"), ssim=ci("ssim"),
                           flip=ci("flip"), tear_coverage=ci("tear_coverage"),
-                          ms_per_frame=mean_ci([f.ms_total for f in frames], bounds=METRIC_BOUNDS["ms"]),
-                          ms_synthesis=mean_ci([f.ms_synthesis for f in frames], bounds=METRIC_BOUNDS["ms"]),
+                          ms_per_frame=time_estimate([f.ms_total for f in frames]),
+                          ms_synthesis=time_estimate([f.ms_synthesis for f in frames]),
                           psnr_pooled=pooled_psnr(sum(f.sq_error for f in frames), sum(f.pixels for f in frames),
                                               "no frames"),
-                          regions=regions, budget=_budget(frames, regions, noise_mse), second_node=_second_node(frames))
+                          regions=regions, budget=_budget(frames, regions, noise), second_node=_second_node(frames),
+                          noise_corrected=_noise_corrected(frames, noise))
 
 
 def strategy_results(strategies: tuple[str, ...], scored: tuple[ScoredFrame, ...], ms: np.ndarray,
-                      noise_mse: float | None) -> tuple[StrategyResult, ...]:
-    """Each strategy's result, then the reference's, from the per-frame scores and the timed frames' ``ms``
-    (frames, strategies + reference, synthesis and total: `harness.evaluate.run`'s timing phase)."""
+                      noise: NoiseFloor) -> tuple[StrategyResult, ...]:
+    """Each strategy's result, then the reference's, from the per-frame scores, the timed frames' ``ms``
+    (frames, strategies + reference, synthesis and total: `harness.evaluate.run`'s timing phase) and the
+    truth's noise (``noise``: budgets' targets and the noise-corrected scores)."""
     def timed(j: int) -> tuple[FrameScore, ...]:
         return tuple(dataclasses.replace((f.strategies[j] if j < len(strategies) else f.reference).score,
                                          ms_synthesis=float(t[j, 0]), ms_total=float(t[j, 1]))
                      for f, t in zip(scored, ms))
 
     rows = [(s, SOURCES[s]) for s in strategies] + [(REFERENCE, REFERENCE_SOURCE)]
-    return tuple(_strategy_result(name, source, timed(j), noise_mse) for j, (name, source) in enumerate(rows))
+    return tuple(_strategy_result(name, source, timed(j), noise) for j, (name, source) in enumerate(rows))
 
 
 def comparisons(results: tuple[StrategyResult, ...], *, margin: float) -> tuple[Comparison, ...]:

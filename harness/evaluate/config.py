@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Protocol
 
 from harness.errors import UserError
-from harness.score.stats import EQUIVALENCE_DB, UNBOUNDED
+from harness.score.stats import EQUIVALENCE_DB, UNBOUNDED, Estimate, mean_ci
 from ibr.options import MergeOptions
 from ibr.strategies import STRATEGIES
 from ibr.triangulation import DEFAULT_METHOD, METHODS
@@ -36,6 +36,16 @@ ERROR_SPACES = ("node", "path")
 METRIC_BOUNDS = {"psnr": UNBOUNDED, "ssim": (-1.0, 1.0), "flip": (0.0, 1.0), "tear_coverage": (0.0, 1.0),
                  "ms": (0.0, math.inf)}
 """Each metric's range: its confidence intervals stay inside it (`harness.score.stats.mean_ci`)."""
+
+
+def time_estimate(ms) -> Estimate:
+    """Mean time in milliseconds over frames, with the t interval of independent samples.
+
+    A frame's time measures the machine more than the path: its drift (warm-up, other load) is no
+    dependence between views, and scores' serial intervals (`harness.score.stats.serial_dependence`)
+    would read a warm-up as a path holding one effective frame.
+    """
+    return mean_ci(ms, bounds=METRIC_BOUNDS["ms"], serial=False)
 
 
 WORKERS_PER_CORE = 4

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from harness.score import metrics
 from harness.score.metrics import Value
 from harness.score.regions import Regions
 from harness.score.stats import Comparison, Estimate
@@ -114,10 +115,11 @@ class BudgetShare:
     """Region name."""
     share: float | None
     """Its share of the squared error over the whole path (None: the strategy made no error)."""
-    psnr_if_at_floor: Value
-    """Whole-path pooled PSNR if this region's MSE were the noise floor's (kept if already below)."""
+    psnr_if_perfect: Value
+    """Whole-path pooled PSNR if this region were synthesized perfectly: its squared error only the truth's
+    own noise there (`NoiseFloor.region_variance`; kept if already below)."""
     gain_db: float | None
-    """``psnr_if_at_floor`` minus the strategy's pooled PSNR."""
+    """``psnr_if_perfect`` minus the strategy's pooled PSNR."""
 
 
 @dataclass(frozen=True)
@@ -126,12 +128,14 @@ class Budget:
 
     psnr_pooled: Value
     """The strategy's pooled PSNR over the path (what the shares divide)."""
-    noise_mse: float | None
-    """Pooled MSE of the noise floor's two seeds, the target of ``psnr_if_at_floor``."""
+    noise_variance: float | None
+    """The truth's own noise variance per value, pooled (`NoiseFloor.variance`); None where none was measured."""
     classes: tuple[BudgetShare, ...]
     """One share per class of `harness.score.regions.CLASSES` (they sum to 1)."""
     split: tuple[BudgetShare, ...]
     """One share per part of `harness.score.regions.SPLIT` (they sum to 1)."""
+    view_dependent: BudgetShare | None = None
+    """The share of the view-dependent pixels (`harness.score.regions.VIEW_DEPENDENT`), across the classes."""
 
 
 @dataclass(frozen=True)
@@ -190,6 +194,29 @@ class StrategyResult:
     """Where the squared error lies; None where the run measured no regions."""
     second_node: SecondNode | None = None
     """Scores where the second node supplied colour; None for a strategy drawing one node."""
+    noise_corrected: NoiseCorrected | None = None
+    """PSNR against the clean image (the truth less its Monte Carlo noise); None without a noise floor."""
+
+
+@dataclass(frozen=True)
+class NoiseCorrected:
+    """A strategy's PSNR against the clean image: its squared error less the truth's own noise variance.
+
+    Scored against one noisy truth, a perfect synthesis still has the truth's noise variance as its MSE;
+    subtracting it (per region class, `NoiseFloor.region_variance`, weighted by each frame's own pixels of
+    each class) leaves the error of the synthesis itself.
+    """
+
+    psnr_pooled: Value
+    """PSNR of the corrected squared error pooled over every pixel of every frame; None (with the reason)
+    where the corrected error is not above zero."""
+    psnr_pooled_at_least: float | None
+    """Where ``psnr_pooled`` is None for that reason: the PSNR it is at least (`NoiseFloor.resolvable_psnr`)."""
+    psnr: Estimate
+    """Mean of the frames' corrected PSNRs with its interval; empty (n = 0) where some frame's corrected
+    error is not above zero."""
+    psnr_reason: str | None
+    """Why ``psnr`` is empty; None where it is not."""
 
 
 @dataclass(frozen=True)
@@ -197,7 +224,8 @@ class NoiseFloor:
     """Ground truth against a second ground-truth render with another seed, over the path's frames."""
 
     psnr: Estimate
-    """PSNR between the two renders: no strategy can be measured more precisely."""
+    """PSNR between the two renders. Their squared difference is twice the truth's noise variance, so a
+    perfect synthesis, scored against one noisy truth, sits about 3 dB above this (`perfect_psnr`)."""
     ssim: Estimate
     """SSIM between the two renders."""
     flip: Estimate
@@ -207,7 +235,32 @@ class NoiseFloor:
     psnr_pooled: Value = NOT_MEASURED
     """PSNR of the two renders' squared difference pooled over every pixel of those frames."""
     mse_pooled: float | None = None
-    """That pooled mean squared difference (per channel): the error budget's target."""
+    """That pooled mean squared difference (per channel)."""
+    region_variance: tuple[float | None, ...] = ()
+    """The truth's noise variance per value in each region of `harness.score.regions.REGIONS`: half the two
+    renders' mean squared difference over the region's pixels of those frames; None where the region is empty
+    on all of them."""
+    variance_se: float | None = None
+    """Standard error of `variance` from its spread over the frames (None with fewer than two)."""
+
+    @property
+    def variance(self) -> float | None:
+        """The truth's own noise variance per value, pooled: half ``mse_pooled``."""
+        return None if self.mse_pooled is None else self.mse_pooled / 2.0
+
+    @property
+    def perfect_psnr(self) -> Value:
+        """Where a perfect synthesis would sit, scored against this truth: the PSNR of `variance`."""
+        if self.variance is None:
+            return Value(None, "no noise floor measured")
+        return metrics.psnr_of_mse(self.variance, data_range=1.0)
+
+    @property
+    def resolvable_psnr(self) -> Value:
+        """The PSNR of twice `variance_se`: clean errors below that MSE cannot be told from none at this spp."""
+        if self.variance_se is None:
+            return Value(None, "fewer than two noise-floor frames")
+        return metrics.psnr_of_mse(2.0 * self.variance_se, data_range=1.0)
 
 
 @dataclass(frozen=True)
@@ -311,6 +364,18 @@ class Provenance:
 
 
 @dataclass(frozen=True)
+class Diagnostic:
+    """One named cause of error, with what to do about it."""
+
+    code: str
+    """Stable identifier: ``undersampled_nodes``, ``view_dependent_shading`` or ``noise_bound``."""
+    message: str
+    """One sentence for a person: what limits the run, by how much, and the fix."""
+    value: float | None
+    """The measured quantity (magnification, share of pixels, or dB from the bound)."""
+
+
+@dataclass(frozen=True)
 class RunResult:
     """Everything one `ibr-harness run` measured."""
 
@@ -349,6 +414,11 @@ class RunResult:
     """The camera of every frame, in frame order: its pose (eye, forward, up) for metrics.json and frames.csv."""
     frame_nodes: tuple[tuple[int, ...], ...] = ()
     """Per frame, the nodes its strategies drew (the nodes its regions are classified with)."""
+    magnification: tuple[float, ...] = ()
+    """Per frame, how much finer the view samples than the coarsest node face it drew
+    (`harness.evaluate.diagnostics.frame_magnification`)."""
+    diagnostics: tuple[Diagnostic, ...] = ()
+    """The causes of error the scores do not show (`harness.evaluate.diagnostics.diagnose`)."""
 
     @property
     def eyes(self) -> tuple[tuple[float, float, float], ...]:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
+import math
 import subprocess
 from dataclasses import dataclass
 
@@ -24,7 +25,9 @@ from tqdm import tqdm
 import harness
 from harness import REPO_ROOT
 from harness.evaluate.aggregate import comparisons, pixel_comparisons, strategy_results
-from harness.evaluate.config import METRIC_BOUNDS, REFERENCE_STRATEGY, FrameWriter, RunConfig, triangulation_label
+from harness.evaluate.config import (METRIC_BOUNDS, REFERENCE_STRATEGY, FrameWriter, RunConfig, time_estimate,
+                                     triangulation_label)
+from harness.evaluate.diagnostics import diagnose, frame_magnification
 from harness.evaluate.error_bounds import node_error_bounds
 from harness.evaluate.nodes import node_summary
 from harness.evaluate.results import NoiseFloor, Provenance, RunResult, StrategyImages, Strip
@@ -33,11 +36,12 @@ from harness.render.cache import Cache, Expect, cache_key, node_digest
 from harness.render.meshes import cached_triangulate
 from harness.render.mitsuba import Frame, render_node, render_truth, scene_hash, truth_slot
 from harness.render.plan import RenderPlan, run_plan
+from harness.render.shading import render_shading
 from harness.scene.spec import PathSpec, SceneSpec
 from harness.score import metrics
 from harness.score.metrics import Value
-from harness.score.regions import (CACHE_CHANNELS, Regions, cache_parts, channels_defect, classify, from_channels,
-                                   to_channels)
+from harness.score.regions import (CACHE_CHANNELS, CLASSES, REGIONS, Regions, cache_parts, channels_defect,
+                                   classify, from_channels, to_channels)
 from harness.score.stats import mean_ci
 from ibr.camera import Camera
 from ibr.gl import get_context, renderer_name
@@ -96,6 +100,8 @@ class Synthesis:
     """Per frame, the nodes its strategies drew."""
     strips: dict[int, Strip]
     """Picture strips of the first, middle and last frames, by frame."""
+    noise_regions: dict[int, Regions]
+    """The regions of the noise floor's frames (`RenderPlan.noise_frames`), by frame: where its noise lies."""
 
 
 def _git_commit() -> str | None:
@@ -137,16 +143,19 @@ class _NodeSynthesis:
 
 
 def _frame_regions(run: _Run, gpu: _NodeSynthesis, camera: Camera, truth: Frame, used: tuple[int, ...]) -> Regions:
-    """The frame's regions with the nodes ``used``: from the render cache, else classified and stored there."""
+    """The frame's regions with the nodes ``used`` (from the render cache, else classified and stored there), and
+    its view-dependent pixels (`harness.render.shading.render_shading`, cached on its own)."""
     key = cache_key(**cache_parts(truth_slot(run.spec, camera, variant=run.variant).key,
                                   [gpu.digests[k] for k in used]))
     expect = Expect("regions", (camera.height, camera.width), channels=CACHE_CHANNELS, check=channels_defect)
     entry = run.cache.get(key, expect=expect)
     if entry is not None:
-        return from_channels(entry[1])
-    regions = classify(truth.depth, truth.hit, truth.normal, camera=camera, nodes=[gpu.nodes[k] for k in used])
-    run.cache.put(key, expect.header(), to_channels(regions))
-    return regions
+        regions = from_channels(entry[1])
+    else:
+        regions = classify(truth.depth, truth.hit, truth.normal, camera=camera, nodes=[gpu.nodes[k] for k in used])
+        run.cache.put(key, expect.header(), to_channels(regions))
+    shading = render_shading(run.spec, camera, variant=run.variant, cache=run.cache)
+    return dataclasses.replace(regions, view_dependent=shading & truth.hit)
 
 
 def _single_node_tears(gpu: _NodeSynthesis, camera: Camera, truth: Frame, frame: FrameViews) -> tuple[Value, ...]:
@@ -209,6 +218,7 @@ def _synthesize_and_score(run: _Run, gpu: _NodeSynthesis, cams: list[Camera], sc
     """Every frame synthesized on the GPU and scored against its ground truth (by ``scorer``), in frame order."""
     reasons = _fixed_strip_frames(len(cams))
     kept: dict[int, FrameSynthesis] = {}
+    noise_regions: dict[int, Regions] = {}
     singles, render_ms, used = [], [], []
     for i, cam in enumerate(run.bar(cams, f"{run.spec.name}/{run.path.name}", "frame")):
         frame = _synthesize_frame(run, gpu, cam, want_maps=i in reasons)
@@ -220,9 +230,11 @@ def _synthesize_and_score(run: _Run, gpu: _NodeSynthesis, cams: list[Camera], sc
         used.append(frame.nodes)
         if i in reasons:
             kept[i] = frame
+        if i in run.plan.noise_frames:
+            noise_regions[i] = frame.job.regions
     scored = scorer.finish()
     return Synthesis(scored=scored, single_node_tears=tuple(zip(*singles)), render_ms=tuple(render_ms),
-                     frame_nodes=tuple(used),
+                     frame_nodes=tuple(used), noise_regions=noise_regions,
                      strips={i: _strip(i, kept[i], scored[i], run.config.strategies, why) for i, why in reasons.items()})
 
 
@@ -277,22 +289,32 @@ def _render_truths(run: _Run) -> None:
         run.truth(cam, seed)
 
 
-def _noise_floor(run: _Run, cams: list[Camera]) -> NoiseFloor:
-    """Ground truth against a second render with another seed, on evenly spaced frames."""
+def _noise_floor(run: _Run, cams: list[Camera], regions: dict[int, Regions]) -> NoiseFloor:
+    """Ground truth against a second render with another seed, on evenly spaced frames, and the truth's
+    noise variance per region of those frames (``regions``)."""
     picks = run.plan.noise_frames
-    psnr, ssim, flip = [], [], []
-    sq_error, values = 0.0, 0
+    psnr, ssim, flip, per_frame = [], [], [], []
+    sq_error = np.zeros(len(REGIONS))
+    values = np.zeros(len(REGIONS), dtype=np.int64)
     for i in run.bar(picks, "noise floor", "frame"):
         a = metrics.display_floats(run.truth(cams[i]).color)
         b = metrics.display_floats(run.truth(cams[i], seed=run.plan.noise_seed).color)
         psnr.append(metrics.psnr(a, b, data_range=1.0).value)
         ssim.append(metrics.ssim(a, b, data_range=1.0).value)
         flip.append(metrics.flip(a, b)[0].value)
-        sq_error, values = sq_error + float(np.sum((a - b) ** 2, dtype=np.float64)), values + a.size
-    mse = sq_error / values
+        sq = np.sum((a - b) ** 2, axis=-1, dtype=np.float64)
+        per_frame.append(float(sq.mean()) / 6.0)  # half the per-value mean squared difference
+        for k, name in enumerate(REGIONS):
+            m = regions[i].mask(name)
+            sq_error[k] += float(sq[m].sum())
+            values[k] += 3 * int(m.sum())
+    mse = float(np.sum(sq_error[:len(CLASSES)]) / np.sum(values[:len(CLASSES)]))
+    spread = np.std(per_frame, ddof=1) / math.sqrt(len(per_frame)) if len(per_frame) > 1 else None
     return NoiseFloor(psnr=mean_ci(psnr), ssim=mean_ci(ssim, bounds=METRIC_BOUNDS["ssim"]),
                       flip=mean_ci(flip, bounds=METRIC_BOUNDS["flip"]), frames=tuple(int(i) for i in picks),
-                      psnr_pooled=metrics.psnr_of_mse(mse, data_range=1.0), mse_pooled=mse)
+                      psnr_pooled=metrics.psnr_of_mse(mse, data_range=1.0), mse_pooled=mse,
+                      region_variance=tuple(float(e / v / 2.0) if v else None for e, v in zip(sq_error, values)),
+                      variance_se=None if spread is None else float(spread))
 
 
 def _provenance(run: _Run) -> Provenance:
@@ -343,13 +365,17 @@ def evaluate(spec: SceneSpec, path: PathSpec, *, config: RunConfig = RunConfig()
             strips = _strips(run, gpu, cams, synthesis)
             ms = _time_frames(run, gpu, cams)
             uploads = syn.uploads
-    noise = _noise_floor(run, cams)
-    *results, reference = strategy_results(config.strategies, synthesis.scored, ms, noise.mse_pooled)
+    noise = _noise_floor(run, cams, synthesis.noise_regions)
+    *results, reference = strategy_results(config.strategies, synthesis.scored, ms, noise)
     results = tuple(results)
-    return RunResult(scene=spec.name, path=path.name, frames=len(cams), provenance=_provenance(run),
+    result = RunResult(scene=spec.name, path=path.name, frames=len(cams), provenance=_provenance(run),
                      strategies=results, comparisons=comparisons(results, margin=config.equivalence_db), noise_floor=noise,
                      single_node_tears=synthesis.single_node_tears, single_node_nodes=tuple(range(len(nodes))),
-                     render_ms_per_frame=mean_ci(list(synthesis.render_ms), bounds=METRIC_BOUNDS["ms"]), strips=strips,
+                     render_ms_per_frame=time_estimate(list(synthesis.render_ms)), strips=strips,
                      nodes=summaries, uploads=uploads, reference=(reference,),
                      pixel_comparisons=pixel_comparisons(config.strategies, synthesis.scored),
-                     cameras=tuple(cams), frame_nodes=synthesis.frame_nodes)
+                     cameras=tuple(cams), frame_nodes=synthesis.frame_nodes,
+                     magnification=tuple(frame_magnification(c, min(nodes[k].size for k in used) if used else
+                                                             run.spec.render.face_resolution)
+                                         for c, used in zip(cams, synthesis.frame_nodes)))
+    return dataclasses.replace(result, diagnostics=diagnose(result))

@@ -19,7 +19,7 @@ from harness.processes import tied_pool
 from harness.render.mitsuba import Frame
 from harness.score import metrics
 from harness.score.metrics import Value
-from harness.score.regions import CLASSES, CODES, REGIONS, Regions, code_sums
+from harness.score.regions import REGION_OF_CODE, REGIONS, Regions, code_sums
 from ibr.display import display_values_reusing
 from ibr.merge import View
 
@@ -84,17 +84,11 @@ class FrameSynthesis:
     """The ground-truth render (linear colour, geometry, camera), for `harness.evaluate.config.FrameWriter`."""
 
 
-_REGION_OF_CODE = np.array([[c % len(CLASSES) == k for c in range(CODES)] for k in range(len(CLASSES))]
-                           + [[c >= len(CLASSES) for c in range(CODES)], [c < len(CLASSES) for c in range(CODES)]],
-                           dtype=np.float64)
-"""(len(REGIONS), codes): which codes make up each region, in `REGIONS` order."""
-
-
 def _region_scores(sq: np.ndarray, smap: np.ndarray | None, fmap: np.ndarray, regions: Regions) -> tuple[RegionScore, ...]:
     """Each region's pixels, pooled squared error, PSNR and SSIM and FLIP map means, from the frame's maps."""
     sums = code_sums(regions, (sq, fmap, sq if smap is None else smap))
     out = []
-    for name, (n, se, fl, ss) in zip(REGIONS, _REGION_OF_CODE @ sums):
+    for name, (n, se, fl, ss) in zip(REGIONS, REGION_OF_CODE @ sums):
         if n == 0:
             empty = Value(None, "region empty in this frame")
             out.append(RegionScore(name=name, pixels=0, sq_error=0.0, psnr=empty, ssim=empty, flip=empty))

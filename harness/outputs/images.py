@@ -47,10 +47,11 @@ REGION_COLOURS = {
     "seen_many": (0.22, 0.62, 0.30),
     "edges": (0.22, 0.22, 0.22),
     "interior": (0.78, 0.78, 0.76),
+    "view_dependent": (0.55, 0.35, 0.75),
 }
 """Colour of each region (`harness.score.regions.REGIONS`) in the region maps and the budget chart: sky blue
 for background, red for what no node saw, amber for one node, green for several; dark and light grey
-for the edge/interior split."""
+for the edge/interior split; violet for view-dependent shading."""
 EDGE_HATCH = (0.08, 0.08, 0.08)
 """Edge pixels of a region map: every other pixel (a checkerboard) in this near-black, over the class colour."""
 

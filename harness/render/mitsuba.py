@@ -197,6 +197,26 @@ def _use_variant(variant: str):
     return mi
 
 
+def _scene_bounds(scene) -> tuple[np.ndarray, np.ndarray] | None:
+    """The scene's bounding box (lo, hi) over all its shapes, float64; None without geometry.
+
+    Mitsuba merges shapes that share a BSDF into one mesh when it loads a scene, and that mesh's ``bbox()``
+    (so the scene's) is left invalid though it is traced: such a mesh's bounds come from its vertices.
+    """
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    for shape in scene.shapes():
+        box = shape.bbox()
+        if box.valid():
+            a, b = np.array(box.min, dtype=np.float64).ravel(), np.array(box.max, dtype=np.float64).ravel()
+        elif hasattr(shape, "vertex_positions_buffer") and shape.vertex_count() > 0:
+            v = np.array(shape.vertex_positions_buffer(), dtype=np.float64).reshape(-1, 3)
+            a, b = v.min(axis=0), v.max(axis=0)
+        else:
+            continue
+        lo, hi = np.minimum(lo, a), np.maximum(hi, b)
+    return (lo, hi) if np.all(lo <= hi) else None
+
+
 def loaded_scene(spec: SceneSpec, variant: str) -> LoadedScene:
     """``spec``'s Mitsuba scene loaded for ``variant``, parsed once per process; UserError if Mitsuba cannot load it
     or it has no geometry."""
@@ -210,10 +230,10 @@ def loaded_scene(spec: SceneSpec, variant: str) -> LoadedScene:
             # Mitsuba's text may quote the referenced files (a PLY header): pass on a sanitized summary.
             raise UserError(f"{spec.mitsuba}: Mitsuba cannot load the scene ({load_error_summary(e, files)}); "
                             "fix the XML or the file it names") from None
-        box = scene.bbox()
-        if not box.valid():
+        bounds = _scene_bounds(scene)
+        if bounds is None:
             raise UserError(f"{spec.mitsuba}: the scene has no geometry; add shapes")
-        lo, hi = np.array(box.min, dtype=np.float64).ravel(), np.array(box.max, dtype=np.float64).ravel()
+        lo, hi = bounds
         warn_float32_precision(Path(spec.mitsuba), lo, hi)
         diag = float(np.linalg.norm(hi - lo))
         delta = all(mi.has_flag(e.flags(), mi.EmitterFlags.Delta) for e in scene.emitters())

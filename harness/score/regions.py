@@ -14,7 +14,9 @@ strategies had to work with, independent of how they merged it.
 
 Orthogonally, ``edges`` are the pixels within 1 px (8-neighbourhood) of a discontinuity of the truth:
 a depth jump (`EDGE_DEPTH_REL`), a crease (`EDGE_NORMAL_DEG`) or a silhouette (hit next to miss);
-the rest is ``interior``. `REGIONS` lists all six region names in the order reports use.
+the rest is ``interior``. Orthogonally again, ``view_dependent`` are the pixels whose first hit has a
+glossy or specular BSDF (`harness.render.shading`): shading that moves with the viewer, which no
+synthesis from fixed nodes can reproduce. `REGIONS` lists all seven region names in the order reports use.
 
 Regions depend on the frame's geometry and its nodes' alone, so a run keeps them in the render cache
 beside the frame (`cache_parts`, `to_channels`, `from_channels`): a warm run classifies nothing.
@@ -38,7 +40,9 @@ CLASSES = ("background", "unseen", "seen_one", "seen_many")
 """The four exclusive classes, in the order of their codes in `Regions.label` (0..3)."""
 SPLIT = ("edges", "interior")
 """The orthogonal split of the frame."""
-REGIONS = CLASSES + SPLIT
+VIEW_DEPENDENT = "view_dependent"
+"""The region of pixels with view-dependent (glossy or specular) shading."""
+REGIONS = CLASSES + SPLIT + (VIEW_DEPENDENT,)
 """Every region name."""
 EDGE_DEPTH_REL = 0.01
 """A depth discontinuity: the second difference of inverse depth across a pixel exceeds this fraction of
@@ -48,7 +52,7 @@ gives about 2e-4; a jump of 1% between surfaces is an edge."""
 EDGE_NORMAL_DEG = 30.0
 """A crease: neighbouring pixels' normals differ by more than this angle (a sphere sampled at 256 px,
 10 radii away, turns by 2 degrees per pixel; the scenes' box edges turn by 90)."""
-REGIONS_FORMAT = 1
+REGIONS_FORMAT = 2
 """Version of the classification: bump it when `classify` or `ibr.visibility.seen_by` changes its answers,
 so cached regions stop matching."""
 CACHE_CHANNELS = ("label", "edges")
@@ -63,6 +67,8 @@ class Regions:
     """Class of each pixel, int8 (H, W): the index into `CLASSES`."""
     edges: np.ndarray
     """Pixels within 1 px of a depth, normal or silhouette discontinuity of the truth, bool (H, W)."""
+    view_dependent: np.ndarray | None = None
+    """Pixels whose first hit has a glossy or specular BSDF, bool (H, W); None where not known (none counted)."""
 
     def mask(self, name: str) -> np.ndarray:
         """The bool (H, W) mask of region ``name`` (one of `REGIONS`)."""
@@ -72,6 +78,8 @@ class Regions:
             return self.edges
         if name == "interior":
             return ~self.edges
+        if name == VIEW_DEPENDENT:
+            return np.zeros_like(self.edges) if self.view_dependent is None else self.view_dependent
         raise ValueError(f"unknown region {name!r}; choose one of {', '.join(REGIONS)}")
 
 
@@ -169,8 +177,21 @@ def channels_defect(ch: dict) -> str | None:
     return None
 
 
-CODES = 2 * len(CLASSES)
-"""Pixel codes: class + ``len(CLASSES)`` * edge; every region of `REGIONS` is a union of codes."""
+CODES = 4 * len(CLASSES)
+"""Pixel codes: class + ``len(CLASSES)`` * edge + ``2 len(CLASSES)`` * view_dependent; every region of
+`REGIONS` is a union of codes (`REGION_OF_CODE`)."""
+
+
+def _code_region_matrix() -> np.ndarray:
+    n = len(CLASSES)
+    cls, edge, view = (np.arange(CODES) % n, (np.arange(CODES) // n) % 2 == 1, np.arange(CODES) >= 2 * n)
+    rows = [cls == k for k in range(n)] + [edge, ~edge, view]
+    return np.array(rows, dtype=np.float64)
+
+
+REGION_OF_CODE = _code_region_matrix()
+"""(len(REGIONS), `CODES`): which codes make up each region, in `REGIONS` order; a region's sums are this
+times `code_sums`."""
 
 
 def code_sums(regions: Regions, maps: Sequence[np.ndarray]) -> np.ndarray:
@@ -178,20 +199,21 @@ def code_sums(regions: Regions, maps: Sequence[np.ndarray]) -> np.ndarray:
     (`CODES`, 1 + len(maps)): one pass over the frame, each sum in pixel order (bit for bit a weighted
     ``numpy.bincount``)."""
     label, edges = regions.label.ravel(), regions.edges.ravel()
+    view = regions.mask(VIEW_DEPENDENT).ravel()
     if any(np.size(m) != label.size for m in maps):
         raise ValueError(f"maps of {[np.shape(m) for m in maps]} against regions of {regions.label.shape}")
     values = np.empty((len(maps), label.size))
     for row, m in zip(values, maps):
         row[:] = np.ravel(m)  # float64, as bincount takes its weights
     out = np.zeros((CODES, 1 + len(maps)))
-    _code_sums_kernel(label, edges, values, len(CLASSES), out)
+    _code_sums_kernel(label, edges, view, values, len(CLASSES), out)
     return out
 
 
 @jit
-def _code_sums_kernel(label, edges, values, classes, out):
+def _code_sums_kernel(label, edges, view, values, classes, out):
     for i in range(label.size):
-        c = label[i] + classes * edges[i]
+        c = label[i] + classes * edges[i] + 2 * classes * view[i]
         out[c, 0] += 1.0
         for j in range(values.shape[0]):
             out[c, 1 + j] += values[j, i]

@@ -3,13 +3,18 @@ from __future__ import annotations
 
 import json
 import re
+from html import unescape
 from pathlib import Path
 
+import numpy as np
 import pytest
+from scipy import stats
 
 from harness.errors import UserError
 from harness.scene.spec import BUILTIN_SUITE, SCENES_DIR, builtin_names
-from harness.suite import Outcome, Suite, SuiteResult, SuiteRun, load_suite, parse_suite
+from harness.score.stats import INCONCLUSIVE, TIED, TOO_CORRELATED
+from harness.suite import (RANKINGS_METHOD, Outcome, RunDiff, Suite, SuiteResult, SuiteRun, load_suite, parse_suite,
+                           pool_runs)
 from ibr.merge import STRATEGIES
 from tests.harness.cli_helpers import run_cli
 
@@ -106,6 +111,17 @@ def test_suite_check_of_the_built_in_suite_against_baselines_it_made(mitsuba_var
     assert all((tmp_path / "checked" / href).is_file() for href, _ in links)
     assert all(set(r["strategies"]) == set(STRATEGIES) and r["strategies"]["mesh_layering"]["psnr"] > 10
                for r in doc["runs"])
+    # The rankings pool every pair over the runs: the mean of the runs' own mean differences (metrics.json).
+    assert doc["rankings_method"] == RANKINGS_METHOD and RANKINGS_METHOD in unescape(html)
+    assert len(doc["rankings"]) == len(STRATEGIES) * (len(STRATEGIES) - 1) // 2 and "strategy pairs ranked" in out
+    runs = [json.loads((tmp_path / "checked" / "runs" / n / "metrics.json").read_text())["comparisons"] for n in names]
+    for p in doc["rankings"]:
+        own = [next(c for c in cs if (c["a"], c["b"]) == (p["a"], p["b"])) for cs in runs]
+        assert p["runs"] == p["runs_pooled"] == len(names)
+        assert p["psnr_diff"] == pytest.approx(np.mean([c["psnr_diff"] for c in own]))
+        assert p["psnr_diff_ci95"][0] <= p["psnr_diff"] <= p["psnr_diff_ci95"][1]
+        assert p["runs_a_better"] == sum(c["verdict"] == p["a"] for c in own)
+        assert p["runs_a_better"] + p["runs_b_better"] + p["runs_tied"] + p["runs_undecided"] == len(names)
 
 
 def test_a_regression_is_exit_1_and_a_missing_baseline_is_exit_2_without_evaluating(mitsuba_variant, tmp_path,
@@ -155,3 +171,45 @@ def test_suite_arguments_are_checked_before_any_work(tmp_path, capsys):
         rc, _, err = run_cli(capsys, "suite", *argv, "--out", tmp_path / "out")
         assert rc == 2 and message in err and len(err.strip().splitlines()) == 1, err
     assert not (tmp_path / "out").exists()
+
+
+def _runs(means, *, a="mesh_layering", b="soft_z") -> list[tuple[RunDiff, ...]]:
+    """One run per mean difference a - b, each inconclusive on its own frames."""
+    return [(RunDiff(a=a, b=b, mean=m, outcome=INCONCLUSIVE, winner=None, margin=0.1),) for m in means]
+
+
+@pytest.mark.parametrize("means, outcome", [
+    ((0.8, 1.1, 0.9, 1.3, 1.0), "mesh_layering better"),  # consistently ahead
+    ((-0.7, -1.2, -0.9, -1.0, -0.6), "soft_z better"),
+    ((1.0, -0.8, 0.5, -1.2, 0.3), INCONCLUSIVE),  # mixed signs
+    ((0.01, 0.02, 0.015, 0.012, 0.018), TIED),  # significant, but all within the margin
+])
+def test_runs_pool_into_a_t_interval_over_the_runs_and_a_verdict(means, outcome):
+    (p,) = pool_runs(_runs(means))
+    assert (p.a, p.b, p.runs, p.diff.n, p.outcome) == ("mesh_layering", "soft_z", 5, 5, outcome)
+    assert p.winner == (outcome.removesuffix(" better") if outcome.endswith("better") else None)
+    assert p.diff.mean == pytest.approx(np.mean(means))
+    ci = stats.t.interval(0.95, len(means) - 1, loc=np.mean(means), scale=stats.sem(means))
+    assert (p.diff.lo, p.diff.hi) == pytest.approx(ci)
+    assert (p.a_wins, p.b_wins, p.ties, p.undecided) == (0, 0, 0, 5)
+
+
+def test_pooling_pairs_by_run_either_way_round_and_tallies_each_run_s_own_call():
+    runs = [(RunDiff(a="x", b="y", mean=1.0, outcome="x better", winner="x", margin=0.1),
+             RunDiff(a="x", b="z", mean=2.0, outcome="x better", winner="x", margin=0.1)),  # x-z: one run only
+            (RunDiff(a="y", b="x", mean=-0.5, outcome=TOO_CORRELATED, winner=None, margin=0.1),),
+            (RunDiff(a="x", b="y", mean=0.05, outcome=TIED, winner=None, margin=0.1),),
+            (RunDiff(a="y", b="x", mean=0.7, outcome="y better", winner="y", margin=0.1),)]
+    (p,) = pool_runs(runs)
+    assert (p.a, p.b, p.runs, p.margin) == ("x", "y", 4, 0.1)
+    assert p.diff.mean == pytest.approx(np.mean([1.0, 0.5, 0.05, -0.7]))
+    assert (p.a_wins, p.b_wins, p.ties, p.undecided) == (1, 1, 1, 1)
+
+
+def test_a_pair_with_one_defined_run_difference_ranks_nothing_and_margins_must_agree():
+    (p,) = pool_runs(_runs((0.9, None)))
+    assert (p.runs, p.diff.n, p.diff.lo, p.winner) == (2, 1, None, None)
+    assert p.outcome.startswith("inconclusive: 1 run with a defined difference")
+    with pytest.raises(ValueError, match="different equivalence margins"):
+        pool_runs(_runs((1.0,)) + [(RunDiff(a="mesh_layering", b="soft_z", mean=1.0, outcome=INCONCLUSIVE,
+                                            winner=None, margin=0.2),)])

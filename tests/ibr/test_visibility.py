@@ -1,8 +1,9 @@
-"""`ibr.visibility.seen_by` against exact ray casts in an analytic room with a box occluder and an open ceiling.
+"""`ibr.visibility.seen_by` against exact ray casts in analytic rooms with occluders and an open ceiling.
 
-The scene is closed-form (slab intersections in float64), so "seen" is checked against exact
-visibility: a point is visible from a node centre when the segment between them does not pass
-through the box (the room is convex and the node inside, so walls never occlude one another).
+The scenes are closed-form (float64 intersections), so "seen" is checked against exact visibility:
+a point is visible from a node centre when the segment between them passes through nothing. In the
+room with one box (`tests.ibr.open_room`) only the box can occlude (the room is convex and the node
+inside); in the cluttered room every primitive is cast.
 """
 from __future__ import annotations
 
@@ -10,20 +11,75 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
+from ibr.analytic import Box, Sphere, cast_node, ray_cast
 from ibr.camera import Camera
 from ibr.errors import InputError
 from ibr.visibility import seen_by, seen_margin
 from tests.ibr.open_room import NODE, band, box_node, exactly_visible, truth_points
 
+CLUTTER = (Box((-4.0, -2.0, -5.0), (4.0, 3.0, 5.0), open_sides=(2,)),
+           Sphere((-1.3, 0.5, 0.3), 0.45), Box((-0.2, -1.0, -0.2), (0.5, -0.2, 0.4)), Sphere((1.2, 0.9, -0.6), 0.4),
+           Box((-2.2, -1.4, -1.6), (-1.5, -0.6, -1.0)), Sphere((0.4, 0.2, -2.0), 0.55),
+           Box((1.6, -1.6, -1.2), (2.4, -0.3, -0.5)), Sphere((-0.5, 1.6, -1.4), 0.35),
+           Box((-1.0, -0.1, -3.2), (-0.3, 0.7, -2.6)))
+"""A room open to the sky (its +Y side) with spheres and boxes floating at several depths in front of its far walls."""
+CLUTTER_NODES = ((-0.4, 0.0, 3.0), (0.6, 0.1, 3.2))
+"""Two nodes near the room's +Z wall, looking past the occluders."""
+CLUTTER_EYE, CLUTTER_TARGET = np.array([0.9, 0.6, 2.6]), (0.0, -0.2, -3.0)
+"""A truth camera beside and above both nodes: it sees behind the occluders, partly where neither node does."""
+
+
+def _exactly_seen(scene, center, points: np.ndarray) -> np.ndarray:
+    """Whether the segment from ``center`` to each point meets nothing of ``scene`` before the point."""
+    c = np.asarray(center, dtype=np.float64)
+    # t is in units of |P - c|: P's own surface is met at t = 1 up to float64 rounding, far below 1e-9, and an
+    # occluder in front at t < 1 by far more.
+    return ray_cast(scene, c, points - c).t >= 1.0 - 1e-9
+
+
+def _class_fractions(counts: np.ndarray, pixels: int) -> np.ndarray:
+    """Fractions of a frame's ``pixels`` whose hit point 0, 1 and 2 or more nodes see, from per-point counts."""
+    c = np.minimum(counts, 2)
+    return np.array([np.count_nonzero(c == k) for k in range(3)]) / pixels
+
+
+@pytest.mark.parametrize("size", [16, 32, 64, 256])
+def test_seen_counts_match_exact_visibility_at_every_face_size(size):
+    nodes = [cast_node(CLUTTER, c, size) for c in CLUTTER_NODES]
+    rng = np.random.default_rng(3)
+    # The camera and two others near it, so the agreement is not one view's coincidence.
+    for eye in [CLUTTER_EYE] + [CLUTTER_EYE + rng.normal(scale=0.1, size=3) for _ in range(2)]:
+        cam = Camera.look_at(eye, CLUTTER_TARGET, fov=70.0, width=160, height=120)
+        h = ray_cast(CLUTTER, cam.eye, cam.pixel_directions())
+        points = h.point[h.hit]
+        exact = _class_fractions(sum(_exactly_seen(CLUTTER, c, points).astype(int) for c in CLUTTER_NODES), h.hit.size)
+        got = _class_fractions(sum(seen_by(points, n).astype(int) for n in nodes), h.hit.size)
+        assert (exact > 0.02).all(), "the view must hold points no node, one node and both nodes see"
+        # 30% relative, for classes of at least 0.1% of the frame: a node's samples place an occluder's outline
+        # only to within half a cell either way, and those errors cancel over the frame's many outlines on
+        # average, not one by one (at 16 px faces a cell spans 7.6 degrees). Extending the far surface across
+        # the whole cell errs by more, at 64 px faces too: the disocclusions here are about a cell wide there.
+        for k, name in enumerate(("unseen", "seen_one", "seen_many")):
+            if exact[k] >= 1e-3:
+                assert abs(got[k] - exact[k]) <= 0.3 * exact[k], (
+                    f"{name} at {size} px, eye {np.round(eye, 2).tolist()}: {got[k]:.4f} of the frame, exactly "
+                    f"{exact[k]:.4f}")
+
+
 @pytest.mark.parametrize("forward", [(1, 0.2, 0), (-1, -0.3, 0.2), (0.3, 0.1, -1), (0.2, 0.9, 0.3), (0.1, -1, 0.4)])
-def test_at_the_node_centre_every_geometry_pixel_is_seen(forward):
+def test_at_the_node_centre_every_geometry_pixel_is_seen_but_beside_silhouettes(forward):
     node = box_node(24)
     # Not the node's own sampling: another fov and resolution, so truth rays fall between its samples.
     cam = Camera(NODE, forward, (0, 0, 1) if abs(forward[1]) > 0.8 else (0, 1, 0), 75.0, 41, 29)
-    _, hit, _, _, points = truth_points(cam)
+    _, hit, _, surface, points = truth_points(cam)
     assert hit.any()
     seen = seen_by(points, node)
-    np.testing.assert_array_equal(seen[hit], True)
+    # Except the walls within one node sample of the box's outline: there a node cell straddles it, and its
+    # nearest-sample split may give a wall point beside the outline to the box (see `ibr.visibility`). The box
+    # itself, in front of everything, is seen up to its outline.
+    box = surface >= 6
+    outline = band(box, int(np.ceil((2 / (24 - 1)) / np.radians(75.0 / 41))))
+    np.testing.assert_array_equal(seen[hit & (box | ~outline)], True)
 
 
 def test_occluded_points_are_unseen_except_within_one_node_sample_of_a_silhouette():

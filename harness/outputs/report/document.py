@@ -11,7 +11,6 @@ provenance. Its template is ``harness/outputs/templates/report.html.j2``, loaded
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 
 from harness.evaluate.results import RunResult
@@ -21,8 +20,8 @@ from harness.outputs.report.figures import (AXIS_NAMES, budget_figure, curves_fi
                                             tradeoff_figure)
 from harness.outputs.report.markdown import render_markdown
 from harness.outputs.report.pictures import NodePanel, css_colour, node_figure, strip_view
-from harness.outputs.report.tables import (COLUMNS, REGION_COLUMNS, REGION_TEXT, budget_rows, ci_text, comparison_rows,
-                                           frame_list, frame_table, merge_rows, provenance_items, ratio_text,
+from harness.outputs.report.tables import (COLUMNS, REGION_COLUMNS, REGION_TEXT, budget_rows, comparison_rows,
+                                           floor_text, frame_table, merge_rows, provenance_items, ratio_text,
                                            region_groups, report_summary, strategy_rows)
 from harness.score.regions import REGIONS, SPLIT
 from ibr.atomic import write_text_atomic
@@ -50,18 +49,6 @@ _HTML = ENV.get_template("report.html.j2")
 """The report.html template (`harness/outputs/templates/report.html.j2`)."""
 
 
-@dataclass(frozen=True)
-class _FloorText:
-    """The noise floor's numbers, formatted."""
-
-    psnr: str
-    """PSNR with interval."""
-    ssim: str
-    """SSIM with interval."""
-    flip: str
-    """FLIP with interval."""
-
-
 def _speedups(result: RunResult) -> tuple[tuple[str, str, str], ...]:
     r = result.render_ms_per_frame.mean
     out = []
@@ -75,13 +62,11 @@ def _speedups(result: RunResult) -> tuple[tuple[str, str, str], ...]:
 def _breakdown_sections(result: RunResult) -> dict:
     """The template's values for the sections that break the result down: the comparisons, regions, budget,
     merging and top view."""
-    nf = result.noise_floor.psnr_pooled
     return dict(
         comparisons=comparison_rows(result), region_groups=region_groups(result), region_columns=REGION_COLUMNS,
         regions=REGIONS, split_first=SPLIT[0], region_text=REGION_TEXT,
         region_css={k: css_colour(v) for k, v in REGION_COLOURS.items()},
         budget_rows=budget_rows(result), budget_chart=budget_figure(result), merge_rows=merge_rows(result),
-        floor_pooled=f"{num(nf.value, 2)} dB" if nf.value is not None else f"{DASH} ({nf.reason})",
         top_view=top_view_figure(result),
         top_plane=DASH if (plane := top_view_plane(result)) is None else " and ".join(AXIS_NAMES[k] for k in plane))
 
@@ -93,15 +78,13 @@ def synth_id(frame: int, strategy: str) -> str:
 
 def render_html(result: RunResult) -> str:
     """The report as one self-contained HTML document."""
-    nf = result.noise_floor
     return _HTML.render(
         r=result, summary=report_summary(result), columns=COLUMNS, rows=strategy_rows(result),
         curves=curves_figure(result),
         frame_tables=tuple((s.name, frame_table(s)) for s in result.strategies),
         strips=tuple(strip_view(s, result) for s in result.strips),
         nodes=tuple(NodePanel(n, node_figure(n)) for n in result.nodes),
-        floor=_FloorText(ci_text(nf.psnr, 2, " dB"), ci_text(nf.ssim, 4), ci_text(nf.flip, 4)),
-        floor_frames=frame_list(nf.frames), tradeoff=tradeoff_figure(result), ratio=ratio_text(result),
+        floor_text=floor_text(result), tradeoff=tradeoff_figure(result), ratio=ratio_text(result),
         speedups=_speedups(result), render_ms=num(result.render_ms_per_frame.mean, 1),
         provenance=provenance_items(result), sections=SECTIONS, section_title=dict(SECTIONS),
         section_number={key: k + 1 for k, (key, _) in enumerate(SECTIONS)}, synth_id=synth_id,

@@ -36,12 +36,13 @@ def curves_figure(result: RunResult) -> str:
             ax.plot(range(len(y)), y, marker="o", ms=3, lw=1.6, color=colours[i % 10], label=s.name)
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
-    nf = result.noise_floor.psnr
-    if nf.mean is not None:
-        ax = axes[0, 0]
-        if nf.lo is not None:
-            ax.axhspan(nf.lo, nf.hi, color="0.6", alpha=0.35, lw=0, label="noise floor (95%)")
-        ax.axhline(nf.mean, color="0.35", lw=1, ls=":", label=None if nf.lo is not None else "noise floor")
+    # Lines, not the floor's interval: over a dozen frames of one path that interval is wide, and would set the
+    # panel's scale rather than the strategies.
+    floor, perfect = result.noise_floor.psnr_pooled.value, result.noise_floor.perfect_psnr.value
+    if floor is not None:
+        axes[0, 0].axhline(floor, color="0.35", lw=1, ls=":", label="noise floor (two seeds, pooled)")
+    if perfect is not None:
+        axes[0, 0].axhline(perfect, color="0.35", lw=1, ls="--", label="a perfect synthesis (truth's own noise)")
     tears = axes[1, 1]
     for j, (node, values) in enumerate(zip(result.single_node_nodes, result.single_node_tears)):
         tears.plot(range(len(values)), [100.0 * _as_float(v) for v in values], ls="--", lw=1.2,
@@ -201,7 +202,8 @@ def tradeoff_figure(result: RunResult) -> str:
     ax.set_xlabel("ms per frame (synthesis + readback) \u2190 faster")
     ax.set_ylabel("mean PSNR (dB) \u2191")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    if ax.get_legend_handles_labels()[0]:  # a run without timings or a floor has nothing to name
+        ax.legend(fontsize=8)
     if labelled:
         place_labels(ax, *zip(*labelled), fontsize=8)
     return figure_uri(fig)

@@ -4,10 +4,9 @@ and provenance, without pictures.
 from __future__ import annotations
 
 from harness.evaluate.results import RunResult
-from harness.outputs.html import DASH, num
-from harness.outputs.report.tables import (COLUMNS, REGION_COLUMNS, TableCell, budget_rows, ci_text, frame_list,
-                                           merge_rows, provenance_items, ratio_text, region_groups, report_summary,
-                                           strategy_rows)
+from harness.outputs.html import DASH
+from harness.outputs.report.tables import (COLUMNS, REGION_COLUMNS, TableCell, budget_rows, floor_text, merge_rows,
+                                           provenance_items, ratio_text, region_groups, report_summary, strategy_rows)
 from harness.score.regions import REGIONS
 
 
@@ -56,7 +55,8 @@ def _md_budget(result: RunResult) -> list[str]:
         name = f"`{b.name}`" + (" (reference)" if b.reference else "")
         lines.append(_md_row([name, _md_cell(b.pooled, explain=True), *(_md_cell(c, explain=True) for c in b.cells)]))
     lines += ["", "Each region's share of the squared error over the path (the classes sum to 100 %, and so do "
-              "edges and interior), then the whole-path pooled PSNR if that region were at the noise floor and the gain.", ""]
+              "edges and interior), then the whole-path pooled PSNR if that region were synthesized perfectly (its error "
+              "only the truth's own noise there) and the gain.", ""]
     merges = merge_rows(result)
     if merges:
         lines += ["Does merging help? Over the pixels where a second node supplied colour:", ""]
@@ -68,13 +68,10 @@ def _md_budget(result: RunResult) -> list[str]:
 
 def render_markdown(result: RunResult) -> str:
     """The short Markdown report: strategy table, regions, budget, noise floor, headline ratio, provenance, links."""
-    nf = result.noise_floor
     lines = [f"# {result.scene} / {result.path}", "", report_summary(result), ""]
+    lines += [f"- **{d.code}**: {d.message}." for d in result.diagnostics] + ([""] if result.diagnostics else [])
     lines += _md_strategies(result) + _md_regions(result) + _md_budget(result)
-    lines += ["## Noise floor", "",
-              f"Ground truth against a second seed (frames {frame_list(nf.frames)}): PSNR {ci_text(nf.psnr, 2, ' dB')} "
-              f"(pooled {num(nf.psnr_pooled.value, 2)} dB), SSIM {ci_text(nf.ssim, 4)}, FLIP {ci_text(nf.flip, 4)}. "
-              "No strategy can be measured more precisely than this.", "",
+    lines += ["## Noise floor", "", floor_text(result), "",
               "## Run time", "", ratio_text(result), "",
               "## Provenance", "", "| field | value |", "|---|---|"]
     lines += [f"| {k} | {v.replace('|', '/')} |" for k, v in provenance_items(result)]

@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
-from harness.evaluate.results import BudgetShare, RunResult, StrategyResult
+from harness.evaluate.results import Budget, BudgetShare, RunResult, StrategyResult
 from harness.outputs.html import DASH, num, percent, signed
 from harness.score.metrics import Value
 from harness.score.stats import Comparison, Estimate
@@ -20,6 +20,7 @@ REGION_TEXT = {
     "seen_many": "geometry two or more nodes see",
     "edges": "within 1 px of a depth, normal or silhouette discontinuity",
     "interior": "not an edge",
+    "view_dependent": "a glossy or specular surface: shading that moves with the viewer",
 }
 """What each region is, for tooltips and legends."""
 
@@ -52,7 +53,8 @@ class Row:
     """Whether this is a reference row (``RunResult.reference``), not a strategy."""
 
 
-COLUMNS = ("PSNR (dB)", "PSNR pooled (dB)", "SSIM", "FLIP", "tears", "ms / frame", "ms synthesis", "fps", "paper fps")
+COLUMNS = ("PSNR (dB)", "PSNR pooled (dB)", "PSNR clean (dB)", "SSIM", "FLIP", "tears", "ms / frame", "ms synthesis",
+           "fps", "paper fps")
 """Headings of the numeric columns of the strategy table."""
 
 
@@ -68,6 +70,8 @@ def _estimate_cell(e: Estimate, digits: int, frame_values=(), *, scale: float = 
         return TableCell(DASH, f"undefined on every frame: {why}" if why else "no frame defined")
     ci = "" if e.lo is None else f"[{num(e.lo, digits, scale=scale)}, {num(e.hi, digits, scale=scale)}]"
     title = f"mean of {e.n} frame(s)"
+    if e.n_eff is not None and e.lo is not None:
+        title += f"; the interval rests on {e.n_eff:.1f} effective independent frames (neighbouring frames are alike)"
     if why:
         title += f"; the others are undefined: {why}"
     if e.lo is None:
@@ -92,11 +96,27 @@ def _value_cell(v: Value, digits: int, title: str = "") -> TableCell:
     return TableCell(num(v.value, digits), title)
 
 
+CLEAN = ("PSNR against the clean image: the pooled squared error less the truth's own Monte Carlo noise "
+         "(measured on the noise floor's frames)")
+"""Tooltip of a noise-corrected pooled PSNR."""
+
+
+def _clean_cell(s: StrategyResult) -> TableCell:
+    """The noise-corrected pooled PSNR, or the bound it is at least, with the reason."""
+    n = s.noise_corrected
+    if n is None:
+        return TableCell(DASH, "no noise floor measured")
+    if n.psnr_pooled.value is None and n.psnr_pooled_at_least is not None:
+        return TableCell(f"\u2265 {num(n.psnr_pooled_at_least, 2)}", n.psnr_pooled.reason or "")
+    return _value_cell(n.psnr_pooled, 2, CLEAN)
+
+
 def _strategy_row(s: StrategyResult, *, reference: bool = False) -> Row:
     paper = PAPER_FPS.get(s.name)
     return Row(s.name, s.source, (
         _estimate_cell(s.psnr, 2, [f.psnr for f in s.frames]),
         _value_cell(s.psnr_pooled, 2, POOLED),
+        _clean_cell(s),
         _estimate_cell(s.ssim, 4, [f.ssim for f in s.frames]),
         _estimate_cell(s.flip, 4, [f.flip for f in s.frames]),
         _estimate_cell(s.tear_coverage, 2, [f.tear_coverage for f in s.frames], scale=100, unit=" %"),
@@ -116,6 +136,8 @@ def strategy_rows(result: RunResult) -> tuple[Row, ...]:
     na = TableCell(DASH, "not applicable to two ground-truth renders")
     rows.append(Row("noise floor", f"ground truth vs. a second seed, frames {frame_list(nf.frames)}", (
         _estimate_cell(nf.psnr, 2), _value_cell(nf.psnr_pooled, 2, POOLED + " rendered twice"),
+        _value_cell(nf.perfect_psnr, 2, "not a clean score: where a perfect synthesis sits against one noisy truth "
+                    "(the PSNR of the truth's noise variance, 3 dB above the two renders' pooled PSNR)"),
         _estimate_cell(nf.ssim, 4), _estimate_cell(nf.flip, 4),
         na, na, na, na, na), floor=True))
     return tuple(rows)
@@ -146,7 +168,7 @@ def report_summary(result: RunResult) -> str:
     if best is None:
         return "No strategy has a defined PSNR on any frame."
     text = f"Best by mean PSNR: {best.name}, {ci_text(best.psnr, 2, ' dB')}"
-    beats, ties, loses, unknown = [], [], [], []
+    beats, ties, loses, unranked, unknown = [], [], [], [], []
     for other in result.strategies:
         if other is best:
             continue
@@ -160,7 +182,9 @@ def report_summary(result: RunResult) -> str:
         if d.lo is not None:
             lo, hi = sorted((sign * d.lo, sign * d.hi))
             diff += f" [{lo:+.2f}, {hi:+.2f}]"
-        if c.verdict == best.name:
+        if c.evidence_short is not None:
+            unranked.append(f"{other.name} ({diff}; {c.evidence_short})")
+        elif c.verdict == best.name:
             beats.append(f"{other.name} ({diff})")
         elif c.verdict == "tie":
             ties.append(f"{other.name} ({diff}, {c.outcome})")
@@ -173,15 +197,34 @@ def report_summary(result: RunResult) -> str:
         parts.append("tied with " + ", ".join(ties) + " within uncertainty")
     if loses:
         parts.append("but worse frame by frame than " + ", ".join(loses))
+    if unranked:
+        parts.append("not ranked against " + ", ".join(unranked))
     if unknown:
         parts.append("not compared with " + ", ".join(unknown))
     if not parts:
         parts.append("the only strategy")
-    nf = result.noise_floor.psnr
-    floor = ""
-    if nf.mean is not None and best.psnr.hi is not None and best.psnr.hi >= (nf.lo if nf.lo is not None else nf.mean):
-        floor = f" It reaches the noise floor ({ci_text(nf, 2, ' dB')}): the ranking there is noise."
-    return text + "; " + "; ".join(parts) + " (paired per-frame difference, 95% interval)." + floor
+    return text + "; " + "; ".join(parts) + " (paired per-frame difference, 95% interval respecting the path's " \
+        "serially dependent frames)."
+
+
+def floor_text(result: RunResult) -> str:
+    """The noise floor in words: what it measures, where a perfect synthesis would sit, what the spp resolves."""
+    nf = result.noise_floor
+    text = (f"Ground truth against a second ground-truth render with another seed (frames {frame_list(nf.frames)}): "
+            f"PSNR {ci_text(nf.psnr, 2, ' dB')} (pooled {num(nf.psnr_pooled.value, 2)} dB), SSIM "
+            f"{ci_text(nf.ssim, 4)}, FLIP {ci_text(nf.flip, 4)}. The two renders' squared difference is twice the "
+            "truth's own noise variance, so a perfect synthesis, scored against one noisy truth, would sit at ")
+    perfect = nf.perfect_psnr
+    if perfect.value is None:
+        return text + f"an unknown PSNR ({perfect.reason})."
+    text += (f"{num(perfect.value, 2)} dB pooled, about 3 dB above the floor, not at it. The “PSNR clean” "
+             "column subtracts that noise (per region class) from each strategy's squared error.")
+    resolvable = nf.resolvable_psnr
+    if resolvable.value is not None:
+        text += (f" Clean errors below a pooled PSNR of about {num(resolvable.value, 1)} dB cannot be told from none "
+                 "at this spp (twice the noise estimate's standard error over the frames); raise spp to resolve more.")
+    return text + (" Paired differences between strategies are less affected: both are scored against the same "
+                   "truth, so its noise adds to both.")
 
 
 def headline_ratio(result: RunResult) -> float | None:
@@ -300,28 +343,31 @@ class BudgetRow:
     pooled: TableCell
     """The strategy's pooled PSNR."""
     cells: tuple[TableCell, ...]
-    """Per region (`harness.score.regions.REGIONS` order): share, and the PSNR with that region at the floor."""
+    """Per region (`harness.score.regions.REGIONS` order): share, and the PSNR with that region perfect."""
     shares: tuple[BudgetShare, ...]
-    """The budget's entries the cells show (classes, then the split)."""
+    """The budget's entries the cells show (classes, the split, then the view-dependent pixels)."""
 
 
 def _share_cell(b: BudgetShare) -> TableCell:
-    fixed = b.psnr_if_at_floor
+    fixed = b.psnr_if_perfect
     if b.share is None:
         return TableCell(DASH, "the strategy made no error")
     title = f"{b.region} ({REGION_TEXT.get(b.region, b.region)}): {percent(b.share)} of the squared error"
     if fixed.value is None:
-        return TableCell(percent(b.share), f"{title}; at the noise floor: undefined ({fixed.reason})")
-    return TableCell(percent(b.share), f"{title}; whole-path pooled PSNR if it were at the noise floor: "
+        return TableCell(percent(b.share), f"{title}; if synthesized perfectly: undefined ({fixed.reason})")
+    return TableCell(percent(b.share), f"{title}; whole-path pooled PSNR if it were synthesized perfectly (its "
+                f"error only the truth's own noise there): "
                 f"{num(fixed.value, 2)} dB ({signed(b.gain_db, 2)} dB)",
                 f"\u2192 {num(fixed.value, 2)} dB ({signed(b.gain_db, 2)})")
 
 
 def budget_rows(result: RunResult) -> tuple[BudgetRow, ...]:
     """The budget table: one row per strategy (then reference) that has a budget."""
+    def shares(b: Budget) -> tuple[BudgetShare, ...]:
+        return b.classes + b.split + (() if b.view_dependent is None else (b.view_dependent,))
+
     return tuple(BudgetRow(s.name, ref, _value_cell(s.budget.psnr_pooled, 2, POOLED),
-                           tuple(_share_cell(b) for b in s.budget.classes + s.budget.split),
-                           s.budget.classes + s.budget.split)
+                           tuple(_share_cell(b) for b in shares(s.budget)), shares(s.budget))
                  for s, ref in scored_rows(result) if s.budget is not None)
 
 

@@ -21,15 +21,6 @@ from ibr.cubemap import unfold
 from ibr.merge import STRATEGIES
 
 
-@pytest.fixture(scope="module")
-def small_run(mitsuba_variant, render_cache):
-    spec = with_settings(load_scene("spheres"), face_resolution=32, spp=4)
-    cache = Cache(render_cache)
-    result = evaluate(spec, spec.path("short"), config=RunConfig(noise_frames=2, workers=0),
-                      variant=mitsuba_variant, cache=cache, progress=False)
-    return spec, result
-
-
 def test_every_strategy_is_scored_on_every_frame(small_run):
     spec, result = small_run
     assert [s.name for s in result.strategies] == list(STRATEGIES)
@@ -165,15 +156,35 @@ def test_budget_shares_sum_to_one_and_fixing_a_region_never_loses(small_run):
     assert floor.mse_pooled > 0 and floor.psnr_pooled.value > max(s.psnr_pooled.value for s in result.strategies)
     for s in result.strategies:
         b = s.budget
-        assert b.psnr_pooled == s.psnr_pooled and b.noise_mse == floor.mse_pooled
+        assert b.psnr_pooled == s.psnr_pooled and b.noise_variance == floor.mse_pooled / 2
         for part in (b.classes, b.split):
             np.testing.assert_allclose(sum(x.share for x in part), 1.0, rtol=1e-9)
-            for x in part:
-                region = next(r for r in s.regions if r.name == x.region)
-                if region.mse is None:
-                    assert x.share == 0 and x.psnr_if_at_floor.value is None
-                else:
-                    assert x.gain_db >= -1e-9 and (x.gain_db > 0) == (region.mse > floor.mse_pooled)
+        for x in b.classes + b.split + (b.view_dependent,):
+            k = REGIONS.index(x.region)
+            region = s.regions[k]
+            if region.mse is None:
+                assert x.share == 0 and x.psnr_if_perfect.value is None
+            else:
+                # the target is the truth's own noise in the region (half the two seeds' difference there)
+                target = floor.region_variance[k] if floor.region_variance[k] is not None else floor.variance
+                assert x.gain_db >= -1e-9 and (x.gain_db > 0) == (region.mse > target)
+
+
+def test_noise_corrected_scores_subtract_the_truths_noise_per_class(small_run):
+    _, result = small_run
+    floor = result.noise_floor
+    assert floor.variance == floor.mse_pooled / 2 and len(floor.region_variance) == len(REGIONS)
+    # the classes partition the noise frames' pixels: their variances, weighted by pixels, give the pooled one
+    assert floor.perfect_psnr.value == pytest.approx(floor.psnr_pooled.value + 10 * np.log10(2), abs=1e-9)
+    for s in result.strategies:
+        n = s.noise_corrected
+        noise = sum((floor.region_variance[k] if floor.region_variance[k] is not None else floor.variance)
+                    * 3 * f.regions[k].pixels for f in s.frames for k in range(len(CLASSES)))
+        clean = sum(f.sq_error for f in s.frames) - noise
+        assert clean > 0  # these strategies' errors are far above the truth's noise
+        values = 3 * sum(f.pixels for f in s.frames)
+        assert n.psnr_pooled.value == pytest.approx(-10 * np.log10(clean / values), rel=1e-12)
+        assert n.psnr_pooled.value > s.psnr_pooled.value and n.psnr.mean > s.psnr.mean
 
 
 def test_reference_row_is_the_nearest_node_alone_with_gap_fill(small_run):
@@ -331,3 +342,25 @@ def test_metrics_json_holds_regions_budget_second_node_and_pixel_comparisons(sma
         assert c["psnr_diff_differing"] is not None or c["psnr_diff_differing_reason"]
     assert doc["noise_floor"]["mse_pooled"] > 0 and "path_eyes" not in doc
     assert len(to_document(result)["path_eyes"]) == result.frames
+
+
+def test_metrics_json_holds_effective_frames_noise_corrected_scores_and_diagnostics(small_run):
+    _, result = small_run
+    doc = json.loads(json.dumps(to_document(result), allow_nan=False))
+    for name, entry in doc["strategies"].items():
+        s = next(x for x in result.strategies if x.name == name)
+        assert entry["psnr_n_eff"] == s.psnr.n_eff and 1 <= entry["psnr_n_eff"] <= result.frames
+        nc = entry["noise_corrected"]
+        assert nc["psnr_pooled"] == s.noise_corrected.psnr_pooled.value and len(nc["psnr_ci95"]) == 2
+        assert set(entry["budget"]["view_dependent"]) >= {"share", "psnr_if_perfect", "gain_db"}
+    nf = doc["noise_floor"]
+    assert nf["variance"] == pytest.approx(nf["mse_pooled"] / 2) and set(nf["region_variance"]) == set(REGIONS)
+    assert nf["perfect_psnr"] == pytest.approx(nf["psnr_pooled"] + 10 * np.log10(2))
+    assert all("psnr_diff_n_eff" in c for c in doc["comparisons"])
+    # the short path's views sample finer than its 32 px faces: named, and per frame in frames.csv
+    assert [d["code"] for d in doc["diagnostics"]] == [d.code for d in result.diagnostics]
+    assert "undersampled_nodes" in {d["code"] for d in doc["diagnostics"]}
+    from harness.outputs.store import frames_csv
+    rows = frames_csv(result).splitlines()
+    col = rows[0].split(",").index("magnification")
+    assert float(rows[1].split(",")[col]) == pytest.approx(result.magnification[0])

@@ -107,20 +107,21 @@ def test_sizes_beyond_memory_fail_before_any_work(command, tmp_path, capsys, no_
 
 
 def test_a_bug_keeps_its_traceback_while_bad_input_is_one_line(monkeypatch, capsys):
-    import harness.scene.spec
+    import harness.cli.scenes as scenes_command
     from ibr.errors import InputError
 
     def broken(*args, **kwargs):
         raise ValueError("an internal bug")
 
-    monkeypatch.setattr(harness.scene.spec, "builtin_names", broken)
+    # the command's own name for it: patched where it is looked up, whichever test imported the module first
+    monkeypatch.setattr(scenes_command, "builtin_names", broken)
     with pytest.raises(ValueError, match="an internal bug"):
         main(["scenes"])
 
     def bad_file(*args, **kwargs):
         raise InputError("x.exr: not a readable OpenEXR file; re-render it")
 
-    monkeypatch.setattr(harness.scene.spec, "builtin_names", bad_file)
+    monkeypatch.setattr(scenes_command, "builtin_names", bad_file)
     assert main(["scenes"]) == 2
     assert capsys.readouterr().err == "ibr-harness: error: x.exr: not a readable OpenEXR file; re-render it\n"
 

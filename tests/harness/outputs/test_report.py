@@ -57,7 +57,7 @@ def _regions_of(name: str, frames: tuple[FrameScore, ...]) -> tuple[RegionResult
             out.append(RegionResult(region, 0.0, 0, empty, Value(None, EMPTY_PATH), empty, empty, 0, None))
             continue
         psnrs = [20.0 + k + 0.1 * i for i in range(len(frames))]
-        out.append(RegionResult(region, (0.1, 0.3, 0.6, 0.25, 0.75)[k - 1], len(frames), mean_ci(psnrs),
+        out.append(RegionResult(region, (0.1, 0.3, 0.6, 0.25, 0.75, 0.05)[k - 1], len(frames), mean_ci(psnrs),
                                 Value(20.0 + k + 0.05), mean_ci([0.8, 0.82]), mean_ci([0.1, 0.12]), 1000, 0.01))
     return tuple(out)
 
@@ -215,21 +215,21 @@ def test_summary_names_best_and_respects_uncertainty():
     result = _run_result()
     text = report.report_summary(result)
     assert text.startswith("Best by mean PSNR: soft_z")  # 34 dB against 30 and 32, 0.5 dB noise
-    assert "significantly better than mesh_layering" in text and "tied" not in text
-    # two strategies whose per-frame difference straddles zero are a tie, not a win
+    # five frames are too few to measure their dependence: nothing is ranked, and the summary says why
+    assert "not ranked against mesh_layering" in text and "too few frames" in text and "significantly" not in text
     a, b = result.strategies[0], result.strategies[1]
     b_close = StrategyResult(b.name, b.source, b.frames, a.psnr, b.ssim, b.flip, b.tear_coverage,
                              b.ms_per_frame, b.ms_synthesis)
-    vals_a = [f.psnr.value for f in a.frames]
-    jitter = [v + d for v, d in zip(vals_a, (0.3, -0.2, 0.1, -0.3, 0.15))]
-    tie = dataclasses.replace(result, strategies=(a, b_close),
-                              comparisons=(paired(a.name, vals_a, b.name, jitter),))
+    rng = np.random.default_rng(3)
+    vals_a = list(30 + rng.normal(0, 2, 40))  # 40 independent frames: enough to rank
+    clear = dataclasses.replace(result, strategies=(a, b_close), comparisons=(
+        paired(a.name, vals_a, b.name, [v - 1.0 + rng.normal(0, 0.1) for v in vals_a]),))
+    assert f"significantly better than {b.name}" in report.report_summary(clear)
+    # two strategies whose per-frame difference straddles zero are a tie, not a win
+    jitter = [v + d for v, d in zip(vals_a, rng.normal(0, 0.3, 40))]
+    tie = dataclasses.replace(clear, comparisons=(paired(a.name, vals_a, b.name, jitter),))
     assert tie.comparisons[0].verdict == "tie"
     assert "tied with" in report.report_summary(tie) and "significantly" not in report.report_summary(tie)
-    # a best strategy whose interval reaches the noise floor is flagged: its lead there is noise
-    assert "noise floor" not in text
-    floor = dataclasses.replace(result.noise_floor, psnr=mean_ci([33.0, 34.0]))
-    assert "reaches the noise floor" in report.report_summary(dataclasses.replace(result, noise_floor=floor))
 
 
 def test_markdown_has_table_floor_ratio_and_relative_links(written):
@@ -357,13 +357,14 @@ def test_comparisons_table_has_outcome_and_differing_pixels(written):
         assert r.differing.text == f"{100 * p.differing_fraction:.2f} %"
         assert r.diff_differing.text == f"{p.psnr_diff_differing.value:+.2f}"
         assert r.diff.text == f"{c.diff.mean:+.2f}"
-    assert rows[0].outcome == "soft_z better" or "better" in rows[1].outcome
+    # five frames: too few to measure their dependence, so no comparison ranks
+    assert all(r.outcome.startswith("inconclusive: too few frames") for r in rows)
     table = _section(_html(written), "Comparisons")
     for r in rows:
         assert f'<td class="reading">{r.outcome}</td>' in table
         assert f">{r.differing.text}</span>" in table and f">{r.diff_differing.text}</span>" in table
-    # the summary still reads the verdict: soft_z beats the others
-    assert "significantly better than" in report.report_summary(result)
+    # and the summary says so rather than ranking
+    assert "not ranked against" in report.report_summary(result)
 
 
 def test_region_table_numbers_and_null_reasons(written):
@@ -402,8 +403,8 @@ def test_budget_table_shares_match_and_sum_to_one(written):
         assert sum(x.share for x in b.shares[len(CLASSES):]) == pytest.approx(1.0)
         assert [c.text for c in b.cells] == [f"{100 * x.share:.1f} %" for x in b.shares]
         for c, x in zip(b.cells, b.shares):
-            if x.gain_db is not None:  # the PSNR with that region at the floor, and the gain
-                assert c.ci == f"\u2192 {x.psnr_if_at_floor.value:.2f} dB ({x.gain_db:+.2f})"
+            if x.gain_db is not None:  # the PSNR with that region perfect, and the gain
+                assert c.ci == f"\u2192 {x.psnr_if_perfect.value:.2f} dB ({x.gain_db:+.2f})"
                 assert f'<span class="ci">{c.ci}</span>' in section
             else:
                 assert c.ci == "" and EMPTY_PATH in c.title

@@ -230,3 +230,103 @@ def test_direct_drops_bsdf_samples_only_where_they_add_nothing(tmp_path, mitsuba
     np.testing.assert_array_equal(ours, default)
     if not delta:  # the samples dropped for delta lights carry light here
         assert not np.array_equal(lean, default)
+
+
+# ---- the view-dependent shading mask ------------------------------------------------------------
+
+_GLOSSY_CENTRE, _GLOSSY_RADIUS = np.array([0.45, 0.1, 3.0]), 0.6
+_SHADING_CAM = Camera((0.0, 0.0, 0.0), (0.0, 0.0, 1.0), (0.0, 1.0, 0.0), 60.0, 32, 32)
+
+
+def _shading_scene(folder, glossy_bsdf: str):
+    """A diffuse wall (not filling the view: some pixels miss), a diffuse sphere, and a sphere of
+    ``glossy_bsdf`` in front of the wall, seen by `_SHADING_CAM`."""
+    shapes = (f'<shape type="rectangle"><transform name="to_world"><scale x="2" y="1.2"/><translate z="5"/>'
+              f'</transform><bsdf type="diffuse"/></shape>'
+              f'<shape type="sphere"><point name="center" value="-0.8, -0.3, 3.5"/><float name="radius" value="0.5"/>'
+              f'<bsdf type="diffuse"><rgb name="reflectance" value="0.2, 0.6, 0.3"/></bsdf></shape>'
+              f'<shape type="sphere"><point name="center" value="{xml_vec(_GLOSSY_CENTRE)}"/>'
+              f'<float name="radius" value="{_GLOSSY_RADIUS}"/>{glossy_bsdf}</shape>'
+              '<emitter type="constant"/>')
+    return load_scene(write_scene(folder, shapes, nodes=[(0.0, 0.0, 1.0)]))
+
+
+@pytest.mark.parametrize("glossy_bsdf", [
+    '<bsdf type="roughconductor"/>',
+    '<bsdf type="plastic"/>',
+    '<bsdf type="twosided"><bsdf type="roughconductor"/></bsdf>',
+    '<bsdf type="dielectric"/>',
+])
+def test_shading_mask_is_the_glossy_spheres_pixels(tmp_path, mitsuba_variant, glossy_bsdf):
+    from harness.render.shading import render_shading
+
+    spec = _shading_scene(tmp_path, glossy_bsdf)
+    mask = render_shading(spec, _SHADING_CAM, variant=mitsuba_variant, cache=Cache(tmp_path / "cache"))
+    frame = render_truth(spec, _SHADING_CAM, variant=mitsuba_variant, cache=Cache(None))
+    # The geometry pass's hit points (planar depth along directions of forward component 1) on the sphere.
+    points = np.asarray(_SHADING_CAM.eye) + frame.depth[..., None] * _SHADING_CAM.pixel_directions()
+    with np.errstate(invalid="ignore"):  # inf depth at misses
+        on_sphere = frame.hit & (np.abs(np.linalg.norm(points - _GLOSSY_CENTRE, axis=-1) - _GLOSSY_RADIUS) < 1e-3)
+    assert mask.shape == (32, 32) and mask.dtype == bool
+    assert 0.05 < on_sphere.mean() < 0.5 and (~frame.hit).any()  # the sphere, the diffuse rest and misses all show
+    # Tolerance: one pixel of the 1024, for a silhouette ray Mitsuba's float32 sensor rounds the other way.
+    assert abs(mask.mean() - on_sphere.mean()) <= 1 / mask.size
+    assert np.count_nonzero(mask != on_sphere) <= 1
+
+
+def test_shading_mask_is_empty_for_diffuse_only_scenes(tmp_path, mitsuba_variant):
+    from harness.render.shading import render_shading
+
+    # twosided and mask wrap a diffuse BSDF: a mask's pass-through (Mitsuba's Null flag, part of its Delta) is
+    # seen through, not shaded, so it does not count.
+    for k, bsdf in enumerate(['<bsdf type="diffuse"/>', '<bsdf type="twosided"><bsdf type="diffuse"/></bsdf>',
+                              '<bsdf type="mask"><float name="opacity" value="0.5"/><bsdf type="diffuse"/></bsdf>']):
+        spec = _shading_scene(tmp_path / str(k), bsdf)
+        mask = render_shading(spec, _SHADING_CAM, variant=mitsuba_variant, cache=Cache(None))
+        assert mask.shape == (32, 32) and not mask.any(), bsdf
+
+
+def test_shading_mask_is_its_own_cache_entry_checked_on_read(tmp_path, mitsuba_variant, monkeypatch):
+    from dataclasses import replace
+
+    from harness.render import shading
+    from harness.render.cache import CacheWarning
+
+    spec = _shading_scene(tmp_path, '<bsdf type="roughconductor"/>')
+    cache = Cache(tmp_path / "cache")
+    first = shading.render_shading(spec, _SHADING_CAM, variant=mitsuba_variant, cache=cache)
+    assert (cache.stats.hits, cache.stats.misses) == (0, 1) and first.any()
+    # Another spp and seed share the entry; a hit never loads the scene.
+    monkeypatch.setattr(shading, "loaded_scene", lambda *a: pytest.fail("a cache hit loaded the scene"))
+    other = replace(spec, render=replace(spec.render, spp=64, seed=7))
+    again = shading.render_shading(other, _SHADING_CAM, variant=mitsuba_variant, cache=cache)
+    assert (cache.stats.hits, cache.stats.misses) == (1, 1)
+    np.testing.assert_array_equal(again, first)
+    monkeypatch.undo()
+    # A damaged entry (a value neither 0 nor 1) warns, is computed again and overwritten.
+    key = shading._shading_key(spec, _SHADING_CAM, variant=mitsuba_variant)
+    cache.put(key, {"ibr_kind": "shading"}, {"shading": np.full((32, 32), 0.5, np.float32)})
+    with pytest.warns(CacheWarning, match="neither 0 nor 1"):
+        fixed = shading.render_shading(spec, _SHADING_CAM, variant=mitsuba_variant, cache=cache)
+    np.testing.assert_array_equal(fixed, first)
+    # The overwritten entry is a hit again.
+    np.testing.assert_array_equal(shading.render_shading(spec, _SHADING_CAM, variant=mitsuba_variant, cache=cache), first)
+    assert (cache.stats.hits, cache.stats.misses) == (2, 2)
+
+
+def test_bounds_include_shapes_mitsuba_merges(tmp_path, mitsuba_variant):
+    # Walls that share one BSDF: Mitsuba merges them into one mesh whose bbox() it leaves invalid, so the
+    # scene's own bbox() holds only the light. The bounds must still be the room's, and a node in it valid.
+    from harness.render.mitsuba import loaded_scene, validate_nodes
+    from tests.harness.scenes import ROOM
+
+    walls = room_xml().replace('<rgb name="reflectance" value="0"/>', '<rgb name="reflectance" value="0.7"/>')
+    walls = "\n".join(line.split("<emitter")[0] + "</shape>" for line in walls.splitlines())
+    light = ('<shape type="sphere"><point name="center" value="0, 1.5, 0"/><float name="radius" value="0.1"/>'
+             + emitter((1.0, 1.0, 1.0)) + '</shape>')
+    spec = load_scene(write_scene(tmp_path, walls + "\n" + light, nodes=[(0.0, 0.0, 0.0)]))
+    loaded = loaded_scene(spec, mitsuba_variant)
+    assert len(loaded.scene.shapes()) < 7  # merged (else this test checks nothing)
+    np.testing.assert_allclose(loaded.hi, ROOM * 1.001, rtol=1e-6)
+    np.testing.assert_allclose(loaded.lo, -ROOM * 1.001, rtol=1e-6)
+    validate_nodes(spec, variant=mitsuba_variant)  # the origin is inside the room

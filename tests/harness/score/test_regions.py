@@ -6,7 +6,7 @@ import pytest
 from scipy import ndimage
 
 from harness.render.cache import Cache, node_digest
-from harness.score.regions import CLASSES, CODES, REGIONS, Regions, classify, code_sums
+from harness.score.regions import CLASSES, CODES, REGION_OF_CODE, REGIONS, Regions, classify, code_sums
 from harness.render.mitsuba import render_node, render_truth
 from harness.scene.spec import load_scene
 from ibr.camera import Camera
@@ -57,7 +57,7 @@ def test_regions_reject_a_frame_of_another_size_and_unknown_names():
         classify(depth[:, :-1], hit[:, :-1], normal[:, :-1], camera=CAMERA, nodes=[])
     r = classify(depth, hit, normal, camera=CAMERA, nodes=[])
     np.testing.assert_array_equal(r.mask("unseen"), hit)  # no node sees anything
-    assert REGIONS[-2:] == ("edges", "interior")
+    assert REGIONS[-3:] == ("edges", "interior", "view_dependent")
     with pytest.raises(ValueError, match="unknown region"):
         r.mask("sky")
 
@@ -119,23 +119,35 @@ def test_mitsuba_frames_classify_as_exact_ray_casts_do(mitsuba_room, mitsuba_var
     np.testing.assert_array_equal(r.label[away], exact[away])
 
 
-def test_mitsuba_at_the_node_centre_every_geometry_pixel_is_seen(mitsuba_room, mitsuba_variant):
+def test_mitsuba_at_the_node_centre_every_geometry_pixel_is_seen_but_beside_the_box(mitsuba_room, mitsuba_variant):
     spec, node = mitsuba_room
     cam = Camera.look_at(NODE, (-0.5, 0.6, -4.0), fov=80.0, width=36, height=30)
     frame = render_truth(spec, cam, variant=mitsuba_variant, cache=Cache(None))
     r = classify(frame.depth, frame.hit, frame.normal, camera=cam, nodes=[node])
     assert frame.hit.any() and (~frame.hit).any()
-    np.testing.assert_array_equal(r.label[frame.hit], CLASSES.index("seen_one"))
+    # Except walls within one node sample of the box's outline: a node cell there straddles it, and seen_by's
+    # nearest-sample split may give a wall point beside the outline to the box. The box is seen up to its outline.
+    box = truth_points(cam)[3] >= 6
+    keep = frame.hit & (box | ~band(box, _width(32, cam)))
+    assert keep.sum() > 0.5 * frame.hit.sum()
+    np.testing.assert_array_equal(r.label[keep], CLASSES.index("seen_one"))
 
 
 def test_code_sums_are_weighted_bincounts_bit_for_bit():
     rng = np.random.default_rng(7)
     shape = (31, 45)
-    regions = Regions(label=rng.integers(0, len(CLASSES), shape).astype(np.int8), edges=rng.random(shape) < 0.2)
+    regions = Regions(label=rng.integers(0, len(CLASSES), shape).astype(np.int8), edges=rng.random(shape) < 0.2,
+                      view_dependent=rng.random(shape) < 0.3)
     maps = (rng.random(shape), rng.random(shape).astype(np.float32), rng.normal(size=shape))
-    code = (regions.label.astype(np.intp) + len(CLASSES) * regions.edges).ravel()
+    code = (regions.label.astype(np.intp) + len(CLASSES) * regions.edges
+            + 2 * len(CLASSES) * regions.view_dependent).ravel()
     expected = np.stack([np.bincount(code, weights=None if m is None else m.ravel(), minlength=CODES)
                          for m in (None, *maps)], axis=1)
-    np.testing.assert_array_equal(code_sums(regions, maps), expected)
+    sums = code_sums(regions, maps)
+    np.testing.assert_array_equal(sums, expected)
+    # each region's sums through REGION_OF_CODE are its own mask's
+    for name, row in zip(REGIONS, REGION_OF_CODE @ sums):
+        m = regions.mask(name)
+        np.testing.assert_allclose(row, [m.sum(), *(np.sum(x[m], dtype=np.float64) for x in maps)], rtol=1e-12)
     with pytest.raises(ValueError, match="against regions of"):
         code_sums(regions, (np.zeros((3, 3)),))
