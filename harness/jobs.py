@@ -57,13 +57,14 @@ def prepare_run(named: SceneSpec, path: str | None, *, face_resolution: int | No
 
 
 def evaluate_run(run: PreparedRun, config: RunConfig, *, variant: str, cache: Cache, scheduler: str | None = None,
-                 quiet: bool = False, out: OutputDir | None = None, save_images: bool = False) -> RunResult:
-    """`harness.evaluate.run.evaluate` of a prepared run, its renders first on ``scheduler`` (if any). With an
-    output folder ``out`` an earlier run's frame images there are removed, and with ``save_images`` every
-    frame's images are written there."""
+                 scheduler_timeout: float | None = None, quiet: bool = False, out: OutputDir | None = None,
+                 save_images: bool = False) -> RunResult:
+    """`harness.evaluate.run.evaluate` of a prepared run, its renders first on ``scheduler`` (if any; reached
+    within `harness.render.cluster.connect_timeout` of ``scheduler_timeout``). With an output folder ``out`` an
+    earlier run's frame images there are removed, and with ``save_images`` every frame's images are written there."""
     writer = images.ImageWriter(out, config.strategies) if save_images else None
     cache = cluster.prefetch_run(scheduler, run.spec, run.path, noise_frames=config.noise_frames, variant=variant,
-                                 cache=cache, quiet=quiet)
+                                 cache=cache, quiet=quiet, scheduler_timeout=scheduler_timeout)
     result = evaluate(run.spec, run.path, config=config, variant=variant, cache=cache,
                       progress=False if quiet else None, images=writer)
     if out is not None:

@@ -87,3 +87,36 @@ class TiedPool(ProcessPoolExecutor):
 def tied_pool(workers: int) -> TiedPool:
     """A process pool of ``workers`` spawned processes tied to this one."""
     return TiedPool(workers, mp_context=get_context("spawn"), initializer=_tie_to_parent, initargs=(os.getpid(),))
+
+
+class _Interrupts:
+    """Ctrl-C and SIGTERM as this process has seen them (the command line's handler records them here)."""
+
+    def __init__(self) -> None:
+        self.pending = False
+        """An interrupt arrived and the command has not yet stopped for it."""
+        self.redelivering = False
+        """The pending interrupt is being sent again (it arrived where it could not be raised)."""
+        self.redelivery: threading.Timer | None = None
+        """The timer that will send it again, until it has."""
+
+
+INTERRUPTS = _Interrupts()
+"""This process's interrupts: `harness.cli.interrupted` records them, `raise_if_interrupted` acts on them."""
+
+
+def raise_if_interrupted() -> None:
+    """KeyboardInterrupt if an interrupt is pending: a safe point, where a command that somehow lost the first
+    KeyboardInterrupt (raised inside a callback whose exceptions are printed and dropped) stops after all."""
+    if INTERRUPTS.pending and not INTERRUPTS.redelivering:
+        if INTERRUPTS.redelivery is not None:  # raised here instead: it must not arrive a second time
+            INTERRUPTS.redelivery.cancel()
+            INTERRUPTS.redelivery = None
+        raise KeyboardInterrupt
+
+
+def safe_points(items):
+    """``items``, with `raise_if_interrupted` before each: long loops stop at their next item."""
+    for item in items:
+        raise_if_interrupted()
+        yield item

@@ -30,10 +30,14 @@ mean paired PSNR difference over the runs, paired by run, with a Student t inter
 from __future__ import annotations
 
 import datetime
+import hashlib
+import sys
 from collections.abc import Iterable
 from dataclasses import dataclass, replace
 from itertools import product
 from pathlib import Path
+
+from tqdm import tqdm
 
 from harness.errors import UserError
 from harness.evaluate.config import RunConfig
@@ -41,6 +45,7 @@ from harness.jobs import PreparedRun, evaluate_run, prepare_run, write_run
 from harness.outputs import gate
 from harness.outputs.html import ENV
 from harness.outputs.store import to_document, write_json
+from harness.processes import safe_points
 from harness.render import cluster
 from harness.render.mitsuba import scene_hash
 from harness.render.plan import run_plan
@@ -76,7 +81,8 @@ class SuiteRun:
     """One run of a suite: a scene's path at one set of settings."""
 
     name: str
-    """Unique plain name: ``<scene>-<path>-<face>px-<spp>spp`` (``-nodes<i>``); its folder and baseline."""
+    """Unique plain name: ``<scene>-<path>-<face>px-<spp>spp`` (``-nodes<i>``; then ``-<digest>`` of the scene
+    file's path where scene files of one stem meet); its folder and baseline."""
     scene: str
     """Built-in scene name, or the absolute path of a scene TOML."""
     path: str
@@ -293,15 +299,28 @@ def parse_suite(data: dict, source: Path) -> Suite:
     tables = toml_tables(data.get("run", []), f"{where}: run", "[[run]] with scenes = [...]")
     if not tables:
         raise UserError(f'{where}: needs at least one [[run]] with scenes = ["stonehenge", ...]')
-    runs: dict[str, SuiteRun] = {}
+    runs: list[SuiteRun] = []
     for i, table in enumerate(tables):
         check_keys(table, RUN_KEYS, f"{where}: run {i}")
         for run in _expand(defaults | table, Path(source), f"{where}: run {i}"):
-            if run.name in runs:
+            if any(replace(r, name=run.name) == run for r in runs):
                 raise UserError(f"{where}: run {i} repeats the run {run.name!r}; list each scene, path and "
                                 "setting once")
-            runs[run.name] = run
-    return Suite(source=Path(source).resolve(), name=Path(source).stem, runs=tuple(runs.values()))
+            runs.append(run)
+    return Suite(source=Path(source).resolve(), name=Path(source).stem, runs=_distinct_names(runs))
+
+
+def _distinct_names(runs: list[SuiteRun]) -> tuple[SuiteRun, ...]:
+    """``runs`` with the runs of scene files that share a stem (``a/room.toml``, ``b/room.toml``) named apart by a
+    digest of each file's path: a run's name is its folder and its baseline, so two must never meet."""
+    scenes: dict[str, set[str]] = {}
+    for r in runs:
+        scenes.setdefault(r.name, set()).add(r.scene)
+    def named(r: SuiteRun) -> SuiteRun:
+        if len(scenes[r.name]) == 1:
+            return r
+        return replace(r, name=f"{r.name}-{hashlib.sha256(r.scene.encode()).hexdigest()[:8]}")
+    return tuple(named(r) for r in runs)
 
 
 def _list(v: object, what: str) -> list:
@@ -436,8 +455,16 @@ def _outcome(p: _Prepared, result, doc: dict, report: str, g: Gate | None, basel
                    failed=verdict.failed)
 
 
-def run_suite(suite: Suite, *, out, variant: str, cache, scheduler: str | None = None, workers: int = 1,
-              check: Gate | None = None, quiet: bool = False) -> SuiteResult:
+def _plan_line(suite: Suite, todo: list[_Prepared], skipped: dict) -> str:
+    """What the suite is about to do: how many runs, how many frames they score, and the runs it skips."""
+    frames = sum(p.path.frames for p in todo)
+    left_out = f"; {len(skipped)} not comparable with their baselines" if skipped else ""
+    return f"suite {suite.name}: {len(todo)} of {len(suite.runs)} runs to evaluate, {frames} frames in all{left_out}"
+
+
+def run_suite(suite: Suite, *, out, variant: str, cache, scheduler: str | None = None,
+              scheduler_timeout: float | None = None, workers: int = 1, check: Gate | None = None,
+              quiet: bool = False) -> SuiteResult:
     """Render, evaluate and (with ``check``) gate every run of ``suite``; write suite.json and suite.html.
 
     Parameters
@@ -453,6 +480,8 @@ def run_suite(suite: Suite, *, out, variant: str, cache, scheduler: str | None =
         Render cache.
     scheduler : str or None
         Dask scheduler for the renders (`harness.render.cluster.scheduler_address`; None: this process).
+    scheduler_timeout : float or None
+        Seconds to reach it in (`harness.render.cluster.connect_timeout`; None: its default).
     workers : int
         Scoring processes per run (`harness.evaluate.config.RunConfig.workers`).
     check : Gate or None
@@ -472,9 +501,12 @@ def run_suite(suite: Suite, *, out, variant: str, cache, scheduler: str | None =
     todo = [p for p in prepared if p.run.name not in skipped]
     # Every run's renders at once: a cluster spreads the whole collection over its workers.
     cache = cluster.prefetch(scheduler, lambda: [j for p in todo for j in cluster.plan_jobs(p.spec, run_plan(
-        p.spec, p.path, noise_frames=RunConfig.noise_frames, variant=variant))], variant=variant, cache=cache, quiet=quiet)
+        p.spec, p.path, noise_frames=RunConfig.noise_frames, variant=variant))], variant=variant, cache=cache,
+        quiet=quiet, scheduler_timeout=scheduler_timeout)
     outcomes = dict(skipped)
-    for p in todo:
+    print(_plan_line(suite, todo, skipped), file=sys.stderr)
+    # A bar over the runs (each run draws its own over its frames): a suite of thousands shows where it is.
+    for p in safe_points(tqdm(todo, desc=f"suite {suite.name}", unit="run", disable=True if quiet else None)):
         result, doc, report = _evaluate(p, variant=variant, cache=cache, out=out, workers=workers, quiet=quiet)
         outcomes[p.run.name] = _outcome(p, result, doc, report, check, baselines.get(p.run.name))
     created = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")

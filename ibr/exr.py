@@ -21,6 +21,7 @@ import OpenEXR
 
 from ibr.atomic import atomic_path
 from ibr.errors import InputError
+from ibr.files import DATA_LIMIT, check_regular
 
 CHANNELS = ("R", "G", "B", "Z", "hit", "N.X", "N.Y", "N.Z")
 """The channels every node, truth frame and cache entry holds."""
@@ -91,10 +92,12 @@ def write_exr_atomic(path, header: dict, channels: dict) -> None:
 
 
 def read_channels(path) -> tuple[dict, dict]:
-    """Header and float32 channel arrays of an EXR file; InputError naming the file if unreadable."""
+    """Header and float32 channel arrays of an EXR file; InputError naming the file if unreadable or not a regular
+    file of at most `ibr.files.DATA_LIMIT` bytes."""
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise InputError(f"{path}: no such file; render it first (ibr-harness render)")
+    check_regular(path, what="OpenEXR image", limit=DATA_LIMIT)
     try:
         with OpenEXR.File(str(path), separate_channels=True) as f:
             header = dict(f.header())

@@ -1,13 +1,20 @@
 """The one place that creates the OpenGL context and reads framebuffers back into numpy.
 
 The context is headless (EGL): Mesa llvmpipe on a CPU-only machine, the GPU driver where there is
-one; record `renderer_name` with every result. OpenGL returns the bottom row first; `readback`
-flips it, so every other module sees images top-down (row 0 at the top), like numpy and EXR.
+one; record `renderer_name` with every result. It is OpenGL 3.3 core, what every shader is written for
+(`ibr.glsl`), so drivers that offer no more (Mesa's softpipe; macOS, 4.1 core) run them too. OpenGL
+returns the bottom row first; `readback` flips it, so every other module sees images top-down (row 0 at
+the top), like numpy and EXR.
 """
 from __future__ import annotations
 
 import moderngl
 import numpy as np
+
+from ibr.errors import InputError
+
+GL_REQUIRED = 330
+"""The OpenGL core version the context is asked for (moderngl's ``require``), that of the shaders' GLSL."""
 
 _CONTEXT: moderngl.Context | None = None
 
@@ -19,18 +26,37 @@ def get_context() -> moderngl.Context:
 
     Raises
     ------
+    InputError
+        If the driver offers an OpenGL context, but none of 3.3 core; the message names the version it offers.
     RuntimeError
-        If EGL cannot create an OpenGL 3.3+ context; the message says which packages fix it.
+        If EGL cannot create an OpenGL context at all; the message says which packages fix it.
     """
     global _CONTEXT
     if _CONTEXT is None:
         try:
-            _CONTEXT = moderngl.create_standalone_context(backend="egl")
+            _CONTEXT = moderngl.create_context(standalone=True, backend="egl", require=GL_REQUIRED)
         except Exception as e:  # moderngl raises plain Exception subclasses for driver failures
+            offered = _offered_version()
+            if offered is not None:
+                raise InputError(f"the OpenGL driver offers {offered}; ibr needs OpenGL 3.3 core (GLSL 3.30): "
+                                 "use a newer driver or another GPU") from None
             raise RuntimeError(
                 f"cannot create a headless OpenGL context through EGL ({e}); "
                 "install libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri") from e
     return _CONTEXT
+
+
+def _offered_version() -> str | None:
+    """The version and renderer of an OpenGL 3.0 context, which a driver short of 3.3 core may still make
+    (it gives its newest version then); None if EGL makes none either."""
+    try:
+        ctx = moderngl.create_context(standalone=True, backend="egl", require=300)
+    except Exception:  # as in get_context
+        return None
+    try:
+        return f"OpenGL {ctx.info['GL_VERSION']} ({ctx.info['GL_RENDERER']})"
+    finally:
+        ctx.release()
 
 
 def renderer_name() -> str:

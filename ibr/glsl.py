@@ -1,5 +1,9 @@
 """What every shader shares, light to import (no GL context, no numpy): the coverage codes that shaders write
-and read (`COVERAGE_GLSL`, never literals), exact GLSL constants, and the full-screen vertex shader."""
+and read (`COVERAGE_GLSL`, never literals), exact GLSL constants, and the full-screen vertex shader.
+
+Every shader is GLSL 3.30 core (``#version 330 core``), what `ibr.gl.get_context` asks the driver for: macOS
+offers no more than OpenGL 4.1 core and Mesa's softpipe 3.3 core. So no shader may use what 3.3 lacks, such as a
+sampler array indexed by a loop variable, ``layout(binding=)``, storage buffers or image load/store."""
 from __future__ import annotations
 
 COVERAGE_NONE, COVERAGE_REAL, COVERAGE_TEAR, COVERAGE_BACKGROUND = 0, 1, 2, 3
@@ -32,7 +36,7 @@ bool coverage_sky_fill(float a) { return coverage_is(a, COVERAGE_TEAR) && a > CO
 shaders that write or read them."""
 
 FULLSCREEN_VERTEX_SHADER = """
-#version 430
+#version 330 core
 void main() {
     vec2 p = vec2((gl_VertexID << 1) & 2, gl_VertexID & 2);
     gl_Position = vec4(p * 2.0 - 1.0, 1.0, 1.0);  // depth 1: the far end, behind every triangle

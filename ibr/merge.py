@@ -37,7 +37,7 @@ average of its close samples; no division is left undefined, so outputs are neve
 
 Each strategy is a record of `ibr.strategies` (its node count, node weights and GLSL merge function);
 `ibr.merge_shader` generates its merge shader from the record, so a plugin's strategy runs exactly as a
-built-in does.
+built-in does; each view a plugin's strategy merges is held to the GLSL contract (`ibr.strategies.check_merge`).
 Only the merge pass differs between strategies: `Synthesizer.render_many` rasterizes each node of a
 frame once and runs every strategy's merge on the same slots, with views equal to `Synthesizer.render`'s
 for each strategy alone (see there for how skipped nodes and timings are kept).
@@ -53,7 +53,7 @@ import numpy as np
 
 from ibr.camera import Camera
 from ibr.gl import readback, release_framebuffer
-from ibr.merge_shader import FLAG_BACKGROUND, FLAG_TEAR, compile_merge
+from ibr.merge_shader import FLAG_BACKGROUND, FLAG_REAL, FLAG_TEAR, compile_merge
 from ibr.mesh import Mesh
 from ibr.navigate import WorkingSet, nearest_nodes
 from ibr.node import Node
@@ -62,7 +62,7 @@ from ibr.reproject import GpuNode, NodeView, Targets, coverage_codes, draw, rend
 from ibr.glsl import COVERAGE_GLSL, COVERAGE_REAL, FULLSCREEN_VERTEX_SHADER
 # The registry's views keep their old names here: STRATEGIES, PAPER_STRATEGIES and SOURCES.
 from ibr.strategies import PAPER_STRATEGIES, SOURCES, STRATEGIES, Strategy, registered  # noqa: F401
-from ibr.strategies import get as get_strategy
+from ibr.strategies import check_merge, get as get_strategy
 
 
 @dataclass(frozen=True, eq=False)
@@ -112,16 +112,15 @@ class FrameViews:
 
 # The paper's stencil as an occlusion query: which pixels did the earlier nodes leave without real geometry?
 _PROBE_FS = """
-#version 430
+#version 330 core
 uniform int n_masks;
 uniform sampler2D masks[3];  // the earlier nodes' colour targets
 out vec4 out_color;
 %COVERAGE%
+// Mask by mask, not a loop: GLSL 3.30 indexes a sampler array with constants only.
+#define REAL_IN(i) (n_masks > i && coverage_is(texelFetch(masks[i], ivec2(gl_FragCoord.xy), 0).a, COVERAGE_REAL))
 void main() {
-    for (int i = 0; i < n_masks; ++i) {
-        float a = texelFetch(masks[i], ivec2(gl_FragCoord.xy), 0).a;
-        if (coverage_is(a, COVERAGE_REAL)) discard;
-    }
+    if (REAL_IN(0) || REAL_IN(1) || REAL_IN(2)) discard;
     out_color = vec4(0.0);
 }
 """.replace("%COVERAGE%", COVERAGE_GLSL)
@@ -320,6 +319,9 @@ class Synthesizer:
         flag = np.rint(readback(slots.out, attachment=0, out=slots.rgba)[..., 3])
         wts = readback(slots.out, attachment=1, components=len(order))
         t3 = time.perf_counter()
+        record = get_strategy(strategy)
+        if not record.builtin:  # a plugin's GLSL may break the contract on any view; the built-ins keep it
+            check_merge(record, color, wts, flag == FLAG_REAL, f"in a view of nodes {order}")
         synthesis = shared_s + (t2 - tm)
         return View(color=color, tear=flag == FLAG_TEAR, background=flag == FLAG_BACKGROUND, contributions=wts,
                     nodes=order, faces_drawn=faces, triangles_drawn=triangles, nodes_skipped=len(skipped),

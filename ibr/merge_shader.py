@@ -66,7 +66,7 @@ void normalize_weights(inout float w[SLOTS], in Sample s[SLOTS]) {
 }
 """
 
-_MERGE_FS = """#version 430
+_MERGE_FS = """#version 330 core
 const int SLOTS = %SLOTS%;
 // Compile-time constants (one program per strategy and node count): llvmpipe then unrolls the
 // loops and keeps the per-slot arrays in registers, where uniforms made it index memory.
@@ -87,7 +87,8 @@ void main() {
     ivec2 p = ivec2(gl_FragCoord.xy);
     vec4 c[SLOTS];
     vec4 d[SLOTS];
-    for (int i = 0; i < n; ++i) { c[i] = texelFetch(col[i], p, 0); d[i] = texelFetch(dat[i], p, 0); }
+    // Slot by slot, not a loop: GLSL 3.30 indexes a sampler array with constants only.
+    %FETCH%
     // Nodes with zero view weight only fill gaps: find whether any preferred node covers the pixel.
     bool real[SLOTS];
     bool any_pref = false;
@@ -149,7 +150,9 @@ def merge_shader(strategy: MergeSource, n: int) -> str:
     head, tail = _MERGE_FS.split("%STRATEGY%\n")
     # The shader's own lines after the strategy's keep their numbers in `_MERGE_FS` (for its errors).
     after = head.count("\n") + 3
-    return head.replace("%N%", str(n)) + strategy.glsl.rstrip("\n") + "\n" + tail.replace("%AFTER%", str(after))
+    fetch = " ".join(f"c[{i}] = texelFetch(col[{i}], p, 0); d[{i}] = texelFetch(dat[{i}], p, 0);" for i in range(n))
+    return (head.replace("%N%", str(n)) + strategy.glsl.rstrip("\n") + "\n"
+            + tail.replace("%AFTER%", str(after)).replace("%FETCH%", fetch))
 
 
 def compile_merge(ctx: moderngl.Context, strategy: MergeSource, n: int) -> moderngl.Program:

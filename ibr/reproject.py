@@ -107,7 +107,7 @@ vec4 cube_lookup(vec2 xy, int k) {
 """
 
 _VERTEX_SHADER = """
-#version 430
+#version 330 core
 uniform mat4 model_view;
 uniform mat4 projection;
 uniform int face;  // the cube face whose triangulation this draw call's triangles come from
@@ -136,7 +136,7 @@ void main() {
 # the band between two samples (all of it, at the centre). Solid angles, unlike projected areas,
 # do not depend on where the view looks.
 _TEAR_GEOMETRY_SHADER = """
-#version 430
+#version 330 core
 layout(triangles) in;
 layout(triangle_strip, max_vertices = 3) out;
 uniform vec3 eye_face;  // the eye relative to the node centre, in the face's frame (as vs_face_pos)
@@ -168,7 +168,7 @@ void main() {
 """
 
 _FRAGMENT_SHADER = """
-#version 430
+#version 330 core
 %COMMON%
 uniform int face;
 uniform int defer;  // bits +x, -x, +y, -y: the face beyond that edge (in ndc) has a lower index and data
@@ -227,9 +227,9 @@ void main() {
 """
 
 _BACKGROUND_SHADER = """
-#version 430
-// Drawn after the triangles: the depth test runs first and skips every pixel they covered.
-layout(early_fragment_tests) in;
+#version 330 core
+// Drawn after the triangles. It never writes gl_FragDepth, so a driver may test depth before running
+// it and skip every pixel they covered, as llvmpipe does (GLSL 3.30 has no early_fragment_tests).
 %COMMON%
 uniform vec3 cam_right;
 uniform vec3 cam_up;

@@ -7,6 +7,14 @@ at import through `register`, as plugins do (`load_plugin` imports a Python file
 `register`); `get`, `names` and `registered` read the registry in registration order, and
 `STRATEGIES`, `PAPER_STRATEGIES`, `SOURCES` and `PAPER_FPS` are live views of it.
 
+A built-in's name is never another strategy's, so no plugin's numbers are scored, or gated, as a built-in's;
+``Strategy.digest`` says which code a strategy's numbers are of (metrics.json records it). A plugin's
+``nodes`` and ``weights`` fail as `InputError`s naming the file and line where they failed, ibr's own
+functions' failures being bugs; `load_plugin` given `ibr.probe.probe` (as the ``ibr-harness`` commands load
+plugins) calls them, and runs its GLSL, on tiny views before any work; and `check_merge` holds each view a
+plugin's strategy merges to the GLSL contract below: a colour or share that is not finite refuses the
+strategy, a share below 0 or shares not summing to 1 warn (`ContractWarning`).
+
 The GLSL contract
 -----------------
 ``glsl`` defines::
@@ -34,22 +42,27 @@ and returns ``w`` as the view's per-node contributions. Also in scope: the unifo
 ``soft_sigma`` and ``soft_exp`` (`ibr.options.MergeOptions`), the constant ``WEIGHT_EPS``, and
 ``normalize_weights(w, s)``, which divides ``w`` by its sum or, where the sum is at most
 ``WEIGHT_EPS``, gives the close samples equal shares. In a compile error, the line numbers up to the
-length of ``glsl`` are its own lines.
+length of ``glsl`` are its own lines. The shader is GLSL 3.30 core (`ibr.glsl`), on every driver.
 """
 from __future__ import annotations
 
+import functools
+import hashlib
 import importlib.util
+import inspect
 import re
 import sys
 import traceback
+import warnings
 from collections.abc import Collection, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
 from ibr.errors import InputError
+from ibr.files import PLUGIN_LIMIT, check_regular, read_regular
 from ibr.merge_shader import check_glsl
 from ibr.options import MAX_NODES, MergeOptions, WeightParams, knn_node_count, merged_node_count
 from ibr.glsl import glsl_constants
@@ -130,6 +143,9 @@ class Strategy:
     the draw may skip a node where they left no gap (mesh layering)."""
     bench_sweep: bool = False
     """``ibr-harness bench`` scores every configuration of its sweep with it (not only the paper's)."""
+    digest: str = ""
+    """sha256 (hex) of its code, which metrics.json records: of the plugin file that registered it (`load_plugin`
+    sets it), else of its GLSL and its functions' own source (`_code_digest`, filled in when left empty)."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not NAME_PATTERN.fullmatch(self.name):
@@ -150,10 +166,19 @@ class Strategy:
         for field in ("layered", "bench_sweep"):
             if not isinstance(getattr(self, field), bool):
                 raise InputError(f"strategy {self.name!r}: {field} must be True or False")
+        if not isinstance(self.digest, str):
+            raise InputError(f"strategy {self.name!r}: digest must be a string (leave it out: it is filled in)")
+        if not self.digest:
+            object.__setattr__(self, "digest", _code_digest(self))  # frozen: set once, while it is being made
+
+    @property
+    def builtin(self) -> bool:
+        """Whether it is one of `BUILTINS` (ibr's own code, which keeps the GLSL contract by construction)."""
+        return any(self is b for b in BUILTINS)
 
     def node_count(self, options: MergeOptions) -> int:
         """How many nodes a view draws with ``options`` (``nodes``, checked)."""
-        k = self.nodes(options)
+        k = self._call("nodes", options)
         if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 1 <= k <= MAX_NODES:
             raise InputError(f"strategy {self.name!r} asks for {k!r} nodes per view; its nodes() must return "
                              f"1..{MAX_NODES}")
@@ -162,11 +187,115 @@ class Strategy:
     def node_weights(self, centers: np.ndarray, eye, params: WeightParams) -> np.ndarray:
         """``weights`` of ``centers`` seen from ``eye``, checked: one finite weight >= 0 per centre."""
         c = np.asarray(centers, dtype=np.float64).reshape(-1, 3)
-        w = np.asarray(self.weights(c, np.asarray(eye, dtype=np.float64), params), dtype=np.float64)
+        w = np.asarray(self._call("weights", c, np.asarray(eye, dtype=np.float64), params), dtype=np.float64)
         if w.shape != (len(c),) or not np.all(np.isfinite(w)) or np.any(w < 0):
             raise InputError(f"strategy {self.name!r}: weights() must return {len(c)} finite weights >= 0, got "
                              f"{np.array2string(w, precision=4)}")
         return w
+
+    def _call(self, field: str, *args):
+        """Its function ``field`` (``nodes`` or ``weights``) on ``args``. Where a function that is not ibr's own
+        fails (a plugin's), an `InputError` naming the strategy, the failure and where it lies; ibr's own
+        functions' failures are bugs and keep their traceback."""
+        fn = getattr(self, field)
+        try:
+            return fn(*args)
+        except (Exception, SystemExit) as e:  # a plugin's exit is its failure too: never the command's own status
+            where = _failure_site(fn, e.__traceback__)
+            if where is None:
+                raise
+            did = (f"exited with sys.exit({e.code!r})" if isinstance(e, SystemExit)
+                   else f"raised {type(e).__name__}: {e}")
+            raise InputError(f"strategy {self.name!r}: its {field}() {did} ({where}); fix that function") from e
+
+
+_IBR = Path(__file__).resolve().parent
+"""The ``ibr`` package's folder: a function defined under it is ibr's own code."""
+
+
+def _code_of(fn):
+    """The code object Python runs for callable ``fn`` (through a ``functools.partial`` or a ``__call__``), or
+    None where it keeps none (a function written in C)."""
+    target = fn.func if isinstance(fn, functools.partial) else fn
+    return getattr(target, "__code__", None) or getattr(getattr(type(target), "__call__", None), "__code__", None)
+
+
+def _failure_site(fn, tb) -> str | None:
+    """Where the failure ``tb`` of calling ``fn`` lies: "FILE, line N" of its last frame in ``fn``'s own file
+    (else of where ``fn`` starts), ``fn`` itself where Python keeps no code for it; None for ibr's own code."""
+    code = _code_of(fn)
+    if code is None:
+        return repr(fn)
+    if Path(code.co_filename).resolve().is_relative_to(_IBR):
+        return None
+    lines = [f.lineno for f in traceback.extract_tb(tb) if f.filename == code.co_filename]
+    return f"{code.co_filename}, line {lines[-1] if lines else code.co_firstlineno}"
+
+
+def _code_digest(strategy: Strategy) -> str:
+    """sha256 of what a strategy registered in code runs: its GLSL, whether it layers, and the source of its
+    functions (their names where Python keeps no source)."""
+    h = hashlib.sha256(f"{strategy.glsl}\0{strategy.layered}".encode())
+    for fn in (strategy.weights, strategy.nodes):
+        try:
+            text = inspect.getsource(fn)
+        except (OSError, TypeError):  # written in C, or typed in at a prompt
+            text = getattr(fn, "__qualname__", type(fn).__qualname__)
+        h.update(b"\0" + text.encode())
+    return h.hexdigest()
+
+
+# ---- the GLSL contract, checked ------------------------------------------------------------------
+
+class ContractWarning(UserWarning):
+    """A strategy's merge breaks the GLSL contract but stays finite (shares below 0, or a pixel's not summing to
+    1): its views are scored, but they are not the blend the contract describes."""
+
+
+def check_merge(strategy: Strategy, color: np.ndarray, shares: np.ndarray, real: np.ndarray, where: str) -> None:
+    """Hold a view that ``strategy`` merged to the GLSL contract.
+
+    Parameters
+    ----------
+    strategy : Strategy
+        Whose merge it is (the messages name it).
+    color : ndarray, shape (H, W, 3)
+        The view's colour.
+    shares : ndarray, shape (H, W, n)
+        Each slot's share per pixel (`ibr.merge.View.contributions`).
+    real : ndarray of bool, shape (H, W)
+        Where the shader ran ``merge_weights`` (real geometry): there the shares must sum to 1.
+    where : str
+        Which view, for the error's message.
+
+    Raises
+    ------
+    InputError
+        Where a colour or a share is not finite: no score of such a view means anything.
+
+    Warns
+    -----
+    ContractWarning
+        Where a share lies below 0 or a real pixel's shares do not sum to 1, by more than
+        ``tol.merge_share_slack``. Its text says only which of these, so Python's warning filter shows it once
+        per process, not once per view.
+    """
+    # Whole-array reductions: per-pixel ones over the slot axis are far slower, so only a failure's count uses them.
+    if not (np.isfinite(color).all() and np.isfinite(shares).all()):
+        broken = ~(np.isfinite(color).all(-1) & np.isfinite(shares).all(-1))
+        raise InputError(f"strategy {strategy.name!r} merges {int(broken.sum())} of {broken.size} pixels {where} to "
+                         f"non-finite colour or weights; merge_weights must set finite w[i] >= 0 summing to 1 (the "
+                         f"contract in ibr.strategies)")
+    sums = (shares @ np.ones(shares.shape[-1], shares.dtype))[real]
+    slack = tol.merge_share_slack
+    faults = [what for what, found in (("negative shares", shares.min() < -slack),
+                                       ("shares summing to more than 1", np.any(sums > 1.0 + slack)),
+                                       ("shares summing to less than 1", np.any(sums < 1.0 - slack)))
+              if found]
+    if faults:
+        warnings.warn(f"strategy {strategy.name!r} merges views to {' and '.join(faults)}, outside the GLSL contract "
+                      f"(shares >= 0 summing to 1 per pixel), so its scores are not a blend's; fix merge_weights "
+                      f"(normalize_weights makes them sum to 1)", ContractWarning)
 
 
 # ---- the registry ----------------------------------------------------------------------------
@@ -180,11 +309,16 @@ def register(strategy: Strategy) -> Strategy:
     Raises
     ------
     InputError
-        If it is no `Strategy` or its name is taken. Its GLSL compiles on first use (`check_glsl`
-        compiles it now).
+        If it is no `Strategy` or its name is taken; a built-in's name stays taken even where the built-in was
+        taken out of the registry, so nothing else is ever scored (and gated) under it. Its GLSL compiles on
+        first use (`check_glsl` compiles it now).
     """
     if not isinstance(strategy, Strategy):
         raise InputError(f"register takes an ibr.Strategy, got {type(strategy).__name__}")
+    builtin = next((b for b in BUILTINS if b.name == strategy.name), strategy)
+    if builtin is not strategy:
+        raise InputError(f"a strategy named {strategy.name!r} is already registered: the built-in ({builtin.source}), "
+                         f"which cannot be replaced or unregistered; pick another name")
     old = _REGISTRY.get(strategy.name)
     if old is not None:
         raise InputError(f"a strategy named {strategy.name!r} is already registered ({old.source}); give the "
@@ -209,12 +343,6 @@ def names() -> tuple[str, ...]:
 def registered() -> tuple[Strategy, ...]:
     """The registered strategies, in registration order."""
     return tuple(_REGISTRY.values())
-
-
-def _drop_all_but(kept: set[str]) -> None:
-    """Unregister every strategy whose name is not in ``kept``."""
-    for name in [n for n in _REGISTRY if n not in kept]:
-        del _REGISTRY[name]
 
 
 class _Names(Sequence):
@@ -276,8 +404,10 @@ PAPER_FPS = _Field("paper_fps")
 
 # ---- plugins -----------------------------------------------------------------------------------
 
-def load_plugin(path, *, reserved: Collection[str] = ()) -> tuple[str, ...]:
-    """Import the Python file ``path``, which registers strategies (`register`); check each one's GLSL.
+def load_plugin(path, *, reserved: Collection[str] = (),
+                probe: Callable[[Strategy], None] | None = None) -> tuple[str, ...]:
+    """Import the Python file ``path``, which registers strategies (`register`); check each one's GLSL and, given
+    ``probe``, run it on each.
 
     Parameters
     ----------
@@ -285,6 +415,10 @@ def load_plugin(path, *, reserved: Collection[str] = ()) -> tuple[str, ...]:
         A ``.py`` file.
     reserved : collection of str, keyword-only
         Names the caller uses for rows of its own (the harness's reference row), which a plugin may not take.
+    probe : callable or None, keyword-only
+        Run on each strategy it registered, once registered and its GLSL compiled: `ibr.probe.probe` (which
+        the ``ibr-harness`` commands pass) calls its functions and renders its merge on tiny views, so that
+        they fail now rather than in a run. It lives above this module (it renders through `ibr.merge`).
 
     Returns
     -------
@@ -294,31 +428,54 @@ def load_plugin(path, *, reserved: Collection[str] = ()) -> tuple[str, ...]:
     Raises
     ------
     InputError
-        The file is missing, fails to import, registers nothing, an invalid, clashing or reserved strategy,
-        or GLSL that does not compile. Whatever it registered is unregistered again.
+        The file is missing, not a regular file of at most `ibr.files.PLUGIN_LIMIT` bytes, fails to import,
+        registers nothing, an invalid, clashing or reserved strategy, or GLSL that does not compile; it takes
+        out or replaces a strategy registered before it (a built-in above all); or ``probe`` raises one
+        (`ibr.probe.probe`: the strategy's ``nodes`` or ``weights`` fail, or its merge is not finite). The
+        registry is then as it was before.
     """
     p = Path(path)
-    if not p.is_file() or p.suffix != ".py":
+    if not p.exists() or p.suffix != ".py":
         raise InputError(f"plugin {p} is not a Python file; pass the path of a .py file that calls "
                          f"ibr.register_strategy")
-    before = set(_REGISTRY)
+    before = dict(_REGISTRY)
     try:
         _import_file(p)
+        gone = next((n for n, s in before.items() if _REGISTRY.get(n) is not s), None)
+        if gone is not None:
+            raise InputError(f"plugin {p} took out or replaced the strategy {gone!r} ({before[gone].source}); a "
+                             f"plugin only adds strategies: pick another name for yours")
         added = tuple(n for n in _REGISTRY if n not in before)
         if not added:
             raise InputError(f"plugin {p} registered no strategy; call ibr.register_strategy(ibr.Strategy(...)) in it")
+        digest = hashlib.sha256(read_regular(p, what="plugin", limit=PLUGIN_LIMIT)).hexdigest()
         for name in added:
             if name in reserved:
                 raise InputError(f"plugin {p}: the name {name!r} is taken by a row of the harness's own; rename it")
-            check_glsl(_REGISTRY[name])
+            _REGISTRY[name] = replace(_REGISTRY[name], digest=digest)
+        _check_plugin(p, [_REGISTRY[name] for name in added], probe)
     except BaseException:
-        _drop_all_but(before)
+        _REGISTRY.clear()
+        _REGISTRY.update(before)
         raise
     return added
 
 
+def _check_plugin(p: Path, added: Sequence[Strategy], probe: Callable[[Strategy], None] | None) -> None:
+    """Compile the GLSL of each of plugin ``p``'s strategies ``added``, then run ``probe`` (if any) on each;
+    their failures become `InputError`s naming ``p``."""
+    checks = [(check_glsl, "")] + ([] if probe is None else [(probe, ", on the load probe")])
+    for strategy in added:
+        for check, stage in checks:
+            try:
+                check(strategy)
+            except InputError as e:
+                raise InputError(f"plugin {p}{stage}: {e}") from None
+
+
 def _import_file(p: Path) -> None:
     """Run the module in file ``p``; its failures become one-line `InputError`s naming the file and line."""
+    check_regular(p, what="plugin", limit=PLUGIN_LIMIT)
     module_name = f"ibr_plugin_{re.sub(r'[^0-9a-zA-Z_]', '_', p.stem)}_{abs(hash(str(p.resolve()))):x}"
     spec = importlib.util.spec_from_file_location(module_name, p)
     module = importlib.util.module_from_spec(spec)
@@ -356,7 +513,9 @@ void merge_weights(in Sample s[SLOTS], in float zmin, inout float w[SLOTS]) {
     float qb = -1.0;
     for (int i = 0; i < n; ++i)
         if (s[i].close && s[i].quality > qb) { qb = s[i].quality; best = i; }
-    w[best] = 1.0;
+    // A select per slot, not w[best]: softpipe writes an array element whose index differs between the
+    // pixels of a 2x2 quad at one pixel's index for all four.
+    for (int i = 0; i < n; ++i) w[i] = i == best ? 1.0 : 0.0;
 }
 """
 

@@ -31,6 +31,10 @@ class NumericTolerances:
     than no mipmaps (``ibr-harness run stonehenge --path short`` scores it)."""
     weight_eps: float = 1e-8
     """Sum of blend weights under which a pixel falls back to the nearest sample."""
+    merge_share_slack: float = 1e-4
+    """How far a merged share may lie below 0, or a real-geometry pixel's shares' sum from 1, before a strategy's
+    merge breaks the GLSL contract (`ibr.strategies.check_merge`): well above float32 rounding of a normalised
+    blend of `ibr.options.MAX_NODES` shares, well below a visible change of colour."""
     sky_weight_eps: float = 1e-6
     """Bilinear sky weight of a background pixel's four nearest samples under which none counts as
     sky (the 3x3 neighbourhood's sky is used): a 0 / 0 guard, far below a sky sample's real weight."""

@@ -1,4 +1,5 @@
-"""Shared fixtures: the one GL context (its state reset after each test) and the Mitsuba variant.
+"""Shared fixtures: the one GL context (its state reset after each test), the Mitsuba variant, and a deadline
+(`no_hang`) for tests that hand the code a FIFO.
 
 Image dumps for failed image tests are in `tests.images`, scene builders in `tests.harness.scenes`
 and `tests.ibr.synthetic`: helpers live in modules that are not test modules, so nothing imports one.
@@ -6,6 +7,7 @@ and `tests.ibr.synthetic`: helpers live in modules that are not test modules, so
 from __future__ import annotations
 
 import os
+import signal
 
 import pytest
 
@@ -73,6 +75,23 @@ def mitsuba_variant():
     from harness.render.variant import resolve_variant
 
     return resolve_variant()
+
+
+BLOCKED_S = 20
+"""Seconds after which `no_hang` fails a test: opening a FIFO for reading waits for a writer forever."""
+
+
+@pytest.fixture
+def no_hang():
+    """Fail, instead of hanging, a test whose code would block reading its input (a FIFO)."""
+    def expire(signum, frame):
+        raise TimeoutError(f"blocked for {BLOCKED_S} s reading an input: a FIFO was opened")
+
+    previous = signal.signal(signal.SIGALRM, expire)
+    signal.alarm(BLOCKED_S)
+    yield
+    signal.alarm(0)
+    signal.signal(signal.SIGALRM, previous)
 
 
 @pytest.fixture(scope="session")

@@ -13,7 +13,8 @@ eye, so the nearer node leads sooner than the paper's 1 / distance.
 A plugin is an ordinary Python file that registers `ibr.Strategy` records with
 `ibr.register_strategy`; `ibr.strategies` states the GLSL contract (what ``merge_weights`` gets and
 must set). ``ibr-harness run/check/bench --plugin FILE.py`` imports it, checks that its GLSL
-compiles, and scores it with the built-ins; in Python, ``ibr.load_plugin(path)`` does the same.
+compiles, runs it on a few tiny views (`ibr.probe`), and scores it with the built-ins; in Python,
+``ibr.load_plugin(path, probe=ibr.probe.probe)`` does the same.
 """
 import numpy as np
 

@@ -19,7 +19,7 @@ import threading
 
 import harness
 from harness.outputs.folders import ENVIRONMENT_ERRNOS
-from harness.processes import keep_freed_memory, quiet_openmp
+from harness.processes import INTERRUPTS, keep_freed_memory, quiet_openmp
 from harness.render.variant import start_probes
 from ibr.errors import InputError
 
@@ -97,11 +97,26 @@ def _in_callback(frame) -> bool:
     return False
 
 
+def _redeliver(signum: int) -> None:
+    INTERRUPTS.redelivering, INTERRUPTS.redelivery = True, None
+    os.kill(os.getpid(), signum)
+
+
 def interrupted(signum, frame) -> None:
     """Ctrl-C and SIGTERM unwind the command (temporary files go, workers are shut down), but never from inside
-    a C callback, where the exception would be lost: there the signal is sent again a moment later."""
+    a C callback, where the exception would be lost: there the signal is sent again a moment later. Each is
+    recorded (`harness.processes.INTERRUPTS`), so a KeyboardInterrupt dropped anyway (raised in a weakref or
+    ``__del__`` callback) stops the command at its next safe point; a second one while the first is handled
+    ends the process at once."""
+    if INTERRUPTS.redelivering:
+        INTERRUPTS.redelivering = False
+    elif INTERRUPTS.pending:
+        os.write(2, f"{PROG}: interrupted again; stopping at once\n".encode())
+        os._exit(128 + signum)
+    INTERRUPTS.pending = True
     if _in_callback(frame):
-        threading.Timer(REDELIVER_S, os.kill, (os.getpid(), signum)).start()
+        INTERRUPTS.redelivery = threading.Timer(REDELIVER_S, _redeliver, (signum,))
+        INTERRUPTS.redelivery.start()
         return
     raise KeyboardInterrupt
 
@@ -115,9 +130,13 @@ def main(argv=None) -> int:
     """Run the command line; returns the exit status (`EXIT_CODES`)."""
     quiet_openmp()  # before anything loads the OpenMP runtime (FLIP)
     keep_freed_memory()
-    args = parse_args(sys.argv[1:] if argv is None else list(argv))
+    try:
+        args = parse_args(sys.argv[1:] if argv is None else list(argv))
+    except InputError as e:  # the environment the command's modules import in (ibr.jit: numba's variables)
+        return _one_line(str(e))
     if getattr(args, "variant", "") is None:  # a command that picks the Mitsuba variant itself
         start_probes()
+    INTERRUPTS.pending = INTERRUPTS.redelivering = False
     previous = {s: signal.signal(s, interrupted) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         return args.run(args)
@@ -138,3 +157,4 @@ def main(argv=None) -> int:
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
+        INTERRUPTS.pending = False  # handled: a later command in this process starts afresh

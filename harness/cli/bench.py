@@ -31,7 +31,8 @@ def run(args: argparse.Namespace) -> int:
     spec = load_scene(args.scene)
     out = args.out or default_out(spec.name, "bench")
     cache = options.checked_cache(args, out)
-    with exported(args.scheduler):  # the end-to-end runs render there; the sweep times Mitsuba here
+    # The end-to-end runs render there; the sweep times Mitsuba here.
+    with exported(args.scheduler, args.scheduler_timeout):
         result = run_bench(args.scene, quick=args.quick, path=args.path, variant=resolve_variant(args.variant),
                            cache=cache)
     _, html = write_bench(result, out)

@@ -15,9 +15,10 @@ from harness.outputs.gate import Tolerances
 from harness.placement.scene_toml import load_for_placement
 from harness.placement.select import AUTO_MAX_NODES, AUTO_MAX_TEARS
 from harness.render.cache import Cache
-from harness.render.cluster import LOCAL, SCHEDULER_ENV
+from harness.render.cluster import CONNECT_TIMEOUT_S, LOCAL, SCHEDULER_ENV, SCHEDULER_TIMEOUT_ENV, connect_timeout
 from harness.render.variant import resolve_variant
 from harness.scene.spec import PathSpec, SceneSpec, load_scene
+from ibr.probe import probe
 from ibr.strategies import load_plugin
 from ibr.triangulation import METHODS
 
@@ -38,10 +39,13 @@ def add_common(p: argparse.ArgumentParser) -> None:
 
 
 def add_scheduler(p: argparse.ArgumentParser) -> None:
-    """``--scheduler``: where the command's renders run (`harness.render.cluster`)."""
+    """``--scheduler`` and ``--scheduler-timeout``: where the command's renders run (`harness.render.cluster`)."""
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help=f"render on this Dask scheduler (tcp://host:8786; '{LOCAL}': a local cluster on this "
                         f"machine); default ${SCHEDULER_ENV}, else in this process")
+    p.add_argument("--scheduler-timeout", default=None, metavar="SECONDS",
+                   help=f"give up on --scheduler when it has not answered as a Dask scheduler within this many "
+                        f"seconds (exit 2); default ${SCHEDULER_TIMEOUT_ENV}, else {CONNECT_TIMEOUT_S:g}")
 
 
 def add_plugins(p: argparse.ArgumentParser) -> None:
@@ -115,11 +119,14 @@ def run_config(args: argparse.Namespace) -> RunConfig:
 
 
 def start(args: argparse.Namespace) -> None:
-    """What every command does first: Mitsuba's log level from ``-v``, and every ``--plugin`` file imported,
-    so its strategies are registered before any option is checked."""
+    """What every command does first: Mitsuba's log level from ``-v``, ``--scheduler-timeout`` resolved and
+    checked (`harness.render.cluster.connect_timeout`), and every ``--plugin`` file imported and its strategies
+    probed (`ibr.probe.probe`), so they are registered, and sound, before any option is checked."""
     mi.set_log_level(getattr(mi.LogLevel, MITSUBA_LOG[min(args.verbose, len(MITSUBA_LOG) - 1)]))
+    if "scheduler_timeout" in vars(args):
+        args.scheduler_timeout = connect_timeout(args.scheduler_timeout)
     for path in getattr(args, "plugin", ()):
-        load_plugin(path, reserved=(REFERENCE,))
+        load_plugin(path, reserved=(REFERENCE,), probe=probe)  # its functions and GLSL fail now, not mid-run
 
 
 def cache(args: argparse.Namespace) -> Cache:
@@ -162,6 +169,7 @@ def evaluate_as_asked(args: argparse.Namespace, named: SceneSpec,
     variant = resolve_variant(args.variant)
     prepared = jobs.prepare_run(named, args.path, face_resolution=args.face_resolution, spp=args.spp, variant=variant,
                                 out=None if out is None else out.root, cache_root=c.root)
-    result = jobs.evaluate_run(prepared, config, variant=variant, cache=c, scheduler=args.scheduler, quiet=args.quiet,
-                               out=out, save_images=args.save_images)
+    result = jobs.evaluate_run(prepared, config, variant=variant, cache=c, scheduler=args.scheduler,
+                               scheduler_timeout=args.scheduler_timeout, quiet=args.quiet, out=out,
+                               save_images=args.save_images)
     return prepared, result

@@ -40,7 +40,8 @@ def run(args: argparse.Namespace) -> int:
     for k, f in enumerate(faces):
         if not all(f):
             print(f"node {k}: skipped faces {skipped_names(f)} (not seen by path {paths[0].name!r})")
-    cache = cluster.prefetch_render(args.scheduler, spec, faces, paths, variant=variant, cache=cache, quiet=args.quiet)
+    cache = cluster.prefetch_render(args.scheduler, spec, faces, paths, variant=variant, cache=cache, quiet=args.quiet,
+                                    scheduler_timeout=args.scheduler_timeout)
     stale = jobs.write_renders(spec, faces, paths, variant=variant, cache=cache, out=out, quiet=args.quiet)
     s = cache.stats
     print(f"{spec.name}: {s.misses} rendered, {s.hits} from cache ({variant}); "

@@ -27,9 +27,25 @@ def run(args: argparse.Namespace) -> int:
     named = options.nodes_as_asked(args, named, named.path(args.path), out)
     prepared, result = options.evaluate_as_asked(args, named, out)
     html = jobs.write_run(out, result)
-    best = max(result.strategies, key=lambda s: -1e300 if s.psnr.mean is None else s.psnr.mean)
-    ci = "" if best.psnr.lo is None else f" [{best.psnr.lo:.2f}, {best.psnr.hi:.2f}]"
-    psnr = "undefined" if best.psnr.mean is None else f"{best.psnr.mean:.2f} dB"
-    print(f"{prepared.spec.name}/{prepared.path.name}: best {best.name}, PSNR {psnr}{ci} over {result.frames} frames "
-          f"(noise floor {result.noise_floor.psnr.mean or float('nan'):.2f} dB); report: {html}")
+    print(f"{prepared.spec.name}/{prepared.path.name}: {_best_text(result)}; {_floor_text(result)}; report: {html}")
     return 0
+
+
+def _best_text(result) -> str:
+    """The best strategy by mean PSNR, its interval and the effective frames it rests on."""
+    best = max(result.strategies, key=lambda s: -1e300 if s.psnr.mean is None else s.psnr.mean)
+    e = best.psnr
+    if e.mean is None:
+        return f"best {best.name}, PSNR undefined over {result.frames} frames"
+    ci = "" if e.lo is None else f" [{e.lo:.2f}, {e.hi:.2f}]"
+    eff = "" if e.n_eff is None else f", {e.n_eff:.1f} effective"
+    return f"best {best.name}, PSNR {e.mean:.2f} dB{ci} over {result.frames} frames{eff}"
+
+
+def _floor_text(result) -> str:
+    """The noise floor and where a perfect synthesis would sit, or why there is none."""
+    floor, perfect = result.noise_floor.psnr_pooled, result.noise_floor.perfect_psnr
+    if floor.value is None:
+        return f"noise floor undefined ({floor.reason})"
+    text = f"noise floor {floor.value:.2f} dB pooled"
+    return text if perfect.value is None else f"{text}, a perfect synthesis {perfect.value:.2f} dB"

@@ -47,7 +47,8 @@ def run(args: argparse.Namespace) -> int:
     out = OutputDir(args.out or default_out("suites", s.name)).refuse_links(suite.RUNS)
     cache = options.checked_cache(args, out.root)
     result = suite.run_suite(s, out=out, variant=resolve_variant(args.variant), cache=cache, scheduler=args.scheduler,
-                             workers=args.workers, check=gate, quiet=args.quiet)
+                             scheduler_timeout=args.scheduler_timeout, workers=args.workers, check=gate,
+                             quiet=args.quiet)
     print(suite.runs_table(result))
     print(suite.suite_summary(result, out))
     return result.exit_status

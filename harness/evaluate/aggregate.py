@@ -8,7 +8,7 @@ import itertools
 
 import numpy as np
 
-from harness.evaluate.config import METRIC_BOUNDS, REFERENCE, REFERENCE_SOURCE, time_estimate
+from harness.evaluate.config import METRIC_BOUNDS, REFERENCE, REFERENCE_SOURCE, REFERENCE_STRATEGY, time_estimate
 from harness.evaluate.results import (Budget, BudgetShare, FrameScore, NoiseCorrected, NoiseFloor, PixelComparison,
                                       RegionResult, SecondNode, StrategyResult)
 from harness.evaluate.scoring import ScoredFrame, pooled_psnr
@@ -17,6 +17,7 @@ from harness.score.metrics import Value
 from harness.score.regions import CLASSES, REGIONS, SPLIT, VIEW_DEPENDENT
 from harness.score.stats import Comparison, Estimate, mean_ci, paired
 from ibr.merge import SOURCES
+from ibr.strategies import get as get_strategy
 
 
 def _region_result(k: int, frames: tuple[FrameScore, ...]) -> RegionResult:
@@ -97,14 +98,15 @@ def _second_node(frames: tuple[FrameScore, ...]) -> SecondNode | None:
                       psnr_nearest_alone=pooled_psnr(sum(e.sq_error_other for e in errs), n, why))
 
 
-def _strategy_result(name: str, source: str, frames: tuple[FrameScore, ...], noise: NoiseFloor) -> StrategyResult:
+def _strategy_result(name: str, source: str, digest: str, frames: tuple[FrameScore, ...],
+                     noise: NoiseFloor) -> StrategyResult:
     """``name``'s frames, their means with 95% intervals, and its pooled, per-region and budget scores."""
     def ci(attr: str) -> Estimate:
         return mean_ci([getattr(f, attr).value for f in frames], bounds=METRIC_BOUNDS[attr])
 
     regions = tuple(_region_result(k, frames) for k in range(len(REGIONS)))
-    return StrategyResult(name=name, source=source, frames=frames, psnr=ci("psnr"), ssim=ci("ssim"),
-                          flip=ci("flip"), tear_coverage=ci("tear_coverage"),
+    return StrategyResult(name=name, source=source, source_digest=digest, frames=frames, psnr=ci("psnr"),
+                          ssim=ci("ssim"), flip=ci("flip"), tear_coverage=ci("tear_coverage"),
                           ms_per_frame=time_estimate([f.ms_total for f in frames]),
                           ms_synthesis=time_estimate([f.ms_synthesis for f in frames]),
                           psnr_pooled=pooled_psnr(sum(f.sq_error for f in frames), sum(f.pixels for f in frames),
@@ -123,8 +125,9 @@ def strategy_results(strategies: tuple[str, ...], scored: tuple[ScoredFrame, ...
                                          ms_synthesis=float(t[j, 0]), ms_total=float(t[j, 1]))
                      for f, t in zip(scored, ms))
 
-    rows = [(s, SOURCES[s]) for s in strategies] + [(REFERENCE, REFERENCE_SOURCE)]
-    return tuple(_strategy_result(name, source, timed(j), noise) for j, (name, source) in enumerate(rows))
+    rows = ([(s, SOURCES[s], get_strategy(s).digest) for s in strategies]
+            + [(REFERENCE, REFERENCE_SOURCE, get_strategy(REFERENCE_STRATEGY).digest)])
+    return tuple(_strategy_result(*row, timed(j), noise) for j, row in enumerate(rows))
 
 
 def comparisons(results: tuple[StrategyResult, ...], *, margin: float) -> tuple[Comparison, ...]:

@@ -196,6 +196,9 @@ class StrategyResult:
     """Scores where the second node supplied colour; None for a strategy drawing one node."""
     noise_corrected: NoiseCorrected | None = None
     """PSNR against the clean image (the truth less its Monte Carlo noise); None without a noise floor."""
+    source_digest: str | None = None
+    """sha256 of the code that ran (`ibr.strategies.Strategy.digest`; the reference row's: its strategy's); None
+    for a result made without the registry."""
 
 
 @dataclass(frozen=True)

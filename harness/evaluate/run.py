@@ -32,6 +32,7 @@ from harness.evaluate.error_bounds import node_error_bounds
 from harness.evaluate.nodes import node_summary
 from harness.evaluate.results import NoiseFloor, Provenance, RunResult, StrategyImages, Strip
 from harness.evaluate.scoring import FrameSynthesis, Scorer, ScoredFrame, frame_nodes, score_frame, score_job
+from harness.processes import safe_points
 from harness.render.cache import Cache, Expect, cache_key, node_digest
 from harness.render.meshes import cached_triangulate
 from harness.render.mitsuba import Frame, render_node, render_truth, scene_hash, truth_slot
@@ -77,9 +78,9 @@ class _Run:
     images: FrameWriter | None = None
     """Writes every frame's images as it is synthesized (``--save-images``); None writes none."""
 
-    def bar(self, items, desc: str, unit: str) -> tqdm:
-        """``items`` with this run's progress bar."""
-        return tqdm(items, desc=desc, unit=unit, disable=self.quiet)
+    def bar(self, items, desc: str, unit: str):
+        """``items`` with this run's progress bar, each a safe point for a pending interrupt."""
+        return safe_points(tqdm(items, desc=desc, unit=unit, disable=self.quiet))
 
     def truth(self, camera: Camera, seed: int | None = None) -> Frame:
         """The ground-truth frame of ``camera`` (``seed`` None: the scene's own)."""

@@ -5,6 +5,8 @@ A baseline is the same document without per-frame data; `harness.outputs.gate` c
 Per strategy (``strategies.<name>``), and likewise for the reference rows (``reference.<name>``,
 e.g. ``nearest_node``: the nearest node alone with gap fill, which the gate never checks):
 
+- ``source`` (a citation) and ``source_digest``: sha256 of the code that ran (`ibr.strategies.Strategy.digest`:
+  a plugin's file, a built-in's GLSL and functions; the reference row's, its strategy's);
 - ``psnr`` (mean of per-frame PSNRs, with ``psnr_ci95`` and ``psnr_n_eff``, the effective number of
   independent frames the interval rests on: `harness.score.stats.mean_ci`), ``psnr_pooled`` (PSNR of the
   MSE pooled over every pixel of every frame), ``ssim``, ``flip``, ``tear_coverage``, times;
@@ -50,6 +52,7 @@ from harness.score.regions import REGIONS
 from harness.score.stats import Estimate
 from ibr.camera import Camera
 from ibr.atomic import write_text_atomic
+from ibr.files import TEXT_LIMIT, read_text
 
 FORMAT = 1
 _FRAME_FIELDS = ("psnr", "ssim", "flip", "tear_coverage", "psnr_geometry", "ssim_geometry", "flip_geometry")
@@ -156,6 +159,7 @@ def _strategy_doc(s: StrategyResult, render_ms: float | None, cameras: tuple[Cam
     """A strategy's entry of ``strategies`` (``render_ms``: Mitsuba's mean time per frame, for the ratio;
     ``cameras``: each frame's, or none)."""
     d: dict = {"source": s.source}
+    d["source_digest"] = s.source_digest
     for key in ("psnr", "ssim", "flip", "tear_coverage"):
         _put_estimate(d, key, getattr(s, key))
     _put_estimate(d, "ms_per_frame", s.ms_per_frame, ci=False)
@@ -244,10 +248,11 @@ def write_json(path: Path, doc: dict) -> None:
 
 
 def read_json(path: Path, what: str = "baseline") -> dict:
-    """A metrics or baseline document; UserError naming the file when unreadable."""
+    """A metrics or baseline document; UserError naming the file when unreadable or not a regular file of at most
+    `ibr.files.TEXT_LIMIT` bytes."""
     path = Path(path)
     try:
-        doc = json.loads(path.read_text())
+        doc = json.loads(read_text(path, what=what, limit=TEXT_LIMIT, error=UserError))
     except FileNotFoundError:
         committed = COMMITTED_BASELINES / path.name
         hint = f" (the committed baseline of that name is {committed})" if committed.is_file() else ""

@@ -18,8 +18,9 @@ from dataclasses import replace
 from pathlib import Path
 
 from harness.errors import UserError
-from harness.scene.spec import SceneSpec, load_scene, parse_scene
+from harness.scene.spec import SceneSpec, load_scene, parse_scene, read_toml
 from ibr.atomic import write_text_atomic
+from ibr.files import TEXT_LIMIT, read_text
 
 _HEADER = re.compile(r"^\s*(\[\[?)\s*([A-Za-z0-9_\-.\"' ]+?)\s*\]\]?\s*(#.*)?$")
 """A table header line: ``[name]`` or ``[[name]]``, optionally followed by a comment."""
@@ -30,11 +31,8 @@ _MITSUBA = re.compile(r"^(\s*mitsuba\s*=\s*)(\"(?:[^\"\\]|\\.)*\"|'[^']*')(.*)$"
 def load_for_placement(name_or_path: str | Path) -> SceneSpec:
     """A built-in scene or scene TOML, which may have no ``[[node]]`` yet (then ``nodes`` is empty)."""
     p = Path(name_or_path)
-    if p.suffix == ".toml" and p.is_file():
-        try:
-            data = tomllib.loads(p.read_text())
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError):
-            return load_scene(p)  # its message names the problem
+    if p.suffix == ".toml":
+        data = read_toml(p, "scene file")
         if isinstance(data, dict) and data.get("node", None) in (None, []):
             # a scene to place nodes for needs none: parse it with a stand-in node, then drop it
             return replace(parse_scene({**data, "node": [{"center": [0.0, 0.0, 0.0]}]}, p), nodes=())
@@ -92,7 +90,7 @@ def _rewrite_mitsuba(lines: list[str], value: str) -> list[str]:
 def placed_text(spec: SceneSpec, centers, out: Path, comment: str) -> str:
     """The text of ``spec``'s TOML with ``centers`` as its nodes, for a file at ``out`` (module docstring)."""
     source = Path(spec.source)
-    text = source.read_text()
+    text = read_text(source, what="scene file", limit=TEXT_LIMIT, error=UserError)
     lines = text.splitlines(keepends=True)
     if lines and not lines[-1].endswith("\n"):
         lines[-1] += "\n"

@@ -12,9 +12,10 @@ cache:
   `render_truth` (cache off), so its images are a local render's, bit for bit.
 - The scene's files (XML, includes, meshes, textures: `harness.scene.files`) travel as bytes, once per
   scene hash (`SceneBundle`, the result of a `scene_task` every render task of that hash depends on, so
-  each worker fetches it once). A worker unpacks them into a private temporary folder, checks that
-  they hash to the scene hash, and keeps the loaded scene for the hash's later tasks (`harness.render.mitsuba`
-  loads a scene once per process and hash). Workers need no shared file system.
+  each worker fetches it once); XML files that name a file by an absolute path travel in a portable form
+  that names it relative, which hashes the same. A worker unpacks them into a private temporary folder,
+  checks that they hash to the scene hash, and keeps the loaded scene for the hash's later tasks
+  (`harness.render.mitsuba` loads a scene once per process and hash). Workers need no shared file system.
 - This process checks each image as it checks a fresh render of its own (`harness.render.mitsuba.store_render`)
   and writes it to the cache atomically as it arrives (`distributed.as_completed`), so a run cut
   short keeps what was finished.
@@ -38,6 +39,7 @@ import contextlib
 import ctypes
 import json
 import logging
+import math
 import os
 import shutil
 import signal
@@ -69,7 +71,9 @@ SCHEDULER_ENV = "IBR_HARNESS_SCHEDULER"
 LOCAL = "local"
 """The address that starts a `distributed.LocalCluster` on this machine for the command."""
 CONNECT_TIMEOUT_S = 10.0
-"""How long to try to reach a scheduler before giving up."""
+"""Default of ``--scheduler-timeout``: how long reaching a scheduler (its handshake included) may take."""
+SCHEDULER_TIMEOUT_ENV = "IBR_HARNESS_SCHEDULER_TIMEOUT"
+"""The environment variable for ``--scheduler-timeout`` (the option wins over it)."""
 PROBE_S = 3.0
 """How long a render that failed as cancelled waits for the scheduler to answer before calling it lost."""
 WORKER_WAIT_S = 30.0
@@ -138,14 +142,16 @@ class SceneBundle:
 
 
 def bundle(spec: SceneSpec) -> SceneBundle:
-    """The files of ``spec``'s Mitsuba scene, named relative to the folder that holds them all."""
+    """The files of ``spec``'s Mitsuba scene, named relative to the folder that holds them all; its XML files in
+    their portable form (`harness.scene.files.SceneFiles.portable`: a file named by an absolute path is named
+    relative instead, so the worker loads the copy that travelled)."""
     from harness.scene.files import content_hash, scene_files
 
     files = scene_files(Path(spec.mitsuba))
     root = Path(os.path.commonpath([p.parent for p in files.all()]))
     name = lambda p: p.relative_to(root).as_posix()  # noqa: E731
     return SceneBundle(scene_hash=content_hash(files), xml=name(files.xml),
-                       files=tuple((name(p), p.read_bytes()) for p in files.all()))
+                       files=tuple((name(p), files.read(p)) for p in files.all()))
 
 
 @dataclass(frozen=True)
@@ -260,8 +266,7 @@ def unpack(b: SceneBundle) -> Path:
         got = content_hash(scene_files(xml))
         if got != b.scene_hash:
             raise UserError(f"the scene's files unpacked on Dask worker {_here()} hash to {got[:12]}..., not "
-                            f"{b.scene_hash[:12]}...: the scene names a file by an absolute path, which is another "
-                            "file there; name it relative to the scene file")
+                            f"{b.scene_hash[:12]}...; run the same ibr-harness version there")
         _UNPACKED[b.scene_hash] = xml
     return _UNPACKED[b.scene_hash]
 
@@ -427,27 +432,46 @@ def scheduler_address(option: str | None) -> str | None:
     return option or os.environ.get(SCHEDULER_ENV) or None
 
 
+def connect_timeout(option: str | float | None) -> float:
+    """``--scheduler-timeout``, else ``$IBR_HARNESS_SCHEDULER_TIMEOUT``, else `CONNECT_TIMEOUT_S`: seconds, positive
+    and finite (UserError otherwise)."""
+    where, given = "--scheduler-timeout", option
+    if given is None:
+        where, given = f"${SCHEDULER_TIMEOUT_ENV}", os.environ.get(SCHEDULER_TIMEOUT_ENV) or None
+    if given is None:
+        return CONNECT_TIMEOUT_S
+    try:
+        seconds = float(given)
+    except ValueError:
+        seconds = math.nan
+    if not (math.isfinite(seconds) and seconds > 0):
+        raise UserError(f"{where} is {given!r}, not a number of seconds > 0; give one such as {CONNECT_TIMEOUT_S:g}")
+    return seconds
+
+
 def local_workers() -> int:
     """Workers of a local cluster: one per two cores (Mitsuba renders each image on several)."""
     return max(1, (os.cpu_count() or 1) // 2)
 
 
 @contextlib.contextmanager
-def session(option: str | None, *, variant: str, cache: Cache, quiet: bool = False) -> Iterator[Session]:
-    """The `Session` a command renders through: on the scheduler `scheduler_address` names (its workers
-    checked by `check_workers`), else in this process. A disabled cache becomes a temporary one on a
-    cluster (the images must reach the command somehow), removed when this process ends."""
+def session(option: str | None, *, variant: str, cache: Cache, quiet: bool = False,
+            scheduler_timeout: float | None = None) -> Iterator[Session]:
+    """The `Session` a command renders through: on the scheduler `scheduler_address` names (reached within
+    `connect_timeout` of ``scheduler_timeout``; its workers checked by `check_workers`), else in this process.
+    A disabled cache becomes a temporary one on a cluster (the images must reach the command somehow), removed
+    when this process ends."""
     address = scheduler_address(option)
     if address is None:
         yield Session(cache)
         return
-    with _quiet_dask(), _client(address) as client:
+    with _quiet_dask(), _client(address, connect_timeout(scheduler_timeout)) as client:
         check_workers(client, variant, address)
         yield Session(_usable(cache), client, address=address, variant=variant, quiet=quiet)
 
 
 def prefetch(option: str | None, jobs: Callable[[], Sequence[Job]], *, variant: str, cache: Cache,
-             quiet: bool = False) -> Cache:
+             quiet: bool = False, scheduler_timeout: float | None = None) -> Cache:
     """Render ``jobs()`` on the scheduler ``option`` names (`session`); returns the cache the command then
     reads them from. No scheduler: nothing happens (``jobs`` is not called) and ``cache`` is returned; nothing
     missing from the cache: the scheduler is not even contacted."""
@@ -455,23 +479,23 @@ def prefetch(option: str | None, jobs: Callable[[], Sequence[Job]], *, variant: 
         return cache
     cache, planned = _usable(cache), jobs()
     if _pending(planned, variant, cache):
-        with session(option, variant=variant, cache=cache, quiet=quiet) as s:
+        with session(option, variant=variant, cache=cache, quiet=quiet, scheduler_timeout=scheduler_timeout) as s:
             s.prefetch(planned)
     return cache
 
 
 def prefetch_render(option: str | None, spec: SceneSpec, faces, paths: Sequence[PathSpec], *, variant: str,
-                    cache: Cache, quiet: bool = False) -> Cache:
+                    cache: Cache, quiet: bool = False, scheduler_timeout: float | None = None) -> Cache:
     """`prefetch` for ``ibr-harness render``: the nodes' ``faces`` and every frame of ``paths``."""
     return prefetch(option, lambda: [*node_jobs(spec, faces), *(j for p in paths for j in truth_jobs(spec, p.cameras()))],
-                    variant=variant, cache=cache, quiet=quiet)
+                    variant=variant, cache=cache, quiet=quiet, scheduler_timeout=scheduler_timeout)
 
 
 def prefetch_run(option: str | None, spec: SceneSpec, path: PathSpec, *, noise_frames: int, variant: str,
-                 cache: Cache, quiet: bool = False) -> Cache:
+                 cache: Cache, quiet: bool = False, scheduler_timeout: float | None = None) -> Cache:
     """`prefetch` for an evaluation of ``path`` (`harness.render.plan.run_plan`)."""
     return prefetch(option, lambda: plan_jobs(spec, run_plan(spec, path, noise_frames=noise_frames, variant=variant)),
-                    variant=variant, cache=cache, quiet=quiet)
+                    variant=variant, cache=cache, quiet=quiet, scheduler_timeout=scheduler_timeout)
 
 
 @contextlib.contextmanager
@@ -490,8 +514,49 @@ def _quiet_dask() -> Iterator[None]:
             log.setLevel(level)
 
 
+def _unreachable(address: str, timeout_s: float, reason: str) -> UserError:
+    return UserError(f"cannot reach a Dask scheduler at {address} within {timeout_s:g} s: {reason}; start one with "
+                     f"`dask scheduler` or pass its address (--scheduler, ${SCHEDULER_ENV}; a slow one: "
+                     "--scheduler-timeout)")
+
+
+def _reach(address: str, timeout_s: float) -> None:
+    """UserError unless a Dask scheduler at ``address`` answers within ``timeout_s``.
+
+    `distributed.Client` bounds only the TCP connection: behind a listener that accepts and never answers (an
+    HTTP server too, which waits for a request line) its handshake waits forever, and a malformed address leaves
+    a half-made Client whose ``__del__`` waits and prints a traceback. So a bounded request comes first, on an
+    event loop of its own.
+    """
+    import asyncio
+
+    from distributed.comm import connect
+    from distributed.security import Security
+
+    async def identity():
+        comm = await connect(address, timeout=timeout_s, **Security().get_connection_args("client"))
+        try:
+            await comm.write({"op": "identity", "reply": True})
+            return await comm.read()
+        finally:
+            comm.abort()
+
+    loop = asyncio.new_event_loop()  # closing it does not wait for a host name lookup still running
+    try:
+        found = loop.run_until_complete(asyncio.wait_for(identity(), timeout_s))
+    except Exception as e:  # noqa: BLE001 (a peer that is not a scheduler fails the reply in any way: an HTTP
+        # answer read as a frame length is a MemoryError, a short one a struct.error)
+        reason = " ".join(str(e).split())[:120] or type(e).__name__
+        raise _unreachable(address, timeout_s, "no answer as one" if isinstance(e, TimeoutError) else reason) from None
+    finally:
+        loop.close()
+    kind = found.get("type") if isinstance(found, dict) else None
+    if kind != "Scheduler":
+        raise _unreachable(address, timeout_s, f"what answers there is {'a Dask ' + str(kind) if kind else 'not Dask'}")
+
+
 @contextlib.contextmanager
-def _client(address: str):
+def _client(address: str, timeout_s: float):
     from distributed import Client, LocalCluster
 
     if address == LOCAL:
@@ -499,11 +564,11 @@ def _client(address: str):
                           silence_logs=logging.ERROR) as local, Client(local, set_as_default=False) as client:
             yield client
         return
+    _reach(address, timeout_s)
     try:
-        client = Client(address, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
-    except (OSError, ValueError, TypeError) as e:
-        raise UserError(f"cannot reach the Dask scheduler at {address} ({' '.join(str(e).split())[:120]}); start one "
-                        f"there with `dask scheduler`, or fix --scheduler / ${SCHEDULER_ENV}") from None
+        client = Client(address, timeout=timeout_s, set_as_default=False)
+    except OSError as e:  # gone since it answered; a failed Client closes itself
+        raise _unreachable(address, timeout_s, " ".join(str(e).split())[:120]) from None
     try:
         try:
             client.wait_for_workers(1, timeout=WORKER_WAIT_S)
@@ -544,21 +609,22 @@ def check_workers(client, variant: str, address: str) -> None:
 
 
 @contextlib.contextmanager
-def exported(option: str | None) -> Iterator[None]:
-    """``$IBR_HARNESS_SCHEDULER`` set to ``option`` (when given) for the commands this process starts, then
-    put back."""
-    if option is None:
-        yield
-        return
-    before = os.environ.get(SCHEDULER_ENV)
-    os.environ[SCHEDULER_ENV] = option
+def exported(option: str | None, scheduler_timeout: float | None = None) -> Iterator[None]:
+    """``$IBR_HARNESS_SCHEDULER`` set to ``option`` and ``$IBR_HARNESS_SCHEDULER_TIMEOUT`` to ``scheduler_timeout``
+    (each when given) for the commands this process starts, then put back."""
+    values = {SCHEDULER_ENV: option,
+              SCHEDULER_TIMEOUT_ENV: None if scheduler_timeout is None else repr(scheduler_timeout)}
+    before = {name: os.environ.get(name) for name, value in values.items() if value is not None}
+    for name in before:
+        os.environ[name] = values[name]
     try:
         yield
     finally:
-        if before is None:
-            os.environ.pop(SCHEDULER_ENV, None)
-        else:
-            os.environ[SCHEDULER_ENV] = before
+        for name, value in before.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
 
 
 # ---- a cluster of processes on this machine (tests and benchmarks) ----------------------------

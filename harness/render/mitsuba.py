@@ -22,6 +22,7 @@ from harness.render.cache import Cache, Expect, cache_key
 from harness.errors import UserError
 from harness.scene.files import (SceneFiles, content_hash, load_error_summary, scene_files,
                                warn_float32_precision)
+from harness.scene.meshes import check_meshes
 from harness.scene.spec import PathSpec, SceneSpec
 from ibr.camera import Camera
 from ibr.cubemap import FACE_NAMES, face_camera
@@ -64,15 +65,25 @@ def _unpack(ch: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     return px.color, px.depth, px.hit, px.normal
 
 
+NEGATIVE_COLOUR = -1e-6
+"""Colour below this is negative radiance (a float32 render of a physical scene rounds to no less)."""
+
+
 @jit
 def _defect_counts(color, depth, hit, normal):
     # One pass for every check (each a pixel count): a cached frame is checked at every read.
-    bad = np.zeros(5, np.int64)
+    bad = np.zeros(6, np.int64)
     for y in range(depth.shape[0]):
         for x in range(depth.shape[1]):
             for c in range(color.shape[2]):
                 if not np.isfinite(color[y, x, c]):
                     bad[0] += 1
+                    break
+            for c in range(color.shape[2]):
+                # A box filter averages radiance, which is never negative: only a non-physical scene (a negative
+                # emitter or reflectance) gives it, and the display clips it to black.
+                if color[y, x, c] < NEGATIVE_COLOUR:
+                    bad[5] += 1
                     break
             h, d = hit[y, x], depth[y, x]
             if h != 0 and h != 1:
@@ -89,7 +100,7 @@ def _defect_counts(color, depth, hit, normal):
 
 
 _DEFECTS = (("colour", "NaN or inf"), ("hit", "neither 0 nor 1"), ("depth", "NaN, inf or <= 0 where hit"),
-            ("depth", "not +inf where nothing is hit"), ("normal", "NaN or inf"))
+            ("depth", "not +inf where nothing is hit"), ("normal", "NaN or inf"), ("colour", "negative"))
 """What each of `_defect_counts`' counts counts: the channel and what is wrong with it."""
 
 
@@ -119,7 +130,7 @@ def _require_usable(spec: SceneSpec, what: str, color, depth, hit, normal) -> No
     problem = _defect(color, depth, hit, normal)
     if problem is not None:
         raise UserError(f"{spec.mitsuba}: Mitsuba rendered {what} unusable ({problem}); check the scene's "
-                        "emitters and materials (and shapes, for depth or normals) for NaN/inf values")
+                        "emitters and materials (and shapes, for depth or normals) for NaN/inf or negative values")
 
 
 _FRAME_KEYS = ("eye", "forward", "up", "fov")
@@ -151,7 +162,7 @@ def read_frame(path) -> Frame:
 
 def _scene_files(spec: SceneSpec) -> SceneFiles:
     xml = Path(spec.mitsuba)
-    if not xml.is_file():
+    if not xml.exists():  # anything but a regular file is reported by the walk
         raise UserError(f"Mitsuba scene {xml} does not exist; fix [scene] mitsuba in {spec.source}")
     return scene_files(xml)
 
@@ -218,12 +229,14 @@ def _scene_bounds(scene) -> tuple[np.ndarray, np.ndarray] | None:
 
 
 def loaded_scene(spec: SceneSpec, variant: str) -> LoadedScene:
-    """``spec``'s Mitsuba scene loaded for ``variant``, parsed once per process; UserError if Mitsuba cannot load it
-    or it has no geometry."""
+    """``spec``'s Mitsuba scene loaded for ``variant``, parsed once per process; UserError if a mesh has a face index
+    out of range (`harness.scene.meshes.check_meshes`, before Mitsuba reads it), Mitsuba cannot load it or it has no
+    geometry."""
     mi = _use_variant(variant)
     files = _scene_files(spec)
     key = (content_hash(files), variant)
     if key not in _SCENES:
+        check_meshes(files)  # Mitsuba reads PLY and serialized face indices unchecked
         try:
             scene = mi.load_file(str(spec.mitsuba))
         except Exception as e:  # Mitsuba raises RuntimeError for parse errors, plain Exception elsewhere

@@ -14,7 +14,13 @@ Mitsuba's rules (3.9.1, each checked with ``mi.load_file``; ``tests/harness/scen
   reported missing rather than hashed wrongly.)
 
 Mitsuba falls back to the current directory after these; a scene relying on that renders
-differently depending on where it is run, so a file found only there is reported missing.
+differently depending on where it is run, so a file found only there is reported missing. Every file
+found must be a regular file of at most `ibr.files.XML_LIMIT` (XML) or `ibr.files.DATA_LIMIT` bytes (the
+others), checked before it is read (a FIFO would block, ``/dev/zero`` never ends).
+
+A scene that names a file by an absolute path, or has ``<path>`` folders, has its XML files also in a portable
+form (`SceneFiles.portable`: every file named relative to where Mitsuba looks first), which a copy of the files
+elsewhere (a Dask worker's) loads, and which its hash covers, so the copy hashes as the scene does.
 """
 from __future__ import annotations
 
@@ -29,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from harness.errors import UserError
+from ibr.files import DATA_LIMIT, XML_LIMIT, check_regular
 
 MAX_INCLUDE_DEPTH = 15
 """Deepest chain of ``<include>`` elements accepted (Mitsuba's own limit)."""
@@ -56,10 +63,20 @@ class SceneFiles:
     """XML files pulled in by ``<include>``, at any depth."""
     data: tuple[Path, ...]
     """Files named by plugins (meshes, textures, spectra, ...), in the main or an included file."""
+    portable: tuple[tuple[Path, bytes], ...] = ()
+    """The XML files of a scene that names a file by an absolute path or has ``<path>`` folders, as a copy of
+    its files elsewhere needs them (a Dask worker's: `harness.render.cluster.bundle`): every file named relative
+    to the file that names it, as Mitsuba looks it up first (a plugin's file to the main file, an include to
+    the including one), and no ``<path>``; the other files, and every file of other scenes, as they are."""
 
     def all(self) -> tuple[Path, ...]:
         """The main file, the includes, then the data files."""
         return (self.xml, *self.includes, *self.data)
+
+    def read(self, path: Path) -> bytes:
+        """The content of ``path``, one of `all`: the `portable` one where there is one."""
+        portable = dict(self.portable)
+        return portable[path] if path in portable else path.read_bytes()
 
     def relative(self, path: Path) -> str:
         """``path`` relative to the main file's folder, '/'-separated: the same on every machine."""
@@ -81,8 +98,8 @@ def scene_files(xml: Path) -> SceneFiles:
     walk = _Walk(xml)
     walk.file(xml, (xml.parent,), ())
     roots = (*reversed(walk.path_folders), xml.parent)
-    data = [_find_data(name, source, roots, xml) for name, source in walk.names]
-    files = SceneFiles(xml, tuple(dict.fromkeys(walk.includes)), tuple(dict.fromkeys(data)))
+    data = [_find_data(name, source, roots, xml) for name, source, _ in walk.names]
+    files = SceneFiles(xml, tuple(dict.fromkeys(walk.includes)), tuple(dict.fromkeys(data)), walk.portable(data))
     _WALKS[xml] = (_stamps(files.all()), files)
     return files
 
@@ -113,8 +130,13 @@ class _Walk:
         self.main = main
         self.params: dict[str, str] = {}
         self.includes: list[Path] = []
-        self.names: list[tuple[str, Path]] = []  # (file name after substitution, the XML file naming it)
+        # (file name after substitution, the XML file naming it, the attribute holding it)
+        self.names: list[tuple[str, Path, tuple[ET.Element, str]]] = []
         self.path_folders: list[Path] = []
+        self.trees: dict[Path, ET.Element] = {}  # each XML file's elements, parsed once
+        self.included: list[tuple[Path, Path, tuple[ET.Element, str]]] = []  # (includer, included, attribute)
+        self.paths: list[tuple[Path, ET.Element]] = []  # (XML file, <path> element)
+        self.absolute = False  # whether a file or folder is named by an absolute path
 
     def file(self, path: Path, folders: tuple[Path, ...], stack: tuple[Path, ...]) -> None:
         """Visit every element of ``path``; ``folders`` is where its includes are looked up."""
@@ -124,33 +146,63 @@ class _Walk:
         if len(stack) > MAX_INCLUDE_DEPTH:
             raise UserError(f"{self.main}: includes nest deeper than {MAX_INCLUDE_DEPTH} at "
                             f"{_relative(path, self.main)}; flatten them")
-        try:
-            root = ET.parse(path).getroot()
-        except ET.ParseError as e:  # expat's message holds a position, never the file's text
-            fix = f"fix it or the <include> in {stack[-1]}" if stack else "fix the scene file"
-            raise UserError(f"{path}: not a well-formed XML file ({e}); {fix}") from None
-        for el in root.iter():
+        check_regular(path, what="included XML file" if stack else "Mitsuba scene", limit=XML_LIMIT, error=UserError)
+        if path not in self.trees:
+            try:
+                self.trees[path] = ET.parse(path).getroot()
+            except ET.ParseError as e:  # expat's message holds a position, never the file's text
+                fix = f"fix it or the <include> in {stack[-1]}" if stack else "fix the scene file"
+                raise UserError(f"{path}: not a well-formed XML file ({e}); {fix}") from None
+        for el in self.trees[path].iter():
             attrs = {k: _substitute(v, self.params, path) for k, v in el.attrib.items()}
-            self._element(el.tag, attrs, path, folders, (*stack, path))
+            self._element(el, attrs, path, folders, (*stack, path))
 
-    def _element(self, tag, attrs: dict, path: Path, folders, stack) -> None:
+    def _element(self, el: ET.Element, attrs: dict, path: Path, folders, stack) -> None:
+        tag = el.tag
         if tag == "default" and attrs.get("name"):
             self.params.setdefault(attrs["name"], attrs.get("value", ""))
         elif tag == "include" and "filename" in attrs:
             inc = _find(attrs["filename"], folders)
-            if inc is None or not inc.is_file():
+            if inc is None:
                 raise UserError(f"{path}: included file {attrs['filename']} does not exist in "
                                 f"{', '.join(map(str, folders))}; add it or fix the filename")
             self.includes.append(inc)
+            self.included.append((path, inc, (el, "filename")))
+            self.absolute |= Path(attrs["filename"]).is_absolute()
             self.file(inc, (inc.parent, *folders), stack)
         elif tag == "path" and "value" in attrs:
             folder = _find(attrs["value"], folders)
             if folder is None or not folder.is_dir():
                 raise UserError(f"{path}: <path> folder {attrs['value']} does not exist; add it or fix the value")
             self.path_folders.append(folder)
+            self.paths.append((path, el))
         elif (tag == "string" and attrs.get("name") == "filename" and "value" in attrs) or \
                 (tag == "spectrum" and "filename" in attrs):
-            self.names.append((attrs.get("value") if tag == "string" else attrs["filename"], path))
+            key = "value" if tag == "string" else "filename"
+            self.names.append((attrs[key], path, (el, key)))
+            self.absolute |= Path(attrs[key]).is_absolute()
+
+    def portable(self, data: list[Path]) -> tuple[tuple[Path, bytes], ...]:
+        """`SceneFiles.portable`, given the file each of `names` was found to be."""
+        if not (self.absolute or self.paths):
+            return ()
+        named: dict[Path, list[tuple[tuple[ET.Element, str], str]]] = {}  # XML file -> (attribute, new value)
+        for (_, source, attr), target in zip(self.names, data):
+            named.setdefault(source, []).append((attr, _relative(target, self.main)))
+        for source, inc, attr in self.included:
+            named.setdefault(source, []).append((attr, _relative(inc, source)))
+        for source, el in self.paths:
+            named.setdefault(source, [])
+        out = []
+        for source, values in named.items():
+            root = self.trees[source]
+            for (el, key), value in values:
+                el.set(key, value.replace("$", "\\$"))  # taken as it is, not as a parameter
+            for parent in list(root.iter()):
+                for el in [c for c in parent if c.tag == "path"]:
+                    parent.remove(el)
+            out.append((source, ET.tostring(root, encoding="utf-8")))
+        return tuple(out)
 
 
 def _relative(path: Path, main: Path) -> str:
@@ -188,24 +240,27 @@ def _find(name: str, folders) -> Path | None:
 
 def _find_data(name: str, source: Path, roots, main: Path) -> Path:
     p = _find(name, roots)
-    if p is None or not p.is_file():
+    if p is None:
         where = "" if source == main else \
             f" (named in {source}: Mitsuba looks for it next to the main scene file, not next to the include)"
         raise UserError(f"{main}: referenced file {main.parent / name} does not exist{where}; add it or fix the "
                         "filename")
+    check_regular(p, what="file the scene names", limit=DATA_LIMIT, error=UserError)
     return p
 
 
 def content_hash(files: SceneFiles) -> str:
-    """sha256 over the main file's content and each other file's relative name and content.
+    """sha256 over the main file's content and each other file's relative name and content, the XML files as
+    `SceneFiles.portable` has them: a copy of the scene's files in that form hashes the same wherever it is.
 
     A scene without includes or referenced files hashes to the sha256 of its XML text.
     """
-    h = hashlib.sha256(files.xml.read_bytes())
+    portable = dict(files.portable)
+    h = hashlib.sha256(files.read(files.xml))
     for p in files.all()[1:]:
         name = files.relative(p).encode()
         h.update(b"%d:%s" % (len(name), name))
-        h.update(_digest(p))
+        h.update(hashlib.sha256(portable[p]).digest() if p in portable else _digest(p))
     return h.hexdigest()
 
 

@@ -11,6 +11,7 @@ import math
 import os
 import reprlib
 import tomllib
+import warnings
 from dataclasses import MISSING, dataclass, fields, replace
 from pathlib import Path, PureWindowsPath
 from typing import Any, Callable
@@ -19,8 +20,10 @@ import numpy as np
 
 from harness import REPO_ROOT
 from harness.errors import UserError
+from harness.scene.sensor import UP_WARN_DEG, UpAxisWarning, roll_deg, sensor_up
 from ibr.camera import Camera
 from ibr.errors import InputError
+from ibr.files import TEXT_LIMIT, XML_LIMIT, check_regular, read_text
 
 SCENES_DIR = REPO_ROOT / "scenes"
 INTEGRATORS = ("direct", "path")
@@ -129,6 +132,9 @@ class SceneSpec:
     """Node (cube map) centres, in order; node k is ``nodes/<k>.exr``."""
     paths: tuple[PathSpec, ...]
     """Camera paths; the first is the default."""
+    up: tuple[float, float, float] = (0.0, 1.0, 0.0)
+    """The scene's up axis, unit length: ``[scene] up``, else its Mitsuba sensor's (`harness.scene.sensor`), else +Y.
+    Path keys without an ``up`` take it."""
 
     def path(self, name: str | None) -> PathSpec:
         """The path called ``name`` (the default path for None)."""
@@ -143,7 +149,7 @@ class SceneSpec:
 
 SCENE_FILE_KEYS = ("scene", "render", "node", "path")
 """The tables of a scene TOML."""
-SCENE_KEYS = ("mitsuba",)
+SCENE_KEYS = ("mitsuba", "up")
 """Keys of ``[scene]``."""
 NODE_KEYS = ("center",)
 """Keys of each ``[[node]]``."""
@@ -204,11 +210,14 @@ def load_scene(name_or_path: str | Path) -> SceneSpec:
 
 
 def read_toml(p: Path, what: str) -> dict:
-    """The TOML document in ``p`` (``what`` it is, for the message); UserError if it is missing or malformed."""
-    if not p.is_file():
-        raise UserError(f"{what} {p} does not exist; check the path")
+    """The TOML document in ``p`` (``what`` it is, for the message); UserError if it is missing, unreadable,
+    malformed or not a regular file of at most `ibr.files.TEXT_LIMIT` bytes."""
     try:
-        return tomllib.loads(p.read_text())
+        return tomllib.loads(read_text(p, what=what, limit=TEXT_LIMIT, error=UserError))
+    except FileNotFoundError:
+        raise UserError(f"{what} {p} does not exist; check the path") from None
+    except OSError as e:
+        raise UserError(f"{what} {p} cannot be read ({e.strerror}); check the path and its permissions") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise UserError(f"{p}: malformed TOML ({e}); fix the syntax") from None
 
@@ -344,6 +353,7 @@ def parse_scene(data: dict, source: Path) -> SceneSpec:
     if "scene" not in data:
         raise UserError(f'{where}: needs a [scene] table with mitsuba = "file.xml"')
     xml = _parse_mitsuba(data["scene"], source, where)
+    up = _scene_up(data["scene"], xml, where)
     render = _parse_render(data.get("render", {}), where)
     nodes = _parse_nodes(data.get("node", []), where)
     tables = toml_tables(data.get("path", []), f"{where}: path", "[[path]] with name, frames and keys")
@@ -351,14 +361,24 @@ def parse_scene(data: dict, source: Path) -> SceneSpec:
         raise UserError(f"{where}: needs at least one [[path]] with name, frames and keys")
     paths: list[PathSpec] = []
     for i, table in enumerate(tables):
-        p = _parse_path(table, i, where)
+        p = _parse_path(table, i, where, up)
         # Path names become truth/<name> folders, which coincide on case-insensitive file systems.
         same = [q.name for q in paths if q.name.casefold() == p.name.casefold()]
         if same:
             raise UserError(f"{where}: path names {same[0]!r} and {p.name!r} would share a folder "
                             "(names are compared ignoring case); rename one")
         paths.append(p)
-    return SceneSpec(name, source.resolve(), xml, render, nodes, tuple(paths))
+    return SceneSpec(name, source.resolve(), xml, render, nodes, tuple(paths), up)
+
+
+def _scene_up(scene: dict, xml: Path, where: str) -> tuple[float, float, float]:
+    """``[scene] up`` (unit length), else the Mitsuba sensor's up, else +Y."""
+    if "up" in scene:
+        up = np.asarray(toml_vec3(scene["up"], f"{where}: [scene] up"), dtype=np.float64)
+        if not np.linalg.norm(up) > 0:
+            raise UserError(f"{where}: [scene] up must not be zero; give the scene's up axis, e.g. [0, 0, 1]")
+        return tuple(float(x) for x in up / np.linalg.norm(up))
+    return sensor_up(xml) or (0.0, 1.0, 0.0)
 
 
 def _parse_mitsuba(scene: object, source: Path, where: str) -> Path:
@@ -368,8 +388,9 @@ def _parse_mitsuba(scene: object, source: Path, where: str) -> Path:
     if not isinstance(m, str) or not m or _has_control(m):
         raise UserError(f'{where}: [scene] needs mitsuba = "file.xml" (relative to the TOML file), got {_show(m)}')
     xml = (source.parent / m).resolve()
-    if not xml.is_file():
+    if not xml.exists():
         raise UserError(f"{where}: Mitsuba scene {xml} does not exist; fix [scene] mitsuba")
+    check_regular(xml, what="Mitsuba scene", limit=XML_LIMIT, error=UserError)
     return xml
 
 
@@ -388,7 +409,7 @@ def _parse_nodes(v: object, where: str) -> tuple[tuple[float, float, float], ...
     return tuple(toml_vec3(n.get("center"), f"{where}: node {i} center") for i, n in enumerate(nodes))
 
 
-def _parse_path(p: dict, i: int, where: str) -> PathSpec:
+def _parse_path(p: dict, i: int, where: str, up: tuple[float, float, float]) -> PathSpec:
     w = f"{where}: path {i}"
     check_keys(p, PATH_KEYS, w)
     if "name" not in p:
@@ -406,20 +427,21 @@ def _parse_path(p: dict, i: int, where: str) -> PathSpec:
     res = (_int_in(res[0], 1, MAX_RESOLUTION, f"{w}: resolution width"),
            _int_in(res[1], 1, MAX_RESOLUTION, f"{w}: resolution height"))
     example = "keys = [{eye = [...], look_at = [...]}, ...]"
-    keys = tuple(_parse_key(k, j, w, fov, res) for j, k in enumerate(toml_tables(p.get("keys", []), f"{w}: keys",
-                                                                             example)))
+    keys = tuple(_parse_key(k, j, w, fov, res, up) for j, k in enumerate(toml_tables(p.get("keys", []), f"{w}: keys",
+                                                                                 example)))
     if not keys:
         raise UserError(f"{w}: needs {example}")
     _check_turns(keys, w)
+    _warn_far_up(keys, up, w)
     return PathSpec(name, frames, fov, res, keys)
 
 
-def _parse_key(k: dict, j: int, w: str, fov: float, res: tuple[int, int]) -> Key:
+def _parse_key(k: dict, j: int, w: str, fov: float, res: tuple[int, int], up: tuple[float, float, float]) -> Key:
     where = f"{w}: key {j}"
     check_keys(k, KEY_KEYS, where)
     if any(n not in k for n in _KEY_REQUIRED):
         raise UserError(f"{where}: needs {' and '.join(_KEY_REQUIRED)}, like {{eye = [0, 0, 0], look_at = [0, 0, 1]}}")
-    key = Key(**{n: toml_vec3(v, f"{where} {n}") for n, v in k.items()})
+    key = Key(**({"up": up} | {n: toml_vec3(v, f"{where} {n}") for n, v in k.items()}))
     if key.look_at == key.eye:
         raise UserError(f"{where}: look_at is the eye {key.eye}; make it the point the camera faces")
     # The key's own camera: Camera decides which directions and ups it takes (one that overflows
@@ -431,6 +453,17 @@ def _parse_key(k: dict, j: int, w: str, fov: float, res: tuple[int, int]) -> Key
         raise UserError(f"{where} (eye {key.eye}, look_at {key.look_at}, up {key.up}) gives no camera: {e}") \
             from None
     return key
+
+
+def _warn_far_up(keys: tuple[Key, ...], up: tuple[float, float, float], w: str) -> None:
+    """`UpAxisWarning` (once per path) when a key's camera is rolled more than `UP_WARN_DEG` from the scene's up."""
+    for j, k in enumerate(keys):
+        roll = roll_deg(_forward(k), k.up, up)
+        if roll is not None and roll > UP_WARN_DEG:
+            warnings.warn(f"{w}: key {j}'s up {tuple(k.up)} rolls its camera {roll:.0f} degrees from the scene's up "
+                          f"{tuple(round(x, 6) for x in up)}; leave up out to take the scene's, or set [scene] up",
+                          UpAxisWarning, stacklevel=2)
+            return
 
 
 def _check_turns(keys: tuple[Key, ...], w: str) -> None:

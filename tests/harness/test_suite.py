@@ -80,6 +80,21 @@ def test_a_bad_suite_file_names_the_problem(tmp_path, text, message):
         _parse(text, tmp_path)
 
 
+def test_scene_files_of_one_stem_in_two_folders_are_two_runs_with_their_own_names(tmp_path):
+    from tests.harness.scenes import NODES, PATHS, room_xml, write_scene
+
+    for folder in ("a", "b"):
+        write_scene(tmp_path / folder, room_xml(), nodes=NODES, paths=PATHS, name="room")
+    suite = _parse('[[run]]\nscenes = ["a/room.toml", "b/room.toml"]\n', tmp_path)
+    names = [r.name for r in suite.runs]
+    # before: refused as "repeats the run", and the two would have shared a folder and a baseline
+    assert len(names) == 2 and len(set(names)) == 2 and all(n.startswith("room-short-16px-4spp-") for n in names)
+    assert suite.runs[0].scene != suite.runs[1].scene
+    # the same file listed twice is still a repeat
+    with pytest.raises(UserError, match="repeats the run"):
+        _parse('[[run]]\nscenes = ["a/room.toml", "a/room.toml"]\n', tmp_path)
+
+
 def test_a_missing_suite_file_is_an_input_error(tmp_path):
     with pytest.raises(UserError, match="does not exist"):
         load_suite(tmp_path / "none.toml")

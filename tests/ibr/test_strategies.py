@@ -2,6 +2,10 @@
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import re
+import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -9,11 +13,12 @@ import pytest
 
 import ibr
 from ibr import merge, merge_shader, options, strategies
+from ibr.probe import probe
 from ibr.analytic import Box, Sphere, cast_node, smooth_pattern
 from ibr.camera import Camera
 from ibr.errors import InputError
 from ibr.glsl import COVERAGE_REAL
-from ibr.strategies import Strategy
+from ibr.strategies import ContractWarning, Strategy
 from ibr.tolerances import tol
 from ibr.triangulation import triangulate
 from tests.ibr.registry import registry_scope, unregister
@@ -27,6 +32,10 @@ CENTRES = (np.array([-1.2, 0.0, -1.5]), np.array([1.3, 0.2, -1.0]))
 """Two nodes in a closed room with a sphere that each sees from its own side (no sky, no skirts)."""
 
 PASS_GLSL = "void merge_weights(in Sample s[SLOTS], in float zmin, inout float w[SLOTS]) { w[0] = 1.0; }"
+SHARES_GLSL = "void merge_weights(in Sample s[SLOTS], in float zmin, inout float w[SLOTS]) { w[0] = %s; }"
+"""A merge whose first slot takes the share ``%s`` (a GLSL expression) of every real pixel."""
+NAN = "uintBitsToFloat(0x7fc00000u)"
+"""GLSL's quiet NaN, by its bits (a division by zero a compiler may fold to anything)."""
 
 
 @pytest.fixture
@@ -105,6 +114,55 @@ def test_a_strategy_asking_for_impossible_nodes_or_weights_is_an_input_error(gl_
             syn.render(cam, "negative")
 
 
+def _weights_fail(centers, eye, params):
+    raise RuntimeError("no weights here")
+
+
+def _nodes_exit(options):
+    sys.exit(3)
+
+
+def test_a_plugin_function_that_fails_is_an_input_error_naming_its_line_and_ibrs_own_stay_bugs(gl_ctx, scope):
+    nodes = [plane_node((0.0, 0.0, 3.0), RED)]
+    cam = Camera((0.0, 0.0, 2.0), (0.0, 0.3, -1.0), (0.0, 1.0, 0.0), 60.0, 16, 16)
+    ibr.register_strategy(Strategy("fails", "a test", PASS_GLSL, weights=_weights_fail))
+    line = _weights_fail.__code__.co_firstlineno + 1
+    with ibr.Synthesizer(gl_ctx, nodes, [triangulate(nodes[0], method="grid")]) as syn:
+        with pytest.raises(InputError, match=rf"'fails': its weights\(\) raised RuntimeError: no weights here "
+                                             rf"\({re.escape(__file__)}, line {line}\); fix that function"):
+            syn.render(cam, "fails")
+        ibr.register_strategy(Strategy("exits", "a test", PASS_GLSL, nodes=_nodes_exit))
+        line = _nodes_exit.__code__.co_firstlineno + 1
+        with pytest.raises(InputError, match=rf"'exits': its nodes\(\) exited with sys.exit\(3\) "
+                                             rf"\({re.escape(__file__)}, line {line}\)"):
+            syn.render(cam, "exits")
+    # A failure inside ibr's own function is a bug: it keeps its type and traceback.
+    own = Strategy("own", "a test", PASS_GLSL, weights=strategies.inverse_distance_weights)
+    with pytest.raises(ValueError, match="zero-size array") as caught:
+        own.node_weights(np.zeros((0, 3)), np.zeros(3), options.WeightParams())
+    assert not isinstance(caught.value, InputError)
+
+
+def test_every_view_of_a_plugin_strategy_is_held_to_the_glsl_contract(gl_ctx, scope):
+    nodes = [plane_node((0.0, 0.0, 3.0), RED), plane_node((2.0, 0.0, 3.0), GREEN)]
+    cam = Camera((1.0, 0.0, 2.0), (0.0, 0.3, -1.0), (0.0, 1.0, 0.0), 60.0, 16, 16)
+    for name, share in (("nan", NAN), ("negative", "s[0].real ? -0.5 : 0.0"), ("huge", "1e30"), ("fine", "1.0")):
+        ibr.register_strategy(Strategy(name, "a test", SHARES_GLSL % share))
+    with ibr.Synthesizer(gl_ctx, nodes, [triangulate(n, method="grid") for n in nodes]) as syn:
+        with pytest.raises(InputError, match=r"'nan' merges \d+ of 256 pixels in a view of nodes \(0, 1\) to "
+                                             r"non-finite colour or weights; merge_weights must set finite"):
+            syn.render(cam, "nan")
+        with pytest.warns(ContractWarning, match="'negative' merges views to negative shares and shares summing to "
+                                                 "less than 1, outside the GLSL contract"):
+            syn.render(cam, "negative")
+        with pytest.warns(ContractWarning, match="'huge' merges views to shares summing to more than 1,"):
+            assert syn.render(cam, "huge").contributions.max() == pytest.approx(1e30)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", ContractWarning)
+            for name in ("fine", *BUILTINS):
+                syn.render(cam, name)
+
+
 # ---- a plugin's view is what its GLSL says -----------------------------------------------------
 
 def _example_weights(q, stretch, wt, depth, candidate, close, zmin):
@@ -165,7 +223,7 @@ def test_a_plugin_view_is_what_its_glsl_says(gl_ctx, scope, room, plugin):
     np.testing.assert_allclose(view.color[real], colour[real], atol=2e-5)
 
 
-def test_load_plugin_refuses_bad_files_and_leaves_the_registry_as_it_was(tmp_path, scope):
+def test_load_plugin_refuses_bad_files_and_leaves_the_registry_as_it_was(gl_ctx, tmp_path, scope):
     files = {
         "syntax.py": "import ibr\ndef broken(:\n",
         "raises.py": "import ibr\n\nraise RuntimeError('no GPU here')\n",
@@ -175,6 +233,15 @@ def test_load_plugin_refuses_bad_files_and_leaves_the_registry_as_it_was(tmp_pat
         "clash.py": ("import ibr\nG = " + repr(PASS_GLSL) + "\nibr.register_strategy(ibr.Strategy('first_ok', 'x', G))\n"
                      "ibr.register_strategy(ibr.Strategy('mesh_layering', 'x', G))\n"),
         "reserved.py": "import ibr\nibr.register_strategy(ibr.Strategy('nearest_node', 'x', " + repr(PASS_GLSL) + "))\n",
+        "weights.py": ("import ibr\n\ndef weights(centers, eye, params):\n    raise RuntimeError('no weights here')\n"
+                       "ibr.register_strategy(ibr.Strategy('fails', 'x', " + repr(PASS_GLSL) + ", weights=weights))\n"),
+        "nan.py": "import ibr\nibr.register_strategy(ibr.Strategy('nan', 'x', " + repr(SHARES_GLSL % NAN) + "))\n",
+        "takes.py": ("import ibr\nfrom ibr import strategies\ndel strategies._REGISTRY['soft_z']\n"
+                     "ibr.register_strategy(ibr.Strategy('soft_z', 'x', " + repr(PASS_GLSL) + "))\n"),
+        "drops.py": ("import ibr\nfrom ibr import strategies\ndel strategies._REGISTRY['soft_z']\n"
+                     "ibr.register_strategy(ibr.Strategy('fine', 'x', " + repr(PASS_GLSL) + "))\n"),
+        "swaps.py": ("import ibr\nfrom ibr import strategies\n"
+                     "strategies._REGISTRY['soft_z'] = ibr.Strategy('soft_z', 'x', " + repr(PASS_GLSL) + ")\n"),
     }
     for f, text in files.items():
         (tmp_path / f).write_text(text)
@@ -187,10 +254,45 @@ def test_load_plugin_refuses_bad_files_and_leaves_the_registry_as_it_was(tmp_pat
                           (tmp_path / "says.py", r"exited while being imported \(line 2\) \(sys.exit\('done'\)\)"),
                           (tmp_path / "empty.py", "registered no strategy; call ibr.register_strategy"),
                           (tmp_path / "clash.py", "clash.py: a strategy named 'mesh_layering' is already registered"),
-                          (tmp_path / "reserved.py", "'nearest_node' is taken by a row of the harness's own")):
+                          (tmp_path / "reserved.py", "'nearest_node' is taken by a row of the harness's own"),
+                          (tmp_path / "weights.py", r"weights.py, on the load probe: strategy 'fails': "
+                                                    r"its weights\(\) raised RuntimeError: no weights here "
+                                                    r"\(.*weights.py, line 4\)"),
+                          (tmp_path / "nan.py", r"nan.py, on the load probe: strategy 'nan' merges \d+ of \d+ pixels .* to "
+                                                r"non-finite colour or weights"),
+                          (tmp_path / "takes.py", "takes.py: a strategy named 'soft_z' is already registered: the "
+                                                  "built-in .* cannot be replaced or unregistered; pick another name"),
+                          (tmp_path / "drops.py", "drops.py took out or replaced the strategy 'soft_z'"),
+                          (tmp_path / "swaps.py", "swaps.py took out or replaced the strategy 'soft_z'")):
         with pytest.raises(InputError, match=message):
-            ibr.load_plugin(path, reserved=("nearest_node",))
-        assert strategies.names() == before, path.name
+            ibr.load_plugin(path, reserved=("nearest_node",), probe=probe)
+        assert strategies.names() == before and strategies.registered()[:6] == strategies.BUILTINS, path.name
+
+
+@pytest.mark.parametrize("share, fault", [("s[0].real ? -0.5 : 0.0", "negative shares"),
+                                          ("1e30", "shares summing to more than 1")])
+def test_a_plugin_whose_merge_breaks_the_contract_loads_with_a_warning(gl_ctx, tmp_path, scope, share, fault):
+    plugin = tmp_path / "odd.py"
+    plugin.write_text(f"import ibr\nibr.register_strategy(ibr.Strategy('odd', 'x', {SHARES_GLSL % share!r}))\n")
+    with pytest.warns(ContractWarning, match=f"'odd' merges views to {fault}"):
+        assert ibr.load_plugin(plugin, probe=probe) == ("odd",)
+
+
+def test_a_strategys_digest_is_its_plugin_files_or_its_codes(gl_ctx, tmp_path, scope):
+    plugin = tmp_path / "depth_weighted.py"
+    digests = []
+    for power in ("32.0", "16.0"):
+        plugin.write_text(EXAMPLE.read_text().replace("DEPTH_POWER = 32.0", f"DEPTH_POWER = {power}"))
+        with registry_scope():
+            ibr.load_plugin(plugin)
+            digests.append(strategies.get("depth_weighted").digest)
+        assert digests[-1] == hashlib.sha256(plugin.read_bytes()).hexdigest()
+    assert digests[0] != digests[1]
+    builtins = [s.digest for s in strategies.BUILTINS]
+    assert len(set(builtins)) == 6 and all(re.fullmatch("[0-9a-f]{64}", d) for d in builtins)
+    assert builtins == [dataclasses.replace(s, digest="").digest for s in strategies.BUILTINS]  # reproducible
+    mine = ibr.register_strategy(Strategy("mine", "a test", PASS_GLSL, weights=_weights_fail))
+    assert mine.digest != Strategy("mine", "a test", PASS_GLSL).digest
 
 
 def test_registry_scope_removes_only_what_was_registered_inside(scope):

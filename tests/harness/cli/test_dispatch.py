@@ -14,6 +14,7 @@ import pytest
 from harness import REPO_ROOT
 from harness.render.cache import Cache
 from harness.cli import interrupted, main
+from harness.processes import INTERRUPTS
 from ibr.node import read_channels
 from tests.harness.cli_helpers import run_cli
 from tests.harness.scenes import NODES, PATHS, markers_xml, room_xml, write_scene
@@ -230,5 +231,45 @@ def test_a_signal_inside_a_c_callback_is_delivered_again_outside_it():
             time.sleep(5)  # the signal sent again arrives here
     finally:
         signal.signal(signal.SIGTERM, previous)
+    INTERRUPTS.pending = False  # that one was handled (main does this as it returns)
     with pytest.raises(KeyboardInterrupt):
         interrupted(signal.SIGTERM, sys._getframe())
+    INTERRUPTS.pending = False
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")  # the drop this test makes
+def test_an_interrupt_dropped_in_a_callback_stops_the_loop_at_its_next_item():
+    """A KeyboardInterrupt raised inside ``__del__`` (or a weakref callback) is printed and dropped by Python; the
+    handler has recorded it, so the next safe point raises it after all (before: the suite ran on)."""
+    from harness.processes import safe_points
+
+    class DropsIt:
+        def __del__(self):
+            signal.raise_signal(signal.SIGINT)  # the handler raises here, and Python ignores it
+
+    previous = signal.signal(signal.SIGINT, interrupted)
+    seen = []
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            for i in safe_points(range(5)):
+                seen.append(i)
+                if i == 1:
+                    DropsIt()  # collected at once
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        INTERRUPTS.pending = False
+    assert seen == [0, 1]
+
+
+def test_a_second_ctrl_c_ends_the_process_at_once():
+    # The first interrupt is being handled (a long cleanup swallows it here); the second must not wait for it.
+    code = ("import os, signal, time\n"
+            "from harness.cli import interrupted\n"
+            "signal.signal(signal.SIGINT, interrupted)\n"
+            "try:\n    os.kill(os.getpid(), signal.SIGINT); time.sleep(5)\nexcept KeyboardInterrupt:\n    pass\n"
+            "os.kill(os.getpid(), signal.SIGINT)\ntime.sleep(20)\nprint('not reached')\n")
+    t0 = time.monotonic()
+    p = subprocess.run([sys.executable, "-c", code], cwd=REPO_ROOT, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 128 + signal.SIGINT and "not reached" not in p.stdout
+    assert "interrupted again; stopping at once" in p.stderr and "Traceback" not in p.stderr
+    assert time.monotonic() - t0 < 15  # not the 20 s sleep

@@ -28,6 +28,8 @@ def test_run_writes_metrics_and_reports(tmp_path, capsys, mitsuba_variant, rende
     assert list(doc["strategies"]) == ["mesh_layering", "positional_weighted"]
     assert doc["variant"] == mitsuba_variant and doc["frames"] == 4
     assert (out / "report.html").stat().st_size > 10_000 and "report.html" in (out / "report.md").read_text()
+    # the summary line: interval, effective frames, the floor and where a perfect synthesis sits
+    assert "effective" in stdout and "noise floor" in stdout and "a perfect synthesis" in stdout
     # The one-line summary: best strategy, its PSNR and interval, where the report is.
     line = stdout.strip().splitlines()[-1]
     assert "best" in line and "dB" in line and str(out / "report.html") in line
@@ -115,3 +117,18 @@ def test_run_started_elsewhere_writes_under_that_folder(tmp_path, mitsuba_varian
     assert str(out / "report.html") in proc.stdout
     assert any((tmp_path / "xdg" / "ibr-harness").rglob("*.exr"))  # the renders went to $XDG_CACHE_HOME
     assert [p.name for p in work.iterdir()] == ["reports"]
+
+
+def test_summary_says_why_the_noise_floor_is_undefined():
+    from types import SimpleNamespace
+
+    from harness.cli.run import _floor_text
+    from harness.evaluate.results import NoiseFloor
+    from harness.score.metrics import Value
+    from harness.score.stats import mean_ci
+
+    # a noise floor whose two renders came out identical (a noise-free scene): no number, the reason instead
+    floor = NoiseFloor(psnr=mean_ci([]), ssim=mean_ci([]), flip=mean_ci([]), frames=(0,),
+                       psnr_pooled=Value(None, "identical images (PSNR is +inf)"), mse_pooled=0.0)
+    text = _floor_text(SimpleNamespace(noise_floor=floor))
+    assert text == "noise floor undefined (identical images (PSNR is +inf))" and "nan" not in text

@@ -262,6 +262,20 @@ def test_a_render_with_a_nan_light_raises_and_stores_nothing(light, tmp_path, mi
     assert cache.entries() == [] and cache.temp_files() == []
 
 
+@pytest.mark.slow
+def test_a_negative_light_is_non_physical_and_refused(tmp_path, mitsuba_variant):
+    # Mitsuba renders negative radiance as it is; the display would clip it to black and score "identical images"
+    light = ('<shape type="sphere"><point name="center" value="0.1, 0.2, 2.5"/><float name="radius" value="0.5"/>'
+             '<emitter type="area"><rgb name="radiance" value="-1, 0.5, 0.5"/></emitter></shape>')
+    ball = f'<shape type="sphere"><point name="center" value="1.5, 0.2, -1.5"/><float name="radius" value="0.3"/>{_DIFFUSE}</shape>'
+    spec = load_scene(write_scene(tmp_path / "scene", ball + light, nodes=[C], face_resolution=16))
+    cache = Cache(tmp_path / "cache")
+    cam = Camera(C, (0.0, 0.0, 1.0), (0, 1, 0), 60.0, 20, 12)
+    with pytest.raises(UserError, match=r"truth frame .* unusable \(colour is negative at .*negative values"):
+        render_truth(spec, cam, variant=mitsuba_variant, cache=cache)
+    assert cache.entries() == []
+
+
 # ---- spp as rendered ----------------------------------------------------------------------
 
 @pytest.mark.slow

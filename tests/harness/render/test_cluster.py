@@ -3,11 +3,15 @@ in this process (pixel-identical files), a worker killed mid-task, a scheduler t
 checks around them."""
 from __future__ import annotations
 
+import contextlib
+import http.server
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -18,6 +22,7 @@ from distributed.diagnostics.plugin import SchedulerPlugin
 
 from harness.render import cluster
 from harness.render.cache import Cache
+from harness.render.mitsuba import scene_hash
 from harness.render.plan import run_plan
 from harness.errors import UserError
 from harness.scene.files import content_hash, scene_files
@@ -182,17 +187,80 @@ def test_a_lost_scheduler_is_one_line_exit_2_and_the_cache_keeps_what_was_finish
         assert all(np.array_equal(channels[c], w_channels[c]) for c in w_channels)
 
 
-def test_an_unreachable_scheduler_is_one_line_exit_2(mitsuba_variant, tmp_path, capsys, monkeypatch):
-    import socket
-
-    monkeypatch.setattr(cluster, "CONNECT_TIMEOUT_S", 2.0)  # nothing will answer: do not wait for it long
-
+def test_an_unreachable_scheduler_is_one_line_exit_2(mitsuba_variant, tmp_path, capsys):
     with socket.socket() as s:  # a port nothing listens on
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     rc, _, err = run_cli(capsys, "render", "torus", "--path", "short", "--scheduler", f"tcp://127.0.0.1:{port}",
-                         "--no-cache", "--out", tmp_path / "out")
-    assert rc == 2 and len(err.strip().splitlines()) == 1 and "cannot reach the Dask scheduler" in err, err
+                         "--scheduler-timeout", "2", "--no-cache", "--out", tmp_path / "out")
+    assert rc == 2 and len(err.strip().splitlines()) == 1 and "cannot reach a Dask scheduler" in err, err
+    assert not (tmp_path / "out").exists()
+
+
+@contextlib.contextmanager
+def _not_a_scheduler(kind: str):
+    """An address where no Dask scheduler answers: a listener that accepts and says nothing, an HTTP server
+    (each in a thread of this process), or an address that is no address."""
+    if kind == "garbage":
+        yield "tcp://127.0.0.1:notaport"
+        return
+    if kind == "http":
+        server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), http.server.BaseHTTPRequestHandler)
+        threading.Thread(target=server.serve_forever, daemon=True).start()
+        try:
+            yield f"tcp://127.0.0.1:{server.server_address[1]}"
+        finally:
+            server.shutdown()
+            server.server_close()
+        return
+    with socket.socket() as listener:
+        listener.bind(("127.0.0.1", 0))
+        listener.listen()
+        held: list[socket.socket] = []  # accepted and kept open, never read or written
+        accepting = threading.Thread(target=_accept_forever, args=(listener, held))
+        accepting.start()
+        try:
+            yield f"tcp://127.0.0.1:{listener.getsockname()[1]}"
+        finally:
+            listener.shutdown(socket.SHUT_RDWR)  # wakes the accept
+            accepting.join()
+            for conn in held:
+                conn.close()
+
+
+def _accept_forever(listener: socket.socket, held: list) -> None:
+    with contextlib.suppress(OSError):  # the listener was shut down
+        while True:
+            held.append(listener.accept()[0])
+
+
+SCHEDULER_TIMEOUT_S = 2
+"""The --scheduler-timeout of the tests of addresses where no scheduler answers."""
+
+
+@pytest.mark.parametrize("kind", ["silent", "http", "garbage"])
+def test_an_address_that_is_no_scheduler_is_one_line_exit_2_within_the_timeout(kind, tmp_path):
+    with _not_a_scheduler(kind) as address:
+        argv = [sys.executable, "-m", "harness.cli", "render", "torus", "--path", "short", "--no-cache", "--out",
+                str(tmp_path / "out"), "--scheduler", address, "--scheduler-timeout", str(SCHEDULER_TIMEOUT_S)]
+        t0 = time.monotonic()
+        # Interpreter start and the scene's checks take a few seconds of the bound; without one it hung.
+        run = subprocess.run(argv, capture_output=True, text=True, timeout=SCHEDULER_TIMEOUT_S + 10)
+    assert time.monotonic() - t0 < SCHEDULER_TIMEOUT_S + 10
+    err = run.stderr
+    assert run.returncode == 2 and len(err.strip().splitlines()) == 1, err
+    assert f"cannot reach a Dask scheduler at {address} within {SCHEDULER_TIMEOUT_S} s" in err, err
+    assert "Traceback" not in err and "Exception ignored" not in err
+
+
+@pytest.mark.parametrize("value", ["0", "-1", "inf", "nan", "abc"])
+def test_a_scheduler_timeout_that_is_no_positive_number_of_seconds_is_one_line_exit_2(value, tmp_path, capsys,
+                                                                                      monkeypatch):
+    rc, _, err = run_cli(capsys, "render", "torus", "--scheduler-timeout", value, "--out", tmp_path / "out")
+    assert rc == 2 and len(err.strip().splitlines()) == 1 and f"--scheduler-timeout is {value!r}" in err, err
+    monkeypatch.setenv(cluster.SCHEDULER_TIMEOUT_ENV, value)
+    rc, _, err = run_cli(capsys, "render", "torus", "--out", tmp_path / "out")
+    assert rc == 2 and f"${cluster.SCHEDULER_TIMEOUT_ENV} is {value!r}" in err, err
     assert not (tmp_path / "out").exists()
 
 
@@ -278,3 +346,42 @@ def test_a_bundle_that_does_not_hash_to_its_scene_is_refused():
         cluster.unpack(replace(b, files=tampered, scene_hash="0" * 64))
     with pytest.raises(UserError, match="outside its folder"):
         cluster.unpack(replace(b, files=(("../torus.xml", b""),), scene_hash="1" * 64))
+
+
+@pytest.fixture(scope="module")
+def absolute_scene(scene, tmp_path_factory) -> Path:
+    """`scene` with its XML in a folder of its own, naming the torus mesh (kept in another) by an absolute path."""
+    meshes, folder = tmp_path_factory.mktemp("meshes"), tmp_path_factory.mktemp("absolute")
+    (meshes / "torus.ply").write_bytes((SCENES_DIR / "torus.ply").read_bytes())
+    xml = (SCENES_DIR / "torus.xml").read_text()
+    assert xml.count('value="torus.ply"') == 1
+    (folder / "torus.xml").write_text(xml.replace('value="torus.ply"', f'value="{meshes / "torus.ply"}"'))
+    toml = folder / "small_torus.toml"
+    toml.write_text(scene.read_text().replace(str(SCENES_DIR / "torus.xml"), str(folder / "torus.xml")))
+    return toml
+
+
+def test_a_scene_naming_a_file_by_an_absolute_path_unpacks_elsewhere_to_the_same_scene(absolute_scene):
+    spec = load_scene(absolute_scene)
+    b = cluster.bundle(spec)
+    xml = cluster.unpack(b)
+    unpacked = scene_files(xml)
+    assert unpacked.data[0].is_relative_to(xml.parents[1]) and unpacked.data[0] != scene_files(spec.mitsuba).data[0]
+    assert unpacked.data[0].read_bytes() == (SCENES_DIR / "torus.ply").read_bytes()
+    assert not unpacked.portable  # nothing named by an absolute path is left
+    assert content_hash(unpacked) == b.scene_hash == scene_hash(spec)
+
+
+def test_a_scene_naming_a_file_by_an_absolute_path_renders_on_the_cluster_as_here(absolute_scene, workers, tmp_path,
+                                                                                   monkeypatch):
+    from distributed import Client
+
+    monkeypatch.delenv(cluster.SCHEDULER_ENV, raising=False)
+    assert _render(absolute_scene, tmp_path / "here") == 0
+    assert _render(absolute_scene, tmp_path / "cluster", "--scheduler", workers.address) == 0
+    assert _assert_identical(tmp_path / "cluster" / "out", tmp_path / "here" / "out") == 2 + 24
+    # Each worker's copy of the files hashes to the scene's hash here, and is the scene it loaded.
+    h = scene_hash(load_scene(absolute_scene))
+    with Client(workers.address, set_as_default=False) as c:
+        state = c.run(_worker_state)
+    assert [h in unpacked and h in loaded for unpacked, loaded in state.values()] == [True, True]

@@ -1,9 +1,12 @@
-"""Scene files: everything Mitsuba loads is hashed, load errors do not echo files, path eyes, precision."""
+"""Scene files: everything Mitsuba loads is hashed, load errors do not echo files, path eyes, precision; inputs
+that are not regular files are refused unopened, and mesh face indices are checked before Mitsuba reads them."""
 from __future__ import annotations
 
 import os
 import shutil
+import struct
 import warnings
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -11,9 +14,11 @@ import pytest
 
 from harness.errors import UserError
 from harness.render.mitsuba import NEAR_CLIP_REL, scene_hash, validate_path
-from harness.scene.files import FLOAT32_SPACING_REL, PrecisionWarning
+from harness.scene.files import FLOAT32_SPACING_REL, PrecisionWarning, scene_files
 from harness.scene.builtin import _torus_ply
+from harness.scene.meshes import check_meshes
 from harness.scene.spec import load_scene
+from tests.harness.cli_helpers import run_cli
 from tests.harness.scenes import referenced_files, room_xml, scene_bounds, write_scene
 
 SECRET = "SECRET-CONTENT-1234"
@@ -218,3 +223,215 @@ def test_precision_warning_for_a_scene_far_from_the_origin(tmp_path, mitsuba_var
 def test_precision_threshold_is_the_near_clip_fraction():
     # A float32 spacing above the near clip breaks the geometry pass: the two must move together.
     assert FLOAT32_SPACING_REL == NEAR_CLIP_REL
+
+
+# ---- inputs that are not regular files ---------------------------------------------------------
+
+def fifo(path: Path) -> Path:
+    os.mkfifo(path)
+    return path
+
+
+def dev_zero(path: Path) -> Path:
+    """``path``, a link to ``/dev/zero``: endless input."""
+    if not Path("/dev/zero").exists():
+        pytest.skip("no /dev/zero here")
+    path.symlink_to("/dev/zero")
+    return path
+
+
+def load_suite_file(path: Path):
+    from harness.suite import load_suite
+
+    return load_suite(path)
+
+
+def load_placed(path: Path):
+    from harness.placement.scene_toml import load_for_placement
+
+    return load_for_placement(path)
+
+
+@pytest.mark.parametrize("read", [load_scene, load_suite_file, load_placed], ids=["scene", "suite", "place"])
+def test_a_fifo_as_a_toml_file_is_refused_before_it_is_opened(tmp_path, no_hang, read):
+    path = fifo(tmp_path / "input.toml")
+    with pytest.raises(UserError, match=rf"^{path}: (scene|suite) file is a FIFO, not a regular file; pass a regular"):
+        read(path)
+
+
+@pytest.mark.parametrize("case", ["main xml fifo", "include fifo", "mesh device", "mesh directory"])
+def test_a_scene_file_that_is_not_regular_is_refused_before_it_is_opened(tmp_path, no_hang, case):
+    body = '<include filename="inc.xml"/>' if case == "include fifo" else ply_shape("mesh.ply")
+    toml = write_scene(tmp_path, body, nodes=[(0, 0, 0)])
+    if case == "main xml fifo":
+        (tmp_path / "scene.xml").unlink()
+        fifo(tmp_path / "scene.xml")
+        with pytest.raises(UserError, match=r"scene.xml: Mitsuba scene is a FIFO, not a regular file"):
+            load_scene(toml)
+        return
+    kind = {"include fifo": "a FIFO", "mesh device": "a character device", "mesh directory": "a directory"}[case]
+    {"include fifo": lambda: fifo(tmp_path / "inc.xml"), "mesh device": lambda: dev_zero(tmp_path / "mesh.ply"),
+     "mesh directory": lambda: (tmp_path / "mesh.ply").mkdir()}[case]()
+    what = "included XML file" if case == "include fifo" else "file the scene names"
+    with pytest.raises(UserError, match=rf"(inc.xml|mesh.ply): {what} is {kind}, not a regular file"):
+        scene_hash(load_scene(toml))
+
+
+@pytest.mark.parametrize("make, kind", [(fifo, "a FIFO"), (dev_zero, "a character device")], ids=["fifo", "device"])
+def test_check_refuses_a_special_file_as_baseline_in_one_line(tmp_path, capsys, no_hang, make, kind):
+    baseline = make(tmp_path / "base.json")
+    rc, _, err = run_cli(capsys, "check", "spheres", "--path", "short", "--baseline", baseline,
+                         "--cache-dir", tmp_path / "cache")
+    assert rc == 2
+    assert err.strip().splitlines() == [f"ibr-harness: error: {baseline}: baseline is {kind}, not a regular file; "
+                                        "pass a regular file"], err
+
+
+# ---- face indices --------------------------------------------------------------------------------
+
+PLY_FORMATS = ("ascii", "binary_little_endian", "binary_big_endian")
+TRIANGLE = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], dtype=np.float64)
+
+
+def ply_mesh(fmt: str, faces, *, counts=None, count="uchar", index="int", name="vertex_indices",
+             extra: bool = False) -> bytes:
+    """A PLY of `TRIANGLE`'s 3 vertices and ``faces`` (index triples; ``counts`` the list lengths written, 3 by
+    default) in ``fmt``; ``extra``: vertex normals, an ``edge`` element before the faces and a face property after
+    the list, so the faces lie where only the header's types say."""
+    counts = [3] * len(faces) if counts is None else counts
+    normals = ("nx", "ny", "nz") if extra else ()
+    header = ("ply\n" f"format {fmt} 1.0\n" f"comment made by {__name__}\n" "element vertex 3\n"
+              + "".join(f"property float {p}\n" for p in ("x", "y", "z", *normals))
+              + ("element edge 1\nproperty int vertex1\nproperty int vertex2\n" if extra else "")
+              + f"element face {len(faces)}\nproperty list {count} {index} {name}\n"
+              + ("property uchar flags\n" if extra else "") + "end_header\n").encode()
+    vertices = np.concatenate([TRIANGLE, np.zeros((3, len(normals)))], axis=1)
+    rows = [(c, *f, *((7,) if extra else ())) for c, f in zip(counts, faces)]
+    if fmt == "ascii":
+        lines = [*(" ".join(map(repr, v.tolist())) for v in vertices), *(["0 1"] if extra else []),
+                 *(" ".join(map(str, r)) for r in rows)]
+        return header + ("\n".join(lines) + "\n").encode()
+    o = ">" if fmt == "binary_big_endian" else "<"
+    types = {"uchar": "u1", "ushort": "u2", "int": "i4", "uint": "u4"}
+    face = np.dtype([("n", o + types[count]), ("i", o + types[index], 3)] + ([("flags", "u1")] if extra else []))
+    edge = np.array([(0, 1)], [("a", o + "i4"), ("b", o + "i4")]).tobytes() if extra else b""
+    return (header + vertices.astype(o + "f4").tobytes() + edge
+            + np.array([(r[0], r[1:4], *r[4:]) for r in rows], face).tobytes())
+
+
+def mesh_scene(folder: Path, name: str, data: bytes) -> Path:
+    """A scene in ``folder`` whose one shape is the mesh file ``name`` holding ``data``; its XML file."""
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / name).write_bytes(data)
+    shape = f'<shape type="{Path(name).suffix[1:]}"><string name="filename" value="{name}"/></shape>'
+    return write_scene(folder, shape, nodes=[(0.3, 0.3, 1.0)]).with_suffix(".xml")
+
+
+@pytest.mark.parametrize("fmt", PLY_FORMATS)
+@pytest.mark.parametrize("layout", [{}, {"extra": True, "count": "ushort", "index": "uint", "name": "vertex_index"}],
+                         ids=["plain", "extra"])
+def test_a_ply_face_index_out_of_range_is_refused(tmp_path, fmt, layout):
+    good = mesh_scene(tmp_path, "mesh.ply", ply_mesh(fmt, [[0, 1, 2], [2, 1, 0]], **layout))
+    check_meshes(scene_files(good))
+    bad = mesh_scene(tmp_path, "bad.ply", ply_mesh(fmt, [[0, 1, 2], [0, 1, 2], [2, 99, 0]], **layout))
+    with pytest.raises(UserError, match=rf"^{tmp_path / 'bad.ply'}: face 2 refers to vertex 99 but the mesh has 3 "
+                                        "vertices; fix or re-export the mesh$"):
+        check_meshes(scene_files(bad))
+
+
+@pytest.mark.parametrize("fmt", PLY_FORMATS)
+def test_a_ply_face_that_is_not_a_triangle_or_is_cut_off_is_refused(tmp_path, fmt):
+    quad = mesh_scene(tmp_path, "quad.ply", ply_mesh(fmt, [[0, 1, 2], [0, 1, 2]], counts=[3, 4]))
+    with pytest.raises(UserError, match=r"quad.ply: face 1 has 4 vertices; Mitsuba loads triangles only"):
+        check_meshes(scene_files(quad))
+    whole = ply_mesh(fmt, [[0, 1, 2], [0, 1, 2]])
+    cut = mesh_scene(tmp_path, "cut.ply", whole[:-5])
+    with pytest.raises(UserError, match=r"cut.ply: not a mesh Mitsuba can read \(the PLY data ends before its 2 faces"):
+        check_meshes(scene_files(cut))
+
+
+def obj_mesh(faces: list[str], *, vt: int = 0, vn: int = 0) -> bytes:
+    """An OBJ of `TRIANGLE`'s vertices, ``vt`` texture coordinates and ``vn`` normals, then the ``f`` lines
+    ``faces``."""
+    lines = [f"v {x} {y} {z}" for x, y, z in TRIANGLE] + ["vt 0 0"] * vt + ["vn 0 0 1"] * vn
+    return ("# made by the tests\n" + "\n".join(lines + [f"f {f}" for f in faces]) + "\n").encode()
+
+
+@pytest.mark.parametrize("face, message", [
+    ("1 2 4", "refers to vertex 4 but the mesh has 3 vertices before it"),
+    ("1/1 2/1 3/2", "refers to texture coordinate 2 but the mesh has 1 texture coordinate before it"),
+    ("1//1 2//1 3//5", "refers to normal 5 but the mesh has 1 normal before it"),
+    ("0 1 2", "refers to vertex 0 but the mesh has 3 vertices before it"),
+    ("1 2 -1", "uses the relative index -1, which Mitsuba 3.9.1 does not read"),
+], ids=["vertex", "uv", "normal", "zero", "relative"])
+def test_an_obj_face_index_out_of_range_is_refused(tmp_path, face, message):
+    good = mesh_scene(tmp_path, "mesh.obj", obj_mesh(["1/1/1 2/1/1 3/1/1", "1 2 3 1", "3//1 2//1 1//1"], vt=1, vn=1))
+    check_meshes(scene_files(good))
+    bad = mesh_scene(tmp_path, "bad.obj", obj_mesh(["1 2 3", "3 2 1", face], vt=1, vn=1))
+    with pytest.raises(UserError, match=rf"^{tmp_path / 'bad.obj'}: face 2 \(line 9\) {message}"):
+        check_meshes(scene_files(bad))
+
+
+def test_obj_faces_are_checked_against_the_lines_above_them_across_chunks(tmp_path, monkeypatch):
+    from harness.scene import meshes
+
+    # Few bytes a chunk: every line boundary, and lines split across chunks, are met.
+    monkeypatch.setattr(meshes, "_OBJ_CHUNK", 7)
+    rng = np.random.default_rng(3)
+    faces = [" ".join(map(str, rng.integers(1, 4, 3))) for _ in range(40)]
+    data = obj_mesh(faces) + b"v 1 1 1\nf 1 2 4\n  f 4 3 2\nf 4 5 1 # a comment\n"
+    with pytest.raises(UserError, match=r"face 42 \(line 48\) refers to vertex 5 but the mesh has 4 vertices before"):
+        check_meshes(scene_files(mesh_scene(tmp_path, "mesh.obj", data)))
+
+
+def serialized_mesh(shapes: list[list[int]], *, flags: int = 0x1000, version: int = 4) -> bytes:
+    """Mitsuba's serialized format: one shape of `TRIANGLE`'s vertices per index list of ``shapes``, each with
+    the vertex arrays ``flags`` names (0x1 normals, 0x2 UVs, 0x8 colours, 0x2000 doubles)."""
+    out, starts = b"", []
+    scalar = "<f8" if flags & 0x2000 else "<f4"
+    per_vertex = 3 + 3 * bool(flags & 0x1) + 2 * bool(flags & 0x2) + 3 * bool(flags & 0x8)
+    for k, indices in enumerate(shapes):
+        body = struct.pack("<I", flags) + (f"shape{k}".encode() + b"\0" if version == 4 else b"")
+        body += struct.pack("<QQ", 3, len(indices) // 3)
+        vertices = np.zeros((3, per_vertex))
+        vertices[:, :3] = TRIANGLE
+        body += vertices.astype(scalar).tobytes() + np.asarray(indices, "<u4").tobytes()
+        starts.append(len(out))
+        out += struct.pack("<HH", 0x041C, version) + zlib.compress(body)
+    return out + np.asarray(starts, "<u8" if version == 4 else "<u4").tobytes() + struct.pack("<I", len(shapes))
+
+
+@pytest.mark.parametrize("flags, version", [(0x1000, 4), (0x1000 | 0x1 | 0x2, 4), (0x2000 | 0x1 | 0x8, 4),
+                                            (0x1000, 3)], ids=["plain", "normals-uvs", "double-colours", "v3"])
+def test_a_serialized_face_index_out_of_range_is_refused(tmp_path, flags, version):
+    good = mesh_scene(tmp_path, "mesh.serialized", serialized_mesh([[0, 1, 2], [2, 1, 0, 0, 1, 2]], flags=flags,
+                                                                   version=version))
+    check_meshes(scene_files(good))
+    bad = mesh_scene(tmp_path, "bad.serialized", serialized_mesh([[0, 1, 2], [0, 1, 2, 0, 3, 1]], flags=flags,
+                                                                 version=version))
+    with pytest.raises(UserError, match=r"bad.serialized: face 1 of shape 1 refers to vertex 3 but the mesh has 3"):
+        check_meshes(scene_files(bad))
+
+
+@pytest.mark.slow
+def test_a_bad_mesh_is_refused_before_mitsuba_reads_it_and_a_good_one_loads(tmp_path):
+    # scalar_rgb: the code before the check let Mitsuba load the garbage there (the LLVM variants abort).
+    good = load_scene(mesh_scene(tmp_path / "good", "mesh.ply", ply_mesh("binary_little_endian", [[0, 1, 2]]))
+                      .with_suffix(".toml"))
+    lo, hi = scene_bounds(good, variant="scalar_rgb")
+    np.testing.assert_allclose([lo, hi], [[0, 0, 0], [1, 1, 0]])
+    bad = load_scene(mesh_scene(tmp_path / "bad", "mesh.ply", ply_mesh("ascii", [[0, 1, 99]])).with_suffix(".toml"))
+    with pytest.raises(UserError, match=rf"{tmp_path / 'bad' / 'mesh.ply'}: face 0 refers to vertex 99"):
+        scene_bounds(bad, variant="scalar_rgb")
+
+
+@pytest.mark.slow
+def test_mitsuba_refuses_relative_obj_indices_too(tmp_path):
+    import mitsuba as mi
+
+    xml = mesh_scene(tmp_path, "mesh.obj", obj_mesh(["-3 -2 -1"]))
+    with pytest.raises(UserError, match="uses the relative index -3, which Mitsuba 3.9.1 does not read"):
+        check_meshes(scene_files(xml))
+    mi.set_variant("scalar_rgb")
+    with pytest.raises(RuntimeError, match="invalid vertex"):  # what the check says of it holds
+        mi.load_file(str(xml))

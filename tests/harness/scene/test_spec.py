@@ -207,3 +207,48 @@ def test_up_turning_into_the_view_between_keys_is_a_user_error_at_that_frame(sou
     p.camera(0), p.camera(2)
     with pytest.raises(UserError, match="path 'main' frame 1: camera up .* parallel .* add a key between keys 0 and 1"):
         p.camera(1)
+
+
+Z_UP_SENSOR = ('<scene version="3.0.0"><sensor type="perspective"><transform name="to_world">'
+               '<lookat origin="4, -4, 2" target="0, 0, 0" up="0, 0, 1"/></transform></sensor></scene>\n')
+HORIZONTAL = path0(keys=[{"eye": [0, 0, 0], "look_at": [1, 0, 0]}, {"eye": [0.1, 0, 0], "look_at": [1, 1, 0]}])
+"""Keys looking along the ground of a Z-up scene."""
+
+
+def test_keys_without_up_take_the_scene_sensors_up(source):
+    import numpy as np
+
+    (source.parent / "s.xml").write_text(Z_UP_SENSOR)
+    spec = parse_scene(edited(HORIZONTAL), source)
+    assert spec.up == (0.0, 0.0, 1.0) and all(k.up == (0.0, 0.0, 1.0) for k in spec.paths[0].keys)
+    # the frames are upright in a Z-up scene: the camera's up lies in the plane of +Z and its view
+    right, up, forward = spec.paths[0].cameras()[0].basis()
+    assert up[2] > 0.99 and abs(right[2]) < 1e-12
+    # before: +Y whatever the scene, so these frames were rolled by 90 degrees
+    assert np.dot(up, (0.0, 1.0, 0.0)) < 0.1
+
+
+def test_a_sensor_matrix_gives_its_second_column_and_scene_up_overrides_it(source):
+    matrix = "1 0 0 0  0 0 -1 0  0 1 0 0  0 0 0 1"  # local +Y onto world +Z
+    (source.parent / "s.xml").write_text(f'<scene version="3.0.0"><sensor type="perspective"><transform '
+                                         f'name="to_world"><matrix value="{matrix}"/></transform></sensor></scene>\n')
+    assert parse_scene(edited(HORIZONTAL), source).up == (0.0, 0.0, 1.0)
+    given = edited(lambda d: d["scene"].update(up=[0, 2, 0]))
+    assert parse_scene(given, source).up == (0.0, 1.0, 0.0)  # [scene] up wins, made unit length
+    with pytest.raises(UserError, match=r"\[scene\] up must not be zero"):
+        parse_scene(edited(lambda d: d["scene"].update(up=[0, 0, 0])), source)
+    # no sensor at all (the built-ins): +Y as before
+    (source.parent / "s.xml").write_text('<scene version="3.0.0"/>\n')
+    assert parse_scene(copy.deepcopy(BASE), source).up == (0.0, 1.0, 0.0)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", spec_mod.UpAxisWarning)  # their paths are upright
+        assert all(load_scene(n).up == (0.0, 1.0, 0.0) for n in builtin_names())
+
+
+def test_a_key_up_far_from_the_scenes_is_warned_about(source):
+    (source.parent / "s.xml").write_text(Z_UP_SENSOR)
+    rolled = edited(lambda d: (HORIZONTAL(d), d["path"][0]["keys"][0].update(up=[0, 1, 0])))
+    with pytest.warns(spec_mod.UpAxisWarning, match=r"key 0's up \(0.0, 1.0, 0.0\) rolls its camera 90 degrees from the scene's up"):
+        parse_scene(rolled, source)
