@@ -23,6 +23,7 @@ from harness.placement.scene_toml import write_placed
 from harness.placement.select import Placement, auto_place, describe_placement, place_for_psnr
 from harness.render import cluster
 from harness.render.cache import Cache
+from harness.render.plan import node_face_sizes
 from harness.render.mitsuba import (effective_settings, render_node, render_truth, validate_nodes, validate_path,
                                     write_frame)
 from harness.scene.spec import PathSpec, SceneSpec, with_settings
@@ -40,16 +41,19 @@ class PreparedRun:
     """The run's path."""
 
 
-def prepare_run(named: SceneSpec, path: str | None, *, face_resolution: int | None, spp: int | None,
-                variant: str, out: Path | None, cache_root: Path | None,
+def prepare_run(named: SceneSpec, path: str | None, *, face_resolution: int | str | None, spp: int | None,
+                nodes_per_view: int, variant: str, out: Path | None, cache_root: Path | None,
                 nodes: tuple[tuple[float, float, float], ...] | None = None) -> PreparedRun:
     """``named`` with the run's settings (and ``nodes``, when given), every input checked before any work:
-    folders, free space and memory (`harness.outputs.preflight`), node centres and path eyes in free space."""
+    folders, free space and memory (`harness.outputs.preflight`; ``"auto"`` faces fitted to it, each view drawing
+    ``nodes_per_view`` nodes), node centres and path eyes in free space."""
     spec = with_settings(named, face_resolution=face_resolution, spp=spp)
     if nodes is not None:
         spec = replace(spec, nodes=nodes)
     p = spec.path(path)
-    preflight.check(spec, [p], out=out, cache_root=cache_root, writes_renders=False)
+    spec = preflight.fit_memory(spec, [p], nodes_per_view=nodes_per_view)
+    preflight.check(spec, [p], face_sizes=node_face_sizes(spec, [p], nodes_per_view=nodes_per_view), out=out,
+                    cache_root=cache_root, writes_renders=False)
     spec = effective_settings(spec, variant=variant)  # record and compare the samples actually taken
     validate_nodes(spec, variant=variant)
     validate_path(spec, p, variant=variant)
@@ -63,7 +67,8 @@ def evaluate_run(run: PreparedRun, config: RunConfig, *, variant: str, cache: Ca
     within `harness.render.cluster.connect_timeout` of ``scheduler_timeout``). With an output folder ``out`` an
     earlier run's frame images there are removed, and with ``save_images`` every frame's images are written there."""
     writer = images.ImageWriter(out, config.strategies) if save_images else None
-    cache = cluster.prefetch_run(scheduler, run.spec, run.path, noise_frames=config.noise_frames, variant=variant,
+    cache = cluster.prefetch_run(scheduler, run.spec, run.path, noise_frames=config.noise_frames,
+                                 nodes_per_view=config.nodes_drawn, variant=variant,
                                  cache=cache, quiet=quiet, scheduler_timeout=scheduler_timeout)
     result = evaluate(run.spec, run.path, config=config, variant=variant, cache=cache,
                       progress=False if quiet else None, images=writer)
@@ -82,14 +87,14 @@ def write_run(out: OutputDir, result: RunResult, *folder: str) -> Path:
     return html
 
 
-def write_renders(spec: SceneSpec, faces: Sequence[tuple[bool, ...]], paths: Sequence[PathSpec], *, variant: str,
-                  cache: Cache, out: OutputDir, quiet: bool) -> list[Path]:
-    """Every node (its ``faces``) and every frame of ``paths``, rendered or from the cache, written under
-    ``out`` (``nodes/<k>.exr``, ``truth/<path>/<i>.exr``); returns the files of an earlier run removed."""
+def write_renders(spec: SceneSpec, faces: Sequence[tuple[bool, ...]], sizes: Sequence[int], paths: Sequence[PathSpec],
+                  *, variant: str, cache: Cache, out: OutputDir, quiet: bool) -> list[Path]:
+    """Every node (its ``faces`` at its ``sizes`` px) and every frame of ``paths``, rendered or from the cache,
+    written under ``out`` (``nodes/<k>.exr``, ``truth/<path>/<i>.exr``); returns the files of an earlier run removed."""
     total = sum(sum(f) for f in faces) + sum(p.frames for p in paths)
     with tqdm(total=total, desc=f"render {spec.name}", unit="img", disable=True if quiet else None) as bar:
-        for k, f in enumerate(faces):
-            node = render_node(spec, k, faces=f, variant=variant, cache=cache, progress=bar.update)
+        for k, (f, s) in enumerate(zip(faces, sizes)):
+            node = render_node(spec, k, faces=f, size=s, variant=variant, cache=cache, progress=bar.update)
             write_node(out.file("nodes", f"{k}.exr"), node)
         for p in paths:
             for i in range(p.frames):

@@ -4,7 +4,7 @@ A suite TOML lists runs; strict like a scene TOML (`harness.scene.spec`): an unk
 value, an unknown scene, path or strategy raises `UserError` naming the file and the fix::
 
     [suite]                      # optional: settings every [[run]] takes unless it sets its own
-    face_resolution = 64         # cube face size, or a list of sizes (one run each)
+    face_resolution = 64         # cube face size or "auto", or a list of them (one run each)
     spp = 16                     # samples per pixel, or a list
     strategies = ["mesh_layering", "positional_weighted"]   # scored in every run (default: all)
 
@@ -51,7 +51,7 @@ from harness.render.mitsuba import scene_hash
 from harness.render.plan import run_plan
 from harness.score.stats import INCONCLUSIVE, TIED, Comparison, Estimate, decide, mean_ci
 # The scene parser's own checks, so a suite file fails the way a scene file does.
-from harness.scene.spec import (RENDER_CHECKS, SCENES_DIR, PathSpec, SceneSpec, check_keys, load_scene, read_toml,
+from harness.scene.spec import (AUTO, RENDER_CHECKS, SCENES_DIR, PathSpec, SceneSpec, check_keys, load_scene, read_toml,
                                 toml_table, toml_tables, toml_vec3)
 from ibr.atomic import write_text_atomic
 from ibr.merge import STRATEGIES
@@ -87,8 +87,8 @@ class SuiteRun:
     """Built-in scene name, or the absolute path of a scene TOML."""
     path: str
     """Camera path name."""
-    face_resolution: int
-    """Cube face size."""
+    face_resolution: int | str
+    """Cube face size, or ``"auto"`` (`harness.render.plan.node_face_sizes`)."""
     spp: int
     """Samples per pixel asked for (Mitsuba may round it up: `harness.render.mitsuba.effective_spp`)."""
     strategies: tuple[str, ...]
@@ -374,7 +374,7 @@ def _expand(table: dict, source: Path, where: str) -> list[SuiteRun]:
         faces, spps = ([RENDER_CHECKS[k](x, f"{where}: {k}") for x in _list(table.get(k, default), f"{where}: {k}")]
                        for k, default in (("face_resolution", spec.render.face_resolution), ("spp", spec.render.spp)))
         for path, face, spp, (i, nodes) in product(paths, faces, spps, enumerate(layouts)):
-            name = f"{spec.name}-{path}-{face}px-{spp}spp" + ("" if nodes is None else f"-nodes{i}")
+            name = f"{spec.name}-{path}-{face}{'' if face == AUTO else 'px'}-{spp}spp" + ("" if nodes is None else f"-nodes{i}")
             scene = spec.name if spec.source.parent == SCENES_DIR.resolve() else str(spec.source)
             runs.append(SuiteRun(name=name, scene=scene, path=path, face_resolution=face, spp=spp,
                                  strategies=strategies, nodes=nodes))
@@ -413,6 +413,7 @@ def _prepare(run: SuiteRun, *, variant: str, out: Path, cache_root: Path | None)
     """``run``'s scene and path, checked as ``ibr-harness run`` checks them before any work."""
     return _Prepared(run=run, prepared=prepare_run(load_scene(run.scene), run.path, face_resolution=run.face_resolution,
                                                   spp=run.spp, nodes=run.nodes, variant=variant, out=out,
+                                                  nodes_per_view=RunConfig(strategies=run.strategies).nodes_drawn,
                                                   cache_root=cache_root))
 
 
@@ -501,7 +502,8 @@ def run_suite(suite: Suite, *, out, variant: str, cache, scheduler: str | None =
     todo = [p for p in prepared if p.run.name not in skipped]
     # Every run's renders at once: a cluster spreads the whole collection over its workers.
     cache = cluster.prefetch(scheduler, lambda: [j for p in todo for j in cluster.plan_jobs(p.spec, run_plan(
-        p.spec, p.path, noise_frames=RunConfig.noise_frames, variant=variant))], variant=variant, cache=cache,
+        p.spec, p.path, noise_frames=RunConfig.noise_frames,
+        nodes_per_view=RunConfig(strategies=p.run.strategies).nodes_drawn, variant=variant))], variant=variant, cache=cache,
         quiet=quiet, scheduler_timeout=scheduler_timeout)
     outcomes = dict(skipped)
     print(_plan_line(suite, todo, skipped), file=sys.stderr)

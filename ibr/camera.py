@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -59,6 +59,11 @@ class Camera:
         """Camera at ``eye`` looking at ``target``."""
         e = np.asarray(eye, dtype=np.float64)
         return cls(tuple(e), tuple(np.asarray(target, dtype=np.float64) - e), tuple(up), fov, width, height)
+
+    def supersampled(self, k: int) -> "Camera":
+        """This camera with ``k`` times the pixels on each side: each of its k x k blocks tiles one of this
+        camera's pixels exactly (same pose and field of view)."""
+        return replace(self, width=self.width * k, height=self.height * k)
 
     def basis(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Orthonormal (right, up, forward) in world coordinates, float64."""

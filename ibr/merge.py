@@ -41,17 +41,24 @@ built-in does; each view a plugin's strategy merges is held to the GLSL contract
 Only the merge pass differs between strategies: `Synthesizer.render_many` rasterizes each node of a
 frame once and runs every strategy's merge on the same slots, with views equal to `Synthesizer.render`'s
 for each strategy alone (see there for how skipped nodes and timings are kept).
+
+Anti-aliasing (``MergeOptions.supersample`` = K > 1): every view is synthesized at K x K its camera's
+resolution (`ibr.camera.Camera.supersampled`, the same pose and field of view) and each K x K block averaged
+into one pixel (`box_mean`), as the ground truth's box filter averages its samples: the colour (the sky
+included), the contributions (then the block's mean weight of each node) and the masks, whose pixel is set where
+at least `MASK_COVERAGE` of its block is. K = 1 takes none of this code.
 """
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Sequence
 
 import moderngl
 import numpy as np
 
 from ibr.camera import Camera
+from ibr.errors import InputError
 from ibr.gl import readback, release_framebuffer
 from ibr.merge_shader import FLAG_BACKGROUND, FLAG_REAL, FLAG_TEAR, compile_merge
 from ibr.mesh import Mesh
@@ -73,12 +80,15 @@ class View:
     """Linear RGB, float32 (H, W, 3), finite everywhere."""
     tear: np.ndarray
     """Visibility gaps: no node covered the pixel with real geometry, and none saw the sky in its
-    direction (gap fill, if any, lands here), bool (H, W)."""
+    direction (gap fill, if any, lands here), bool (H, W). Supersampled: where at least `MASK_COVERAGE` of
+    the pixel's block is."""
     background: np.ndarray
     """Pixels no node covered with real geometry but the nearest node saw nothing in that direction
-    (the sky, or an environment at infinity), bool (H, W)."""
+    (the sky, or an environment at infinity), bool (H, W). Supersampled: as ``tear``, and never where
+    ``tear`` is."""
     contributions: np.ndarray
-    """Weight of each node of ``nodes`` per pixel, float32 (H, W, len(nodes)); rows sum to 1 or 0."""
+    """Weight of each node of ``nodes`` per pixel, float32 (H, W, len(nodes)); rows sum to 1 or 0
+    (supersampled: the block's mean, so rows sum to the share of its samples that rows of 1 had)."""
     nodes: tuple[int, ...]
     """Indices of the nodes used, in slot order (nearest first)."""
     faces_drawn: int
@@ -106,8 +116,41 @@ class FrameViews:
     if none was asked."""
     real: tuple[np.ndarray | None, ...]
     """Per node of the synthesizer: where that node alone draws real geometry, bool (H, W), which is
-    ``render_node(k, camera).coverage == COVERAGE_REAL``; None for a node this frame did not draw, or all None
-    when not asked."""
+    ``render_node(k, camera).coverage == COVERAGE_REAL`` (supersampled: of the supersampled camera, then
+    thresholded at `MASK_COVERAGE` per block); None for a node this frame did not draw, or all None when not
+    asked."""
+
+
+MASK_COVERAGE = 0.5
+"""A supersampled mask's pixel is set where at least this share of its block's samples is."""
+
+
+def box_mean(image: np.ndarray, k: int) -> np.ndarray:
+    """The mean of each ``k`` x ``k`` block of an (H k, W k, ...) image, float32 (H, W, ...): accumulated in
+    float64 and rounded to float32 once; a bool image gives each block's share of True."""
+    h, w = image.shape[0] // k, image.shape[1] // k
+    blocks = image.reshape(h, k, w, k, *image.shape[2:])
+    return blocks.mean(axis=(1, 3), dtype=np.float64).astype(np.float32)
+
+
+def _downsampled_view(view: View, k: int) -> View:
+    """``view`` synthesized at ``k`` times the resolution, box-averaged to its own; the averaging's time is
+    synthesis (the anti-aliasing filter)."""
+    t0 = time.perf_counter()
+    tear = box_mean(view.tear, k) >= MASK_COVERAGE
+    # A tie (k even: half the block a gap, half sky) goes to the tear, so that the two masks stay disjoint.
+    background = (box_mean(view.background, k) >= MASK_COVERAGE) & ~tear
+    color, contributions = box_mean(view.color, k), box_mean(view.contributions, k)
+    dt = time.perf_counter() - t0
+    return replace(view, color=color, tear=tear, background=background, contributions=contributions,
+                   seconds_synthesis=view.seconds_synthesis + dt, seconds_total=view.seconds_total + dt)
+
+
+def _downsampled(frame: FrameViews, k: int) -> FrameViews:
+    """``frame`` synthesized at ``k`` times the resolution, box-averaged to its own (`_downsampled_view`)."""
+    return FrameViews(views=tuple(_downsampled_view(v, k) for v in frame.views),
+                      nearest=None if frame.nearest is None else _downsampled_view(frame.nearest, k),
+                      real=tuple(None if m is None else box_mean(m, k) >= MASK_COVERAGE for m in frame.real))
 
 
 # The paper's stencil as an occlusion query: which pixels did the earlier nodes leave without real geometry?
@@ -270,7 +313,23 @@ class Synthesizer:
         Returns
         -------
         FrameViews
+
+        Supersampled (``MergeOptions.supersample`` = K > 1), everything is synthesized at K x K the camera's
+        resolution and box-averaged to it (`box_mean`; the module docstring says how), each view's timings
+        including its averaging.
         """
+        k = self.options.supersample
+        if k == 1:
+            return self._frame(camera, strategies, nearest, real)
+        fine = camera.supersampled(k)
+        most = min(self.ctx.info["GL_MAX_TEXTURE_SIZE"], self.ctx.info["GL_MAX_RENDERBUFFER_SIZE"])
+        if max(fine.width, fine.height) > most:
+            raise InputError(f"supersample {k} of a {camera.width}x{camera.height} view renders {fine.width}x"
+                             f"{fine.height} pixels, past this OpenGL's largest target ({most}); lower supersample")
+        return _downsampled(self._frame(fine, strategies, nearest, real), k)
+
+    def _frame(self, camera: Camera, strategies: Sequence[str], nearest: str | None, real: bool) -> FrameViews:
+        """`render_frame` at ``camera``'s own resolution (one sample per pixel)."""
         strategies = tuple(strategies)
         records = [get_strategy(s) for s in strategies]
         t0 = time.perf_counter()
@@ -347,6 +406,14 @@ class Synthesizer:
             raise IndexError(f"node {k} out of range: this synthesizer holds {len(self.working_set.nodes)} nodes")
         (g,) = self.working_set.acquire([k])
         return render(g, camera)
+
+    def node_real(self, k: int, camera: Camera) -> np.ndarray:
+        """Where node ``k`` alone draws real geometry in ``camera``'s view, bool (H, W): `FrameViews.real`'s mask, for
+        a node the frame did not draw (supersampled as the views are)."""
+        s = self.options.supersample
+        if s == 1:
+            return self.render_node(k, camera).coverage == COVERAGE_REAL
+        return box_mean(self.render_node(k, camera.supersampled(s)).coverage == COVERAGE_REAL, s) >= MASK_COVERAGE
 
     def _nodes_and_weights(self, eye, strategy: str, *, count: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The nodes a view from ``eye`` draws (nearest first; the ``count`` nearest if given) and their weights

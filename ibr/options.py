@@ -13,6 +13,8 @@ from ibr.tolerances import tol
 
 MAX_NODES = 4
 """Most nodes one view combines (the merge shader's texture slots; its weight output is one vec4)."""
+SUPERSAMPLE_FACTORS = (1, 2, 3, 4)
+"""The supersampling factors a view may be synthesized at (`MergeOptions.supersample`)."""
 
 
 @dataclass(frozen=True)
@@ -34,6 +36,9 @@ class MergeOptions:
     restrict_secondary: bool = True
     """Skip a gap-filling node (later nodes in layering, zero-weight ones in blends) when the nodes
     before it left no gap (same image, less work)."""
+    supersample: int = 1
+    """Synthesize each view at this many times its resolution on each side and average each block (a box
+    filter, as the ground truth's; `ibr.merge.Synthesizer`); 1: one sample per pixel."""
 
     def __post_init__(self) -> None:
         if not 0 <= self.depth_tol < 1:
@@ -45,6 +50,9 @@ class MergeOptions:
             raise InputError(f"knn_k must be 3..{MAX_NODES + 1}, got {self.knn_k}")
         if not self.soft_sigma > 0:
             raise InputError(f"soft_sigma must be > 0, got {self.soft_sigma}")
+        k = self.supersample
+        if isinstance(k, bool) or not isinstance(k, int) or k not in SUPERSAMPLE_FACTORS:
+            raise InputError(f"supersample must be one of {', '.join(map(str, SUPERSAMPLE_FACTORS))}, got {k!r}")
 
 
 @dataclass(frozen=True)

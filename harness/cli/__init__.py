@@ -40,6 +40,7 @@ COMMANDS = {
     "stress": "numerical stress cases (scale, distance, degenerate input, ...)",
     "place": "place nodes where a path needs them; write the scene TOML with them",
     "suite": "run a suite of scenes x paths x settings (or gate them all: suite check)",
+    "export": "export nodes and a path's cameras as a nerfstudio, COLMAP or image dataset",
 }
 """Every command (a module ``harness.cli.<name>``) and its help; add yours here."""
 

@@ -8,6 +8,7 @@ from pathlib import Path
 import mitsuba as mi
 
 from harness import jobs
+from harness.errors import UserError
 from harness.evaluate.config import ERROR_SPACES, REFERENCE, WORKERS_PER_CORE, RunConfig
 from harness.evaluate.results import RunResult
 from harness.outputs.folders import OutputDir, check_folder
@@ -18,6 +19,7 @@ from harness.render.cache import Cache
 from harness.render.cluster import CONNECT_TIMEOUT_S, LOCAL, SCHEDULER_ENV, SCHEDULER_TIMEOUT_ENV, connect_timeout
 from harness.render.variant import resolve_variant
 from harness.scene.spec import PathSpec, SceneSpec, load_scene
+from ibr.options import SUPERSAMPLE_FACTORS, MergeOptions
 from ibr.probe import probe
 from ibr.strategies import load_plugin
 from ibr.triangulation import METHODS
@@ -90,8 +92,14 @@ def add_evaluation(p: argparse.ArgumentParser) -> None:
     p.add_argument("--error-space", choices=ERROR_SPACES, default=default["error_space"],
                    help="where --max-error's pixels are: node (the node centre's face pixels) or path (the "
                         "path's view pixels, turned into a bound per node) (default %(default)s)")
-    p.add_argument("--face-resolution", type=int, default=None, help="override the scene's cube face size")
+    p.add_argument("--face-resolution", type=face_size_arg, default=None, metavar="PX|auto",
+                   help="override the scene's cube face size; auto: per node, as fine as the views it serves need "
+                        "(at most the scene's max_face_resolution)")
     p.add_argument("--spp", type=int, default=None, help="override the scene's samples per pixel")
+    p.add_argument("--supersample", default=default["options"].supersample, metavar="K",
+                   help="synthesize each view at K x K its resolution and box-average it (anti-aliased "
+                                     "silhouettes, as the truth's box filter does; more synthesis time): "
+                                     f"{', '.join(map(str, SUPERSAMPLE_FACTORS))} (default %(default)s)")
     p.add_argument("--workers", type=int, default=default["workers"],
                    help=f"scoring processes (default %(default)s; 0 scores in-process; at most {WORKERS_PER_CORE} per core)")
     p.add_argument("--equivalence-db", type=float, default=default["equivalence_db"],
@@ -104,9 +112,25 @@ def add_evaluation(p: argparse.ArgumentParser) -> None:
     add_scheduler(p)
 
 
+def face_size_arg(text: str) -> int | str:
+    """``--face-resolution``: a number of pixels as an int, else the text, which `with_settings` checks."""
+    try:
+        return int(text)
+    except ValueError:
+        return text
+
+
 def requested_strategies(option: str | None) -> tuple[str, ...] | None:
     """The strategies a comma-separated ``--strategies`` names (None: the option was not given)."""
     return tuple(s.strip() for s in option.split(",") if s.strip()) if option else None
+
+
+def supersample(option) -> int:
+    """``--supersample``'s K; UserError unless it is one of `ibr.options.SUPERSAMPLE_FACTORS` (checked here, not by
+    argparse, whose errors print the usage too)."""
+    if str(option).strip() not in {str(k) for k in SUPERSAMPLE_FACTORS}:
+        raise UserError(f"--supersample must be one of {', '.join(map(str, SUPERSAMPLE_FACTORS))}, got {option!r}")
+    return int(option)
 
 
 def run_config(args: argparse.Namespace) -> RunConfig:
@@ -114,6 +138,8 @@ def run_config(args: argparse.Namespace) -> RunConfig:
     ``--strategies``); the others keep RunConfig's defaults."""
     given = {f.name: getattr(args, f.name) for f in fields(RunConfig)
              if f.name != "strategies" and f.name in vars(args)}
+    if "supersample" in vars(args):
+        given["options"] = MergeOptions(supersample=supersample(args.supersample))
     strategies = requested_strategies(args.strategies)
     return RunConfig(**given, **({} if strategies is None else {"strategies": strategies}))
 
@@ -167,7 +193,8 @@ def evaluate_as_asked(args: argparse.Namespace, named: SceneSpec,
     config = run_config(args)
     c = cache(args)
     variant = resolve_variant(args.variant)
-    prepared = jobs.prepare_run(named, args.path, face_resolution=args.face_resolution, spp=args.spp, variant=variant,
+    prepared = jobs.prepare_run(named, args.path, face_resolution=args.face_resolution, spp=args.spp,
+                                nodes_per_view=config.nodes_drawn, variant=variant,
                                 out=None if out is None else out.root, cache_root=c.root)
     result = jobs.evaluate_run(prepared, config, variant=variant, cache=c, scheduler=args.scheduler,
                                scheduler_timeout=args.scheduler_timeout, quiet=args.quiet, out=out,

@@ -6,10 +6,12 @@ from pathlib import Path
 
 from harness import jobs
 from harness.cli import options
+from harness.evaluate.config import RunConfig
 from harness.outputs import preflight
 from harness.outputs.folders import OutputDir, default_out
 from harness.render import cluster
 from harness.render.mitsuba import needed_faces, skipped_names, validate_nodes, validate_path
+from harness.render.plan import node_face_sizes
 from harness.render.variant import resolve_variant
 
 
@@ -31,7 +33,10 @@ def run(args: argparse.Namespace) -> int:
     out = OutputDir(args.out or default_out(spec.name)).refuse_links("nodes", "truth")
     spec = options.nodes_as_asked(args, spec, spec.path(args.path), out)
     cache = options.cache(args)
-    preflight.check(spec, paths, out=out.root, cache_root=cache.root, writes_renders=True)
+    per_view = RunConfig().nodes_drawn  # "auto" faces: sized for the views a default run draws
+    spec = preflight.fit_memory(spec, paths, nodes_per_view=per_view)
+    sizes = node_face_sizes(spec, paths, nodes_per_view=per_view)
+    preflight.check(spec, paths, face_sizes=sizes, out=out.root, cache_root=cache.root, writes_renders=True)
     variant = resolve_variant(args.variant)
     validate_nodes(spec, variant=variant)  # every input check happens before anything is written
     for path in paths:
@@ -40,9 +45,9 @@ def run(args: argparse.Namespace) -> int:
     for k, f in enumerate(faces):
         if not all(f):
             print(f"node {k}: skipped faces {skipped_names(f)} (not seen by path {paths[0].name!r})")
-    cache = cluster.prefetch_render(args.scheduler, spec, faces, paths, variant=variant, cache=cache, quiet=args.quiet,
+    cache = cluster.prefetch_render(args.scheduler, spec, faces, sizes, paths, variant=variant, cache=cache, quiet=args.quiet,
                                     scheduler_timeout=args.scheduler_timeout)
-    stale = jobs.write_renders(spec, faces, paths, variant=variant, cache=cache, out=out, quiet=args.quiet)
+    stale = jobs.write_renders(spec, faces, sizes, paths, variant=variant, cache=cache, out=out, quiet=args.quiet)
     s = cache.stats
     print(f"{spec.name}: {s.misses} rendered, {s.hits} from cache ({variant}); "
           f"{len(faces)} node(s) and {sum(p.frames for p in paths)} truth frame(s) in {out.root}"

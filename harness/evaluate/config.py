@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Protocol
 from harness.errors import UserError
 from harness.score.stats import EQUIVALENCE_DB, UNBOUNDED, Estimate, mean_ci
 from ibr.options import MergeOptions
-from ibr.strategies import STRATEGIES
+from ibr.strategies import STRATEGIES, get as get_strategy
 from ibr.triangulation import DEFAULT_METHOD, METHODS
 
 if TYPE_CHECKING:
@@ -106,6 +106,13 @@ class RunConfig:
         if not (math.isfinite(self.equivalence_db) and self.equivalence_db >= 0):
             raise UserError(f"the equivalence margin must be a finite number of dB >= 0 (e.g. 0.1), "
                             f"got {self.equivalence_db}")
+
+
+    @property
+    def nodes_drawn(self) -> int:
+        """The most nodes a view of this run draws: ``options.nodes_per_view``, or more where a strategy draws more
+        (smooth_knn: k - 1)."""
+        return max([self.options.nodes_per_view] + [get_strategy(s).node_count(self.options) for s in self.strategies])
 
 
 def triangulation_label(method: str, max_error: float, error_space: str) -> str:

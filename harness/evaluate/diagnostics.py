@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 
 from harness.evaluate.results import Diagnostic, RunResult, StrategyResult
+from harness.render.plan import matching_face_size
 from harness.score.regions import VIEW_DEPENDENT
 from ibr.camera import Camera
 
@@ -34,19 +35,13 @@ def frame_magnification(camera: Camera, face_size: int) -> float:
     return view / ((face_size - 1) / 2.0)
 
 
-def matching_face_size(camera: Camera) -> int:
-    """The smallest power-of-two face size whose sampling at its centre is as fine as ``camera``'s."""
-    need = camera.width / math.tan(math.radians(camera.fov) / 2.0) + 1.0
-    return 1 << max(int(math.ceil(math.log2(need))), 1)
-
-
 def _undersampled(result: RunResult) -> Diagnostic | None:
     if not result.magnification or max(result.magnification) <= MAGNIFICATION_WARN:
         return None
     worst = max(range(len(result.magnification)), key=lambda i: result.magnification[i])
     m, size = result.magnification[worst], result.provenance.face_resolution
     fix = matching_face_size(result.cameras[worst]) if result.cameras else None
-    advice = f"; render {fix} px faces (face_resolution = {fix}) to match" if fix else ""
+    advice = f'; render {fix} px faces (face_resolution = {fix}, or "auto") to match' if fix else ""
     return Diagnostic(code="undersampled_nodes", value=m, message=(
         f"the views sample {m:.2f}x finer than the {size} px node faces that serve them (view pixels per radian "
         f"at the image centre over the face's): every node is magnified and blurs edges{advice}"))

@@ -353,11 +353,15 @@ class Provenance:
     spp: int
     """Colour samples per pixel of the references."""
     face_resolution: int
-    """Cube face size."""
+    """Cube face size: the largest node's, when each node has its own (``face_resolution = "auto"``)."""
+    node_face_resolutions: tuple[int, ...]
+    """Each node's face size, as rendered (`harness.render.plan.node_face_sizes`)."""
     resolution: tuple[int, int]
     """Output (width, height)."""
     triangulation: str
     """Triangulation method and bound, e.g. ``bottomup 0.5 px``."""
+    supersample: int
+    """Synthesis samples per view pixel side (`ibr.options.MergeOptions.supersample`)."""
     package_version: str
     """ibr-harness version."""
     git_commit: str | None

@@ -49,8 +49,6 @@ from ibr.gl import get_context, renderer_name
 from ibr.merge import FrameViews, Synthesizer
 from ibr.mesh import Mesh
 from ibr.node import Node
-from ibr.glsl import COVERAGE_REAL
-from ibr.strategies import get as get_strategy
 
 WORST_REASONS = ("worst PSNR", "2nd-worst PSNR")
 """Labels of the frames pictured for the lowest mean PSNR across strategies (besides the first, middle and
@@ -117,14 +115,13 @@ def _git_commit() -> str | None:
 
 def _nodes_and_meshes(run: _Run) -> tuple[list[Node], list[Mesh]]:
     """Each node rendered (only the faces the path can see) or taken from the cache, triangulated once."""
-    nodes = [render_node(run.spec, k, faces=f, variant=run.variant, cache=run.cache)
-             for k, f in enumerate(run.bar(run.plan.faces, "nodes", "node"))]
+    nodes = [render_node(run.spec, k, faces=f, size=s, variant=run.variant, cache=run.cache)
+             for k, (f, s) in enumerate(run.bar(list(zip(run.plan.faces, run.plan.face_sizes)), "nodes", "node"))]
     c = run.config
     if c.error_space == "node":
         bounds = (c.max_error,) * len(nodes)
     else:  # every node a view may draw: as many as the run's strategies draw (smooth_knn: k - 1)
-        per_view = max([c.options.nodes_per_view] + [get_strategy(s).node_count(c.options) for s in c.strategies])
-        bounds = node_error_bounds(nodes, run.path.cameras(), view_error_px=c.max_error, nodes_per_view=per_view)
+        bounds = node_error_bounds(nodes, run.path.cameras(), view_error_px=c.max_error, nodes_per_view=c.nodes_drawn)
     return nodes, [cached_triangulate(n, method=c.method, max_error=e, cache=run.cache) for n, e in zip(nodes, bounds)]
 
 
@@ -162,10 +159,10 @@ def _frame_regions(run: _Run, gpu: _NodeSynthesis, camera: Camera, truth: Frame,
 def _single_node_tears(gpu: _NodeSynthesis, camera: Camera, truth: Frame, frame: FrameViews) -> tuple[Value, ...]:
     """Each node's tear coverage when it alone draws the frame (`Synthesizer.render_node`, no gap fill): from
     the frame's own rasterization where it drew the node (`FrameViews.real`: the same pixels exactly), else
-    drawn alone."""
+    drawn alone (`Synthesizer.node_real`)."""
     def real(k: int) -> np.ndarray:
         mask = frame.real[k]
-        return gpu.syn.render_node(k, camera).coverage == COVERAGE_REAL if mask is None else mask
+        return gpu.syn.node_real(k, camera) if mask is None else mask
 
     return tuple(metrics.tear_coverage(real(k), truth.hit) for k in range(len(gpu.nodes)))
 
@@ -322,9 +319,10 @@ def _provenance(run: _Run) -> Provenance:
     """Settings and versions of ``run``, stamped now."""
     r, c = run.spec.render, run.config
     return Provenance(scene_hash=scene_hash(run.spec), variant=run.variant, gl_renderer=renderer_name(), spp=r.spp,
-                      face_resolution=r.face_resolution, resolution=run.path.resolution,
-                      triangulation=triangulation_label(c.method, c.max_error, c.error_space), package_version=harness.__version__,
-                      git_commit=_git_commit(),
+                      face_resolution=max(run.plan.face_sizes), node_face_resolutions=run.plan.face_sizes,
+                      resolution=run.path.resolution,
+                      triangulation=triangulation_label(c.method, c.max_error, c.error_space),
+                      supersample=c.options.supersample, package_version=harness.__version__, git_commit=_git_commit(),
                       created=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"))
 
 
@@ -348,7 +346,8 @@ def evaluate(spec: SceneSpec, path: PathSpec, *, config: RunConfig = RunConfig()
         Writes every frame's truth, syntheses, error and region maps (`harness.outputs.images`); None: no files.
     """
     run = _Run(spec=spec, path=path, config=config, variant=variant, cache=cache,
-               plan=run_plan(spec, path, noise_frames=config.noise_frames, variant=variant),
+               plan=run_plan(spec, path, noise_frames=config.noise_frames, nodes_per_view=config.nodes_drawn,
+                             variant=variant),
                quiet=None if progress is None else not progress, images=images)
     with Scorer(config.workers) as scorer:
         nodes, meshes = _nodes_and_meshes(run)
@@ -377,6 +376,6 @@ def evaluate(spec: SceneSpec, path: PathSpec, *, config: RunConfig = RunConfig()
                      pixel_comparisons=pixel_comparisons(config.strategies, synthesis.scored),
                      cameras=tuple(cams), frame_nodes=synthesis.frame_nodes,
                      magnification=tuple(frame_magnification(c, min(nodes[k].size for k in used) if used else
-                                                             run.spec.render.face_resolution)
+                                                             min(run.plan.face_sizes))
                                          for c, used in zip(cams, synthesis.frame_nodes)))
     return dataclasses.replace(result, diagnostics=diagnose(result))

@@ -8,7 +8,8 @@ bad input (`UserError`, exit 2), because a run that is not comparable proves not
 - a baseline of another scene, path or scene content (`check_identity`);
 - a baseline strategy this run leaves out (`check_strategies`: include it in ``--strategies``);
 - other settings (`SETTINGS`, the GL renderer included: another driver rasterizes other pixels),
-  found after the run, where the run's own settings are known (`check_settings`);
+  found after the run, where the run's own settings are known (`check_settings`); a baseline older than
+  a setting (`ADDED_SETTINGS`: ``supersample``) was made as runs without it were (one sample per pixel);
 - a negative or non-finite tolerance (`Tolerances`) or an output path that cannot be written.
 
 Strategies this run adds beyond the baseline's are not checked: the baseline has nothing to hold
@@ -102,13 +103,15 @@ METRICS = (("psnr", -1, "psnr_db"), ("ssim", -1, "ssim"), ("flip", +1, "flip"), 
 """Checked metrics: (name, +1 if higher is worse else -1, `Tolerances` field)."""
 IDENTITY = ("scene", "path", "scene_hash")
 """What the numbers are of: a baseline of anything else is the wrong file."""
-SETTINGS = ("variant", "gl_renderer", "resolution", "spp", "face_resolution", "frames", "triangulation")
+SETTINGS = ("variant", "gl_renderer", "resolution", "spp", "face_resolution", "frames", "triangulation", "supersample")
 """How the numbers were made: a run with other settings is not comparable."""
 _SET_BY = {"variant": "set by --variant", "gl_renderer": "this machine's OpenGL driver",
            "resolution": "set by the scene's path", "spp": "set by --spp",
            "face_resolution": "set by --face-resolution", "frames": "set by the scene's path",
-           "triangulation": "set by --method and --max-error"}
+           "triangulation": "set by --method and --max-error", "supersample": "set by --supersample"}
 """Where each of `SETTINGS` comes from in a run, for the message that says how to match it."""
+ADDED_SETTINGS = {"supersample": 1}
+"""Settings added after baselines were committed, and what a document without one was made with."""
 
 _FIX = "fix it or rewrite it with --update-baseline"
 
@@ -130,10 +133,10 @@ def _this_format(v) -> bool:
 _TOP = {"format": (_this_format, "the format this version writes"),
         **{k: (_text, "a non-empty string") for k in ("scene", "path", "scene_hash", "variant", "gl_renderer",
                                                       "triangulation")},
-        **{k: (_count, "a positive integer") for k in ("spp", "face_resolution", "frames")},
+        **{k: (_count, "a positive integer") for k in ("spp", "face_resolution", "frames", "supersample")},
         "resolution": (lambda v: isinstance(v, list) and len(v) == 2 and all(map(_count, v)),
                        "[width, height], positive integers")}
-"""Required top-level keys of a baseline: (validity test, what is expected)."""
+"""Top-level keys of a baseline, required but for `ADDED_SETTINGS`'s: (validity test, what is expected)."""
 
 
 def _shown(v) -> str:
@@ -177,6 +180,8 @@ def parse_baseline(doc: Mapping, source: str) -> Baseline:
     if not isinstance(doc, Mapping) or not isinstance(doc.get("strategies"), Mapping):
         raise UserError(f"baseline {source} has no 'strategies' table; rewrite it with --update-baseline")
     for key, (valid, expected) in _TOP.items():
+        if key not in doc and key in ADDED_SETTINGS:
+            continue
         if key not in doc:
             raise UserError(f"baseline {source} has no '{key}'; rewrite it with --update-baseline")
         if not valid(doc[key]):
@@ -194,7 +199,7 @@ def parse_baseline(doc: Mapping, source: str) -> Baseline:
             raise UserError(f"baseline {source}: '{where}' has no numeric metric, so it holds the run to nothing; "
                             "rewrite it with --update-baseline")
         strategies[name] = MappingProxyType(metrics)
-    settings = {k: tuple(doc[k]) if k == "resolution" else doc[k] for k in SETTINGS}
+    settings = {k: tuple(doc[k]) if k == "resolution" else doc.get(k, ADDED_SETTINGS.get(k)) for k in SETTINGS}
     return Baseline(source=source, scene=doc["scene"], path=doc["path"], scene_hash=doc["scene_hash"],
                     settings=MappingProxyType(settings), strategies=MappingProxyType(strategies))
 
@@ -228,7 +233,7 @@ def check_strategies(baseline: Baseline, run: Iterable[str]) -> None:
 
 def check_settings(baseline: Baseline, current: Mapping) -> None:
     """UserError listing every setting in which the run (a metrics document) differs from the baseline."""
-    run = {k: tuple(v) if isinstance(v := current.get(k), list) else v for k in SETTINGS}
+    run = {k: tuple(v) if isinstance(v := current.get(k, ADDED_SETTINGS.get(k)), list) else v for k in SETTINGS}
     differ = [f"{k} {baseline.settings[k]!r} (this run {run[k]!r}, {_SET_BY[k]})"
               for k in SETTINGS if baseline.settings[k] != run[k]]
     if differ:

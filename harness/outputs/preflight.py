@@ -7,12 +7,15 @@ refused here could not have finished; one allowed may still need more.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from harness.errors import UserError
 from harness.outputs.folders import check_folder, format_bytes
-from harness.scene.spec import PathSpec, SceneSpec
+from harness.render.plan import node_face_sizes
+from harness.scene.spec import AUTO, PathSpec, SceneSpec
 
 NODE_PEAK_BYTES = 224
 """Peak memory per cube-map sample while one node is rendered and triangulated (measured: peak
@@ -40,19 +43,37 @@ class Needs:
     """Bytes in the cache folder."""
 
 
-def needs(spec: SceneSpec, paths: list[PathSpec], *, writes_renders: bool) -> Needs:
-    """Lower bounds on what rendering ``paths`` of ``spec`` (and its nodes) needs.
+def needs(spec: SceneSpec, paths: list[PathSpec], *, face_sizes: Sequence[int], writes_renders: bool) -> Needs:
+    """Lower bounds on what rendering ``paths`` of ``spec`` (and its nodes, at ``face_sizes`` px) needs.
 
     ``writes_renders``: the nodes and frames are written to the output folder (``render``); else
     the output folder takes a run's metrics and reports.
     """
-    s = spec.render.face_resolution
-    samples = 6 * s * s
+    samples = [6 * s * s for s in face_sizes]
     pixels = max(p.resolution[0] * p.resolution[1] for p in paths)
     frames = sum(p.frames for p in paths)
-    memory = samples * (NODE_PEAK_BYTES + NODE_KEPT_BYTES * len(spec.nodes)) + pixels * TRUTH_PEAK_BYTES
-    images = EXR_BYTES * (samples * len(spec.nodes) + pixels * frames)
+    memory = max(samples) * NODE_PEAK_BYTES + sum(samples) * NODE_KEPT_BYTES + pixels * TRUTH_PEAK_BYTES
+    images = EXR_BYTES * (sum(samples) + pixels * frames)
     return Needs(memory=memory, out=images if writes_renders else REPORT_BYTES, cache=images)
+
+
+def fit_memory(spec: SceneSpec, paths: list[PathSpec], *, nodes_per_view: int) -> SceneSpec:
+    """``spec``, with `AUTO` faces its ``max_face_resolution`` halved until the nodes fit the available memory
+    (said in a warning); `check` reports a run that fits at no size."""
+    if spec.render.face_resolution != AUTO:
+        return spec
+    # Capping every node's size at c is the same as sizing them under max_face_resolution = c.
+    sizes = node_face_sizes(spec, paths, nodes_per_view=nodes_per_view)
+    have, cap = available_memory(), spec.render.max_face_resolution
+    fitted = cap
+    while fitted > 2 and needs(spec, paths, face_sizes=[min(s, fitted) for s in sizes],
+                               writes_renders=False).memory > have:
+        fitted //= 2
+    if fitted == cap:
+        return spec
+    warnings.warn(f"{spec.source}: face_resolution auto: faces capped at {fitted} px (max_face_resolution "
+                  f"{cap}) to fit the {format_bytes(have)} of memory available", stacklevel=2)
+    return replace(spec, render=replace(spec.render, max_face_resolution=fitted))
 
 
 def available_memory() -> int:
@@ -67,13 +88,13 @@ def available_memory() -> int:
     return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
 
 
-def check(spec: SceneSpec, paths: list[PathSpec], *, out: Path | None, cache_root: Path | None,
-          writes_renders: bool) -> None:
-    """UserError unless memory, the output folder and the cache folder can take the work."""
-    n = needs(spec, paths, writes_renders=writes_renders)
+def check(spec: SceneSpec, paths: list[PathSpec], *, face_sizes: Sequence[int], out: Path | None,
+          cache_root: Path | None, writes_renders: bool) -> None:
+    """UserError unless memory, the output folder and the cache folder can take the work (nodes at ``face_sizes``)."""
+    n = needs(spec, paths, face_sizes=face_sizes, writes_renders=writes_renders)
     have = available_memory()
     if n.memory > have:
-        raise UserError(f"{spec.source}: face_resolution {spec.render.face_resolution} and resolution "
+        raise UserError(f"{spec.source}: face_resolution {max(face_sizes)} and resolution "
                         f"{'x'.join(map(str, paths[0].resolution))} need at least {format_bytes(n.memory)} of memory, "
                         f"{format_bytes(have)} is available; lower face_resolution or resolution")
     if out is not None:

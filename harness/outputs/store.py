@@ -198,8 +198,10 @@ def to_document(result: RunResult, *, per_frame: bool = True) -> dict:
     p = result.provenance
     doc = {"format": FORMAT, "scene": result.scene, "path": result.path, "variant": p.variant,
            "gl_renderer": p.gl_renderer, "resolution": list(p.resolution), "frames": result.frames,
-           "spp": p.spp, "face_resolution": p.face_resolution, "triangulation": p.triangulation,
-           "scene_hash": p.scene_hash, "package_version": p.package_version, "git_commit": p.git_commit,
+           "spp": p.spp, "face_resolution": p.face_resolution,
+           "node_face_resolutions": list(p.node_face_resolutions), "triangulation": p.triangulation,
+           "supersample": p.supersample, "scene_hash": p.scene_hash, "package_version": p.package_version,
+           "git_commit": p.git_commit,
            "created": p.created, "uploads": result.uploads}
     nf: dict = {}
     for key in ("psnr", "ssim", "flip"):

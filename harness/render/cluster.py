@@ -7,7 +7,7 @@ ADDRESS``, else ``$IBR_HARNESS_SCHEDULER``; ``local`` starts a `distributed.Loca
 renders whose cache entries are missing become tasks, and the command then finds every image in the
 cache:
 
-- A task is a pure function of (scene spec and scene hash, node and faces or camera, seed, spp,
+- A task is a pure function of (scene spec and scene hash, node, faces and size or camera, seed, spp,
   variant) to arrays. The worker renders with `harness.render.mitsuba`'s own `render_node` and
   `render_truth` (cache off), so its images are a local render's, bit for bit.
 - The scene's files (XML, includes, meshes, textures: `harness.scene.files`) travel as bytes, once per
@@ -92,6 +92,8 @@ class NodeJob:
     """Node index."""
     faces: tuple[bool, ...]
     """Which of the six faces (+X, -X, +Y, -Y, +Z, -Z)."""
+    size: int
+    """Face size in pixels (`harness.render.plan.node_face_sizes`)."""
 
 
 @dataclass(frozen=True)
@@ -109,9 +111,10 @@ class TruthJob:
 Job = NodeJob | TruthJob
 
 
-def node_jobs(spec: SceneSpec, faces: Sequence[Sequence[bool]]) -> list[NodeJob]:
-    """One job per node, for the faces ``faces[k]`` of node ``k``."""
-    return [NodeJob(spec=spec, node=k, faces=tuple(bool(x) for x in f)) for k, f in enumerate(faces) if any(f)]
+def node_jobs(spec: SceneSpec, faces: Sequence[Sequence[bool]], sizes: Sequence[int]) -> list[NodeJob]:
+    """One job per node, for the faces ``faces[k]`` of node ``k`` at ``sizes[k]`` px."""
+    return [NodeJob(spec=spec, node=k, faces=tuple(bool(x) for x in f), size=int(s))
+            for k, (f, s) in enumerate(zip(faces, sizes)) if any(f)]
 
 
 def truth_jobs(spec: SceneSpec, cameras: Sequence[Camera], *, seed: int | None = None) -> list[TruthJob]:
@@ -123,7 +126,7 @@ def plan_jobs(spec: SceneSpec, plan: RenderPlan) -> list[Job]:
     """Every render of ``plan`` (`harness.render.plan.run_plan`) as jobs: the node faces, each frame's truth and
     the noise floor's second renders."""
     noise = [plan.cameras[i] for i in plan.noise_frames]
-    return [*node_jobs(spec, plan.faces), *truth_jobs(spec, plan.cameras),
+    return [*node_jobs(spec, plan.faces, plan.face_sizes), *truth_jobs(spec, plan.cameras),
             *truth_jobs(spec, noise, seed=plan.noise_seed)]
 
 
@@ -295,7 +298,7 @@ def render_task(task: _Task, scene: SceneBundle) -> Rendered:
         spec = replace(job.spec, mitsuba=unpack(scene))
         t0 = time.perf_counter()
         if isinstance(job, NodeJob):
-            n = render_node(spec, job.node, faces=job.faces, variant=task.variant, cache=Cache(None))
+            n = render_node(spec, job.node, faces=job.faces, size=job.size, variant=task.variant, cache=Cache(None))
             return Rendered(images=tuple(Image(color=n.color[f], depth=n.depth[f], hit=n.hit[f], normal=n.normal[f])
                                          for f in range(6) if job.faces[f]), seconds=time.perf_counter() - t0)
         f = render_truth(spec, job.camera, variant=task.variant, cache=Cache(None), seed=job.seed)
@@ -320,7 +323,8 @@ def _pending(jobs: Sequence[Job], variant: str, cache: Cache) -> list[_Pending]:
     seen, out = set(), []
     for job in jobs:
         if isinstance(job, NodeJob):
-            slots = {f: node_face_slot(job.spec, job.node, f, variant=variant) for f in range(6) if job.faces[f]}
+            slots = {f: node_face_slot(job.spec, job.node, f, size=job.size, variant=variant)
+                     for f in range(6) if job.faces[f]}
         else:
             slots = {0: truth_slot(job.spec, job.camera, variant=variant, seed=job.seed)}
         # Presence only: the command checks each entry when it reads it, and renders one that fails itself.
@@ -484,17 +488,18 @@ def prefetch(option: str | None, jobs: Callable[[], Sequence[Job]], *, variant: 
     return cache
 
 
-def prefetch_render(option: str | None, spec: SceneSpec, faces, paths: Sequence[PathSpec], *, variant: str,
+def prefetch_render(option: str | None, spec: SceneSpec, faces, sizes, paths: Sequence[PathSpec], *, variant: str,
                     cache: Cache, quiet: bool = False, scheduler_timeout: float | None = None) -> Cache:
-    """`prefetch` for ``ibr-harness render``: the nodes' ``faces`` and every frame of ``paths``."""
-    return prefetch(option, lambda: [*node_jobs(spec, faces), *(j for p in paths for j in truth_jobs(spec, p.cameras()))],
+    """`prefetch` for ``ibr-harness render``: the nodes' ``faces`` at their ``sizes`` and every frame of ``paths``."""
+    return prefetch(option, lambda: [*node_jobs(spec, faces, sizes), *(j for p in paths for j in truth_jobs(spec, p.cameras()))],
                     variant=variant, cache=cache, quiet=quiet, scheduler_timeout=scheduler_timeout)
 
 
-def prefetch_run(option: str | None, spec: SceneSpec, path: PathSpec, *, noise_frames: int, variant: str,
-                 cache: Cache, quiet: bool = False, scheduler_timeout: float | None = None) -> Cache:
+def prefetch_run(option: str | None, spec: SceneSpec, path: PathSpec, *, noise_frames: int, nodes_per_view: int,
+                 variant: str, cache: Cache, quiet: bool = False, scheduler_timeout: float | None = None) -> Cache:
     """`prefetch` for an evaluation of ``path`` (`harness.render.plan.run_plan`)."""
-    return prefetch(option, lambda: plan_jobs(spec, run_plan(spec, path, noise_frames=noise_frames, variant=variant)),
+    return prefetch(option, lambda: plan_jobs(spec, run_plan(spec, path, noise_frames=noise_frames,
+                                                             nodes_per_view=nodes_per_view, variant=variant)),
                     variant=variant, cache=cache, quiet=quiet, scheduler_timeout=scheduler_timeout)
 
 

@@ -479,7 +479,15 @@ def _meta(spec: SceneSpec, variant: str, seed: int) -> dict:
     return meta
 
 
-def render_node(spec: SceneSpec, k: int, *, faces=None, variant: str, cache: Cache,
+def face_size(spec: SceneSpec, size: int | None) -> int:
+    """``size``, or None: the scene's ``face_resolution``, which is then a number of pixels, not ``"auto"``."""
+    s = spec.render.face_resolution if size is None else size
+    if not isinstance(s, int):
+        raise ValueError('face_resolution "auto" sizes each node in the run\'s plan; pass the node\'s size')
+    return s
+
+
+def render_node(spec: SceneSpec, k: int, *, faces=None, size: int | None = None, variant: str, cache: Cache,
                 progress: Callable[[int], None] | None = None) -> Node:
     """The cube map at ``spec.nodes[k]``, face by face from the cache or Mitsuba.
 
@@ -491,6 +499,8 @@ def render_node(spec: SceneSpec, k: int, *, faces=None, variant: str, cache: Cac
         Node index.
     faces : sequence of 6 bool, optional
         Faces to render (default all); the others stay empty and ``Node.faces`` says so.
+    size : int, optional
+        Face size in pixels (`face_size`: the run's plan gives it, `harness.render.plan.node_face_sizes`).
     variant : str
         Mitsuba variant (see `harness.render.variant.resolve_variant`).
     cache : Cache
@@ -510,7 +520,7 @@ def render_node(spec: SceneSpec, k: int, *, faces=None, variant: str, cache: Cac
     spec = effective_settings(spec, variant=variant)
     loaded = loaded_scene(spec, variant)
     validate_nodes(spec, variant=variant)
-    s, center = spec.render.face_resolution, np.asarray(spec.nodes[k], dtype=np.float64)
+    s, center = face_size(spec, size), np.asarray(spec.nodes[k], dtype=np.float64)
     color, depth = np.zeros((6, s, s, 3), np.float32), np.full((6, s, s), np.inf, np.float32)
     hit, normal = np.zeros((6, s, s), bool), np.zeros((6, s, s, 3), np.float32)
     cams = {f: face_camera(center, f, s) for f in range(6) if faces[f]}
@@ -526,19 +536,19 @@ def render_node(spec: SceneSpec, k: int, *, faces=None, variant: str, cache: Cac
         if progress:
             progress(1)
     # Stored only once every missing face passed its check: a failed render leaves no entries.
-    for f, (c, z, h, n) in _fresh_faces(loaded, spec, k, missing, progress).items():
+    for f, (c, z, h, n) in _fresh_faces(loaded, spec, k, s, missing, progress).items():
         cache.put(keys[f], expects[f].header(), pack_channels(c, z, h, n))
         color[f], depth[f], hit[f], normal[f] = c, z, h, n
     meta = dict(_meta(spec, variant, spec.render.seed), face_size=s)
     return Node(center, color, depth, hit, normal, faces, meta)
 
 
-def _fresh_faces(loaded: LoadedScene, spec: SceneSpec, k: int, missing: list[int],
+def _fresh_faces(loaded: LoadedScene, spec: SceneSpec, k: int, s: int, missing: list[int],
                  progress: Callable[[int], None] | None) -> dict[int, tuple]:
-    """Colour, depth, hit and normal of node ``k``'s ``missing`` faces; UserError if one is unusable."""
+    """Colour, depth, hit and normal of node ``k``'s ``missing`` faces at ``s`` px; UserError if one is unusable."""
     if not missing:
         return {}
-    s, center = spec.render.face_resolution, np.asarray(spec.nodes[k], dtype=np.float64)
+    center = np.asarray(spec.nodes[k], dtype=np.float64)
     # Always all six faces in one batch: Mitsuba's floats depend (in the last bit) on the
     # batch's make-up, and a face's entry must not depend on which faces were missing.
     geo = _geometry(loaded, [face_camera(center, f, s) for f in range(6)])
@@ -636,10 +646,10 @@ class Slot:
     """The image, for messages (``node 0 face +X``)."""
 
 
-def node_face_slot(spec: SceneSpec, k: int, face: int, *, variant: str) -> Slot:
-    """The slot of face ``face`` of node ``k`` (spp as rendered: `effective_settings`)."""
+def node_face_slot(spec: SceneSpec, k: int, face: int, *, size: int | None = None, variant: str) -> Slot:
+    """The slot of face ``face`` of node ``k`` at ``size`` px (`face_size`; spp as rendered: `effective_settings`)."""
     spec = effective_settings(spec, variant=variant)
-    s = spec.render.face_resolution
+    s = face_size(spec, size)
     camera = face_camera(np.asarray(spec.nodes[k], dtype=np.float64), face, s)
     return Slot(key=_key(spec, camera, "node-face", variant, spec.render.seed),
                 expect=_expect("node-face", (s, s), face), what=f"node {k} face {FACE_NAMES[face]}")

@@ -20,7 +20,7 @@ from typing import Callable
 
 import numpy as np
 
-from harness.scene.spec import SCENES_DIR, Key, PathSpec, RenderSettings, SceneSpec
+from harness.scene.spec import AUTO, SCENES_DIR, Key, PathSpec, RenderSettings, SceneSpec
 from ibr.camera import Vec3
 
 
@@ -373,11 +373,17 @@ def write_scenes(out_dir: Path) -> list[Path]:
     return written
 
 
+def _faces(r: RenderSettings) -> str:
+    if r.face_resolution == AUTO:
+        return f"auto (at most {r.max_face_resolution} px)"
+    return f"{r.face_resolution}x{r.face_resolution}"
+
+
 def describe_scene(spec: SceneSpec) -> str:
     """A few human-readable lines about a scene: source, render settings, nodes and paths."""
     r = spec.render
     lines = [f"{spec.name}  ({spec.source})",
-             f"  mitsuba {spec.mitsuba.name}; faces {r.face_resolution}x{r.face_resolution}, {r.spp} spp, "
+             f"  mitsuba {spec.mitsuba.name}; faces {_faces(r)}, {r.spp} spp, "
              f"{r.integrator} integrator"]
     lines += [f"  node {i}: centre ({', '.join(f'{x:g}' for x in c)})" for i, c in enumerate(spec.nodes)]
     for i, p in enumerate(spec.paths):

@@ -27,6 +27,8 @@ from ibr.files import TEXT_LIMIT, XML_LIMIT, check_regular, read_text
 
 SCENES_DIR = REPO_ROOT / "scenes"
 INTEGRATORS = ("direct", "path")
+AUTO = "auto"
+"""``face_resolution`` that sizes each node's faces for the views it serves."""
 
 MAX_FRAMES = 100_000
 """Most frames a path may have: far more than an evaluation needs (the paper's walk has 250), few
@@ -51,8 +53,11 @@ _SLERP_EPS = 1e-9
 class RenderSettings:
     """How reference images are rendered."""
 
-    face_resolution: int = 128
-    """Cube face size in pixels."""
+    face_resolution: int | str = 128
+    """Cube face size in pixels, or `AUTO`: per node, the size its finest view needs
+    (`harness.render.plan.node_face_sizes`)."""
+    max_face_resolution: int = 1024
+    """Largest face size `AUTO` picks (memory may lower it: `harness.outputs.preflight.fit_memory`)."""
     spp: int = 64
     """Colour samples per pixel for cube maps and ground truth."""
     integrator: str = "direct"
@@ -321,8 +326,17 @@ def _integrator(v: object, what: str) -> str:
     return v
 
 
+def _face_resolution(v: object, what: str) -> int | str:
+    if v == AUTO:
+        return AUTO
+    if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= MAX_RESOLUTION:
+        raise UserError(f'{what} must be an integer from 1 to {MAX_RESOLUTION} or "{AUTO}", got {_show(v)}')
+    return v
+
+
 RENDER_CHECKS: dict[str, Callable[[object, str], Any]] = {
-    "face_resolution": lambda v, w: _int_in(v, 1, MAX_RESOLUTION, w),
+    "face_resolution": _face_resolution,
+    "max_face_resolution": lambda v, w: _int_in(v, 2, MAX_RESOLUTION, w),
     "spp": lambda v, w: _int_in(v, 1, MAX_SPP, w),
     "integrator": _integrator,
     "max_depth": lambda v, w: _int_in(v, 1, MAX_DEPTH, w),

@@ -9,7 +9,7 @@ from dataclasses import dataclass, fields
 from harness.evaluate.results import Budget, BudgetShare, RunResult, StrategyResult
 from harness.outputs.html import DASH, num, percent, signed
 from harness.score.metrics import Value
-from harness.score.stats import Comparison, Estimate
+from harness.score.stats import INCONCLUSIVE, Comparison, Estimate
 from ibr.strategies import PAPER_FPS  # the registry's view of each Strategy.paper_fps
 
 
@@ -168,7 +168,8 @@ def report_summary(result: RunResult) -> str:
     if best is None:
         return "No strategy has a defined PSNR on any frame."
     text = f"Best by mean PSNR: {best.name}, {ci_text(best.psnr, 2, ' dB')}"
-    beats, ties, loses, unranked, unknown = [], [], [], [], []
+    beats, ties, loses, unknown = [], [], [], []
+    unranked: dict[str, list[str]] = {}  # why -> the strategies it holds for (one reason, said once)
     for other in result.strategies:
         if other is best:
             continue
@@ -183,7 +184,7 @@ def report_summary(result: RunResult) -> str:
             lo, hi = sorted((sign * d.lo, sign * d.hi))
             diff += f" [{lo:+.2f}, {hi:+.2f}]"
         if c.evidence_short is not None:
-            unranked.append(f"{other.name} ({diff}; {c.evidence_short})")
+            unranked.setdefault(c.evidence_short, []).append(f"{other.name} ({diff})")
         elif c.verdict == best.name:
             beats.append(f"{other.name} ({diff})")
         elif c.verdict == "tie":
@@ -197,8 +198,8 @@ def report_summary(result: RunResult) -> str:
         parts.append("tied with " + ", ".join(ties) + " within uncertainty")
     if loses:
         parts.append("but worse frame by frame than " + ", ".join(loses))
-    if unranked:
-        parts.append("not ranked against " + ", ".join(unranked))
+    for why, names in unranked.items():
+        parts.append(f"not ranked against {', '.join(names)}: {why.removeprefix(INCONCLUSIVE + ': ')}")
     if unknown:
         parts.append("not compared with " + ", ".join(unknown))
     if not parts:

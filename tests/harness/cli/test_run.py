@@ -36,10 +36,30 @@ def test_run_writes_metrics_and_reports(tmp_path, capsys, mitsuba_variant, rende
     assert not [p for p in out.iterdir() if p.name.startswith(".")]
 
 
+@pytest.mark.slow
+def test_supersampled_run_records_k_and_is_not_comparable_with_a_one_sample_baseline(tmp_path, capsys,
+                                                                                      mitsuba_variant, render_cache):
+    out = tmp_path / "out"
+    common = ("spheres", "--path", "short", "--cache-dir", render_cache, "--strategies", "mesh_layering",
+              "--variant", mitsuba_variant, "--supersample", "2", *SMALL)
+    rc, _, err = run_cli(capsys, "run", *common, "--out", out)
+    assert rc == 0, err
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["supersample"] == 2
+    # A baseline from before the option (no "supersample" key) was made at one sample per pixel.
+    del doc["supersample"]
+    (tmp_path / "base.json").write_text(json.dumps(doc))
+    rc, _, err = run_cli(capsys, "check", *common, "--baseline", tmp_path / "base.json")
+    assert rc == 2 and len(err.strip().splitlines()) == 1, err
+    assert "supersample 1 (this run 2, set by --supersample)" in err
+
+
 @pytest.mark.parametrize("argv, message", [
     (("run", "spheres", "--strategies", "mesh_layering,nope"), "unknown strategy"),
     (("run", "spheres", "--path", "nowhere"), "has no path"),
     (("run", "spheres", "--max-error", "-1"), "max_error"),
+    (("run", "spheres", "--supersample", "5"), "--supersample must be one of 1, 2, 3, 4, got '5'"),
+    (("run", "spheres", "--supersample", "1.5"), "--supersample must be one of 1, 2, 3, 4, got '1.5'"),
     (("run", "nosuchscene"), "unknown scene"),
     (("check", "spheres", "--baseline", "{tmp}/missing.json"), "does not exist"),
     (("check", "spheres", "--baseline", "{tmp}/bad.json"), "not readable JSON"),
@@ -132,3 +152,20 @@ def test_summary_says_why_the_noise_floor_is_undefined():
                        psnr_pooled=Value(None, "identical images (PSNR is +inf)"), mse_pooled=0.0)
     text = _floor_text(SimpleNamespace(noise_floor=floor))
     assert text == "noise floor undefined (identical images (PSNR is +inf))" and "nan" not in text
+
+
+@pytest.mark.slow
+def test_auto_face_resolution_renders_each_node_as_fine_as_its_views(tmp_path, capsys, mitsuba_variant, render_cache):
+    out = tmp_path / "out"
+    rc, _, err = run_cli(capsys, "run", "spheres", "--path", "short", "--out", out, "--cache-dir", render_cache,
+                         "--strategies", "mesh_layering", "--variant", mitsuba_variant, "--face-resolution", "auto",
+                         "--spp", "4", "--workers", "0")
+    assert rc == 0, err
+    doc = json.loads((out / "metrics.json").read_text())
+    sizes = doc["node_face_resolutions"]
+    assert doc["face_resolution"] == max(sizes) and all(s & (s - 1) == 0 for s in sizes)
+    # the views no longer sample finer than the faces that serve them
+    assert "undersampled_nodes" not in {d["code"] for d in doc["diagnostics"]}
+    rows = (out / "frames.csv").read_text().splitlines()
+    col = rows[0].split(",").index("magnification")
+    assert max(float(r.split(",")[col]) for r in rows[1:]) <= 1.0

@@ -90,7 +90,8 @@ def test_malformed_metrics_name_the_key_and_the_file(tmp_path, text, key):
     assert f"'{key}'" in str(e.value) and str(p) in str(e.value) and "\n" not in str(e.value)
 
 
-@pytest.mark.parametrize("key", ["format", "scene", "path", "scene_hash", *gate.SETTINGS])
+@pytest.mark.parametrize("key", ["format", "scene", "path", "scene_hash",
+                                 *(k for k in gate.SETTINGS if k not in gate.ADDED_SETTINGS)])
 def test_missing_top_level_key_is_named(tmp_path, key):
     d = doc()
     del d[key]
@@ -102,7 +103,7 @@ def test_missing_top_level_key_is_named(tmp_path, key):
 
 @pytest.mark.parametrize("key, value", [("format", 2), ("format", True), ("scene", ""), ("scene_hash", 7),
                                         ("resolution", [64]), ("resolution", [64, "64"]), ("spp", 0),
-                                        ("frames", 4.0), ("face_resolution", True)])
+                                        ("frames", 4.0), ("face_resolution", True), ("supersample", 0)])
 def test_bad_top_level_value_is_named(key, value):
     with pytest.raises(UserError, match=f"'{key}' must be"):
         gate.parse_baseline(doc(**{key: value}), "b.json")
@@ -120,6 +121,17 @@ def test_baseline_without_strategies_table_is_bad_input(tmp_path):
 
 
 # ---- comparability --------------------------------------------------------------------------
+
+def test_a_baseline_older_than_supersample_was_made_at_one_sample_per_pixel():
+    """The committed baselines have no "supersample": they stay comparable with K = 1 runs, and only those."""
+    old = doc()
+    assert "supersample" not in old and gate.parse_baseline(old, "b.json").settings["supersample"] == 1
+    assert all(f.passed for f in gate.compare(old, doc(supersample=1)))
+    with pytest.raises(UserError, match=r"supersample 1 \(this run 2, set by --supersample\)"):
+        gate.compare(old, doc(supersample=2))
+    with pytest.raises(UserError, match=r"supersample 2 \(this run 1, set by --supersample\)"):
+        gate.compare(doc(supersample=2), doc())
+
 
 @pytest.mark.parametrize("key, value", [("scene", "checker"), ("path", "long"), ("scene_hash", "cd" * 32)])
 def test_baseline_of_another_scene_is_bad_input(key, value):

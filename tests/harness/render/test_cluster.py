@@ -273,7 +273,8 @@ def test_every_render_of_a_run_is_a_task(workers, mitsuba_variant, tmp_path):
     spec = effective_settings(with_settings(load_scene("torus"), face_resolution=32, spp=4), variant=mitsuba_variant)
     path, config = spec.path("short"), RunConfig(strategies=("mesh_layering",), workers=0, noise_frames=2)
     cache = Cache(tmp_path)
-    jobs = cluster.plan_jobs(spec, run_plan(spec, path, noise_frames=config.noise_frames, variant=mitsuba_variant))
+    jobs = cluster.plan_jobs(spec, run_plan(spec, path, noise_frames=config.noise_frames,
+                                            nodes_per_view=config.nodes_drawn, variant=mitsuba_variant))
     with cluster.session(workers.address, variant=mitsuba_variant, cache=cache, quiet=True) as s:
         rendered = s.prefetch(jobs)
         assert s.prefetch(jobs) == 0  # all there now
