@@ -119,6 +119,8 @@ class Gate:
     """Rewrite the baselines from this suite's runs instead of comparing."""
     tolerances: gate.Tolerances
     """How far each metric may worsen."""
+    same_platform: bool
+    """Refuse a baseline with no numbers of this platform (`harness.outputs.gate.check_platform`)."""
 
 
 @dataclass(frozen=True)
@@ -444,14 +446,12 @@ def _outcome(p: _Prepared, result, doc: dict, report: str, g: Gate | None, basel
         return done
     if g.update:
         target = g.baselines / f"{p.run.name}.json"
-        write_json(target, doc)
+        gate.update_baseline(target, doc)
         return replace(done, status=WRITTEN, message=str(target))
     try:
-        findings = tuple(gate.compare(baseline, doc, g.tolerances))
-    except UserError as e:  # other settings: comparable only once run
+        verdict = gate.verdict(baseline, doc, g.tolerances, same_platform=g.same_platform)
+    except UserError as e:  # other settings (or, with same_platform, another platform): known only once run
         return replace(done, status=NOT_COMPARABLE, message=str(e))
-    verdict = gate.Verdict(scene=p.spec.name, path=p.path.name, baseline=baseline.source, tolerances=g.tolerances,
-                           findings=findings)
     return replace(done, status=PASSED if verdict.passed else REGRESSION, message=verdict.summary(),
                    failed=verdict.failed)
 

@@ -9,7 +9,7 @@ from harness.errors import UserError
 from harness.evaluate.config import RunConfig
 from harness.outputs import gate, images
 from harness.outputs.folders import OutputDir, check_file, default_out
-from harness.outputs.store import to_document, write_json
+from harness.outputs.store import to_document
 from harness.render.mitsuba import scene_hash
 from harness.scene.spec import load_scene
 
@@ -65,11 +65,12 @@ def run(args: argparse.Namespace) -> int:
     spec, path = prepared.spec, prepared.path
     doc = to_document(result, per_frame=False)
     if args.update_baseline:
-        write_json(args.baseline, doc)
-        print(f"baseline {args.baseline} written ({len(doc['strategies'])} strategies, {spec.name}/{path.name})")
+        done = gate.update_baseline(args.baseline, doc)
+        print(f"baseline {args.baseline} written ({len(doc['strategies'])} strategies, {spec.name}/{path.name}; "
+              f"{done})")
         return 0
-    verdict = gate.Verdict(scene=spec.name, path=path.name, baseline=str(args.baseline), tolerances=tolerances,
-                           findings=tuple(gate.compare(baseline, doc, tolerances)))
+    verdict = gate.verdict(baseline, doc, tolerances, same_platform=args.same_platform)
+    print(verdict.platform.line())
     print(gate.findings_table(verdict.findings))
     print(verdict.summary())
     gate.write_verdict(verdict, json_path=args.json, junit_path=args.junit)

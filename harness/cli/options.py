@@ -67,10 +67,14 @@ def add_nodes_auto(p: argparse.ArgumentParser) -> None:
 
 
 def add_tolerances(p: argparse.ArgumentParser) -> None:
-    """One ``--tolerance-*`` option per `harness.outputs.gate.Tolerances` field, default and help from the field."""
+    """One ``--tolerance-*`` option per `harness.outputs.gate.Tolerances` field, default and help from the field;
+    and ``--same-platform``."""
     for f in fields(Tolerances):
         p.add_argument(f.metadata["option"], dest=f"tolerance_{f.name}", type=float, default=f.default,
                        metavar="X", help=f"{f.metadata['help']} (default {f.default:g})")
+    p.add_argument("--same-platform", action="store_true",
+                   help="refuse (exit 2) a baseline with no numbers of this platform (Mitsuba variant, GL renderer, "
+                        "CPU) instead of comparing its numbers with the tolerances")
 
 
 def tolerances(args: argparse.Namespace) -> Tolerances:

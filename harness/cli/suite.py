@@ -39,8 +39,8 @@ def run(args: argparse.Namespace) -> int:
                         "ibr-harness suite check SUITE.toml --baseline DIR")
     if checking and args.baseline is None:
         raise UserError("suite check needs --baseline DIR (the folder of the runs' baselines)")
-    gate = suite.Gate(baselines=args.baseline, update=args.update_baseline,
-                      tolerances=options.tolerances(args)) if checking else None
+    gate = suite.Gate(baselines=args.baseline, update=args.update_baseline, tolerances=options.tolerances(args),
+                      same_platform=args.same_platform) if checking else None
     if checking and args.update_baseline:
         check_folder(args.baseline, "--baseline")
     s = suite.load_suite(args.suite_file if checking else args.first)

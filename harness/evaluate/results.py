@@ -350,6 +350,8 @@ class Provenance:
     """Mitsuba variant."""
     gl_renderer: str
     """OpenGL renderer string."""
+    cpu: str
+    """CPU model (`harness.machine.cpu_name`)."""
     spp: int
     """Colour samples per pixel of the references."""
     face_resolution: int

@@ -32,6 +32,7 @@ from harness.evaluate.error_bounds import node_error_bounds
 from harness.evaluate.nodes import node_summary
 from harness.evaluate.results import NoiseFloor, Provenance, RunResult, StrategyImages, Strip
 from harness.evaluate.scoring import FrameSynthesis, Scorer, ScoredFrame, frame_nodes, score_frame, score_job
+from harness.machine import cpu_name
 from harness.processes import safe_points
 from harness.render.cache import Cache, Expect, cache_key, node_digest
 from harness.render.meshes import cached_triangulate
@@ -318,8 +319,9 @@ def _noise_floor(run: _Run, cams: list[Camera], regions: dict[int, Regions]) -> 
 def _provenance(run: _Run) -> Provenance:
     """Settings and versions of ``run``, stamped now."""
     r, c = run.spec.render, run.config
-    return Provenance(scene_hash=scene_hash(run.spec), variant=run.variant, gl_renderer=renderer_name(), spp=r.spp,
-                      face_resolution=max(run.plan.face_sizes), node_face_resolutions=run.plan.face_sizes,
+    return Provenance(scene_hash=scene_hash(run.spec), variant=run.variant, gl_renderer=renderer_name(),
+                      cpu=cpu_name(), spp=r.spp, face_resolution=max(run.plan.face_sizes),
+                      node_face_resolutions=run.plan.face_sizes,
                       resolution=run.path.resolution,
                       triangulation=triangulation_label(c.method, c.max_error, c.error_space),
                       supersample=c.options.supersample, package_version=harness.__version__, git_commit=_git_commit(),

@@ -42,6 +42,7 @@ from harness.score import metrics
 from harness.evaluate.error_bounds import node_error_bounds
 from harness.render.cache import Cache
 from harness.errors import UserError
+from harness.machine import cpu_name
 from harness.measure.raster_floor import FloorTiming, measure_floor
 from harness.scene.spec import SceneSpec, load_scene, with_settings
 from ibr.merge import PAPER_STRATEGIES, STRATEGIES, Synthesizer
@@ -172,16 +173,6 @@ def pareto_front(cost, quality) -> np.ndarray:
 def _peak_rss() -> int:
     """Peak resident set size of this process so far, bytes (Linux reports KiB)."""
     return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024
-
-
-def _cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def _mean(values) -> float | None:
@@ -615,7 +606,7 @@ def _machine(variant: str, load_start: float) -> Machine:
     """This machine, now (the load average at the end is read here)."""
     from ibr.gl import renderer_name
 
-    return Machine(cores=os.cpu_count(), gl_renderer=renderer_name(), variant=variant, cpu=_cpu_name(),
+    return Machine(cores=os.cpu_count(), gl_renderer=renderer_name(), variant=variant, cpu=cpu_name(),
                    lp_num_threads=os.environ.get("LP_NUM_THREADS"), python=platform.python_version(),
                    load_average_start=load_start, load_average_end=os.getloadavg()[0])
 

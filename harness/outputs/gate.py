@@ -7,10 +7,18 @@ bad input (`UserError`, exit 2), because a run that is not comparable proves not
 - a malformed or empty baseline (`parse_baseline`: checked whole, before any rendering);
 - a baseline of another scene, path or scene content (`check_identity`);
 - a baseline strategy this run leaves out (`check_strategies`: include it in ``--strategies``);
-- other settings (`SETTINGS`, the GL renderer included: another driver rasterizes other pixels),
-  found after the run, where the run's own settings are known (`check_settings`); a baseline older than
-  a setting (`ADDED_SETTINGS`: ``supersample``) was made as runs without it were (one sample per pixel);
+- other settings (`SETTINGS`: what is measured), found after the run, where the run's own settings are
+  known (`check_settings`); a baseline older than a setting (`ADDED_SETTINGS`: ``supersample``) was made as
+  runs without it were (one sample per pixel);
+- with ``--same-platform`` only, another platform (`check_platform`);
 - a negative or non-finite tolerance (`Tolerances`) or an output path that cannot be written.
+
+The platform (`PLATFORM`: Mitsuba variant, GL renderer, CPU) is recorded, not refused: another driver
+rasterizes slightly other pixels, and the tolerances judge that like any other change. A baseline holds its primary
+platform's numbers at the top level and, optionally, other platforms' in a ``platforms`` list of
+``{variant, gl_renderer, cpu?, strategies}``; a run is held to its own platform's entry where the baseline
+has one, else to the primary's (`match_platform`), and ``--update-baseline`` replaces only this
+platform's numbers (`updated_document`).
 
 Strategies this run adds beyond the baseline's are not checked: the baseline has nothing to hold
 them to. A metric that is null in the baseline (undefined there, with a ``<metric>_reason``) is not
@@ -82,6 +90,37 @@ class BaselineMetric:
 
 
 @dataclass(frozen=True)
+class Platform:
+    """Where numbers were made: each of `PLATFORM`."""
+
+    variant: str
+    """Mitsuba variant."""
+    gl_renderer: str
+    """OpenGL renderer string."""
+    cpu: str | None
+    """CPU model; None where not recorded (a document older than the field)."""
+
+    def differ(self, other: Platform) -> tuple[str, ...]:
+        """The fields in which the two differ; one recorded on one side only is not known to differ."""
+        return tuple(k for k in PLATFORM
+                     if None not in (mine := getattr(self, k), theirs := getattr(other, k)) and mine != theirs)
+
+    def label(self) -> str:
+        """E.g. ``llvmpipe (LLVM 15.0.6, 256 bits) / llvm_ad_rgb``, then the CPU where recorded."""
+        return " / ".join(v for v in (self.gl_renderer, self.variant, self.cpu) if v is not None)
+
+
+@dataclass(frozen=True)
+class PlatformResults:
+    """A baseline's numbers on one platform."""
+
+    platform: Platform
+    """Where they were made."""
+    strategies: Mapping[str, Mapping[str, BaselineMetric]]
+    """Per strategy, each checked metric (`METRICS`)."""
+
+
+@dataclass(frozen=True)
 class Baseline:
     """A validated baseline: what it was measured on, and the numbers a run is held to."""
 
@@ -95,21 +134,29 @@ class Baseline:
     """Content hash of the scene's files."""
     settings: Mapping[str, object]
     """Each of `SETTINGS` (resolution as a tuple)."""
+    platform: Platform
+    """Where the top-level numbers were made: the primary platform."""
     strategies: Mapping[str, Mapping[str, BaselineMetric]]
-    """Per strategy, each checked metric (`METRICS`)."""
+    """Per strategy, each checked metric (`METRICS`), on the primary platform."""
+    platforms: tuple[PlatformResults, ...]
+    """Other platforms' numbers (the document's ``platforms``), in file order."""
 
 
 METRICS = (("psnr", -1, "psnr_db"), ("ssim", -1, "ssim"), ("flip", +1, "flip"), ("tear_coverage", +1, "tear_coverage"))
 """Checked metrics: (name, +1 if higher is worse else -1, `Tolerances` field)."""
 IDENTITY = ("scene", "path", "scene_hash")
 """What the numbers are of: a baseline of anything else is the wrong file."""
-SETTINGS = ("variant", "gl_renderer", "resolution", "spp", "face_resolution", "frames", "triangulation", "supersample")
-"""How the numbers were made: a run with other settings is not comparable."""
-_SET_BY = {"variant": "set by --variant", "gl_renderer": "this machine's OpenGL driver",
+SETTINGS = ("resolution", "spp", "face_resolution", "frames", "triangulation", "supersample")
+"""What was measured: a run with other settings is not comparable."""
+PLATFORM = ("variant", "gl_renderer", "cpu")
+"""Where it was measured: recorded and reported, the numbers compared with tolerances (`Platform`)."""
+ADDED_PLATFORM = ("cpu",)
+"""Platform fields added after baselines were committed: a document without one did not record it."""
+_SET_BY = {"variant": "set by --variant", "gl_renderer": "this machine's OpenGL driver", "cpu": "this machine's CPU",
            "resolution": "set by the scene's path", "spp": "set by --spp",
            "face_resolution": "set by --face-resolution", "frames": "set by the scene's path",
            "triangulation": "set by --method and --max-error", "supersample": "set by --supersample"}
-"""Where each of `SETTINGS` comes from in a run, for the message that says how to match it."""
+"""Where each of `SETTINGS` and `PLATFORM` comes from in a run, for the message that says how to match it."""
 ADDED_SETTINGS = {"supersample": 1}
 """Settings added after baselines were committed, and what a document without one was made with."""
 
@@ -131,12 +178,12 @@ def _this_format(v) -> bool:
 
 
 _TOP = {"format": (_this_format, "the format this version writes"),
-        **{k: (_text, "a non-empty string") for k in ("scene", "path", "scene_hash", "variant", "gl_renderer",
-                                                      "triangulation")},
+        **{k: (_text, "a non-empty string") for k in ("scene", "path", "scene_hash", *PLATFORM, "triangulation")},
         **{k: (_count, "a positive integer") for k in ("spp", "face_resolution", "frames", "supersample")},
         "resolution": (lambda v: isinstance(v, list) and len(v) == 2 and all(map(_count, v)),
                        "[width, height], positive integers")}
-"""Top-level keys of a baseline, required but for `ADDED_SETTINGS`'s: (validity test, what is expected)."""
+"""Top-level keys of a baseline, required but for `ADDED_SETTINGS`'s and `ADDED_PLATFORM`'s: (validity test, what
+is expected)."""
 
 
 def _shown(v) -> str:
@@ -162,36 +209,15 @@ def _metric(entry: dict, where: str, metric: str, source: str) -> BaselineMetric
     return BaselineMetric(value=x)
 
 
-def parse_baseline(doc: Mapping, source: str) -> Baseline:
-    """Validate a whole baseline document (``source`` names it in messages); UserError on the first fault.
-
-    Parameters
-    ----------
-    doc : Mapping
-        A baseline as `harness.outputs.store.to_document` writes it (``per_frame=False``).
-    source : str
-        Where it came from, e.g. its file name.
-
-    Returns
-    -------
-    Baseline
-        Its identity, settings and numbers; every checked metric a finite float or None.
-    """
-    if not isinstance(doc, Mapping) or not isinstance(doc.get("strategies"), Mapping):
-        raise UserError(f"baseline {source} has no 'strategies' table; rewrite it with --update-baseline")
-    for key, (valid, expected) in _TOP.items():
-        if key not in doc and key in ADDED_SETTINGS:
-            continue
-        if key not in doc:
-            raise UserError(f"baseline {source} has no '{key}'; rewrite it with --update-baseline")
-        if not valid(doc[key]):
-            raise UserError(f"baseline {source}: '{key}' must be {expected}, got {_shown(doc[key])}; {_FIX}")
-    if not doc["strategies"]:
-        raise UserError(f"baseline {source} has no strategies, so any run would pass it; "
+def _strategy_table(table: Mapping, prefix: str, source: str) -> Mapping[str, Mapping[str, BaselineMetric]]:
+    """A validated ``strategies`` table (``prefix``: where it is, e.g. ``platforms[0].``, for messages)."""
+    if not table:
+        within = f" in '{prefix}strategies'" if prefix else ""
+        raise UserError(f"baseline {source} has no strategies{within}, so any run would pass it; "
                         "rewrite it with --update-baseline")
     strategies = {}
-    for name, entry in doc["strategies"].items():
-        where = f"strategies.{name}"
+    for name, entry in table.items():
+        where = f"{prefix}strategies.{name}"
         if not isinstance(entry, Mapping):
             raise UserError(f"baseline {source}: '{where}' must be a table of metrics, got {_shown(entry)}; {_FIX}")
         metrics = {m: _metric(entry, where, m, source) for m, _, _ in METRICS}
@@ -199,9 +225,65 @@ def parse_baseline(doc: Mapping, source: str) -> Baseline:
             raise UserError(f"baseline {source}: '{where}' has no numeric metric, so it holds the run to nothing; "
                             "rewrite it with --update-baseline")
         strategies[name] = MappingProxyType(metrics)
+    return MappingProxyType(strategies)
+
+
+def platform_of(doc: Mapping) -> Platform:
+    """The `Platform` of a metrics document, a baseline's top level or one of its ``platforms``."""
+    return Platform(**{k: doc.get(k) for k in PLATFORM})
+
+
+def _platforms(doc: Mapping, source: str) -> tuple[PlatformResults, ...]:
+    """A baseline's validated ``platforms`` list (none where it has none)."""
+    entries = doc.get("platforms", [])
+    if not isinstance(entries, list):
+        raise UserError(f"baseline {source}: 'platforms' must be a list of {{variant, gl_renderer, cpu, strategies}}, "
+                        f"got {_shown(entries)}; {_FIX}")
+    out = []
+    for k, entry in enumerate(entries):
+        where = f"platforms[{k}]"
+        if not isinstance(entry, Mapping) or not isinstance(entry.get("strategies"), Mapping):
+            raise UserError(f"baseline {source}: '{where}' must be a table with a 'strategies' table, got "
+                            f"{_shown(entry)}; {_FIX}")
+        for key in PLATFORM:
+            if not (_text(entry.get(key)) or key in ADDED_PLATFORM and key not in entry):
+                raise UserError(f"baseline {source}: '{where}.{key}' must be a non-empty string, got "
+                                f"{_shown(entry.get(key))}; {_FIX}")
+        out.append(PlatformResults(platform=platform_of(entry),
+                                   strategies=_strategy_table(entry["strategies"], f"{where}.", source)))
+    return tuple(out)
+
+
+def parse_baseline(doc: Mapping, source: str) -> Baseline:
+    """Validate a whole baseline document (``source`` names it in messages); UserError on the first fault.
+
+    Parameters
+    ----------
+    doc : Mapping
+        A baseline as `harness.outputs.store.to_document` writes it (``per_frame=False``), with other platforms'
+        numbers in an optional ``platforms`` list (`updated_document`).
+    source : str
+        Where it came from, e.g. its file name.
+
+    Returns
+    -------
+    Baseline
+        Its identity, settings, platforms and numbers; every checked metric a finite float or None.
+    """
+    if not isinstance(doc, Mapping) or not isinstance(doc.get("strategies"), Mapping):
+        raise UserError(f"baseline {source} has no 'strategies' table; rewrite it with --update-baseline")
+    for key, (valid, expected) in _TOP.items():
+        if key not in doc and (key in ADDED_SETTINGS or key in ADDED_PLATFORM):
+            continue
+        if key not in doc:
+            raise UserError(f"baseline {source} has no '{key}'; rewrite it with --update-baseline")
+        if not valid(doc[key]):
+            raise UserError(f"baseline {source}: '{key}' must be {expected}, got {_shown(doc[key])}; {_FIX}")
+    strategies = _strategy_table(doc["strategies"], "", source)
     settings = {k: tuple(doc[k]) if k == "resolution" else doc.get(k, ADDED_SETTINGS.get(k)) for k in SETTINGS}
     return Baseline(source=source, scene=doc["scene"], path=doc["path"], scene_hash=doc["scene_hash"],
-                    settings=MappingProxyType(settings), strategies=MappingProxyType(strategies))
+                    settings=MappingProxyType(settings), platform=platform_of(doc), strategies=strategies,
+                    platforms=_platforms(doc, source))
 
 
 def load_baseline(path: Path) -> Baseline:
@@ -223,9 +305,11 @@ def check_identity(baseline: Baseline, *, scene: str, path: str, scene_hash: str
 
 
 def check_strategies(baseline: Baseline, run: Iterable[str]) -> None:
-    """UserError unless this run scores every strategy of the baseline."""
+    """UserError unless this run scores every strategy of the baseline, on any of its platforms (which one the run
+    is held to is known only once it ran)."""
     have = set(run)
-    missing = [s for s in baseline.strategies if s not in have]
+    every = dict.fromkeys(s for e in (baseline.strategies, *(p.strategies for p in baseline.platforms)) for s in e)
+    missing = [s for s in every if s not in have]
     if missing:
         raise UserError(f"baseline {baseline.source} holds strategies this run leaves out: {', '.join(missing)}; "
                         "include them in --strategies (or leave --strategies out to run all)")
@@ -242,11 +326,58 @@ def check_settings(baseline: Baseline, current: Mapping) -> None:
                         "with these, or rewrite it with --update-baseline")
 
 
-def compare(baseline: Baseline | Mapping, current: Mapping, tolerances: Tolerances = Tolerances()) -> list[Finding]:
-    """Every check of ``current`` (a metrics document) against ``baseline``; failures have passed=False.
+@dataclass(frozen=True)
+class PlatformMatch:
+    """Which of a baseline's platforms a run is held to (`match_platform`)."""
 
-    Raises UserError instead when the two are not comparable (see the module docstring), so a
-    returned failure always means "comparable, and worse".
+    held_to: PlatformResults
+    """The numbers compared with, and where they were made."""
+    run: Platform
+    """Where this run was made."""
+    matched: bool
+    """Whether the baseline holds numbers of this run's platform."""
+    primary: bool
+    """Whether they are the baseline's top-level numbers."""
+
+    def line(self) -> str:
+        """The line ``check`` prints: which platform the numbers compared came from."""
+        if self.matched:
+            entry = "" if self.primary else " (its entry for this platform)"
+            return f"baseline made on this run's platform, {self.run.label()}{entry}"
+        differ = self.held_to.platform.differ(self.run)
+        verb = "differs" if len(differ) == 1 else "differ"
+        return (f"baseline made on {self.held_to.platform.label()}; this run {self.run.label()}: numbers compared with "
+                f"tolerances ({', '.join(differ)} {verb}; --update-baseline adds this platform's entry, "
+                "--same-platform refuses it)")
+
+
+def match_platform(baseline: Baseline, current: Mapping) -> PlatformMatch:
+    """The baseline's numbers of the run's platform (``current``, a metrics document), else its primary ones."""
+    run = platform_of(current)
+    entries = (PlatformResults(platform=baseline.platform, strategies=baseline.strategies), *baseline.platforms)
+    found = next((k for k, e in enumerate(entries) if not e.platform.differ(run)), None)
+    return PlatformMatch(held_to=entries[found or 0], run=run, matched=found is not None, primary=found in (None, 0))
+
+
+def check_platform(baseline: Baseline, match: PlatformMatch) -> None:
+    """``--same-platform``: UserError naming each platform field of the run the baseline holds no numbers for."""
+    if match.matched:
+        return
+    b, r = match.held_to.platform, match.run
+    differ = [f"{k} {getattr(b, k)!r} (this run {getattr(r, k)!r}, {_SET_BY[k]})" for k in b.differ(r)]
+    raise UserError(f"baseline {baseline.source} was made on another platform and --same-platform refuses it: "
+                    f"{', '.join(differ)}; drop --same-platform to compare the numbers with tolerances, or add this "
+                    "platform's entry with --update-baseline")
+
+
+def compare(baseline: Baseline | Mapping, current: Mapping, tolerances: Tolerances = Tolerances(), *,
+            same_platform: bool = False) -> list[Finding]:
+    """Every check of ``current`` (a metrics document) against ``baseline``'s numbers of its platform
+    (`match_platform`); failures have passed=False.
+
+    Raises UserError instead when the two are not comparable (see the module docstring; ``same_platform``: a
+    baseline without numbers of this platform is not either), so a returned failure always means "comparable,
+    and worse".
     """
     if not isinstance(baseline, Baseline):
         baseline = parse_baseline(baseline, "(document)")
@@ -254,8 +385,11 @@ def compare(baseline: Baseline | Mapping, current: Mapping, tolerances: Toleranc
                    scene_hash=current.get("scene_hash"))
     check_strategies(baseline, current["strategies"])
     check_settings(baseline, current)
+    match = match_platform(baseline, current)
+    if same_platform:
+        check_platform(baseline, match)
     out = []
-    for name, metrics in baseline.strategies.items():
+    for name, metrics in match.held_to.strategies.items():
         c = current["strategies"][name]
         for metric, sign, tol_name in METRICS:
             bv, cv = metrics[metric].value, c.get(metric)
@@ -298,6 +432,8 @@ class Verdict:
     """The tolerances applied."""
     findings: tuple[Finding, ...]
     """Every check, in baseline order."""
+    platform: PlatformMatch
+    """The platform of the numbers compared, and this run's."""
 
     @property
     def failed(self) -> tuple[Finding, ...]:
@@ -315,6 +451,13 @@ class Verdict:
         return f"{self.scene}/{self.path}: {n - len(self.failed)} of {n} checks passed against {self.baseline}"
 
 
+def verdict(baseline: Baseline, current: Mapping, tolerances: Tolerances, *, same_platform: bool) -> Verdict:
+    """`compare` as a `Verdict` (UserError where not comparable)."""
+    findings = tuple(compare(baseline, current, tolerances, same_platform=same_platform))
+    return Verdict(scene=baseline.scene, path=baseline.path, baseline=baseline.source, tolerances=tolerances,
+                   findings=findings, platform=match_platform(baseline, current))
+
+
 VERDICT_FORMAT = 1
 """Version of the ``check --json`` document."""
 
@@ -325,7 +468,10 @@ def verdict_document(v: Verdict) -> dict:
             "tolerances": asdict(v.tolerances), "passed": v.passed,
             "counts": {"checks": len(v.findings), "passed": len(v.findings) - len(v.failed),
                        "failed": len(v.failed)},
-            "findings": [asdict(f) for f in v.findings]}
+            "findings": [asdict(f) for f in v.findings],
+            "platform": {"baseline": asdict(v.platform.held_to.platform), "run": asdict(v.platform.run),
+                         "matched": v.platform.matched, "primary": v.platform.primary,
+                         "differ": list(v.platform.held_to.platform.differ(v.platform.run))}}
 
 
 _NOT_XML = re.compile("[\x00-\x08\x0b\x0c\x0e-\x1f\ud800-\udfff\ufffe\uffff]")
@@ -343,6 +489,9 @@ def junit_xml(v: Verdict) -> str:
     suite = ET.SubElement(root, "testsuite", name=_x(f"ibr-harness check {v.scene}/{v.path}"), **counts)
     props = ET.SubElement(suite, "properties")
     ET.SubElement(props, "property", name="baseline", value=_x(v.baseline))
+    ET.SubElement(props, "property", name="baseline_platform", value=_x(v.platform.held_to.platform.label()))
+    ET.SubElement(props, "property", name="run_platform", value=_x(v.platform.run.label()))
+    ET.SubElement(props, "property", name="platform_matched", value=str(v.platform.matched).lower())
     for name, tol in asdict(v.tolerances).items():
         ET.SubElement(props, "property", name=f"tolerance_{name}", value=f"{tol:g}")
     for f in v.findings:
@@ -361,3 +510,56 @@ def write_verdict(v: Verdict, *, json_path: Path | None = None, junit_path: Path
         write_json(json_path, verdict_document(v))
     if junit_path is not None:
         write_text_atomic(junit_path, junit_xml(v))
+
+
+def _same_measurement(old: Mapping, doc: Mapping) -> Baseline | None:
+    """``old`` parsed, where it is a valid baseline of what ``doc`` measured (scene, content, settings); else None."""
+    try:
+        base = parse_baseline(old, "(the baseline being rewritten)")
+        check_identity(base, scene=doc.get("scene"), path=doc.get("path"), scene_hash=doc.get("scene_hash"))
+        check_settings(base, doc)
+    except UserError:
+        return None
+    return base
+
+
+def updated_document(old: Mapping | None, doc: Mapping) -> tuple[dict, str]:
+    """The baseline ``--update-baseline`` writes from this run's ``doc`` (a baseline document) over ``old`` (None:
+    none readable), and what it did, in words.
+
+    Where ``old`` is a baseline of what ``doc`` measured, only this platform's numbers are replaced: on the primary
+    platform the top level (other platforms' entries kept), elsewhere this platform's entry of ``platforms``
+    (added where it has none; the top level kept as it is). Any other ``old`` is replaced whole, as its other
+    platforms' numbers measured something else.
+    """
+    run = platform_of(doc)
+    base = None if old is None else _same_measurement(old, doc)
+    if base is None:
+        return dict(doc), f"made on {run.label()}"
+    raw = list(old.get("platforms", []))
+    if not base.platform.differ(run):
+        kept = [e for e, p in zip(raw, base.platforms) if p.platform.differ(run)]
+        others = f"; {len(kept)} other platforms' entries kept" if kept else ""
+        return {**doc, **({"platforms": kept} if kept else {})}, f"made on {run.label()}{others}"
+    entry = {**{k: doc[k] for k in PLATFORM if doc.get(k) is not None}, "strategies": doc["strategies"]}
+    k = next((i for i, p in enumerate(base.platforms) if not p.platform.differ(run)), None)
+    if k is None:
+        raw.append(entry)
+    else:
+        raw[k] = entry
+    done = "added" if k is None else "replaced"
+    return {**old, "platforms": raw}, (f"entry for {run.label()} {done}; the primary platform's numbers "
+                                       f"({base.platform.label()}) kept")
+
+
+def update_baseline(path: Path, doc: Mapping) -> str:
+    """Write `updated_document` of the baseline in ``path`` atomically; what it did, in words."""
+    from harness.outputs.store import read_json, write_json
+
+    try:
+        old = read_json(path, "baseline")
+    except UserError:  # missing or unreadable: written anew, as a rewrite always was
+        old = None
+    new, done = updated_document(old, doc)
+    write_json(path, new)
+    return done

@@ -197,7 +197,7 @@ def to_document(result: RunResult, *, per_frame: bool = True) -> dict:
     """The metrics.json document of ``result`` (``per_frame=False``: a baseline)."""
     p = result.provenance
     doc = {"format": FORMAT, "scene": result.scene, "path": result.path, "variant": p.variant,
-           "gl_renderer": p.gl_renderer, "resolution": list(p.resolution), "frames": result.frames,
+           "gl_renderer": p.gl_renderer, "cpu": p.cpu, "resolution": list(p.resolution), "frames": result.frames,
            "spp": p.spp, "face_resolution": p.face_resolution,
            "node_face_resolutions": list(p.node_face_resolutions), "triangulation": p.triangulation,
            "supersample": p.supersample, "scene_hash": p.scene_hash, "package_version": p.package_version,

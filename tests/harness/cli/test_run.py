@@ -169,3 +169,41 @@ def test_auto_face_resolution_renders_each_node_as_fine_as_its_views(tmp_path, c
     rows = (out / "frames.csv").read_text().splitlines()
     col = rows[0].split(",").index("magnification")
     assert max(float(r.split(",")[col]) for r in rows[1:]) <= 1.0
+
+
+def _check(tmp_path, cache, variant, *extra, env_var: str | None = None) -> subprocess.CompletedProcess:
+    """``check spheres --path short`` with SMALL in a fresh process (GL reads its environment at context creation),
+    with ``env_var`` (NAME=VALUE) set or ``LP_NATIVE_VECTOR_WIDTH`` unset."""
+    env = {k: v for k, v in os.environ.items() if k != "LP_NATIVE_VECTOR_WIDTH"}
+    env["PYTHONPATH"] = str(REPO)
+    if env_var is not None:
+        env.update([env_var.split("=", 1)])
+    cmd = [sys.executable, "-m", "harness.cli", "check", "spheres", "--path", "short", "--strategies",
+           "mesh_layering", "--variant", variant, "--cache-dir", str(cache), "--baseline", str(tmp_path / "b.json"),
+           *SMALL, *extra]
+    return subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
+
+
+@pytest.mark.slow
+def test_check_on_another_platform_compares_with_tolerances(tmp_path, mitsuba_variant, render_cache):
+    """llvmpipe at 128-bit vectors reports another GL renderer, as another machine's driver would."""
+    other = "LP_NATIVE_VECTOR_WIDTH=128"
+    made = _check(tmp_path, render_cache, mitsuba_variant, "--update-baseline")
+    assert made.returncode == 0, made.stderr
+    primary = json.loads((tmp_path / "b.json").read_text())
+    if primary["gl_renderer"].endswith(" 128 bits)") or not primary["gl_renderer"].startswith("llvmpipe"):
+        pytest.skip(f"{other} gives no other renderer than {primary['gl_renderer']!r}")
+    there = _check(tmp_path, render_cache, mitsuba_variant, env_var=other)
+    assert there.returncode == 0, there.stdout + there.stderr
+    line = next(s for s in there.stdout.splitlines() if s.startswith("baseline made on"))
+    assert primary["gl_renderer"] in line and "128 bits" in line and "compared with tolerances" in line
+    refused = _check(tmp_path, render_cache, mitsuba_variant, "--same-platform", env_var=other)
+    assert refused.returncode == 2 and len(refused.stderr.strip().splitlines()) == 1, refused.stderr
+    assert f"gl_renderer {primary['gl_renderer']!r}" in refused.stderr and "--same-platform" in refused.stderr
+    added = _check(tmp_path, render_cache, mitsuba_variant, "--update-baseline", env_var=other)
+    assert added.returncode == 0 and "added" in added.stdout, added.stdout + added.stderr
+    both = json.loads((tmp_path / "b.json").read_text())
+    assert {k: v for k, v in both.items() if k != "platforms"} == primary
+    assert [p["gl_renderer"].endswith(" 128 bits)") for p in both["platforms"]] == [True]
+    own = _check(tmp_path, render_cache, mitsuba_variant, "--same-platform", env_var=other)
+    assert own.returncode == 0 and "its entry for this platform" in own.stdout, own.stdout + own.stderr

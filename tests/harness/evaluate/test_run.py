@@ -53,7 +53,7 @@ def test_metrics_json_is_strict_and_complete(small_run, tmp_path):
     doc = to_document(result)
     write_json(tmp_path / "metrics.json", doc)
     back = json.loads((tmp_path / "metrics.json").read_text())  # strict: no NaN tokens allowed
-    for key in ("scene", "path", "variant", "gl_renderer", "resolution", "frames", "noise_floor", "strategies"):
+    for key in ("scene", "path", "variant", "gl_renderer", "cpu", "resolution", "frames", "noise_floor", "strategies"):
         assert key in back
     s = back["strategies"]["positional_weighted"]
     assert len(s["per_frame"]) == result.frames and len(s["psnr_ci95"]) == 2

@@ -48,6 +48,7 @@ def test_committed_baselines_load(path):
     b = gate.load_baseline(path)
     assert b.scene and b.path and len(b.scene_hash) == 64 and set(b.settings) == set(gate.SETTINGS)
     assert b.strategies and all(isinstance(m.value, float) for s in b.strategies.values() for m in s.values())
+    assert b.platform.gl_renderer and b.platform.cpu is None and b.platforms == ()  # older than both
 
 
 def test_null_metric_with_a_reason_is_legitimate_and_not_checked():
@@ -91,7 +92,8 @@ def test_malformed_metrics_name_the_key_and_the_file(tmp_path, text, key):
 
 
 @pytest.mark.parametrize("key", ["format", "scene", "path", "scene_hash",
-                                 *(k for k in gate.SETTINGS if k not in gate.ADDED_SETTINGS)])
+                                 *(k for k in gate.SETTINGS if k not in gate.ADDED_SETTINGS),
+                                 *(k for k in gate.PLATFORM if k not in gate.ADDED_PLATFORM)])
 def test_missing_top_level_key_is_named(tmp_path, key):
     d = doc()
     del d[key]
@@ -143,8 +145,7 @@ def test_baseline_of_another_scene_is_bad_input(key, value):
     assert message.count("(this run") == 1  # names only what differs
 
 
-@pytest.mark.parametrize("key, value", [("variant", "llvm_ad_rgb"), ("gl_renderer", "llvmpipe (LLVM 19.1.7, 256 bits)"),
-                                        ("resolution", [32, 64]), ("spp", 64), ("face_resolution", 32),
+@pytest.mark.parametrize("key, value", [("resolution", [32, 64]), ("spp", 64), ("face_resolution", 32),
                                         ("frames", 6), ("triangulation", "topdown 0.5 px")])
 def test_other_settings_are_not_comparable_not_a_regression(key, value):
     with pytest.raises(UserError, match="not comparable") as e:
@@ -243,12 +244,112 @@ def test_file_target_must_be_a_file_in_a_writable_folder(tmp_path):
 
 
 def verdict(current: dict, scene: str = "spheres") -> gate.Verdict:
-    return gate.Verdict(scene=scene, path="short", baseline="b.json", tolerances=gate.Tolerances(),
-                        findings=tuple(gate.compare(doc(scene=scene), dict(current, scene=scene))))
+    return gate.verdict(gate.parse_baseline(doc(scene=scene), "b.json"), dict(current, scene=scene),
+                        gate.Tolerances(), same_platform=False)
+
+
+OTHER = "softpipe"
+"""Another platform's GL renderer."""
+
+
+def entry(gl_renderer: str = OTHER, psnr: float = 25.0, **platform) -> dict:
+    """A ``platforms`` entry whose strategy a has this PSNR (b as the primary's)."""
+    strategies = doc()["strategies"]
+    strategies["a"]["psnr"] = psnr
+    return {"variant": "scalar_rgb", "gl_renderer": gl_renderer, **platform, "strategies": strategies}
+
+
+def test_another_platform_is_compared_with_tolerances_and_said():
+    base = gate.parse_baseline(doc(gl_renderer=OTHER), "b.json")
+    assert all(f.passed for f in gate.compare(base, doc()))
+    worse = doc()
+    worse["strategies"]["a"]["psnr"] -= 0.6
+    assert [(f.strategy, f.metric) for f in gate.compare(base, worse) if not f.passed] == [("a", "psnr")]
+    match = gate.match_platform(base, doc())
+    assert (match.matched, match.primary) == (False, True)
+    assert match.line().startswith(f"baseline made on {OTHER} / scalar_rgb; this run llvmpipe (LLVM 15.0.6, 256 "
+                                   "bits) / scalar_rgb: numbers compared with tolerances (gl_renderer differ")
+
+
+def test_same_platform_refuses_another_platform_naming_each_field():
+    with pytest.raises(UserError) as e:
+        gate.compare(doc(gl_renderer=OTHER, variant="llvm_ad_rgb"), doc(), same_platform=True)
+    message = str(e.value)
+    assert "--same-platform refuses it" in message and "\n" not in message
+    assert "variant 'llvm_ad_rgb' (this run 'scalar_rgb', set by --variant)" in message
+    assert f"gl_renderer '{OTHER}' (this run 'llvmpipe (LLVM 15.0.6, 256 bits)', this machine's OpenGL driver)" \
+        in message
+    assert all(f.passed for f in gate.compare(doc(), doc(cpu="Some CPU"), same_platform=True))
+
+
+def test_a_cpu_recorded_on_one_side_only_is_not_known_to_differ():
+    assert gate.match_platform(gate.parse_baseline(doc(), "b.json"), doc(cpu="Some CPU")).matched
+    with pytest.raises(UserError, match="cpu 'One CPU' \\(this run 'Another CPU', this machine's CPU\\)"):
+        gate.compare(doc(cpu="One CPU"), doc(cpu="Another CPU"), same_platform=True)
+
+
+def test_a_run_is_held_to_its_own_platforms_entry():
+    base = gate.parse_baseline(doc(platforms=[entry(psnr=25.0)]), "b.json")
+    assert base.platforms[0].platform == gate.Platform(variant="scalar_rgb", gl_renderer=OTHER, cpu=None)
+    there = doc(gl_renderer=OTHER)
+    there["strategies"]["a"]["psnr"] = 25.0  # far below the primary's 30, as good as its own platform's
+    assert all(f.passed for f in gate.compare(base, there, same_platform=True))
+    match = gate.match_platform(base, there)
+    assert (match.matched, match.primary) == (True, False) and "its entry for this platform" in match.line()
+    third = dict(there, gl_renderer="a third renderer")  # no entry of its own: held to the primary's 30
+    assert [(f.strategy, f.metric) for f in gate.compare(base, third) if not f.passed] == [("a", "psnr")]
+
+
+def test_check_strategies_needs_those_of_every_platform():
+    extra = entry()
+    extra["strategies"]["c"] = dict(extra["strategies"]["a"])
+    with pytest.raises(UserError, match="leaves out: c"):
+        gate.check_strategies(gate.parse_baseline(doc(platforms=[extra]), "b.json"), ["a", "b"])
+
+
+@pytest.mark.parametrize("platforms, words", [
+    ("softpipe", "'platforms' must be a list"),
+    ([3], "'platforms[0]' must be a table with a 'strategies' table"),
+    ([{"variant": "scalar_rgb", "strategies": {}}], "'platforms[0].gl_renderer' must be a non-empty string"),
+    ([{**entry(), "cpu": ""}], "'platforms[0].cpu' must be a non-empty string"),
+    ([{**entry(), "strategies": {}}], "has no strategies in 'platforms[0].strategies'"),
+    ([entry(), {**entry(), "strategies": {"a": {"psnr": "abc"}}}], "'platforms[1].strategies.a.psnr'"),
+])
+def test_malformed_platforms_are_named(platforms, words):
+    with pytest.raises(UserError, match="b.json") as e:
+        gate.parse_baseline(doc(platforms=platforms), "b.json")
+    assert words in str(e.value)
+
+
+def test_update_on_the_primary_platform_rewrites_the_top_level_and_keeps_the_others():
+    old = doc(platforms=[entry()])
+    new = doc(created="now")
+    new["strategies"]["b"]["psnr"] = 29.0
+    written_doc, done = gate.updated_document(old, new)
+    assert written_doc == {**new, "platforms": [entry()]} and "1 other platforms' entries kept" in done
+    assert gate.updated_document(None, new) == (new, "made on llvmpipe (LLVM 15.0.6, 256 bits) / scalar_rgb")
+
+
+def test_update_on_another_platform_adds_then_replaces_its_entry_and_keeps_the_top_level():
+    old = doc()
+    there = doc(gl_renderer=OTHER, cpu="Some CPU")
+    added, done = gate.updated_document(old, there)
+    assert {k: v for k, v in added.items() if k != "platforms"} == old and "added" in done
+    assert added["platforms"] == [{"variant": "scalar_rgb", "gl_renderer": OTHER, "cpu": "Some CPU",
+                                   "strategies": there["strategies"]}]
+    there["strategies"]["a"]["psnr"] = 20.0
+    replaced, done = gate.updated_document(added, there)
+    assert len(replaced["platforms"]) == 1 and replaced["platforms"][0]["strategies"]["a"]["psnr"] == 20.0
+    assert "replaced" in done and gate.parse_baseline(replaced, "b.json").platforms[0].platform.cpu == "Some CPU"
+
+
+@pytest.mark.parametrize("old", [doc(spp=64, platforms=[entry()]), {"strategies": {}}, doc(scene="checker")])
+def test_update_over_a_baseline_of_something_else_replaces_it_whole(old):
+    assert gate.updated_document(old, doc(gl_renderer=OTHER))[0] == doc(gl_renderer=OTHER)
 
 
 def test_verdict_files(tmp_path):
-    worse = doc()
+    worse = doc(gl_renderer=OTHER)
     worse["strategies"]["b"].update(psnr=20.0, flip=None, flip_reason='no <pixels> & "none"')
     v = verdict(worse, scene='odd <&"\x01> name')
     gate.write_verdict(v, json_path=tmp_path / "v.json", junit_path=tmp_path / "v.xml")
@@ -257,9 +358,16 @@ def test_verdict_files(tmp_path):
     assert d["tolerances"] == {"psnr_db": 0.5, "ssim": 0.005, "flip": 0.005, "tear_coverage": 0.002}
     assert d["findings"][4] == {"strategy": "b", "metric": "psnr", "baseline": 28.0, "current": 20.0,
                                 "passed": False, "note": "worse by 8 (tolerance 0.5)"}
+    assert d["platform"] == {"baseline": {"variant": "scalar_rgb", "gl_renderer": "llvmpipe (LLVM 15.0.6, 256 bits)",
+                                          "cpu": None},
+                             "run": {"variant": "scalar_rgb", "gl_renderer": OTHER, "cpu": None},
+                             "matched": False, "primary": True, "differ": ["gl_renderer"]}
     suite = ET.parse(tmp_path / "v.xml").getroot().find("testsuite")
     assert suite.get("name") == 'ibr-harness check odd <&"?> name/short'
     assert (suite.get("tests"), suite.get("failures")) == ("8", "2")
+    props = {p.get("name"): p.get("value") for p in suite.iter("property")}
+    assert (props["baseline_platform"], props["run_platform"], props["platform_matched"]) == (
+        "llvmpipe (LLVM 15.0.6, 256 bits) / scalar_rgb", f"{OTHER} / scalar_rgb", "false")
     failures = [(c.get("classname"), c.get("name"), c.find("failure").get("message"))
                 for c in suite.iter("testcase") if c.find("failure") is not None]
     assert failures == [("b", "psnr", "worse by 8 (tolerance 0.5)"), ("b", "flip", 'no <pixels> & "none"')]

@@ -146,7 +146,8 @@ def _run_result(seed: int = 7) -> RunResult:
     return RunResult(
         scene="spheres", path="orbit", frames=FRAMES,
         provenance=Provenance(scene_hash="abc123", variant="llvm_ad_rgb", gl_renderer="llvmpipe (LLVM 19)",
-                              spp=64, face_resolution=32, node_face_resolutions=(32, 32), resolution=(SIZE, SIZE),
+                              cpu="Test CPU", spp=64, face_resolution=32, node_face_resolutions=(32, 32),
+                              resolution=(SIZE, SIZE),
                               triangulation="bottomup 0.5 px", supersample=1, package_version="0.1.0", git_commit=None,
                               created="2026-12-13T20:00:00+00:00"),
         strategies=tuple(strategies), comparisons=comparisons,
