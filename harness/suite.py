@@ -456,11 +456,20 @@ def _outcome(p: _Prepared, result, doc: dict, report: str, g: Gate | None, basel
                    failed=verdict.failed)
 
 
-def _plan_line(suite: Suite, todo: list[_Prepared], skipped: dict) -> str:
-    """What the suite is about to do: how many runs, how many frames they score, and the runs it skips."""
+def _plan_line(suite: Suite, todo: list[_Prepared], skipped: dict, renders: tuple[int, int]) -> str:
+    """What the suite is about to do: how many runs, how many frames they score, how many of their renders the cache
+    lacks (``renders``: missing, in all), and the runs it skips."""
     frames = sum(p.path.frames for p in todo)
     left_out = f"; {len(skipped)} not comparable with their baselines" if skipped else ""
-    return f"suite {suite.name}: {len(todo)} of {len(suite.runs)} runs to evaluate, {frames} frames in all{left_out}"
+    return (f"suite {suite.name}: {len(todo)} of {len(suite.runs)} runs to evaluate, {frames} frames in all, "
+            f"{renders[0]} of {renders[1]} images still to render{left_out}")
+
+
+def _suite_jobs(todo: list[_Prepared], variant: str) -> list:
+    """Every render the runs of ``todo`` read (`harness.render.cluster.plan_jobs`)."""
+    return [j for p in todo for j in cluster.plan_jobs(p.spec, run_plan(
+        p.spec, p.path, noise_frames=RunConfig.noise_frames,
+        nodes_per_view=RunConfig(strategies=p.run.strategies).nodes_drawn, variant=variant))]
 
 
 def run_suite(suite: Suite, *, out, variant: str, cache, scheduler: str | None = None,
@@ -500,13 +509,12 @@ def run_suite(suite: Suite, *, out, variant: str, cache, scheduler: str | None =
                 skipped[p.run.name] = Outcome(run=p.run, status=NOT_COMPARABLE, message=str(e), cells=(),
                                               noise_floor_psnr=None, report=None)
     todo = [p for p in prepared if p.run.name not in skipped]
+    jobs = _suite_jobs(todo, variant)
+    print(_plan_line(suite, todo, skipped, cluster.render_counts(jobs, variant=variant, cache=cache)), file=sys.stderr)
     # Every run's renders at once: a cluster spreads the whole collection over its workers.
-    cache = cluster.prefetch(scheduler, lambda: [j for p in todo for j in cluster.plan_jobs(p.spec, run_plan(
-        p.spec, p.path, noise_frames=RunConfig.noise_frames,
-        nodes_per_view=RunConfig(strategies=p.run.strategies).nodes_drawn, variant=variant))], variant=variant, cache=cache,
-        quiet=quiet, scheduler_timeout=scheduler_timeout)
+    cache = cluster.prefetch(scheduler, lambda: jobs, variant=variant, cache=cache, quiet=quiet,
+                             scheduler_timeout=scheduler_timeout)
     outcomes = dict(skipped)
-    print(_plan_line(suite, todo, skipped), file=sys.stderr)
     # A bar over the runs (each run draws its own over its frames): a suite of thousands shows where it is.
     for p in safe_points(tqdm(todo, desc=f"suite {suite.name}", unit="run", disable=True if quiet else None)):
         result, doc, report = _evaluate(p, variant=variant, cache=cache, out=out, workers=workers, quiet=quiet)

@@ -318,15 +318,19 @@ class _Pending:
     """Where each image the task returns goes."""
 
 
+def _slots(job: Job, variant: str) -> dict:
+    """The cache slots of ``job``'s images, by face (a node's rendered faces) or 0 (a truth frame)."""
+    if isinstance(job, NodeJob):
+        return {f: node_face_slot(job.spec, job.node, f, size=job.size, variant=variant)
+                for f in range(6) if job.faces[f]}
+    return {0: truth_slot(job.spec, job.camera, variant=variant, seed=job.seed)}
+
+
 def _pending(jobs: Sequence[Job], variant: str, cache: Cache) -> list[_Pending]:
     """The tasks for the images of ``jobs`` that the cache lacks (each image once)."""
     seen, out = set(), []
     for job in jobs:
-        if isinstance(job, NodeJob):
-            slots = {f: node_face_slot(job.spec, job.node, f, size=job.size, variant=variant)
-                     for f in range(6) if job.faces[f]}
-        else:
-            slots = {0: truth_slot(job.spec, job.camera, variant=variant, seed=job.seed)}
+        slots = _slots(job, variant)
         # Presence only: the command checks each entry when it reads it, and renders one that fails itself.
         todo = {f: s for f, s in slots.items() if s.key not in seen and not cache.holds(s.key)}
         seen.update(s.key for s in slots.values())
@@ -335,6 +339,13 @@ def _pending(jobs: Sequence[Job], variant: str, cache: Cache) -> list[_Pending]:
                 job = replace(job, faces=tuple(f in todo for f in range(6)))
             out.append(_Pending(task=_Task(job=job, variant=variant), slots=tuple(todo.values())))
     return out
+
+
+def render_counts(jobs: Sequence[Job], *, variant: str, cache: Cache) -> tuple[int, int]:
+    """How many of the images ``jobs`` read the cache lacks, and how many they read in all (each image once)."""
+    missing = sum(len(p.slots) for p in _pending(jobs, variant, cache))
+    total = len({s.key for job in jobs for s in _slots(job, variant).values()})
+    return missing, total
 
 
 def _store(p: _Pending, rendered: Rendered, cache: Cache, address: str) -> None:

@@ -112,10 +112,14 @@ def test_suite_check_of_the_built_in_suite_against_baselines_it_made(mitsuba_var
                          "--out", tmp_path / "made", *common)
     assert rc == 0, err
     names = [r.name for r in load_suite(BUILTIN_SUITE).runs]
+    # the plan, before any work: an empty cache holds none of the images the runs read
+    plan = re.search(r"suite suite: (\d+) of (\d+) runs to evaluate, \d+ frames in all, (\d+) of (\d+) images", err)
+    assert plan and plan[1] == plan[2] == str(len(names)) and plan[3] == plan[4] and int(plan[4]) > 0
     assert sorted(p.stem for p in (tmp_path / "base").glob("*.json")) == sorted(names)
     rc, out, err = run_cli(capsys, "suite", "check", BUILTIN_SUITE, "--baseline", tmp_path / "base",
                            "--out", tmp_path / "checked", *common)
     assert rc == 0, err
+    assert f"0 of {plan[4]} images still to render" in err  # all cached by the first suite
     doc = _suite_doc(tmp_path / "checked")
     assert [r["status"] for r in doc["runs"]] == ["passed"] * len(names) and doc["gated"] and doc["exit_status"] == 0
     assert f"{len(names)} runs ({len(names)} passed)" in out
