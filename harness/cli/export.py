@@ -7,14 +7,9 @@ from pathlib import Path
 
 from harness.cli import options
 from harness.errors import UserError
-from harness.evaluate.config import RunConfig
-from harness.outputs import preflight
 from harness.outputs.export import FORMATS, SUBFOLDERS, export_dataset
 from harness.outputs.folders import OutputDir, default_out
 from harness.render import cluster
-from harness.render.mitsuba import needed_faces, skipped_names, validate_nodes, validate_path
-from harness.render.plan import node_face_sizes
-from harness.render.variant import resolve_variant
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -43,17 +38,8 @@ def run(args: argparse.Namespace) -> int:
     out = OutputDir(args.out or default_out(spec.name, "export")).refuse_links(*SUBFOLDERS)
     spec = options.nodes_as_asked(args, spec, path, out)
     cache = options.cache(args)
-    per_view = RunConfig().nodes_drawn  # "auto" faces: sized as `render` sizes them, for a default run's views
-    spec = preflight.fit_memory(spec, [path], nodes_per_view=per_view)
-    sizes = node_face_sizes(spec, [path], nodes_per_view=per_view)
-    preflight.check(spec, [path], face_sizes=sizes, out=out.root, cache_root=cache.root, writes_renders=True)
-    variant = resolve_variant(args.variant)
-    validate_nodes(spec, variant=variant)  # every input check happens before anything is written
-    validate_path(spec, path, variant=variant)
-    faces = needed_faces(spec, path, variant=variant)
-    for k, f in enumerate(faces):
-        if not all(f):
-            print(f"node {k}: skipped faces {skipped_names(f)} (not seen by path {path.name!r})")
+    nodes = options.node_renders(args, spec, [path], out, cache, seen_by=path)
+    spec, faces, sizes, variant = nodes.spec, nodes.faces, nodes.sizes, nodes.variant
     truth_paths = [path] if args.with_truth else []
     cache = cluster.prefetch_render(args.scheduler, spec, faces, sizes, truth_paths, variant=variant, cache=cache,
                                     quiet=args.quiet, scheduler_timeout=args.scheduler_timeout)

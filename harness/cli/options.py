@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import argparse
-from dataclasses import fields
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import mitsuba as mi
@@ -11,12 +11,15 @@ from harness import jobs
 from harness.errors import UserError
 from harness.evaluate.config import ERROR_SPACES, REFERENCE, WORKERS_PER_CORE, RunConfig
 from harness.evaluate.results import RunResult
+from harness.outputs import preflight
 from harness.outputs.folders import OutputDir, check_folder
 from harness.outputs.gate import Tolerances
 from harness.placement.scene_toml import load_for_placement
 from harness.placement.select import AUTO_MAX_NODES, AUTO_MAX_TEARS
 from harness.render.cache import Cache
 from harness.render.cluster import CONNECT_TIMEOUT_S, LOCAL, SCHEDULER_ENV, SCHEDULER_TIMEOUT_ENV, connect_timeout
+from harness.render.mitsuba import needed_faces, skipped_names, validate_nodes, validate_path
+from harness.render.plan import node_face_sizes
 from harness.render.variant import resolve_variant
 from harness.scene.spec import PathSpec, SceneSpec, load_scene
 from ibr.options import SUPERSAMPLE_FACTORS, MergeOptions
@@ -188,6 +191,39 @@ def nodes_as_asked(args: argparse.Namespace, spec: SceneSpec, path: PathSpec, ou
     print(f"placed {len(selection.centers)} node(s) for path {path.name!r}: predicted tears "
           f"{selection.tears:.2%}; scene with these nodes: {auto.scene_file}")
     return auto.spec
+
+
+@dataclass(frozen=True)
+class NodeRenders:
+    """What `render` and `export` render of a scene's nodes, every input checked."""
+
+    spec: SceneSpec
+    """The scene, its ``max_face_resolution`` lowered where memory asks (`harness.outputs.preflight.fit_memory`)."""
+    sizes: tuple[int, ...]
+    """Each node's face size (`harness.render.plan.node_face_sizes`)."""
+    faces: list[tuple[bool, ...]]
+    """Per node, the faces to render (all six where no one path decides)."""
+    variant: str
+    """The Mitsuba variant."""
+
+
+def node_renders(args: argparse.Namespace, spec: SceneSpec, paths: list[PathSpec], out: OutputDir, cache: Cache, *,
+                 seen_by: PathSpec | None) -> NodeRenders:
+    """The nodes of ``spec`` sized for ``paths``, with the faces ``seen_by`` needs (None: every face), checked
+    (memory, disk, node centres, paths) before anything is written; skipped faces said one line per node."""
+    per_view = RunConfig().nodes_drawn  # "auto" faces: sized for the views a default run draws
+    spec = preflight.fit_memory(spec, paths, nodes_per_view=per_view)
+    sizes = node_face_sizes(spec, paths, nodes_per_view=per_view)
+    preflight.check(spec, paths, face_sizes=sizes, out=out.root, cache_root=cache.root, writes_renders=True)
+    variant = resolve_variant(args.variant)
+    validate_nodes(spec, variant=variant)
+    for path in paths:
+        validate_path(spec, path, variant=variant)
+    faces = needed_faces(spec, seen_by, variant=variant) if seen_by else [(True,) * 6] * len(spec.nodes)
+    for k, f in enumerate(faces):
+        if not all(f):
+            print(f"node {k}: skipped faces {skipped_names(f)} (not seen by path {seen_by.name!r})")
+    return NodeRenders(spec=spec, sizes=sizes, faces=faces, variant=variant)
 
 
 def evaluate_as_asked(args: argparse.Namespace, named: SceneSpec,

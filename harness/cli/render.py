@@ -6,13 +6,8 @@ from pathlib import Path
 
 from harness import jobs
 from harness.cli import options
-from harness.evaluate.config import RunConfig
-from harness.outputs import preflight
 from harness.outputs.folders import OutputDir, default_out
 from harness.render import cluster
-from harness.render.mitsuba import needed_faces, skipped_names, validate_nodes, validate_path
-from harness.render.plan import node_face_sizes
-from harness.render.variant import resolve_variant
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -33,18 +28,8 @@ def run(args: argparse.Namespace) -> int:
     out = OutputDir(args.out or default_out(spec.name)).refuse_links("nodes", "truth")
     spec = options.nodes_as_asked(args, spec, spec.path(args.path), out)
     cache = options.cache(args)
-    per_view = RunConfig().nodes_drawn  # "auto" faces: sized for the views a default run draws
-    spec = preflight.fit_memory(spec, paths, nodes_per_view=per_view)
-    sizes = node_face_sizes(spec, paths, nodes_per_view=per_view)
-    preflight.check(spec, paths, face_sizes=sizes, out=out.root, cache_root=cache.root, writes_renders=True)
-    variant = resolve_variant(args.variant)
-    validate_nodes(spec, variant=variant)  # every input check happens before anything is written
-    for path in paths:
-        validate_path(spec, path, variant=variant)
-    faces = needed_faces(spec, paths[0], variant=variant) if args.path else [(True,) * 6] * len(spec.nodes)
-    for k, f in enumerate(faces):
-        if not all(f):
-            print(f"node {k}: skipped faces {skipped_names(f)} (not seen by path {paths[0].name!r})")
+    nodes = options.node_renders(args, spec, paths, out, cache, seen_by=paths[0] if args.path else None)
+    spec, faces, sizes, variant = nodes.spec, nodes.faces, nodes.sizes, nodes.variant
     cache = cluster.prefetch_render(args.scheduler, spec, faces, sizes, paths, variant=variant, cache=cache, quiet=args.quiet,
                                     scheduler_timeout=args.scheduler_timeout)
     stale = jobs.write_renders(spec, faces, sizes, paths, variant=variant, cache=cache, out=out, quiet=args.quiet)

@@ -8,6 +8,7 @@ from harness import jobs
 from harness.cli import options
 from harness.outputs import images
 from harness.outputs.folders import OutputDir, default_out
+from harness.outputs.report.tables import best_strategy
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -33,10 +34,10 @@ def run(args: argparse.Namespace) -> int:
 
 def _best_text(result) -> str:
     """The best strategy by mean PSNR, its interval and the effective frames it rests on."""
-    best = max(result.strategies, key=lambda s: -1e300 if s.psnr.mean is None else s.psnr.mean)
+    best = best_strategy(result)
+    if best is None:
+        return f"best {result.strategies[0].name}, PSNR undefined over {result.frames} frames"
     e = best.psnr
-    if e.mean is None:
-        return f"best {best.name}, PSNR undefined over {result.frames} frames"
     ci = "" if e.lo is None else f" [{e.lo:.2f}, {e.hi:.2f}]"
     eff = "" if e.n_eff is None else f", {e.n_eff:.1f} effective"
     return f"best {best.name}, PSNR {e.mean:.2f} dB{ci} over {result.frames} frames{eff}"

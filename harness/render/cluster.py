@@ -343,9 +343,8 @@ def _pending(jobs: Sequence[Job], variant: str, cache: Cache) -> list[_Pending]:
 
 def render_counts(jobs: Sequence[Job], *, variant: str, cache: Cache) -> tuple[int, int]:
     """How many of the images ``jobs`` read the cache lacks, and how many they read in all (each image once)."""
-    missing = sum(len(p.slots) for p in _pending(jobs, variant, cache))
-    total = len({s.key for job in jobs for s in _slots(job, variant).values()})
-    return missing, total
+    keys = {s.key for job in jobs for s in _slots(job, variant).values()}
+    return sum(not cache.holds(k) for k in keys), len(keys)
 
 
 def _store(p: _Pending, rendered: Rendered, cache: Cache, address: str) -> None:

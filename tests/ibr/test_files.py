@@ -23,8 +23,6 @@ def special(tmp_path: Path, kind: str) -> Path:
     elif kind == "directory":
         path.mkdir()
     else:
-        if not DEV_ZERO.exists():
-            pytest.skip("no /dev/zero here")
         path.symlink_to(DEV_ZERO)
     return path
 

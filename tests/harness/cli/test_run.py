@@ -186,17 +186,16 @@ def _check(tmp_path, cache, variant, *extra, env_var: str | None = None) -> subp
 
 @pytest.mark.slow
 def test_check_on_another_platform_compares_with_tolerances(tmp_path, mitsuba_variant, render_cache):
-    """llvmpipe at 128-bit vectors reports another GL renderer, as another machine's driver would."""
-    other = "LP_NATIVE_VECTOR_WIDTH=128"
+    """Mesa's softpipe (on every machine with llvmpipe) is another GL renderer, as another machine's driver would be."""
+    other = "GALLIUM_DRIVER=softpipe"
     made = _check(tmp_path, render_cache, mitsuba_variant, "--update-baseline")
     assert made.returncode == 0, made.stderr
     primary = json.loads((tmp_path / "b.json").read_text())
-    if primary["gl_renderer"].endswith(" 128 bits)") or not primary["gl_renderer"].startswith("llvmpipe"):
-        pytest.skip(f"{other} gives no other renderer than {primary['gl_renderer']!r}")
+    assert primary["gl_renderer"] != "softpipe"  # the baseline's own driver: llvmpipe here, a GPU's elsewhere
     there = _check(tmp_path, render_cache, mitsuba_variant, env_var=other)
     assert there.returncode == 0, there.stdout + there.stderr
     line = next(s for s in there.stdout.splitlines() if s.startswith("baseline made on"))
-    assert primary["gl_renderer"] in line and "128 bits" in line and "compared with tolerances" in line
+    assert primary["gl_renderer"] in line and "this run softpipe" in line and "compared with tolerances" in line
     refused = _check(tmp_path, render_cache, mitsuba_variant, "--same-platform", env_var=other)
     assert refused.returncode == 2 and len(refused.stderr.strip().splitlines()) == 1, refused.stderr
     assert f"gl_renderer {primary['gl_renderer']!r}" in refused.stderr and "--same-platform" in refused.stderr
@@ -204,6 +203,6 @@ def test_check_on_another_platform_compares_with_tolerances(tmp_path, mitsuba_va
     assert added.returncode == 0 and "added" in added.stdout, added.stdout + added.stderr
     both = json.loads((tmp_path / "b.json").read_text())
     assert {k: v for k, v in both.items() if k != "platforms"} == primary
-    assert [p["gl_renderer"].endswith(" 128 bits)") for p in both["platforms"]] == [True]
+    assert [p["gl_renderer"] for p in both["platforms"]] == ["softpipe"]
     own = _check(tmp_path, render_cache, mitsuba_variant, "--same-platform", env_var=other)
     assert own.returncode == 0 and "its entry for this platform" in own.stdout, own.stdout + own.stderr

@@ -234,8 +234,6 @@ def fifo(path: Path) -> Path:
 
 def dev_zero(path: Path) -> Path:
     """``path``, a link to ``/dev/zero``: endless input."""
-    if not Path("/dev/zero").exists():
-        pytest.skip("no /dev/zero here")
     path.symlink_to("/dev/zero")
     return path
 
