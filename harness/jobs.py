@@ -12,7 +12,8 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from harness.evaluate.config import RunConfig
+from harness.evaluate.config import FrameWriter, RunConfig
+from harness.evaluate.methods import MethodImages
 from harness.evaluate.results import RunResult
 from harness.evaluate.run import evaluate
 from harness.outputs import images, preflight
@@ -43,16 +44,17 @@ class PreparedRun:
 
 def prepare_run(named: SceneSpec, path: str | None, *, face_resolution: int | str | None, spp: int | None,
                 nodes_per_view: int, variant: str, out: Path | None, cache_root: Path | None,
-                nodes: tuple[tuple[float, float, float], ...] | None = None) -> PreparedRun:
+                nodes: tuple[tuple[float, float, float], ...] | None = None, supersample: int = 1) -> PreparedRun:
     """``named`` with the run's settings (and ``nodes``, when given), every input checked before any work:
     folders, free space and memory (`harness.outputs.preflight`; ``"auto"`` faces fitted to it, each view drawing
-    ``nodes_per_view`` nodes), node centres and path eyes in free space."""
+    ``nodes_per_view`` nodes at ``supersample``), node centres and path eyes in free space."""
     spec = with_settings(named, face_resolution=face_resolution, spp=spp)
     if nodes is not None:
         spec = replace(spec, nodes=nodes)
     p = spec.path(path)
-    spec = preflight.fit_memory(spec, [p], nodes_per_view=nodes_per_view)
-    preflight.check(spec, [p], face_sizes=node_face_sizes(spec, [p], nodes_per_view=nodes_per_view), out=out,
+    spec = preflight.fit_memory(spec, [p], nodes_per_view=nodes_per_view, supersample=supersample)
+    preflight.check(spec, [p], face_sizes=node_face_sizes(spec, [p], nodes_per_view=nodes_per_view,
+                                                          supersample=supersample), out=out,
                     cache_root=cache_root, writes_renders=False)
     spec = effective_settings(spec, variant=variant)  # record and compare the samples actually taken
     validate_nodes(spec, variant=variant)
@@ -62,16 +64,21 @@ def prepare_run(named: SceneSpec, path: str | None, *, face_resolution: int | st
 
 def evaluate_run(run: PreparedRun, config: RunConfig, *, variant: str, cache: Cache, scheduler: str | None = None,
                  scheduler_timeout: float | None = None, quiet: bool = False, out: OutputDir | None = None,
-                 save_images: bool = False) -> RunResult:
+                 save_images: bool = False, methods: tuple[MethodImages, ...] = (),
+                 show_strategies: bool = True, writers: tuple[FrameWriter, ...] = ()) -> RunResult:
     """`harness.evaluate.run.evaluate` of a prepared run, its renders first on ``scheduler`` (if any; reached
     within `harness.render.cluster.connect_timeout` of ``scheduler_timeout``). With an output folder ``out`` an
-    earlier run's frame images there are removed, and with ``save_images`` every frame's images are written there."""
-    writer = images.ImageWriter(out, config.strategies) if save_images else None
+    earlier run's frame images there are removed, and with ``save_images`` every frame's images are written there.
+    ``methods`` and ``show_strategies``: imported methods scored beside the strategies (``ibr-harness score``);
+    ``writers``: further writers handed every frame (``check``'s frame collector)."""
+    every = [*writers, *([images.ImageWriter(out, config.strategies)] if save_images else [])]
+    writer = images.AllWriters(every) if every else None
     cache = cluster.prefetch_run(scheduler, run.spec, run.path, noise_frames=config.noise_frames,
-                                 nodes_per_view=config.nodes_drawn, variant=variant,
+                                 nodes_per_view=config.nodes_drawn, variant=variant, supersample=config.options.supersample,
                                  cache=cache, quiet=quiet, scheduler_timeout=scheduler_timeout)
     result = evaluate(run.spec, run.path, config=config, variant=variant, cache=cache,
-                      progress=False if quiet else None, images=writer)
+                      progress=False if quiet else None, images=writer, methods=methods,
+                      show_strategies=show_strategies)
     if out is not None:
         for suffix in images.SUFFIXES:
             out.finish((images.FOLDER,), suffix)
@@ -116,13 +123,13 @@ class AutoNodes:
     """The scene TOML written with them (placed.toml)."""
 
 
-def auto_nodes(spec: SceneSpec, path: PathSpec, *, variant: str, out: OutputDir) -> AutoNodes:
+def auto_nodes(spec: SceneSpec, path: PathSpec, *folder: str, variant: str, out: OutputDir) -> AutoNodes:
     """Nodes placed for ``path`` (`harness.placement.select.auto_place`), the scene with them written to
-    ``out``'s placed.toml."""
+    ``out``'s placed.toml (under ``folder``)."""
     out.check()
     validate_path(spec, path, variant=variant)
     placement = auto_place(spec, path, variant=variant)
-    selection, target = placement.final, out.file("placed.toml")
+    selection, target = placement.final, out.file(*folder, "placed.toml")
     write_placed(spec, selection.centers, target, describe_placement(placement, selection, path))
     return AutoNodes(spec=replace(spec, nodes=selection.centers), placement=placement, scene_file=target)
 

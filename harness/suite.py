@@ -40,8 +40,8 @@ from pathlib import Path
 from tqdm import tqdm
 
 from harness.errors import UserError
-from harness.evaluate.config import RunConfig
-from harness.jobs import PreparedRun, evaluate_run, prepare_run, write_run
+from harness.evaluate.config import DEFAULT_QUALITY, QUALITIES, Quality, RunConfig
+from harness.jobs import PreparedRun, auto_nodes, evaluate_run, prepare_run, write_run
 from harness.outputs import gate
 from harness.outputs.html import ENV
 from harness.outputs.store import to_document, write_json
@@ -53,8 +53,10 @@ from harness.score.stats import INCONCLUSIVE, TIED, Comparison, Estimate, decide
 # The scene parser's own checks, so a suite file fails the way a scene file does.
 from harness.scene.spec import (AUTO, RENDER_CHECKS, SCENES_DIR, PathSpec, SceneSpec, check_keys, load_scene, read_toml,
                                 toml_table, toml_tables, toml_vec3)
+from harness.placement.scene_toml import load_for_placement
 from ibr.atomic import write_text_atomic
 from ibr.merge import STRATEGIES
+from ibr.options import MergeOptions
 
 SUITE_KEYS = ("suite", "run")
 """The tables of a suite TOML."""
@@ -95,6 +97,10 @@ class SuiteRun:
     """Strategies scored."""
     nodes: tuple[tuple[float, float, float], ...] | None
     """Node centres replacing the scene's (None: the scene's own)."""
+    supersample: int = 1
+    """Synthesis samples per view pixel side (`ibr.options.MergeOptions.supersample`)."""
+    placed: bool = False
+    """Nodes placed for the path before the run (``--nodes auto``; only where ``nodes`` is None)."""
 
 
 @dataclass(frozen=True)
@@ -287,13 +293,14 @@ class SuiteResult:
 
 # ---- parsing -------------------------------------------------------------------------------
 
-def load_suite(path: Path | str) -> Suite:
-    """The suite in the TOML file ``path``; UserError naming the problem and the fix."""
-    return parse_suite(read_toml(Path(path), "suite file"), Path(path))
+def load_suite(path: Path | str, *, quality: Quality = QUALITIES[DEFAULT_QUALITY]) -> Suite:
+    """The suite in the TOML file ``path`` at ``quality`` (`parse_suite`); UserError naming the problem and the fix."""
+    return parse_suite(read_toml(Path(path), "suite file"), Path(path), quality=quality)
 
 
-def parse_suite(data: dict, source: Path) -> Suite:
-    """Validate a parsed suite TOML (``source``: the file, for messages and relative scene files)."""
+def parse_suite(data: dict, source: Path, *, quality: Quality = QUALITIES[DEFAULT_QUALITY]) -> Suite:
+    """Validate a parsed suite TOML (``source``: the file, for messages and relative scene files); every run at the
+    preset ``quality`` (``--quality``), whose face resolution and placed nodes apply where the file gives none."""
     where = str(source)
     check_keys(toml_table(data, where), SUITE_KEYS, f"{where}: top level")
     defaults = toml_table(data.get("suite", {}), f"{where}: [suite]")
@@ -304,7 +311,7 @@ def parse_suite(data: dict, source: Path) -> Suite:
     runs: list[SuiteRun] = []
     for i, table in enumerate(tables):
         check_keys(table, RUN_KEYS, f"{where}: run {i}")
-        for run in _expand(defaults | table, Path(source), f"{where}: run {i}"):
+        for run in _expand(defaults | table, Path(source), f"{where}: run {i}", quality):
             if any(replace(r, name=run.name) == run for r in runs):
                 raise UserError(f"{where}: run {i} repeats the run {run.name!r}; list each scene, path and "
                                 "setting once")
@@ -357,8 +364,8 @@ def _layouts(v: object, what: str) -> list[tuple[tuple[float, float, float], ...
             for i, layout in enumerate(layouts)]
 
 
-def _expand(table: dict, source: Path, where: str) -> list[SuiteRun]:
-    """The runs of one ``[[run]]`` (its keys over ``[suite]``'s)."""
+def _expand(table: dict, source: Path, where: str, quality: Quality) -> list[SuiteRun]:
+    """The runs of one ``[[run]]`` (its keys over ``[suite]``'s, then ``quality``'s, then the scene's)."""
     if "scenes" not in table:
         raise UserError(f'{where}: needs scenes = ["stonehenge", ...] (built-in names or scene TOML files)')
     specs = [_scene(s, source, where) for s in _names(table["scenes"], f"{where}: scenes")]
@@ -374,12 +381,16 @@ def _expand(table: dict, source: Path, where: str) -> list[SuiteRun]:
         except UserError as e:
             raise UserError(f"{where}: {e}") from None
         faces, spps = ([RENDER_CHECKS[k](x, f"{where}: {k}") for x in _list(table.get(k, default), f"{where}: {k}")]
-                       for k, default in (("face_resolution", spec.render.face_resolution), ("spp", spec.render.spp)))
+                       for k, default in (("face_resolution", quality.face_resolution or spec.render.face_resolution),
+                                          ("spp", spec.render.spp)))
         for path, face, spp, (i, nodes) in product(paths, faces, spps, enumerate(layouts)):
-            name = f"{spec.name}-{path}-{face}{'' if face == AUTO else 'px'}-{spp}spp" + ("" if nodes is None else f"-nodes{i}")
+            placed = nodes is None and quality.nodes == AUTO
+            name = (f"{spec.name}-{path}-{face}{'' if face == AUTO else 'px'}-{spp}spp"
+                    + ("" if nodes is None else f"-nodes{i}") + ("-placed" if placed else "")
+                    + ("" if quality.supersample == 1 else f"-ss{quality.supersample}"))
             scene = spec.name if spec.source.parent == SCENES_DIR.resolve() else str(spec.source)
             runs.append(SuiteRun(name=name, scene=scene, path=path, face_resolution=face, spp=spp,
-                                 strategies=strategies, nodes=nodes))
+                                 strategies=strategies, nodes=nodes, supersample=quality.supersample, placed=placed))
     return runs
 
 
@@ -411,12 +422,21 @@ class _Prepared:
         return self.prepared.path
 
 
-def _prepare(run: SuiteRun, *, variant: str, out: Path, cache_root: Path | None) -> _Prepared:
-    """``run``'s scene and path, checked as ``ibr-harness run`` checks them before any work."""
-    return _Prepared(run=run, prepared=prepare_run(load_scene(run.scene), run.path, face_resolution=run.face_resolution,
-                                                  spp=run.spp, nodes=run.nodes, variant=variant, out=out,
-                                                  nodes_per_view=RunConfig(strategies=run.strategies).nodes_drawn,
-                                                  cache_root=cache_root))
+def _prepare(run: SuiteRun, *, variant: str, out, cache_root: Path | None) -> _Prepared:
+    """``run``'s scene and path, checked as ``ibr-harness run`` checks them before any work; its nodes placed first
+    where it asks (placed.toml in its folder of ``out``, an `harness.outputs.folders.OutputDir`)."""
+    spec, nodes = (load_for_placement if run.placed else load_scene)(run.scene), run.nodes
+    if run.placed:
+        nodes = auto_nodes(spec, spec.path(run.path), RUNS, run.name, variant=variant, out=out).spec.nodes
+    return _Prepared(run=run, prepared=prepare_run(spec, run.path, face_resolution=run.face_resolution,
+                                                  spp=run.spp, nodes=nodes, variant=variant, out=out.root,
+                                                  nodes_per_view=_config(run).nodes_drawn, cache_root=cache_root,
+                                                  supersample=run.supersample))
+
+
+def _config(run: SuiteRun, workers: int = RunConfig.workers) -> RunConfig:
+    """What ``run`` measures: its strategies at its supersampling."""
+    return RunConfig(strategies=run.strategies, workers=workers, options=MergeOptions(supersample=run.supersample))
 
 
 def _baseline(p: _Prepared, g: Gate) -> gate.Baseline:
@@ -430,7 +450,7 @@ def _baseline(p: _Prepared, g: Gate) -> gate.Baseline:
 def _evaluate(p: _Prepared, *, variant: str, cache, out, workers: int, quiet: bool):
     """Evaluate one run and write its files into ``runs/<name>/`` of ``out`` (an
     `harness.outputs.folders.OutputDir`); returns the result, its baseline document and its report's link."""
-    result = evaluate_run(p.prepared, RunConfig(strategies=p.run.strategies, workers=workers), variant=variant,
+    result = evaluate_run(p.prepared, _config(p.run, workers), variant=variant,
                           cache=cache, quiet=quiet)
     html = write_run(out, result, RUNS, p.run.name)
     return result, to_document(result, per_frame=False), html.relative_to(out.root).as_posix()
@@ -469,7 +489,7 @@ def _suite_jobs(todo: list[_Prepared], variant: str) -> list:
     """Every render the runs of ``todo`` read (`harness.render.cluster.plan_jobs`)."""
     return [j for p in todo for j in cluster.plan_jobs(p.spec, run_plan(
         p.spec, p.path, noise_frames=RunConfig.noise_frames,
-        nodes_per_view=RunConfig(strategies=p.run.strategies).nodes_drawn, variant=variant))]
+        nodes_per_view=_config(p.run).nodes_drawn, variant=variant, supersample=p.run.supersample))]
 
 
 def run_suite(suite: Suite, *, out, variant: str, cache, scheduler: str | None = None,
@@ -499,7 +519,7 @@ def run_suite(suite: Suite, *, out, variant: str, cache, scheduler: str | None =
     quiet : bool
         No progress bars.
     """
-    prepared = [_prepare(r, variant=variant, out=out.root, cache_root=cache.root) for r in suite.runs]
+    prepared = [_prepare(r, variant=variant, out=out, cache_root=cache.root) for r in suite.runs]
     skipped, baselines = {}, {}
     for p in prepared:
         if check is not None and not check.update:
@@ -551,7 +571,8 @@ def suite_document(result: SuiteResult) -> dict:
     def run_doc(o: Outcome) -> dict:
         r = o.run
         return {"name": r.name, "scene": r.scene, "path": r.path, "face_resolution": r.face_resolution, "spp": r.spp,
-                "nodes": None if r.nodes is None else [list(c) for c in r.nodes], "status": o.status,
+                "nodes": None if r.nodes is None else [list(c) for c in r.nodes], "placed": r.placed,
+                "supersample": r.supersample, "status": o.status,
                 "message": o.message, "report": o.report, "noise_floor_psnr": _finite(o.noise_floor_psnr),
                 "strategies": {c.strategy: {"psnr": _finite(c.psnr), "tear_coverage": _finite(c.tear_coverage)}
                                for c in o.cells},

@@ -46,6 +46,7 @@ length of ``glsl`` are its own lines. The shader is GLSL 3.30 core (`ibr.glsl`),
 """
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import importlib.util
@@ -54,7 +55,7 @@ import re
 import sys
 import traceback
 import warnings
-from collections.abc import Collection, Mapping, Sequence
+from collections.abc import Collection, Iterator, Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
@@ -343,6 +344,18 @@ def names() -> tuple[str, ...]:
 def registered() -> tuple[Strategy, ...]:
     """The registered strategies, in registration order."""
     return tuple(_REGISTRY.values())
+
+
+@contextlib.contextmanager
+def registry_scope() -> Iterator[None]:
+    """The registry as it was before the block once the block ends: what was registered inside it is gone, what
+    was unregistered is back, in its old place (a plugin's strategies otherwise stay for the process's life)."""
+    before = dict(_REGISTRY)
+    try:
+        yield
+    finally:
+        _REGISTRY.clear()
+        _REGISTRY.update(before)
 
 
 class _Names(Sequence):

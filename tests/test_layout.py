@@ -16,7 +16,8 @@ ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("ibr", "harness")
 
 STAGES = {"errors": 0, "processes": 0, "machine": 0, "scene": 1, "render": 2, "score": 3, "evaluate": 4,
-          "outputs": 5, "placement": 6, "measure": 7, "jobs": 8, "suite": 9, "cli": 10}
+          "outputs": 5, "placement": 6, "measure": 7, "jobs": 8, "suite": 9, "cli": 10,
+          "pytest_plugin": 11}
 """harness's stages, lowest first: a module may import from its own stage and those below (ibr is below all)."""
 
 COMMAND_PROTOCOL = {"add_arguments", "run"}

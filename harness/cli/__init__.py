@@ -41,6 +41,7 @@ COMMANDS = {
     "place": "place nodes where a path needs them; write the scene TOML with them",
     "suite": "run a suite of scenes x paths x settings (or gate them all: suite check)",
     "export": "export nodes and a path's cameras as a nerfstudio, COLMAP or image dataset",
+    "score": "score a view-synthesis method's images of a path against the same truth",
 }
 """Every command (a module ``harness.cli.<name>``) and its help; add yours here."""
 

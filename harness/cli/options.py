@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 from dataclasses import dataclass, fields
 from pathlib import Path
 
@@ -9,7 +10,9 @@ import mitsuba as mi
 
 from harness import jobs
 from harness.errors import UserError
-from harness.evaluate.config import ERROR_SPACES, REFERENCE, WORKERS_PER_CORE, RunConfig
+from harness.evaluate.config import (DEFAULT_QUALITY, ERROR_SPACES, QUALITIES, REFERENCE, WORKERS_PER_CORE,
+                                     FrameWriter, Quality, RunConfig)
+from harness.evaluate.methods import MethodImages
 from harness.evaluate.results import RunResult
 from harness.outputs import preflight
 from harness.outputs.folders import OutputDir, check_folder
@@ -72,9 +75,9 @@ def add_nodes_auto(p: argparse.ArgumentParser) -> None:
 def add_tolerances(p: argparse.ArgumentParser) -> None:
     """One ``--tolerance-*`` option per `harness.outputs.gate.Tolerances` field, default and help from the field;
     and ``--same-platform``."""
-    for f in fields(Tolerances):
-        p.add_argument(f.metadata["option"], dest=f"tolerance_{f.name}", type=float, default=f.default,
-                       metavar="X", help=f"{f.metadata['help']} (default {f.default:g})")
+    for f in fields(Tolerances):  # None where not given: a baseline's own tolerances then win over the default
+        p.add_argument(f.metadata["option"], dest=f"tolerance_{f.name}", type=float, default=None,
+                       metavar="X", help=f"{f.metadata['help']} (default: the baseline's, else {f.default:g})")
     p.add_argument("--same-platform", action="store_true",
                    help="refuse (exit 2) a baseline with no numbers of this platform (Mitsuba variant, GL renderer, "
                         "CPU) instead of comparing its numbers with the tolerances")
@@ -82,7 +85,8 @@ def add_tolerances(p: argparse.ArgumentParser) -> None:
 
 def tolerances(args: argparse.Namespace) -> Tolerances:
     """The `Tolerances` of parsed ``--tolerance-*`` options (`add_tolerances`)."""
-    return Tolerances(**{f.name: getattr(args, f"tolerance_{f.name}") for f in fields(Tolerances)})
+    given = {f.name: getattr(args, f"tolerance_{f.name}") for f in fields(Tolerances)}
+    return Tolerances(**{k: v for k, v in given.items() if v is not None})
 
 
 def add_evaluation(p: argparse.ArgumentParser) -> None:
@@ -103,10 +107,11 @@ def add_evaluation(p: argparse.ArgumentParser) -> None:
                    help="override the scene's cube face size; auto: per node, as fine as the views it serves need "
                         "(at most the scene's max_face_resolution)")
     p.add_argument("--spp", type=int, default=None, help="override the scene's samples per pixel")
-    p.add_argument("--supersample", default=default["options"].supersample, metavar="K",
+    p.add_argument("--supersample", default=None, metavar="K",
                    help="synthesize each view at K x K its resolution and box-average it (anti-aliased "
-                                     "silhouettes, as the truth's box filter does; more synthesis time): "
-                                     f"{', '.join(map(str, SUPERSAMPLE_FACTORS))} (default %(default)s)")
+                        "silhouettes, as the truth's box filter does; more synthesis time): "
+                        f"{', '.join(map(str, SUPERSAMPLE_FACTORS))} (default: --quality's, "
+                        f"{default['options'].supersample} for {DEFAULT_QUALITY})")
     p.add_argument("--workers", type=int, default=default["workers"],
                    help=f"scoring processes (default %(default)s; 0 scores in-process; at most {WORKERS_PER_CORE} per core)")
     p.add_argument("--equivalence-db", type=float, default=default["equivalence_db"],
@@ -117,6 +122,42 @@ def add_evaluation(p: argparse.ArgumentParser) -> None:
     add_plugins(p)
     add_common(p)
     add_scheduler(p)
+
+
+def add_quality(p: argparse.ArgumentParser) -> None:
+    """``--quality PRESET`` (`harness.evaluate.config.QUALITIES`): settings that trade run time for accuracy."""
+    described = "; ".join(f"{name}: {_quality_text(q)}" for name, q in QUALITIES.items())
+    p.add_argument("--quality", default=DEFAULT_QUALITY, metavar="PRESET",
+                   help=f"{' | '.join(QUALITIES)} ({described}); an option given beside it wins (default %(default)s, "
+                        "the paper's comparison)")
+
+
+def _quality_text(q: Quality) -> str:
+    faces = "the scene's faces" if q.face_resolution is None else f"--face-resolution {q.face_resolution}"
+    nodes = "its nodes" if q.nodes is None else f"--nodes {q.nodes}"
+    return f"{faces}, {nodes}, --supersample {q.supersample}"
+
+
+def quality_name(args: argparse.Namespace) -> str:
+    """The ``--quality`` preset's name (`DEFAULT_QUALITY` for a command without it); UserError naming the presets
+    for another name."""
+    name = getattr(args, "quality", DEFAULT_QUALITY)
+    if name not in QUALITIES:
+        raise UserError(f"--quality must be one of {', '.join(QUALITIES)}, got {name!r}")
+    return name
+
+
+def quality(args: argparse.Namespace) -> Quality:
+    """The ``--quality`` preset (`quality_name`)."""
+    return QUALITIES[quality_name(args)]
+
+
+def _apply_quality(args: argparse.Namespace) -> None:
+    """The ``--quality`` preset's settings, for the options of it this command has and the user did not give."""
+    preset = quality(args)
+    for f in fields(Quality):
+        if f.name in vars(args) and getattr(args, f.name) is None:
+            setattr(args, f.name, getattr(preset, f.name))
 
 
 def face_size_arg(text: str) -> int | str:
@@ -146,7 +187,8 @@ def run_config(args: argparse.Namespace) -> RunConfig:
     given = {f.name: getattr(args, f.name) for f in fields(RunConfig)
              if f.name != "strategies" and f.name in vars(args)}
     if "supersample" in vars(args):
-        given["options"] = MergeOptions(supersample=supersample(args.supersample))
+        k = MergeOptions().supersample if args.supersample is None else supersample(args.supersample)
+        given["options"] = MergeOptions(supersample=k)
     strategies = requested_strategies(args.strategies)
     return RunConfig(**given, **({} if strategies is None else {"strategies": strategies}))
 
@@ -154,8 +196,10 @@ def run_config(args: argparse.Namespace) -> RunConfig:
 def start(args: argparse.Namespace) -> None:
     """What every command does first: Mitsuba's log level from ``-v``, ``--scheduler-timeout`` resolved and
     checked (`harness.render.cluster.connect_timeout`), and every ``--plugin`` file imported and its strategies
-    probed (`ibr.probe.probe`), so they are registered, and sound, before any option is checked."""
+    probed (`ibr.probe.probe`), so they are registered, and sound, before any option is checked; the ``--quality``
+    preset's settings filled in where their options were not given."""
     mi.set_log_level(getattr(mi.LogLevel, MITSUBA_LOG[min(args.verbose, len(MITSUBA_LOG) - 1)]))
+    _apply_quality(args)
     if "scheduler_timeout" in vars(args):
         args.scheduler_timeout = connect_timeout(args.scheduler_timeout)
     for path in getattr(args, "plugin", ()):
@@ -211,9 +255,10 @@ def node_renders(args: argparse.Namespace, spec: SceneSpec, paths: list[PathSpec
                  seen_by: PathSpec | None) -> NodeRenders:
     """The nodes of ``spec`` sized for ``paths``, with the faces ``seen_by`` needs (None: every face), checked
     (memory, disk, node centres, paths) before anything is written; skipped faces said one line per node."""
-    per_view = RunConfig().nodes_drawn  # "auto" faces: sized for the views a default run draws
-    spec = preflight.fit_memory(spec, paths, nodes_per_view=per_view)
-    sizes = node_face_sizes(spec, paths, nodes_per_view=per_view)
+    per_view = RunConfig().nodes_drawn  # "auto" faces: sized for the views a default run draws, at --quality's K
+    k = quality(args).supersample
+    spec = preflight.fit_memory(spec, paths, nodes_per_view=per_view, supersample=k)
+    sizes = node_face_sizes(spec, paths, nodes_per_view=per_view, supersample=k)
     preflight.check(spec, paths, face_sizes=sizes, out=out.root, cache_root=cache.root, writes_renders=True)
     variant = resolve_variant(args.variant)
     validate_nodes(spec, variant=variant)
@@ -226,17 +271,24 @@ def node_renders(args: argparse.Namespace, spec: SceneSpec, paths: list[PathSpec
     return NodeRenders(spec=spec, sizes=sizes, faces=faces, variant=variant)
 
 
-def evaluate_as_asked(args: argparse.Namespace, named: SceneSpec,
-                      out: OutputDir | None) -> tuple[jobs.PreparedRun, RunResult]:
+def evaluate_as_asked(args: argparse.Namespace, named: SceneSpec, out: OutputDir | None, *,
+                      methods: Callable[[jobs.PreparedRun], tuple[MethodImages, ...]] | None = None,
+                      show_strategies: bool = True,
+                      writers: tuple[FrameWriter, ...] = ()) -> tuple[jobs.PreparedRun, RunResult]:
     """What the evaluation options ask for of ``named`` (the loaded ``args.scene``), checked before any work
-    (``out``, the output folder, with the cache folder); with ``--save-images`` the frames' images go to ``out``."""
+    (``out``, the output folder, with the cache folder); with ``--save-images`` the frames' images go to ``out``.
+    ``methods`` finds the imported methods' images of the prepared run (``score``), checked before any work too;
+    ``writers`` are handed every frame besides ``--save-images``' (``check``'s frame collector)."""
     config = run_config(args)
     c = cache(args)
     variant = resolve_variant(args.variant)
     prepared = jobs.prepare_run(named, args.path, face_resolution=args.face_resolution, spp=args.spp,
                                 nodes_per_view=config.nodes_drawn, variant=variant,
+                                supersample=config.options.supersample,
                                 out=None if out is None else out.root, cache_root=c.root)
+    imported = () if methods is None else methods(prepared)
     result = jobs.evaluate_run(prepared, config, variant=variant, cache=c, scheduler=args.scheduler,
                                scheduler_timeout=args.scheduler_timeout, quiet=args.quiet, out=out,
-                               save_images=args.save_images)
+                               save_images=args.save_images, methods=imported, show_strategies=show_strategies,
+                               writers=writers)
     return prepared, result

@@ -8,6 +8,7 @@ from harness import jobs
 from harness.cli import options
 from harness.outputs.folders import OutputDir, default_out
 from harness.render import cluster
+from harness.scene.spec import with_settings
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -16,6 +17,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=None,
                    help="output folder (default: ./reports/<scene>/ under the current folder)")
     options.add_nodes_auto(p)
+    options.add_quality(p)
     options.add_common(p)
     options.add_scheduler(p)
 
@@ -23,7 +25,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Render (or take from the cache) the nodes and ground truth of a scene's paths."""
     options.start(args)
-    spec = options.scene(args)
+    spec = with_settings(options.scene(args), face_resolution=options.quality(args).face_resolution)
     paths = [spec.path(args.path)] if args.path else list(spec.paths)
     out = OutputDir(args.out or default_out(spec.name)).refuse_links("nodes", "truth")
     spec = options.nodes_as_asked(args, spec, spec.path(args.path), out)

@@ -16,6 +16,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=None,
                    help="output folder (default: ./reports/<scene>/<path>/ under the current folder)")
     options.add_nodes_auto(p)
+    options.add_quality(p)
     options.add_evaluation(p)
 
 
@@ -28,8 +29,13 @@ def run(args: argparse.Namespace) -> int:
     named = options.nodes_as_asked(args, named, named.path(args.path), out)
     prepared, result = options.evaluate_as_asked(args, named, out)
     html = jobs.write_run(out, result)
-    print(f"{prepared.spec.name}/{prepared.path.name}: {_best_text(result)}; {_floor_text(result)}; report: {html}")
+    print(f"{prepared.spec.name}/{prepared.path.name}: {summary_line(result)}; report: {html}")
     return 0
+
+
+def summary_line(result) -> str:
+    """The run in a line: the best strategy (`_best_text`) and the noise floor (`_floor_text`)."""
+    return f"{_best_text(result)}; {_floor_text(result)}"
 
 
 def _best_text(result) -> str:

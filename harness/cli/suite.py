@@ -23,6 +23,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     options.add_tolerances(p)
     p.add_argument("--workers", type=int, default=RunConfig.workers,
                    help="scoring processes per run (default %(default)s; 0 scores in-process)")
+    options.add_quality(p)
     options.add_common(p)
     options.add_scheduler(p)
 
@@ -43,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
                       same_platform=args.same_platform) if checking else None
     if checking and args.update_baseline:
         check_folder(args.baseline, "--baseline")
-    s = suite.load_suite(args.suite_file if checking else args.first)
+    s = suite.load_suite(args.suite_file if checking else args.first, quality=options.quality(args))
     out = OutputDir(args.out or default_out("suites", s.name)).refuse_links(suite.RUNS)
     cache = options.checked_cache(args, out.root)
     result = suite.run_suite(s, out=out, variant=resolve_variant(args.variant), cache=cache, scheduler=args.scheduler,

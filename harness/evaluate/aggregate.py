@@ -11,6 +11,7 @@ import numpy as np
 from harness.evaluate.config import METRIC_BOUNDS, REFERENCE, REFERENCE_SOURCE, REFERENCE_STRATEGY, time_estimate
 from harness.evaluate.results import (Budget, BudgetShare, FrameScore, NoiseCorrected, NoiseFloor, PixelComparison,
                                       RegionResult, SecondNode, StrategyResult)
+from harness.evaluate.methods import MethodImages, method_digest, method_source
 from harness.evaluate.scoring import ScoredFrame, pooled_psnr
 from harness.score import metrics
 from harness.score.metrics import Value
@@ -106,7 +107,7 @@ def _strategy_result(name: str, source: str, digest: str, frames: tuple[FrameSco
 
     regions = tuple(_region_result(k, frames) for k in range(len(REGIONS)))
     return StrategyResult(name=name, source=source, source_digest=digest, frames=frames, psnr=ci("psnr"),
-                          ssim=ci("ssim"), flip=ci("flip"), tear_coverage=ci("tear_coverage"),
+                          iv_psnr=ci("iv_psnr"), ssim=ci("ssim"), flip=ci("flip"), tear_coverage=ci("tear_coverage"),
                           ms_per_frame=time_estimate([f.ms_total for f in frames]),
                           ms_synthesis=time_estimate([f.ms_synthesis for f in frames]),
                           psnr_pooled=pooled_psnr(sum(f.sq_error for f in frames), sum(f.pixels for f in frames),
@@ -116,16 +117,21 @@ def _strategy_result(name: str, source: str, digest: str, frames: tuple[FrameSco
 
 
 def strategy_results(strategies: tuple[str, ...], scored: tuple[ScoredFrame, ...], ms: np.ndarray,
-                      noise: NoiseFloor) -> tuple[StrategyResult, ...]:
-    """Each strategy's result, then the reference's, from the per-frame scores, the timed frames' ``ms``
-    (frames, strategies + reference, synthesis and total: `harness.evaluate.run`'s timing phase) and the
-    truth's noise (``noise``: budgets' targets and the noise-corrected scores)."""
+                     noise: NoiseFloor, *, methods: tuple[MethodImages, ...] = ()) -> tuple[StrategyResult, ...]:
+    """Each strategy's result, each imported method's, then the reference's, from the per-frame scores, the timed
+    frames' ``ms`` (frames, strategies + reference, synthesis and total: `harness.evaluate.run`'s timing phase;
+    imported methods are not timed) and the truth's noise (``noise``: budgets' targets and the noise-corrected
+    scores)."""
+    n = len(strategies)
+    ms = np.insert(ms, [n] * len(methods), np.nan, axis=1) if methods else ms
+
     def timed(j: int) -> tuple[FrameScore, ...]:
-        return tuple(dataclasses.replace((f.strategies[j] if j < len(strategies) else f.reference).score,
+        return tuple(dataclasses.replace((f.strategies[j] if j < len(f.strategies) else f.reference).score,
                                          ms_synthesis=float(t[j, 0]), ms_total=float(t[j, 1]))
                      for f, t in zip(scored, ms))
 
     rows = ([(s, SOURCES[s], get_strategy(s).digest) for s in strategies]
+            + [(m.name, method_source(m), method_digest(m)) for m in methods]
             + [(REFERENCE, REFERENCE_SOURCE, get_strategy(REFERENCE_STRATEGY).digest)])
     return tuple(_strategy_result(*row, timed(j), noise) for j, row in enumerate(rows))
 

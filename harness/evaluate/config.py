@@ -33,7 +33,7 @@ ERROR_SPACES = ("node", "path")
 """Where `RunConfig.max_error`'s pixels are: the node centre's face pixels, or the path's view pixels."""
 
 
-METRIC_BOUNDS = {"psnr": UNBOUNDED, "ssim": (-1.0, 1.0), "flip": (0.0, 1.0), "tear_coverage": (0.0, 1.0),
+METRIC_BOUNDS = {"psnr": UNBOUNDED, "iv_psnr": UNBOUNDED, "ssim": (-1.0, 1.0), "flip": (0.0, 1.0), "tear_coverage": (0.0, 1.0),
                  "ms": (0.0, math.inf)}
 """Each metric's range: its confidence intervals stay inside it (`harness.score.stats.mean_ci`)."""
 
@@ -113,6 +113,27 @@ class RunConfig:
         """The most nodes a view of this run draws: ``options.nodes_per_view``, or more where a strategy draws more
         (smooth_knn: k - 1)."""
         return max([self.options.nodes_per_view] + [get_strategy(s).node_count(self.options) for s in self.strategies])
+
+
+@dataclass(frozen=True)
+class Quality:
+    """A preset of the settings that trade run time for accuracy (``--quality``); an option given beside it wins."""
+
+    face_resolution: int | str | None
+    """Cube face size: ``"auto"`` (as fine as the views need), or None (the scene's own)."""
+    nodes: str | None
+    """``"auto"``: nodes placed for the path (``--nodes auto``); None: the scene's own."""
+    supersample: int
+    """Synthesis samples per view pixel side (`ibr.options.MergeOptions.supersample`)."""
+
+
+QUALITIES = {"paper": Quality(face_resolution=None, nodes=None, supersample=MergeOptions().supersample),
+             "best": Quality(face_resolution="auto", nodes="auto", supersample=2)}
+"""The ``--quality`` presets: ``paper``, the scene's own settings (the paper's comparison, the default); ``best``,
+the levers that pay on the default scene (``ibr-harness bench``'s levers table): faces as fine as the views need,
+nodes placed for the path, and 2 x 2 supersampling."""
+DEFAULT_QUALITY = "paper"
+"""The preset a command uses without ``--quality``."""
 
 
 def triangulation_label(method: str, max_error: float, error_space: str) -> str:

@@ -81,6 +81,8 @@ class FrameScore:
     second_node: PixelError | None = None
     """Over the pixels where a node other than the nearest supplied colour: this strategy's error and
     the nearest node alone's; None where the strategy drew one node."""
+    iv_psnr: Value = NOT_MEASURED
+    """MPEG's IV-PSNR (dB) of the display images over the whole frame (`harness.score.ivpsnr.iv_psnr`)."""
 
 
 @dataclass(frozen=True)
@@ -199,6 +201,8 @@ class StrategyResult:
     source_digest: str | None = None
     """sha256 of the code that ran (`ibr.strategies.Strategy.digest`; the reference row's: its strategy's); None
     for a result made without the registry."""
+    iv_psnr: Estimate = Estimate(None, None, None, 0)
+    """Mean whole-frame IV-PSNR with its 95% interval (as ``psnr``'s); empty (n = 0) where not measured."""
 
 
 @dataclass(frozen=True)

@@ -16,23 +16,22 @@ from __future__ import annotations
 import dataclasses
 import datetime
 import math
-import subprocess
 from dataclasses import dataclass
 
 import numpy as np
 from tqdm import tqdm
 
 import harness
-from harness import REPO_ROOT
 from harness.evaluate.aggregate import comparisons, pixel_comparisons, strategy_results
 from harness.evaluate.config import (METRIC_BOUNDS, REFERENCE_STRATEGY, FrameWriter, RunConfig, time_estimate,
                                      triangulation_label)
 from harness.evaluate.diagnostics import diagnose, frame_magnification
 from harness.evaluate.error_bounds import node_error_bounds
+from harness.evaluate.methods import MethodImages, read_display
 from harness.evaluate.nodes import node_summary
 from harness.evaluate.results import NoiseFloor, Provenance, RunResult, StrategyImages, Strip
 from harness.evaluate.scoring import FrameSynthesis, Scorer, ScoredFrame, frame_nodes, score_frame, score_job
-from harness.machine import cpu_name
+from harness.machine import cpu_name, git_commit
 from harness.processes import safe_points
 from harness.render.cache import Cache, Expect, cache_key, node_digest
 from harness.render.meshes import cached_triangulate
@@ -76,6 +75,13 @@ class _Run:
     """tqdm's ``disable``: None hides the progress bars only off a terminal."""
     images: FrameWriter | None = None
     """Writes every frame's images as it is synthesized (``--save-images``); None writes none."""
+    methods: tuple[MethodImages, ...] = ()
+    """Imported methods' images of the path (``ibr-harness score``), scored beside the strategies."""
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The strategies', then the imported methods', names: the scored images of a frame but the reference."""
+        return tuple(self.config.strategies) + tuple(m.name for m in self.methods)
 
     def bar(self, items, desc: str, unit: str):
         """``items`` with this run's progress bar, each a safe point for a pending interrupt."""
@@ -102,16 +108,6 @@ class Synthesis:
     """Picture strips of the first, middle and last frames, by frame."""
     noise_regions: dict[int, Regions]
     """The regions of the noise floor's frames (`RenderPlan.noise_frames`), by frame: where its noise lies."""
-
-
-def _git_commit() -> str | None:
-    """The checkout's HEAD commit; None outside a git checkout."""
-    try:
-        r = subprocess.run(["git", "-C", str(REPO_ROOT), "rev-parse", "HEAD"], capture_output=True, text=True,
-                           timeout=5)
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return r.stdout.strip() or None if r.returncode == 0 else None
 
 
 def _nodes_and_meshes(run: _Run) -> tuple[list[Node], list[Mesh]]:
@@ -168,9 +164,9 @@ def _single_node_tears(gpu: _NodeSynthesis, camera: Camera, truth: Frame, frame:
     return tuple(metrics.tear_coverage(real(k), truth.hit) for k in range(len(gpu.nodes)))
 
 
-def _synthesize_frame(run: _Run, gpu: _NodeSynthesis, camera: Camera, want_maps: bool) -> FrameSynthesis:
-    """``camera``'s ground truth and regions, its synthesis by every strategy and the reference, and each
-    node's tears alone."""
+def _synthesize_frame(run: _Run, gpu: _NodeSynthesis, index: int, camera: Camera, want_maps: bool) -> FrameSynthesis:
+    """Frame ``index``'s (``camera``'s) ground truth and regions, its synthesis by every strategy and the reference,
+    each imported method's image of it, and each node's tears alone."""
     truth = run.truth(camera)
     # Every node rasterized once for all strategies and the reference (their views equal
     # `Synthesizer.render`'s, and the reference synthesizer's); the timing phase (`_time_frames`) renders
@@ -178,20 +174,28 @@ def _synthesize_frame(run: _Run, gpu: _NodeSynthesis, camera: Camera, want_maps:
     frame = gpu.syn.render_frame(camera, run.config.strategies, nearest=REFERENCE_STRATEGY, real=True)
     views = frame.views
     used = frame_nodes(views)
-    job = score_job(truth, views, frame.nearest, _frame_regions(run, gpu, camera, truth, used), want_maps=want_maps)
+    imported = tuple(read_display(m, index, shape=(camera.height, camera.width)) for m in run.methods)
+    job = score_job(truth, views, frame.nearest, _frame_regions(run, gpu, camera, truth, used), want_maps=want_maps,
+                    imported=imported)
     return FrameSynthesis(job=job, views=views, nodes=used,
                           single_node_tears=_single_node_tears(gpu, camera, truth, frame),
                           render_ms=float(truth.meta.get("render_seconds", float("nan"))) * 1e3, truth=truth)
 
 
-def _strip(frame: int, synthesis: FrameSynthesis, scored: ScoredFrame, strategies: tuple[str, ...],
+def _strip(frame: int, synthesis: FrameSynthesis, scored: ScoredFrame, names: tuple[str, ...],
            reason: str) -> Strip:
-    """The picture strip of ``frame``, pictured for ``reason``."""
-    images = zip(strategies, synthesis.job.images, scored.strategies, synthesis.views)
+    """The picture strip of ``frame``, pictured for ``reason`` (``names``: the strategies', then the imported
+    methods', which have no tears or node contributions to show)."""
+    h, w = synthesis.job.hit.shape
+    pictures = []
+    for k, (s, image, sc) in enumerate(zip(names, synthesis.job.images, scored.strategies)):
+        v = synthesis.views[k] if k < len(synthesis.views) else None
+        pictures.append(StrategyImages(
+            name=s, image=image, error=sc.error, tear=np.zeros((h, w), bool) if v is None else v.tear,
+            contributions=np.zeros((h, w, 0), np.float32) if v is None else v.contributions,
+            nodes=() if v is None else v.nodes))
     return Strip(frame=frame, truth=synthesis.job.truth, reason=reason, regions=synthesis.job.regions,
-                 strategies=tuple(StrategyImages(name=s, image=image, error=sc.error, tear=v.tear,
-                                                 contributions=v.contributions, nodes=v.nodes)
-                                  for s, image, sc, v in images))
+                 strategies=tuple(pictures))
 
 
 def _add_reason(reasons: dict[int, str], frame: int, why: str) -> None:
@@ -220,7 +224,7 @@ def _synthesize_and_score(run: _Run, gpu: _NodeSynthesis, cams: list[Camera], sc
     noise_regions: dict[int, Regions] = {}
     singles, render_ms, used = [], [], []
     for i, cam in enumerate(run.bar(cams, f"{run.spec.name}/{run.path.name}", "frame")):
-        frame = _synthesize_frame(run, gpu, cam, want_maps=i in reasons)
+        frame = _synthesize_frame(run, gpu, i, cam, want_maps=i in reasons)
         scorer.submit(frame.job)
         if run.images is not None:  # --save-images (harness.outputs.images)
             run.images.write(i, frame)
@@ -234,7 +238,7 @@ def _synthesize_and_score(run: _Run, gpu: _NodeSynthesis, cams: list[Camera], sc
     scored = scorer.finish()
     return Synthesis(scored=scored, single_node_tears=tuple(zip(*singles)), render_ms=tuple(render_ms),
                      frame_nodes=tuple(used), noise_regions=noise_regions,
-                     strips={i: _strip(i, kept[i], scored[i], run.config.strategies, why) for i, why in reasons.items()})
+                     strips={i: _strip(i, kept[i], scored[i], run.names, why) for i, why in reasons.items()})
 
 
 def _strips(run: _Run, gpu: _NodeSynthesis, cams: list[Camera], synthesis: Synthesis) -> tuple[Strip, ...]:
@@ -248,8 +252,8 @@ def _strips(run: _Run, gpu: _NodeSynthesis, cams: list[Camera], synthesis: Synth
         if i in strips:
             strips[i] = dataclasses.replace(strips[i], reason=f"{strips[i].reason}, {why}")
             continue
-        frame = _synthesize_frame(run, gpu, cams[i], want_maps=True)
-        strips[i] = _strip(i, frame, score_frame(frame.job), run.config.strategies, why)
+        frame = _synthesize_frame(run, gpu, i, cams[i], want_maps=True)
+        strips[i] = _strip(i, frame, score_frame(frame.job), run.names, why)
     return tuple(strips[i] for i in sorted(strips))
 
 
@@ -324,12 +328,56 @@ def _provenance(run: _Run) -> Provenance:
                       node_face_resolutions=run.plan.face_sizes,
                       resolution=run.path.resolution,
                       triangulation=triangulation_label(c.method, c.max_error, c.error_space),
-                      supersample=c.options.supersample, package_version=harness.__version__, git_commit=_git_commit(),
+                      supersample=c.options.supersample, package_version=harness.__version__, git_commit=git_commit(),
                       created=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"))
 
 
+@dataclass(frozen=True)
+class _Phases:
+    """What the phases of `evaluate` measured, for `_result` to assemble."""
+
+    synthesis: Synthesis
+    """The synthesize-and-score phase."""
+    strips: tuple[Strip, ...]
+    """The picture strips, every scored image's."""
+    ms: np.ndarray
+    """The timing phase's milliseconds (`_time_frames`)."""
+    noise: NoiseFloor
+    """The truth's noise floor."""
+    nodes: tuple
+    """Each node's summary for the report (`harness.evaluate.nodes.node_summary`)."""
+    uploads: int
+    """Node uploads along the path (`ibr.merge.Synthesizer.uploads`)."""
+    node_sizes: tuple[int, ...]
+    """Each node's face size."""
+
+
+def _result(run: _Run, p: _Phases, shown: tuple[str, ...]) -> RunResult:
+    """The run's result from its phases, holding the strategies and methods named in ``shown``, and its diagnostics."""
+    synthesis = p.synthesis
+    *results, reference = strategy_results(run.config.strategies, synthesis.scored, p.ms, p.noise, methods=run.methods)
+    results = tuple(r for r in results if r.name in shown)
+    cams = run.plan.cameras
+    result = RunResult(
+        scene=run.spec.name, path=run.path.name, frames=len(cams), provenance=_provenance(run), strategies=results,
+        comparisons=comparisons(results, margin=run.config.equivalence_db), noise_floor=p.noise,
+        single_node_tears=synthesis.single_node_tears, single_node_nodes=tuple(range(len(p.node_sizes))),
+        render_ms_per_frame=time_estimate(list(synthesis.render_ms)),
+        strips=tuple(dataclasses.replace(st, strategies=tuple(i for i in st.strategies if i.name in shown))
+                     for st in p.strips),
+        nodes=p.nodes, uploads=p.uploads, reference=(reference,),
+        pixel_comparisons=tuple(c for c in pixel_comparisons(run.names, synthesis.scored)
+                                if c.a in shown and c.b in shown),
+        cameras=tuple(cams), frame_nodes=synthesis.frame_nodes,
+        magnification=tuple(frame_magnification(c, min(p.node_sizes[k] for k in used) if used else
+                                                min(run.plan.face_sizes))
+                            for c, used in zip(cams, synthesis.frame_nodes)))
+    return dataclasses.replace(result, diagnostics=diagnose(result))
+
+
 def evaluate(spec: SceneSpec, path: PathSpec, *, config: RunConfig = RunConfig(), variant: str,
-             cache: Cache, progress: bool | None = None, images: FrameWriter | None = None) -> RunResult:
+             cache: Cache, progress: bool | None = None, images: FrameWriter | None = None,
+             methods: tuple[MethodImages, ...] = (), show_strategies: bool = True) -> RunResult:
     """Render, synthesize and score ``path`` of ``spec`` with every strategy of ``config``.
 
     Parameters
@@ -346,11 +394,18 @@ def evaluate(spec: SceneSpec, path: PathSpec, *, config: RunConfig = RunConfig()
         Progress bars (None: only on a terminal).
     images : FrameWriter or None
         Writes every frame's truth, syntheses, error and region maps (`harness.outputs.images`); None: no files.
+    methods : tuple of MethodImages
+        Imported methods' images of the path (`harness.evaluate.methods.find_images`), each scored beside the
+        strategies as one of them (no tears, no timings).
+    show_strategies : bool
+        Whether the results hold the strategies (False: only ``methods``, which need at least one). They are
+        synthesized either way: a frame's regions are classified with the nodes they draw, so a method's scores do
+        not depend on this.
     """
     run = _Run(spec=spec, path=path, config=config, variant=variant, cache=cache,
                plan=run_plan(spec, path, noise_frames=config.noise_frames, nodes_per_view=config.nodes_drawn,
-                             variant=variant),
-               quiet=None if progress is None else not progress, images=images)
+                             variant=variant, supersample=config.options.supersample),
+               quiet=None if progress is None else not progress, images=images, methods=methods)
     with Scorer(config.workers) as scorer:
         nodes, meshes = _nodes_and_meshes(run)
         cams = list(run.plan.cameras)
@@ -368,16 +423,6 @@ def evaluate(spec: SceneSpec, path: PathSpec, *, config: RunConfig = RunConfig()
             ms = _time_frames(run, gpu, cams)
             uploads = syn.uploads
     noise = _noise_floor(run, cams, synthesis.noise_regions)
-    *results, reference = strategy_results(config.strategies, synthesis.scored, ms, noise)
-    results = tuple(results)
-    result = RunResult(scene=spec.name, path=path.name, frames=len(cams), provenance=_provenance(run),
-                     strategies=results, comparisons=comparisons(results, margin=config.equivalence_db), noise_floor=noise,
-                     single_node_tears=synthesis.single_node_tears, single_node_nodes=tuple(range(len(nodes))),
-                     render_ms_per_frame=time_estimate(list(synthesis.render_ms)), strips=strips,
-                     nodes=summaries, uploads=uploads, reference=(reference,),
-                     pixel_comparisons=pixel_comparisons(config.strategies, synthesis.scored),
-                     cameras=tuple(cams), frame_nodes=synthesis.frame_nodes,
-                     magnification=tuple(frame_magnification(c, min(nodes[k].size for k in used) if used else
-                                                             min(run.plan.face_sizes))
-                                         for c, used in zip(cams, synthesis.frame_nodes)))
-    return dataclasses.replace(result, diagnostics=diagnose(result))
+    shown = run.names if show_strategies else tuple(m.name for m in methods)
+    return _result(run, _Phases(synthesis=synthesis, strips=strips, ms=ms, noise=noise, nodes=summaries,
+                                 uploads=uploads, node_sizes=tuple(n.size for n in nodes)), shown)

@@ -18,6 +18,7 @@ from harness.evaluate.results import FrameScore, PixelError, RegionScore
 from harness.processes import tied_pool
 from harness.render.mitsuba import Frame
 from harness.score import metrics
+from harness.score.ivpsnr import iv_psnr
 from harness.score.metrics import Value
 from harness.score.regions import REGION_OF_CODE, REGIONS, Regions, code_sums
 from ibr.display import display_values_reusing
@@ -33,11 +34,14 @@ class ScoreJob:
     hit: np.ndarray
     """Where ground truth sees geometry, bool (H, W)."""
     images: tuple[np.ndarray, ...]
-    """Each strategy's synthesis, sRGB display values (H, W, 3), in strategy order, then the reference's."""
-    reals: tuple[np.ndarray, ...]
-    """Each image's real-geometry mask (neither tear nor background), bool (H, W), in the same order."""
+    """Each strategy's synthesis, sRGB display values (H, W, 3), in strategy order, then each imported method's
+    image (`harness.evaluate.methods`), then the reference's."""
+    reals: tuple[np.ndarray | None, ...]
+    """Each image's real-geometry mask (neither tear nor background), bool (H, W), in the same order; None for an
+    imported image, whose tears are not known."""
     second: tuple[np.ndarray | None, ...]
-    """Per strategy, where a node other than the nearest supplied colour, bool (H, W); None: one node."""
+    """Per strategy and imported method, where a node other than the nearest supplied colour, bool (H, W); None:
+    one node, or imported."""
     regions: Regions
     """The frame's regions (from geometry: the same for every strategy)."""
     want_maps: bool
@@ -101,6 +105,8 @@ def _region_scores(sq: np.ndarray, smap: np.ndarray | None, fmap: np.ndarray, re
     return tuple(out)
 
 
+UNKNOWN_TEARS = Value(None, "not known for imported images (they carry no tear mask)")
+"""An imported method's tear coverage (`harness.evaluate.methods`)."""
 REUSE_MAPS = True
 """Whether `score_frame` reuses SSIM and FLIP maps across a frame's images (`metrics.score_maps_reusing`); the
 results equal full scoring to rounding, and tests switch it off to check that."""
@@ -111,10 +117,11 @@ def pooled_psnr(sq_error: float, pixels: int, empty: str) -> Value:
     return metrics.psnr_of_mse(sq_error / (3 * pixels), data_range=1.0) if pixels else Value(None, empty)
 
 
-def _score_image(job: ScoreJob, real: np.ndarray, sq: np.ndarray, maps: metrics.Maps, interior: np.ndarray) -> Scored:
+def _score_image(job: ScoreJob, real: np.ndarray, sq: np.ndarray, maps: metrics.Maps, interior: np.ndarray,
+                 iv: Value) -> Scored:
     """One synthesized display image against the truth display image (``sq``: its squared error per pixel;
     ``maps``: its SSIM and FLIP maps, from `metrics.score_maps_reusing`; ``interior``: the truth's geometry
-    mask eroded by the SSIM window, `metrics.ssim_interior`)."""
+    mask eroded by the SSIM window, `metrics.ssim_interior`; ``iv``: its IV-PSNR against the truth)."""
     hit = job.hit
     fl, fmap, smap = maps.flip_mean, maps.flip, maps.ssim
     n_hit = int(np.count_nonzero(hit))
@@ -124,9 +131,10 @@ def _score_image(job: ScoreJob, real: np.ndarray, sq: np.ndarray, maps: metrics.
     score = FrameScore(psnr=pooled_psnr(total, sq.size, "empty mask"), ssim=maps.ssim_mean, flip=fl,
                        psnr_geometry=pooled_psnr(float(sq[hit].sum()), n_hit, "empty mask"),
                        ssim_geometry=metrics.ssim_over(maps.ssim_mean, smap, interior),
-                       flip_geometry=flip_geometry, tear_coverage=metrics.tear_coverage(real, hit),
+                       flip_geometry=flip_geometry,
+                       tear_coverage=UNKNOWN_TEARS if real is None else metrics.tear_coverage(real, hit),
                        ms_synthesis=math.nan, ms_total=math.nan, pixels=int(hit.size), sq_error=total,
-                       regions=_region_scores(sq, smap, fmap, job.regions))
+                       regions=_region_scores(sq, smap, fmap, job.regions), iv_psnr=iv)
     return Scored(score=score, error=fmap.astype(np.float32) if job.want_maps else None)
 
 
@@ -140,16 +148,19 @@ def _pixel_error(mask: np.ndarray, sq: np.ndarray, sq_other: np.ndarray) -> Pixe
 def score_frame(job: ScoreJob) -> ScoredFrame:
     """Every image of one frame scored (a worker's job; the bench times it as ``scoring_ms_per_frame``)."""
     errors: dict[int, np.ndarray] = {}  # images that are one array (identical views) share their errors
+    ivs: dict[int, Value] = {}
     for image in job.images:
         if id(image) not in errors:
             d = job.truth - image
             d *= d
             errors[id(image)] = metrics.channel_sum(d)
+            ivs[id(image)] = iv_psnr(job.truth, image, data_range=1.0)
     sq = [errors[id(image)] for image in job.images]
     diffs = metrics.PairDiffs(job.images)  # the reuse plan's comparisons serve the pairs' too
     maps = metrics.score_maps_reusing(job.truth, job.images, data_range=1.0, reuse=REUSE_MAPS, diffs=diffs)
     interior = metrics.ssim_interior(job.hit)
-    scored = [_score_image(job, real, e, m, interior) for real, e, m in zip(job.reals, sq, maps)]
+    scored = [_score_image(job, real, e, m, interior, ivs[id(image)])
+              for real, e, m, image in zip(job.reals, sq, maps, job.images)]
     n = len(job.second)
     strategies = tuple(dataclasses.replace(sc, score=dataclasses.replace(
         sc.score, second_node=None if m is None else _pixel_error(m, sq[j], sq[n])))
@@ -159,11 +170,13 @@ def score_frame(job: ScoreJob) -> ScoredFrame:
 
 
 def _warm_up() -> None:
-    """A scoring worker's first job: import the scorer and load its compiled loops (`harness.score.filters`), so the
-    processes start while the run still reads its nodes on one core, not once the GPU waits for them."""
+    """A scoring worker's first job: import the scorer and load its compiled loops (`harness.score.filters`,
+    `harness.score.ivpsnr`), so the processes start while the run still reads its nodes on one core, not once the GPU
+    waits for them."""
     rng = np.random.default_rng(0)
     truth = rng.random((metrics.SSIM_WIN + 1, metrics.SSIM_WIN + 2, 3))
     metrics.score_maps_reusing(truth, [truth, 0.5 * truth], data_range=1.0)
+    iv_psnr(truth, 0.5 * truth, data_range=1.0)
 
 
 def _score_handed(job: ScoreJob, arrays: SharedArrays) -> ScoredFrame:
@@ -248,11 +261,16 @@ def frame_nodes(views) -> tuple[int, ...]:
     return tuple(sorted(set().union(*(v.nodes for v in views))))
 
 
-def score_job(truth: Frame, views, reference: View, regions: Regions, *, want_maps: bool) -> ScoreJob:
-    """The `ScoreJob` of a frame: its truth, each strategy's view (in strategy order), the reference's view and
-    the frame's regions (`harness.score.regions.classify` with `frame_nodes`)."""
+def score_job(truth: Frame, views, reference: View, regions: Regions, *, want_maps: bool,
+              imported: tuple[np.ndarray, ...] = ()) -> ScoreJob:
+    """The `ScoreJob` of a frame: its truth, each strategy's view (in strategy order), each imported method's
+    display image (``imported``), the reference's view and the frame's regions (`harness.score.regions.classify`
+    with `frame_nodes`)."""
     views = tuple(views)
+    *ours, ref = _display_images(views + (reference,))
     return ScoreJob(truth=metrics.display_floats(truth.color), hit=truth.hit,
-                    images=_display_images(views + (reference,)),
-                    reals=tuple(~v.tear & ~v.background for v in views + (reference,)),
-                    second=tuple(_second(v) for v in views), regions=regions, want_maps=want_maps)
+                    images=(*ours, *imported, ref),
+                    reals=(*(~v.tear & ~v.background for v in views), *(None,) * len(imported),
+                           ~reference.tear & ~reference.background),
+                    second=(*(_second(v) for v in views), *(None,) * len(imported)), regions=regions,
+                    want_maps=want_maps)

@@ -17,6 +17,9 @@ Every convention here is stated in the README's "Exported datasets" section:
 - Poses: nerfstudio camera-to-world in OpenGL axes (+x right, +y up, -z forward); COLMAP world-to-camera
   (``qw qx qy qz``, ``tx ty tz``) in OpenCV axes (+x right, +y down, +z forward). World units and axes are the
   scene's own.
+- COLMAP points: the training faces' exported depth back-projected at an even pixel grid (`point_stride`),
+  each with its pixel's exported colour, error 0 and a track of one observation: its own face's pixel centre,
+  listed in that image's ``POINTS2D``.
 """
 from __future__ import annotations
 
@@ -31,7 +34,7 @@ from tqdm import tqdm
 from harness.errors import UserError
 from harness.outputs.folders import OutputDir
 from harness.render.cache import Cache
-from harness.render.mitsuba import render_node, render_truth
+from harness.render.mitsuba import face_size, render_node, render_truth
 from harness.scene.spec import PathSpec, SceneSpec
 from ibr.atomic import atomic_path, write_text_atomic
 from ibr.camera import Camera
@@ -48,6 +51,8 @@ TRAIN_MODEL, TEST_MODEL = ("sparse", "0"), ("sparse", "test")
 """Where the COLMAP text models of the training faces and of the test cameras go."""
 OPENCV_FROM_OPENGL = np.diag([1.0, -1.0, -1.0])
 """Camera axes flipped between OpenGL (+y up, -z forward) and OpenCV (+y down, +z forward)."""
+DEFAULT_POINTS = 100_000
+"""Most depth-derived points a COLMAP export writes to ``sparse/0/points3D.txt`` (``--points``)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -134,12 +139,76 @@ def _save_npy(path, array: np.ndarray) -> None:
         np.save(fh, array)
 
 
-def write_view_files(out: OutputDir, view: ExportView, color, depth, hit) -> None:
-    """A view's sRGB PNG, planar depth NPY (0 where sky) and mask PNG (255 geometry, 0 sky), each atomically."""
+def write_view_files(out: OutputDir, view: ExportView, color, depth, hit) -> tuple[np.ndarray, np.ndarray]:
+    """A view's sRGB PNG, planar depth NPY (0 where sky) and mask PNG (255 geometry, 0 sky), each atomically;
+    returns the sRGB image (uint8) and depth (float32) as written."""
     hit = np.asarray(hit, dtype=bool)
-    save_png(out.file(*view.part("images", ".png")), to_display(color))
-    _save_npy(out.file(*view.part("depth", ".npy")), np.where(hit, depth, 0.0).astype(np.float32))
+    srgb, planar = to_display(color), np.where(hit, depth, 0.0).astype(np.float32)
+    save_png(out.file(*view.part("images", ".png")), srgb)
+    _save_npy(out.file(*view.part("depth", ".npy")), planar)
     save_png(out.file(*view.part("masks", ".png")), np.where(hit, 255, 0).astype(np.uint8))
+    return srgb, planar
+
+
+@dataclass(frozen=True, eq=False)
+class FacePoints:
+    """Depth-derived 3D points of one exported training image, each observed at one of its pixel centres."""
+
+    xy: np.ndarray
+    """Observations, (n, 2) float64: pixel centres (+0.5) ``x`` right, ``y`` down, in the image's POINTS2D order."""
+    xyz: np.ndarray
+    """World positions, (n, 3) float64: the pixel's ray scaled to its exported planar depth."""
+    rgb: np.ndarray
+    """Colours, (n, 3) uint8: the exported 8-bit sRGB of the pixel."""
+
+
+NO_POINTS = FacePoints(np.zeros((0, 2)), np.zeros((0, 3)), np.zeros((0, 3), np.uint8))
+"""An image that observes no point (a test camera, or ``--points 0``)."""
+
+
+def point_stride(sizes: Sequence[int], budget: int) -> int:
+    """The smallest grid stride g (pixels, rows and columns alike) at which faces of ``sizes`` hold at most
+    ``budget`` samples in all (``ceil(s / g)`` squared each), or ``max(sizes)`` (one sample a face) where even
+    that is more than ``budget`` (`thin` then drops some); 0 when ``budget`` is 0 or there are no faces."""
+    if budget <= 0 or not sizes:
+        return 0
+    # Grid counts shrink roughly as 1/g^2, so start just below the continuous answer and step up: few steps.
+    g = max(1, math.isqrt(sum(s * s for s in sizes) // budget))
+    while g < max(sizes) and sum((-(-s // g)) ** 2 for s in sizes) > budget:
+        g += 1
+    return min(g, max(sizes))
+
+
+def thin(clouds: Sequence[FacePoints], budget: int) -> list[FacePoints]:
+    """``clouds`` with at most ``budget`` points in all: evenly spaced ones over the points in order, where
+    there are more (only when `point_stride` had fewer samples to give than faces)."""
+    total = sum(len(c.xy) for c in clouds)
+    if total <= budget:
+        return list(clouds)
+    keep = np.zeros(total, bool)
+    keep[(np.arange(budget) * total) // budget] = True
+    out, start = [], 0
+    for c in clouds:
+        k, start = keep[start:start + len(c.xy)], start + len(c.xy)
+        out.append(FacePoints(c.xy[k], c.xyz[k], c.rgb[k]))
+    return out
+
+
+def face_points(view: ExportView, srgb: np.ndarray, depth: np.ndarray, stride: int) -> FacePoints:
+    """The points of ``view`` at every ``stride``-th pixel in both directions (the grid centred in the image)
+    where its exported planar ``depth`` (float32, 0 for sky) saw geometry, with the pixels' ``srgb`` colours."""
+    if stride <= 0:
+        return NO_POINTS
+    rows, cols = (np.arange((n - 1 - stride * ((n - 1) // stride)) // 2, n, stride)
+                  for n in (view.height, view.width))
+    i, j = (a.ravel() for a in np.meshgrid(rows, cols, indexing="ij"))
+    z = depth[i, j].astype(np.float64)
+    keep = np.isfinite(z) & (z > 0)
+    i, j, z = i[keep], j[keep], z[keep]
+    xy = np.stack([j + 0.5, i + 0.5], axis=-1)
+    local = np.stack([(xy[:, 0] - view.cx) / view.fx * z, (xy[:, 1] - view.cy) / view.fy * z, z], axis=-1)
+    world = local @ (view.c2w[:3, :3] @ OPENCV_FROM_OPENGL).T + view.c2w[:3, 3]
+    return FacePoints(xy, world, np.ascontiguousarray(srgb[i, j, :3], dtype=np.uint8))
 
 
 def _ns_frame(view: ExportView, *, files: bool) -> dict:
@@ -174,26 +243,65 @@ def _num(x: float) -> str:
     return repr(float(x))
 
 
-def colmap_model(views: Sequence[ExportView]) -> dict[str, str]:
-    """COLMAP's text model of ``views``: ``cameras.txt`` (one PINHOLE camera per distinct intrinsics),
-    ``images.txt`` (world-to-camera, OpenCV axes; names relative to the views' ``images`` folder, no 2D
-    points) and an empty ``points3D.txt``."""
+def _mean(total: int, count: int) -> str:
+    return f"{total / count:.6g}" if count else "0"
+
+
+def _points3d_text(points: Sequence[FacePoints]) -> str:
+    lines, pid = [], 1
+    for image_id, pts in enumerate(points, start=1):
+        for idx, (p, c) in enumerate(zip(pts.xyz.tolist(), pts.rgb.tolist())):
+            # Error 0: the point is its one observation's ray at the exported depth, so it reprojects onto it.
+            lines.append(f"{pid} {p[0]!r} {p[1]!r} {p[2]!r} {c[0]} {c[1]} {c[2]} 0 {image_id} {idx}")
+            pid += 1
+    return "\n".join(["# 3D point list with one line of data per point:",
+                      "#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)",
+                      f"# Number of points: {len(lines)}, mean track length: {_mean(len(lines), len(lines))}",
+                      *lines]) + "\n"
+
+
+def colmap_model(views: Sequence[ExportView], points: Sequence[FacePoints] | None = None) -> dict[str, str]:
+    """COLMAP's text model of ``views``, with COLMAP's own header lines.
+
+    Parameters
+    ----------
+    views : sequence of ExportView
+        The images, in IMAGE_ID order from 1.
+    points : sequence of FacePoints, optional
+        Each view's depth-derived points (default none). POINT3D_IDs run from 1 over the views in order; each
+        point's track is its one observation, listed in its view's POINTS2D line.
+
+    Returns
+    -------
+    dict
+        ``cameras.txt`` (one PINHOLE camera per distinct intrinsics), ``images.txt`` (world-to-camera, OpenCV
+        axes; names relative to the views' ``images`` folder) and ``points3D.txt``, by file name.
+    """
+    points = list(points) if points is not None else [NO_POINTS] * len(views)
+    if len(points) != len(views):
+        raise ValueError(f"colmap_model: {len(points)} point sets for {len(views)} views")
     cams: dict[tuple, int] = {}
-    image_lines = []
-    for i, v in enumerate(views, start=1):
+    image_lines, pid = [], 1
+    for i, (v, pts) in enumerate(zip(views, points), start=1):
         key = (v.width, v.height, v.fx, v.fy, v.cx, v.cy)
         cam = cams.setdefault(key, len(cams) + 1)
         rot, t = world_to_opencv(v.c2w)
         pose = " ".join(_num(x) for x in (*quaternion(rot), *t))
-        image_lines += [f"{i} {pose} {cam} {v.name}.png", ""]
+        obs = " ".join(f"{x!r} {y!r} {pid + n}" for n, (x, y) in enumerate(pts.xy.tolist()))
+        image_lines += [f"{i} {pose} {cam} {v.name}.png", obs]
+        pid += len(pts.xy)
     cam_lines = [f"{c} PINHOLE {w} {h} {_num(fx)} {_num(fy)} {_num(cx)} {_num(cy)}"
                  for (w, h, fx, fy, cx, cy), c in cams.items()]
-    return {"cameras.txt": "\n".join(["# CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[fx, fy, cx, cy]",
+    observed = pid - 1
+    return {"cameras.txt": "\n".join(["# Camera list with one line of data per camera:",
+                                      "#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]",
                                       f"# Number of cameras: {len(cams)}", *cam_lines]) + "\n",
-            "images.txt": "\n".join(["# IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME",
-                                     "# POINTS2D[] as (X, Y, POINT3D_ID): none",
-                                     f"# Number of images: {len(views)}", *image_lines]) + "\n",
-            "points3D.txt": "# POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[]\n# Number of points: 0\n"}
+            "images.txt": "\n".join(["# Image list with two lines of data per image:",
+                                     "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME",
+                                     "#   POINTS2D[] as (X, Y, POINT3D_ID)",
+                                     f"# Number of images: {len(views)}, mean observations per image: "
+                                     f"{_mean(observed, len(views))}", *image_lines]) + "\n",
+            "points3D.txt": _points3d_text(points)}
 
 
 @dataclass(frozen=True)
@@ -208,36 +316,45 @@ class Exported:
     """Whether the test frames' truth images were written too."""
     removed: tuple[str, ...]
     """Files of an earlier export in the same folders, removed."""
+    points: int = 0
+    """Depth-derived points in the COLMAP training model's ``points3D.txt`` (0 for the other formats)."""
 
 
-def _write_metadata(out: OutputDir, fmt: str, train, test, *, with_truth: bool, about: dict) -> None:
+def _write_metadata(out: OutputDir, fmt: str, train, test, points, *, with_truth: bool, about: dict) -> None:
     if fmt == "nerfstudio":
         doc, test_doc = transforms(train, test, with_truth=with_truth, about=about)
         write_text_atomic(out.file("transforms.json"), json.dumps(doc, indent=2) + "\n")
         write_text_atomic(out.file("transforms_test.json"), json.dumps(test_doc, indent=2) + "\n")
     elif fmt == "colmap":
-        for parts, views in ((TRAIN_MODEL, train), (TEST_MODEL, test)):
-            for name, text in colmap_model(views).items():
+        for parts, views, pts in ((TRAIN_MODEL, train, points), (TEST_MODEL, test, None)):
+            for name, text in colmap_model(views, pts).items():
                 write_text_atomic(out.file(*parts, name), text)
 
 
 def export_dataset(spec: SceneSpec, path: PathSpec, faces: Sequence[tuple[bool, ...]], sizes: Sequence[int], *,
                    fmt: str, with_truth: bool, variant: str, cache: Cache, out: OutputDir,
-                   quiet: bool = False) -> Exported:
+                   points: int = DEFAULT_POINTS, quiet: bool = False) -> Exported:
     """Write ``spec``'s node ``faces`` at their ``sizes`` (rendered or from the cache) as training images and
     ``path``'s frames as test cameras (with their truth images when ``with_truth``) under ``out``, in format
-    ``fmt`` (`FORMATS`)."""
+    ``fmt`` (`FORMATS`); a COLMAP export's training model holds at most ``points`` depth-derived points
+    (`point_stride`, `face_points`)."""
     if fmt not in FORMATS:
         raise UserError(f"unknown export format {fmt!r}; pass --format {' | '.join(FORMATS)}")
+    if points < 0:
+        raise UserError(f"--points {points} is negative; pass 0 (no points) or more")
     train, test = [], [frame_view(c, i) for i, c in enumerate(path.cameras())]
+    face_sizes = [face_size(spec, size) for wanted, size in zip(faces, sizes) for w in wanted if w]
+    # One stride for all faces, fixed before any render: even density per pixel, nothing held back per face.
+    stride, clouds = (point_stride(face_sizes, points) if fmt == "colmap" else 0), []
     total = sum(sum(f) for f in faces) + (len(test) if with_truth else 0)
     with tqdm(total=total, desc=f"export {spec.name}", unit="img", disable=True if quiet else None) as bar:
         for k, (wanted, size) in enumerate(zip(faces, sizes)):
             node = render_node(spec, k, faces=wanted, size=size, variant=variant, cache=cache)
             for f in (f for f in range(6) if node.faces[f]):
                 view = face_view(node.center, f, node.color.shape[1], k)
-                write_view_files(out, view, node.color[f], node.depth[f], node.hit[f])
+                srgb, depth = write_view_files(out, view, node.color[f], node.depth[f], node.hit[f])
                 train.append(view)
+                clouds.append(face_points(view, srgb, depth, stride))
                 bar.update(1)
         for view, camera in zip(test if with_truth else (), path.cameras()):
             frame = render_truth(spec, camera, variant=variant, cache=cache)
@@ -245,7 +362,9 @@ def export_dataset(spec: SceneSpec, path: PathSpec, faces: Sequence[tuple[bool, 
             bar.update(1)
     about = {"scene": spec.name, "path": path.name, "variant": variant, "depth": "planar",
              "pixel_centers": 0.5, "color": "sRGB (ibr.display)", "mask": "255 geometry, 0 sky"}
-    _write_metadata(out, fmt, train, test, with_truth=with_truth, about=about)
+    clouds = thin(clouds, points)
+    _write_metadata(out, fmt, train, test, clouds, with_truth=with_truth, about=about)
     removed = [*out.finish(SUBFOLDERS[:4], ".png"), *out.finish(SUBFOLDERS[:4], ".npy"),
                *out.finish(("sparse",), ".txt")]
-    return Exported(len(train), len(test), with_truth, tuple(str(p) for p in removed))
+    return Exported(len(train), len(test), with_truth, tuple(str(p) for p in removed),
+                    sum(len(c.xy) for c in clouds))

@@ -33,7 +33,7 @@ import xml.etree.ElementTree as ET
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from types import MappingProxyType
-from typing import Iterable, Mapping, Sequence
+from typing import Callable, Iterable, Mapping, Sequence
 
 from harness.errors import UserError
 from ibr.atomic import write_text_atomic
@@ -55,10 +55,80 @@ class Tolerances:
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-                option = f.metadata["option"]
-                raise UserError(f"{option} must be a finite number >= 0, got {v!r}; pass e.g. {option} {f.default:g}")
+            check_level(getattr(self, f.name), f.metadata["option"], f.default)
+
+
+def check_level(v, option: str, example: float) -> float:
+    """``v`` as a float; UserError naming ``option`` unless it is a finite number >= 0."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+        raise UserError(f"{option} must be a finite number >= 0, got {v!r}; pass e.g. {option} {example:g}")
+    return float(v)
+
+
+@dataclass(frozen=True)
+class FrameTolerances:
+    """How far the per-frame statistics may worsen; checked where the baseline holds per-frame numbers."""
+
+    flip_p95: float = field(default=0.01, metadata={
+        "option": "--tolerance-flip-p95", "help": "allowed rise of the 95th-percentile frame's FLIP"})
+    """The 95th percentile of the frames' FLIP may rise by this much."""
+    psnr_worst_db: float = field(default=1.0, metadata={
+        "option": "--tolerance-worst-db", "help": "allowed PSNR drop of the frame that dropped most, dB"})
+    """No frame's PSNR may fall by more than this many dB."""
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            check_level(getattr(self, f.name), f.metadata["option"], f.default)
+
+
+LEVEL_FIELDS = {f.name: f for f in (*fields(Tolerances), *fields(FrameTolerances))}
+"""Every threshold of the gate by name: `Tolerances`' and `FrameTolerances`' fields."""
+WARN_SHARE = 0.5
+"""A warn level not given anywhere is this share of its fail level."""
+
+
+def warn_option(name: str) -> str:
+    """The ``--warn-*`` option of a threshold: ``--tolerance-db``'s is ``--warn-db``."""
+    return "--warn-" + LEVEL_FIELDS[name].metadata["option"].removeprefix("--tolerance-")
+
+
+@dataclass(frozen=True)
+class Levels:
+    """The gate's thresholds: past a warn level a check warns (exit 0), past its fail level it fails (exit 1)."""
+
+    fail: Tolerances = Tolerances()
+    """Fail levels of the means."""
+    frames: FrameTolerances = FrameTolerances()
+    """Fail levels of the per-frame statistics."""
+    warn: Mapping[str, float] = field(default_factory=lambda: MappingProxyType({}))
+    """Warn level per `LEVEL_FIELDS` name; one left out has no warning band (it warns where it fails)."""
+
+    def fail_of(self, name: str) -> float:
+        """The fail level of threshold ``name``."""
+        return getattr(self.fail if name in Tolerances.__dataclass_fields__ else self.frames, name)
+
+    def warn_of(self, name: str) -> float:
+        """The warn level of threshold ``name``."""
+        return self.warn.get(name, self.fail_of(name))
+
+
+def resolve_levels(file: Mapping[str, Mapping[str, float]], fail: Mapping[str, float],
+                   warn: Mapping[str, float]) -> Levels:
+    """The levels of a check: each the command line's (``fail``, ``warn``: the options given), else the
+    baseline file's (``file``: its ``tolerances``' ``fail`` and ``warn``), else the default (a warn level:
+    `WARN_SHARE` of its fail level); UserError where one is bad or a warn level exceeds its fail level."""
+    f = {n: check_level(fail.get(n, file.get("fail", {}).get(n, d.default)), d.metadata["option"], d.default)
+         for n, d in LEVEL_FIELDS.items()}
+    w = {n: check_level(warn.get(n, file.get("warn", {}).get(n, WARN_SHARE * f[n])), warn_option(n),
+                        WARN_SHARE * d.default) for n, d in LEVEL_FIELDS.items()}
+    over = [n for n in LEVEL_FIELDS if w[n] > f[n]]
+    if over:
+        n = over[0]
+        raise UserError(f"{warn_option(n)} {w[n]:g} is above {LEVEL_FIELDS[n].metadata['option']} {f[n]:g}: a check "
+                        f"would fail before it warned; pass a warn level at most the fail level")
+    return Levels(fail=Tolerances(**{n: f[n] for n in Tolerances.__dataclass_fields__}),
+                  frames=FrameTolerances(**{n: f[n] for n in FrameTolerances.__dataclass_fields__}),
+                  warn=MappingProxyType(w))
 
 
 @dataclass(frozen=True)
@@ -76,7 +146,14 @@ class Finding:
     passed: bool
     """Whether it is within tolerance."""
     note: str = ""
-    """Why it failed."""
+    """Why it failed or warned, or why a worsening past a level did not count."""
+    warned: bool = False
+    """Whether it passed past its warn level (exit 0, said in the summary, JSON and JUnit)."""
+    interval: tuple[float, float] | None = None
+    """95% interval of the mean paired per-frame difference, this run minus the baseline (None: no paired
+    per-frame numbers, or fewer than two frames); a worsening counts only where it excludes zero."""
+    frame: int | None = None
+    """The frame the check is of (``psnr_worst``: the frame that dropped most); None for a statistic of all."""
 
 
 @dataclass(frozen=True)
@@ -118,6 +195,8 @@ class PlatformResults:
     """Where they were made."""
     strategies: Mapping[str, Mapping[str, BaselineMetric]]
     """Per strategy, each checked metric (`METRICS`)."""
+    per_frame: Mapping[str, Mapping[str, tuple[float | None, ...]]] | None = None
+    """Per strategy, each of `PER_FRAME_METRICS` frame by frame (None: a baseline written without them)."""
 
 
 @dataclass(frozen=True)
@@ -140,10 +219,25 @@ class Baseline:
     """Per strategy, each checked metric (`METRICS`), on the primary platform."""
     platforms: tuple[PlatformResults, ...]
     """Other platforms' numbers (the document's ``platforms``), in file order."""
+    per_frame: Mapping[str, Mapping[str, tuple[float | None, ...]]] | None = None
+    """The primary platform's per-frame numbers (`PlatformResults.per_frame`)."""
+    levels: Mapping[str, Mapping[str, float]] = field(default_factory=lambda: MappingProxyType({}))
+    """The file's own thresholds (``tolerances``: ``fail`` and ``warn``, each by `LEVEL_FIELDS` name)."""
+    frames_store: str | None = None
+    """The sha256 of its frames store (`harness.outputs.gate_frames`); None: it has none."""
 
 
 METRICS = (("psnr", -1, "psnr_db"), ("ssim", -1, "ssim"), ("flip", +1, "flip"), ("tear_coverage", +1, "tear_coverage"))
 """Checked metrics: (name, +1 if higher is worse else -1, `Tolerances` field)."""
+FRAME_METRICS = (("flip_p95", +1, "flip_p95", "flip"), ("psnr_worst", -1, "psnr_worst_db", "psnr"))
+"""Per-frame statistics checked where both sides have per-frame numbers: (name, sign, `FrameTolerances` field,
+the per-frame metric it is of)."""
+PER_FRAME_KEY = "per_frame"
+"""Where a baseline (and a platform entry) keeps its per-frame numbers: ``{strategy: {metric: [value|null]}}``."""
+PER_FRAME_METRICS = ("psnr", "ssim", "flip", "tear_coverage")
+"""The metrics kept frame by frame, for paired intervals."""
+LEVELS_KEY = "tolerances"
+"""Where a baseline keeps its own thresholds: ``{"fail": {name: x}, "warn": {name: x}}`` (`LEVEL_FIELDS`)."""
 IDENTITY = ("scene", "path", "scene_hash")
 """What the numbers are of: a baseline of anything else is the wrong file."""
 SETTINGS = ("resolution", "spp", "face_resolution", "frames", "triangulation", "supersample")
@@ -228,6 +322,52 @@ def _strategy_table(table: Mapping, prefix: str, source: str) -> Mapping[str, Ma
     return MappingProxyType(strategies)
 
 
+def _series(v, key: str, frames: int, source: str) -> tuple[float | None, ...]:
+    ok = isinstance(v, list) and len(v) == frames and all(
+        x is None or isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)
+    if not ok:
+        raise UserError(f"baseline {source}: '{key}' must be a list of {frames} finite numbers or nulls, got "
+                        f"{_shown(v)}; {_FIX}")
+    return tuple(None if x is None else float(x) for x in v)
+
+
+def _per_frame(entry: Mapping, strategies: Iterable[str], frames: int, prefix: str,
+               source: str) -> Mapping[str, Mapping[str, tuple[float | None, ...]]] | None:
+    """An entry's validated per-frame numbers (`PER_FRAME_KEY`) of each of its ``strategies``; None without them."""
+    table = entry.get(PER_FRAME_KEY)
+    if table is None:
+        return None
+    where = f"{prefix}{PER_FRAME_KEY}"
+    if not isinstance(table, Mapping) or set(strategies) - set(table):
+        raise UserError(f"baseline {source}: '{where}' must hold every strategy's per-frame numbers; {_FIX}")
+    out = {}
+    for name in strategies:
+        entry_s = table[name]
+        if not isinstance(entry_s, Mapping):
+            raise UserError(f"baseline {source}: '{where}.{name}' must be a table of metrics; {_FIX}")
+        out[name] = MappingProxyType({m: _series(entry_s.get(m), f"{where}.{name}.{m}", frames, source)
+                                      for m in PER_FRAME_METRICS})
+    return MappingProxyType(out)
+
+
+def _levels(doc: Mapping, source: str) -> Mapping[str, Mapping[str, float]]:
+    """A baseline's own thresholds (`LEVELS_KEY`), each a finite number >= 0 of a known name."""
+    table = doc.get(LEVELS_KEY, {})
+    shape = f"a table {{\"fail\": {{name: x}}, \"warn\": {{name: x}}}} of {', '.join(LEVEL_FIELDS)}"
+    if not isinstance(table, Mapping) or set(table) - {"fail", "warn"}:
+        raise UserError(f"baseline {source}: '{LEVELS_KEY}' must be {shape}; {_FIX}")
+    out = {}
+    for level, values in table.items():
+        if not isinstance(values, Mapping) or set(values) - set(LEVEL_FIELDS):
+            raise UserError(f"baseline {source}: '{LEVELS_KEY}.{level}' must be {shape}; {_FIX}")
+        for n, v in values.items():
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise UserError(f"baseline {source}: '{LEVELS_KEY}.{level}.{n}' must be a finite number >= 0, got "
+                                f"{_shown(v)}; {_FIX}")
+        out[level] = MappingProxyType({n: float(v) for n, v in values.items()})
+    return MappingProxyType(out)
+
+
 def platform_of(doc: Mapping) -> Platform:
     """The `Platform` of a metrics document, a baseline's top level or one of its ``platforms``."""
     return Platform(**{k: doc.get(k) for k in PLATFORM})
@@ -249,8 +389,9 @@ def _platforms(doc: Mapping, source: str) -> tuple[PlatformResults, ...]:
             if not (_text(entry.get(key)) or key in ADDED_PLATFORM and key not in entry):
                 raise UserError(f"baseline {source}: '{where}.{key}' must be a non-empty string, got "
                                 f"{_shown(entry.get(key))}; {_FIX}")
-        out.append(PlatformResults(platform=platform_of(entry),
-                                   strategies=_strategy_table(entry["strategies"], f"{where}.", source)))
+        table = _strategy_table(entry["strategies"], f"{where}.", source)
+        out.append(PlatformResults(platform=platform_of(entry), strategies=table,
+                                   per_frame=_per_frame(entry, table, doc["frames"], f"{where}.", source)))
     return tuple(out)
 
 
@@ -281,9 +422,13 @@ def parse_baseline(doc: Mapping, source: str) -> Baseline:
             raise UserError(f"baseline {source}: '{key}' must be {expected}, got {_shown(doc[key])}; {_FIX}")
     strategies = _strategy_table(doc["strategies"], "", source)
     settings = {k: tuple(doc[k]) if k == "resolution" else doc.get(k, ADDED_SETTINGS.get(k)) for k in SETTINGS}
+    from harness.outputs.gate_frames import STORE_KEY, check_reference
+
     return Baseline(source=source, scene=doc["scene"], path=doc["path"], scene_hash=doc["scene_hash"],
                     settings=MappingProxyType(settings), platform=platform_of(doc), strategies=strategies,
-                    platforms=_platforms(doc, source))
+                    platforms=_platforms(doc, source),
+                    per_frame=_per_frame(doc, strategies, doc["frames"], "", source), levels=_levels(doc, source),
+                    frames_store=check_reference(doc.get(STORE_KEY), source))
 
 
 def load_baseline(path: Path) -> Baseline:
@@ -354,7 +499,8 @@ class PlatformMatch:
 def match_platform(baseline: Baseline, current: Mapping) -> PlatformMatch:
     """The baseline's numbers of the run's platform (``current``, a metrics document), else its primary ones."""
     run = platform_of(current)
-    entries = (PlatformResults(platform=baseline.platform, strategies=baseline.strategies), *baseline.platforms)
+    entries = (PlatformResults(platform=baseline.platform, strategies=baseline.strategies,
+                               per_frame=baseline.per_frame), *baseline.platforms)
     found = next((k for k, e in enumerate(entries) if not e.platform.differ(run)), None)
     return PlatformMatch(held_to=entries[found or 0], run=run, matched=found is not None, primary=found in (None, 0))
 
@@ -370,10 +516,15 @@ def check_platform(baseline: Baseline, match: PlatformMatch) -> None:
                     "platform's entry with --update-baseline")
 
 
-def compare(baseline: Baseline | Mapping, current: Mapping, tolerances: Tolerances = Tolerances(), *,
+def compare(baseline: Baseline | Mapping, current: Mapping, tolerances: Tolerances | Levels = Tolerances(), *,
             same_platform: bool = False) -> list[Finding]:
     """Every check of ``current`` (a metrics document) against ``baseline``'s numbers of its platform
-    (`match_platform`); failures have passed=False.
+    (`match_platform`); failures have passed=False, warnings warned=True.
+
+    ``tolerances`` are the fail levels (`Tolerances`: no warning band, the per-frame statistics at their
+    defaults) or every level (`Levels`). Where both sides hold per-frame numbers (`PER_FRAME_KEY`), the
+    per-frame statistics (`FRAME_METRICS`) are checked too, and a worsening counts only where the interval
+    of the paired per-frame differences excludes zero (`_judge`).
 
     Raises UserError instead when the two are not comparable (see the module docstring; ``same_platform``: a
     baseline without numbers of this platform is not either), so a returned failure always means "comparable,
@@ -388,33 +539,118 @@ def compare(baseline: Baseline | Mapping, current: Mapping, tolerances: Toleranc
     match = match_platform(baseline, current)
     if same_platform:
         check_platform(baseline, match)
+    levels = tolerances if isinstance(tolerances, Levels) else Levels(fail=tolerances)
+    run_frames = current.get(PER_FRAME_KEY) or {}
     out = []
     for name, metrics in match.held_to.strategies.items():
-        c = current["strategies"][name]
-        for metric, sign, tol_name in METRICS:
-            bv, cv = metrics[metric].value, c.get(metric)
-            if bv is None:
-                continue  # undefined in the baseline: nothing to hold the run to
-            if cv is None:
-                out.append(Finding(strategy=name, metric=metric, baseline=bv, current=None, passed=False,
-                                   note=c.get(f"{metric}_reason", "undefined")))
-                continue
-            worse, tol = (cv - bv) * sign, getattr(tolerances, tol_name)
-            out.append(Finding(strategy=name, metric=metric, baseline=bv, current=cv, passed=worse <= tol,
-                               note="" if worse <= tol else f"worse by {abs(cv - bv):.4g} (tolerance {tol:g})"))
+        b_frames, c_frames = (match.held_to.per_frame or {}).get(name), run_frames.get(name)
+        out += _mean_findings(name, metrics, current["strategies"][name], b_frames, c_frames, levels)
+        if b_frames is not None and c_frames is not None:
+            out += _frame_findings(name, b_frames, c_frames, levels)
     return out
 
 
+def _paired(b: Sequence, c: Sequence, sign: int) -> tuple[list[int], list[float]]:
+    """The frames defined on both sides, and each one's worsening ``(c - b) * sign``."""
+    frames = [i for i, (x, y) in enumerate(zip(b, c)) if x is not None and y is not None]
+    return frames, [(c[i] - b[i]) * sign for i in frames]
+
+
+def _describes(series: Sequence, mean: float) -> bool:
+    """Whether a baseline's per-frame numbers average to its mean: only then do paired differences describe the
+    change of the mean (a baseline edited by hand may hold a mean of something else)."""
+    defined = [x for x in series if x is not None]
+    return bool(defined) and abs(sum(defined) / len(defined) - mean) <= 1e-6 * max(1.0, abs(mean))
+
+
+def _mean_findings(name: str, metrics: Mapping[str, BaselineMetric], c: Mapping, b_frames, c_frames,
+                   levels: Levels) -> list[Finding]:
+    """The checks of one strategy's means (`METRICS`)."""
+    out = []
+    for metric, sign, tol_name in METRICS:
+        bv, cv = metrics[metric].value, c.get(metric)
+        if bv is None:
+            continue  # undefined in the baseline: nothing to hold the run to
+        if cv is None:
+            out.append(Finding(strategy=name, metric=metric, baseline=bv, current=None, passed=False,
+                               note=c.get(f"{metric}_reason", "undefined")))
+            continue
+        diffs = None
+        if b_frames is not None and c_frames is not None and _describes(b_frames[metric], bv):
+            diffs = _paired(b_frames[metric], c_frames[metric], sign)[1]
+        out.append(_judge(name, metric, bv, cv, (cv - bv) * sign, diffs, tol_name, sign, levels))
+    return out
+
+
+def _frame_findings(name: str, b_frames: Mapping, c_frames: Mapping, levels: Levels) -> list[Finding]:
+    """The checks of one strategy's per-frame statistics (`FRAME_METRICS`)."""
+    import numpy as np
+
+    out = []
+    for metric, sign, tol_name, of in FRAME_METRICS:
+        frames, worse = _paired(b_frames[of], c_frames[of], sign)
+        if not frames:
+            continue
+        if metric == "psnr_worst":
+            k = max(range(len(frames)), key=lambda j: (worse[j], -j))
+            i = frames[k]
+            out.append(_judge(name, metric, b_frames[of][i], c_frames[of][i], worse[k], worse, tol_name, sign,
+                              levels, frame=i))
+            continue
+        bv = float(np.percentile([b_frames[of][i] for i in frames], 95))
+        cv = float(np.percentile([c_frames[of][i] for i in frames], 95))
+        out.append(_judge(name, metric, bv, cv, (cv - bv) * sign, worse, tol_name, sign, levels))
+    return out
+
+
+def _judge(strategy: str, metric: str, bv: float, cv: float, worse: float, diffs: Sequence[float] | None,
+           level: str, sign: int, levels: Levels, *, frame: int | None = None) -> Finding:
+    """One check: failed past its fail level, warned past its warn level; with paired per-frame worsenings
+    ``diffs``, either only where their interval (`harness.score.stats.mean_ci`, serial) excludes zero."""
+    interval, real = None, True
+    if diffs is not None and len(diffs) >= 2:
+        from harness.score.stats import mean_ci
+
+        ci = mean_ci(diffs, serial=True)
+        if ci.lo is not None:
+            real = ci.lo > 0
+            interval = (ci.lo, ci.hi) if sign > 0 else (-ci.hi, -ci.lo)  # as this run minus the baseline
+    fail, warn = levels.fail_of(level), levels.warn_of(level)
+    at = "" if frame is None else f" at frame {frame}"
+    by = f"worse by {abs(cv - bv):.4g}{at}"
+    if worse > warn and not real:
+        note = f"{by}, but the interval of its paired frame differences [{interval[0]:.4g}, {interval[1]:.4g}] " \
+               "includes zero"
+        return Finding(strategy=strategy, metric=metric, baseline=bv, current=cv, passed=True, note=note,
+                       interval=interval, frame=frame)
+    if worse > fail:
+        note = f"{by} (tolerance {fail:g})"
+        return Finding(strategy=strategy, metric=metric, baseline=bv, current=cv, passed=False, note=note,
+                       interval=interval, frame=frame)
+    warned = worse > warn
+    note = f"{by} (warn level {warn:g}, tolerance {fail:g})" if warned else ""
+    return Finding(strategy=strategy, metric=metric, baseline=bv, current=cv, passed=True, note=note,
+                   warned=warned, interval=interval, frame=frame)
+
+
+def per_frame_document(result) -> dict:
+    """A run's per-frame numbers as a baseline keeps them (`PER_FRAME_KEY`), of each strategy (not the reference):
+    ``{strategy: {metric: [value or null per frame]}}`` (`harness.evaluate.results.RunResult`)."""
+    num = lambda v: None if v is None or not math.isfinite(v) else float(v)
+    return {s.name: {m: [num(getattr(f, m).value) for f in s.frames] for m in PER_FRAME_METRICS}
+            for s in result.strategies}
+
+
 def findings_table(findings: Sequence[Finding], *, failures_only: bool = True) -> str:
-    """A plain-text table of the findings."""
-    rows = [f for f in findings if not (failures_only and f.passed)]
+    """A plain-text table of the findings (``failures_only``: those that failed or warned)."""
+    rows = [f for f in findings if not (failures_only and f.passed and not f.warned)]
     if not rows:
         return "all checks passed"
     fmt = lambda v: f"{v:.4f}" if isinstance(v, float) else str(v)
     lines = [f"{'strategy':<20} {'metric':<15} {'baseline':>12} {'current':>12}  note"]
     for f in rows:
-        lines.append(f"{f.strategy:<20} {f.metric:<15} {fmt(f.baseline):>12} {fmt(f.current):>12}  "
-                     f"{'ok' if f.passed else f.note}")
+        note = f"warning: {f.note}" if f.warned else "ok" if f.passed else f.note
+        lines.append(f"{f.strategy:<20} {f.metric:<15} {fmt(f.baseline):>12} {fmt(f.current):>12}  {note}")
     return "\n".join(lines)
 
 
@@ -434,11 +670,21 @@ class Verdict:
     """Every check, in baseline order."""
     platform: PlatformMatch
     """The platform of the numbers compared, and this run's."""
+    levels: Levels | None = None
+    """Every level applied (None: ``tolerances`` alone, no warning band)."""
+    frames: Mapping | None = None
+    """The per-frame drift from the baseline's frames (`harness.outputs.gate_frames.Drift.document`), or
+    ``{"available": False, "line": why}``; None where nobody looked."""
 
     @property
     def failed(self) -> tuple[Finding, ...]:
         """The findings out of tolerance."""
         return tuple(f for f in self.findings if not f.passed)
+
+    @property
+    def warned(self) -> tuple[Finding, ...]:
+        """The findings past their warn level but within tolerance."""
+        return tuple(f for f in self.findings if f.warned)
 
     @property
     def passed(self) -> bool:
@@ -447,28 +693,50 @@ class Verdict:
 
     def summary(self) -> str:
         """The one-line summary ``check`` prints."""
-        n = len(self.findings)
-        return f"{self.scene}/{self.path}: {n - len(self.failed)} of {n} checks passed against {self.baseline}"
+        n, w = len(self.findings), len(self.warned)
+        warned = f" ({w} with a warning)" if w else ""
+        return (f"{self.scene}/{self.path}: {n - len(self.failed)} of {n} checks passed{warned} against "
+                f"{self.baseline}")
 
 
-def verdict(baseline: Baseline, current: Mapping, tolerances: Tolerances, *, same_platform: bool) -> Verdict:
+def verdict(baseline: Baseline, current: Mapping, tolerances: Tolerances | Levels, *, same_platform: bool) -> Verdict:
     """`compare` as a `Verdict` (UserError where not comparable)."""
     findings = tuple(compare(baseline, current, tolerances, same_platform=same_platform))
-    return Verdict(scene=baseline.scene, path=baseline.path, baseline=baseline.source, tolerances=tolerances,
-                   findings=findings, platform=match_platform(baseline, current))
+    levels = tolerances if isinstance(tolerances, Levels) else None
+    return Verdict(scene=baseline.scene, path=baseline.path, baseline=baseline.source,
+                   tolerances=tolerances.fail if levels else tolerances, findings=findings,
+                   platform=match_platform(baseline, current), levels=levels)
 
 
 VERDICT_FORMAT = 1
 """Version of the ``check --json`` document."""
 
 
+_FINDING_KEYS = ("strategy", "metric", "baseline", "current", "passed", "note")
+"""The keys every finding of ``check --json`` has; ``warned``, ``interval`` and ``frame`` appear where they hold
+something (true, an interval, a frame)."""
+
+
+def _finding_document(f: Finding) -> dict:
+    d = asdict(f)
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()
+            if k in _FINDING_KEYS or v not in (None, False)}
+
+
 def verdict_document(v: Verdict) -> dict:
-    """The verdict as a JSON document (what ``check --json`` writes)."""
+    """The verdict as a JSON document (what ``check --json`` writes): ``warned`` counts the warnings, and
+    ``levels`` (with `Levels`) and ``frames`` (with a drift) are there where the verdict has them."""
+    extra = {}
+    if v.levels is not None:
+        extra["levels"] = {"fail": {n: v.levels.fail_of(n) for n in LEVEL_FIELDS},
+                           "warn": {n: v.levels.warn_of(n) for n in LEVEL_FIELDS}}
+    if v.frames is not None:
+        extra["frames"] = dict(v.frames)
     return {"format": VERDICT_FORMAT, "scene": v.scene, "path": v.path, "baseline": v.baseline,
-            "tolerances": asdict(v.tolerances), "passed": v.passed,
+            "tolerances": asdict(v.tolerances), "passed": v.passed, "warned": len(v.warned),
             "counts": {"checks": len(v.findings), "passed": len(v.findings) - len(v.failed),
                        "failed": len(v.failed)},
-            "findings": [asdict(f) for f in v.findings],
+            "findings": [_finding_document(f) for f in v.findings], **extra,
             "platform": {"baseline": asdict(v.platform.held_to.platform), "run": asdict(v.platform.run),
                          "matched": v.platform.matched, "primary": v.platform.primary,
                          "differ": list(v.platform.held_to.platform.differ(v.platform.run))}}
@@ -494,11 +762,20 @@ def junit_xml(v: Verdict) -> str:
     ET.SubElement(props, "property", name="platform_matched", value=str(v.platform.matched).lower())
     for name, tol in asdict(v.tolerances).items():
         ET.SubElement(props, "property", name=f"tolerance_{name}", value=f"{tol:g}")
+    if v.levels is not None:
+        for name in LEVEL_FIELDS:
+            ET.SubElement(props, "property", name=f"warn_{name}", value=f"{v.levels.warn_of(name):g}")
+    ET.SubElement(props, "property", name="warnings", value=str(len(v.warned)))
+    if v.frames is not None:
+        ET.SubElement(props, "property", name="frames", value=_x(v.frames.get("line", "")))
     for f in v.findings:
         case = ET.SubElement(suite, "testcase", classname=_x(f.strategy), name=_x(f.metric))
+        text = _x(f"{f.strategy} {f.metric}: baseline {f.baseline}, this run {f.current}; {f.note}")
         if not f.passed:
             failure = ET.SubElement(case, "failure", message=_x(f.note), type="regression")
-            failure.text = _x(f"{f.strategy} {f.metric}: baseline {f.baseline}, this run {f.current}; {f.note}")
+            failure.text = text
+        elif f.warned:  # JUnit has no warning: the case passes and says so in its output
+            ET.SubElement(case, "system-out").text = f"warning: {text}"
     return ET.tostring(root, encoding="unicode", xml_declaration=True) + "\n"
 
 
@@ -534,14 +811,16 @@ def updated_document(old: Mapping | None, doc: Mapping) -> tuple[dict, str]:
     """
     run = platform_of(doc)
     base = None if old is None else _same_measurement(old, doc)
+    levels = _kept_levels(old, doc)
     if base is None:
-        return dict(doc), f"made on {run.label()}"
+        return {**doc, **levels}, f"made on {run.label()}"
     raw = list(old.get("platforms", []))
     if not base.platform.differ(run):
         kept = [e for e, p in zip(raw, base.platforms) if p.platform.differ(run)]
         others = f"; {len(kept)} other platforms' entries kept" if kept else ""
-        return {**doc, **({"platforms": kept} if kept else {})}, f"made on {run.label()}{others}"
-    entry = {**{k: doc[k] for k in PLATFORM if doc.get(k) is not None}, "strategies": doc["strategies"]}
+        return {**doc, **levels, **({"platforms": kept} if kept else {})}, f"made on {run.label()}{others}"
+    entry = {**{k: doc[k] for k in PLATFORM if doc.get(k) is not None}, "strategies": doc["strategies"],
+             **({PER_FRAME_KEY: doc[PER_FRAME_KEY]} if PER_FRAME_KEY in doc else {})}
     k = next((i for i, p in enumerate(base.platforms) if not p.platform.differ(run)), None)
     if k is None:
         raw.append(entry)
@@ -552,14 +831,41 @@ def updated_document(old: Mapping | None, doc: Mapping) -> tuple[dict, str]:
                                        f"({base.platform.label()}) kept")
 
 
-def update_baseline(path: Path, doc: Mapping) -> str:
-    """Write `updated_document` of the baseline in ``path`` atomically; what it did, in words."""
+def _kept_levels(old: Mapping | None, doc: Mapping) -> dict:
+    """``old``'s own thresholds (`LEVELS_KEY`) where it has valid ones and ``doc`` none: a rewrite of the numbers
+    keeps the policy they are held to."""
+    if not isinstance(old, Mapping) or LEVELS_KEY not in old or LEVELS_KEY in doc:
+        return {}
+    try:
+        _levels(old, "(the baseline being rewritten)")
+    except UserError:
+        return {}
+    return {LEVELS_KEY: old[LEVELS_KEY]}
+
+
+def rewrites_top_level(old: Mapping | None, doc: Mapping) -> bool:
+    """Whether `updated_document` of ``old`` and ``doc`` takes its top level (the primary platform's numbers)
+    from ``doc``, rather than only this platform's entry of ``platforms``."""
+    base = None if old is None else _same_measurement(old, doc)
+    return base is None or not base.platform.differ(platform_of(doc))
+
+
+def update_baseline(path: Path, doc: Mapping, frames: Callable[[], Mapping] | None = None) -> str:
+    """Write `updated_document` of the baseline in ``path`` atomically; what it did, in words.
+
+    ``frames`` writes the run's frames store and returns its reference (`harness.outputs.gate_frames.STORE_KEY`);
+    it is called only where the top level is rewritten (`rewrites_top_level`), as the store is of the primary
+    platform, and before the JSON is, so the JSON never names a store that is not there.
+    """
+    from harness.outputs.gate_frames import STORE_KEY
     from harness.outputs.store import read_json, write_json
 
     try:
         old = read_json(path, "baseline")
     except UserError:  # missing or unreadable: written anew, as a rewrite always was
         old = None
+    if frames is not None and rewrites_top_level(old, doc):
+        doc = {**doc, STORE_KEY: dict(frames())}
     new, done = updated_document(old, doc)
     write_json(path, new)
     return done

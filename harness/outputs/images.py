@@ -125,3 +125,17 @@ class ImageWriter:
         write_exr_atomic(self._file("regions", f"{name}.exr"), make_header({}), {
             "class": regions.label.astype(np.float32), "edges": regions.edges.astype(np.float32)})
 
+
+
+class AllWriters:
+    """Hands every frame to each of several `harness.evaluate.config.FrameWriter` s, in order (``check``: its
+    frame collector and, with ``--save-images``, an `ImageWriter`)."""
+
+    def __init__(self, writers) -> None:
+        self.writers = tuple(writers)
+        """The writers."""
+
+    def write(self, frame: int, synthesis: "FrameSynthesis") -> None:
+        """Frame ``frame`` to each writer."""
+        for w in self.writers:
+            w.write(frame, synthesis)

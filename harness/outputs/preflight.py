@@ -57,13 +57,13 @@ def needs(spec: SceneSpec, paths: list[PathSpec], *, face_sizes: Sequence[int], 
     return Needs(memory=memory, out=images if writes_renders else REPORT_BYTES, cache=images)
 
 
-def fit_memory(spec: SceneSpec, paths: list[PathSpec], *, nodes_per_view: int) -> SceneSpec:
+def fit_memory(spec: SceneSpec, paths: list[PathSpec], *, nodes_per_view: int, supersample: int = 1) -> SceneSpec:
     """``spec``, with `AUTO` faces its ``max_face_resolution`` halved until the nodes fit the available memory
     (said in a warning); `check` reports a run that fits at no size."""
     if spec.render.face_resolution != AUTO:
         return spec
     # Capping every node's size at c is the same as sizing them under max_face_resolution = c.
-    sizes = node_face_sizes(spec, paths, nodes_per_view=nodes_per_view)
+    sizes = node_face_sizes(spec, paths, nodes_per_view=nodes_per_view, supersample=supersample)
     have, cap = available_memory(), spec.render.max_face_resolution
     fitted = cap
     while fitted > 2 and needs(spec, paths, face_sizes=[min(s, fitted) for s in sizes],

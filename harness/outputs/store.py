@@ -9,7 +9,8 @@ e.g. ``nearest_node``: the nearest node alone with gap fill, which the gate neve
   a plugin's file, a built-in's GLSL and functions; the reference row's, its strategy's);
 - ``psnr`` (mean of per-frame PSNRs, with ``psnr_ci95`` and ``psnr_n_eff``, the effective number of
   independent frames the interval rests on: `harness.score.stats.mean_ci`), ``psnr_pooled`` (PSNR of the
-  MSE pooled over every pixel of every frame), ``ssim``, ``flip``, ``tear_coverage``, times;
+  MSE pooled over every pixel of every frame), ``iv_psnr`` (mean of per-frame IV-PSNRs,
+  `harness.score.ivpsnr.iv_psnr`, with its interval as ``psnr``'s), ``ssim``, ``flip``, ``tear_coverage``, times;
 - ``noise_corrected``: ``psnr_pooled``, ``psnr`` and ``psnr_ci95`` against the clean image (the squared
   error less the truth's own noise variance, `harness.evaluate.results.NoiseCorrected`); where the
   corrected error is not above zero the value is null with its ``_reason`` (and ``psnr_pooled_at_least``);
@@ -55,7 +56,7 @@ from ibr.atomic import write_text_atomic
 from ibr.files import TEXT_LIMIT, read_text
 
 FORMAT = 1
-_FRAME_FIELDS = ("psnr", "ssim", "flip", "tear_coverage", "psnr_geometry", "ssim_geometry", "flip_geometry")
+_FRAME_FIELDS = ("psnr", "iv_psnr", "ssim", "flip", "tear_coverage", "psnr_geometry", "ssim_geometry", "flip_geometry")
 POSE = ("eye", "forward", "up")
 """The camera fields each frame's entry carries (3 numbers each; forward and up as the path gives them)."""
 CSV_COLUMNS = ("frame", "strategy", *_FRAME_FIELDS, "ms_synthesis", "ms_total", "magnification",
@@ -160,7 +161,7 @@ def _strategy_doc(s: StrategyResult, render_ms: float | None, cameras: tuple[Cam
     ``cameras``: each frame's, or none)."""
     d: dict = {"source": s.source}
     d["source_digest"] = s.source_digest
-    for key in ("psnr", "ssim", "flip", "tear_coverage"):
+    for key in ("psnr", "iv_psnr", "ssim", "flip", "tear_coverage"):
         _put_estimate(d, key, getattr(s, key))
     _put_estimate(d, "ms_per_frame", s.ms_per_frame, ci=False)
     _put_estimate(d, "ms_synthesis", s.ms_synthesis, ci=False)

@@ -506,10 +506,12 @@ def prefetch_render(option: str | None, spec: SceneSpec, faces, sizes, paths: Se
 
 
 def prefetch_run(option: str | None, spec: SceneSpec, path: PathSpec, *, noise_frames: int, nodes_per_view: int,
-                 variant: str, cache: Cache, quiet: bool = False, scheduler_timeout: float | None = None) -> Cache:
+                 variant: str, cache: Cache, quiet: bool = False, scheduler_timeout: float | None = None,
+                 supersample: int = 1) -> Cache:
     """`prefetch` for an evaluation of ``path`` (`harness.render.plan.run_plan`)."""
     return prefetch(option, lambda: plan_jobs(spec, run_plan(spec, path, noise_frames=noise_frames,
-                                                             nodes_per_view=nodes_per_view, variant=variant)),
+                                                             nodes_per_view=nodes_per_view, variant=variant,
+                                                             supersample=supersample)),
                     variant=variant, cache=cache, quiet=quiet, scheduler_timeout=scheduler_timeout)
 
 

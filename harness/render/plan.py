@@ -47,16 +47,18 @@ def noise_frame_indices(frames: int, count: int) -> list[int]:
     return sorted(set(np.linspace(0, frames - 1, min(count, frames)).round().astype(int).tolist()))
 
 
-def matching_face_size(camera: Camera) -> int:
-    """The smallest power-of-two face size whose sampling at its centre is as fine as ``camera``'s."""
-    need = camera.width / math.tan(math.radians(camera.fov) / 2.0) + 1.0
+def matching_face_size(camera: Camera, *, supersample: int = 1) -> int:
+    """The smallest power-of-two face size whose sampling at its centre is as fine as ``camera``'s views synthesized
+    at ``supersample`` x ``supersample`` samples per pixel (`ibr.options.MergeOptions.supersample`)."""
+    need = supersample * camera.width / math.tan(math.radians(camera.fov) / 2.0) + 1.0
     return 1 << max(int(math.ceil(math.log2(need))), 1)
 
 
-def node_face_sizes(spec: SceneSpec, paths: Sequence[PathSpec], *, nodes_per_view: int) -> tuple[int, ...]:
+def node_face_sizes(spec: SceneSpec, paths: Sequence[PathSpec], *, nodes_per_view: int,
+                    supersample: int = 1) -> tuple[int, ...]:
     """Per node, its face size: the scene's ``face_resolution``, or for `AUTO` the largest `matching_face_size`
-    of the frames of ``paths`` that draw it (it is one of their ``nodes_per_view`` nearest nodes), at most
-    ``max_face_resolution``.
+    of the frames of ``paths`` that draw it (it is one of their ``nodes_per_view`` nearest nodes), synthesized at
+    ``supersample``, at most ``max_face_resolution``.
 
     A node no frame draws takes the smallest size a drawn node got: only the per-node diagnostics see it.
     """
@@ -67,18 +69,20 @@ def node_face_sizes(spec: SceneSpec, paths: Sequence[PathSpec], *, nodes_per_vie
     need = [0] * len(centres)
     for path in paths:
         for cam in path.cameras():
-            size = min(matching_face_size(cam), r.max_face_resolution)
+            size = min(matching_face_size(cam, supersample=supersample), r.max_face_resolution)
             for k in nearest_nodes(centres, cam.eye, nodes_per_view):
                 need[k] = max(need[k], size)
     smallest = min(s for s in need if s)
     return tuple(s or smallest for s in need)
 
 
-def run_plan(spec: SceneSpec, path: PathSpec, *, noise_frames: int, nodes_per_view: int, variant: str) -> RenderPlan:
+def run_plan(spec: SceneSpec, path: PathSpec, *, noise_frames: int, nodes_per_view: int, variant: str,
+             supersample: int = 1) -> RenderPlan:
     """The renders a run of ``path`` needs, with ``noise_frames`` second renders for the noise floor; a view draws
-    ``nodes_per_view`` nodes (`harness.evaluate.config.RunConfig.nodes_drawn`)."""
+    ``nodes_per_view`` nodes (`harness.evaluate.config.RunConfig.nodes_drawn`) at ``supersample``."""
     cams = tuple(path.cameras())
     return RenderPlan(faces=tuple(tuple(f) for f in needed_faces(spec, path, variant=variant)),
-                      face_sizes=node_face_sizes(spec, [path], nodes_per_view=nodes_per_view), cameras=cams,
+                      face_sizes=node_face_sizes(spec, [path], nodes_per_view=nodes_per_view, supersample=supersample),
+                      cameras=cams,
                       noise_frames=tuple(noise_frame_indices(len(cams), noise_frames)),
                       noise_seed=spec.render.seed + 1)

@@ -53,8 +53,8 @@ class Row:
     """Whether this is a reference row (``RunResult.reference``), not a strategy."""
 
 
-COLUMNS = ("PSNR (dB)", "PSNR pooled (dB)", "PSNR clean (dB)", "SSIM", "FLIP", "tears", "ms / frame", "ms synthesis",
-           "fps", "paper fps")
+COLUMNS = ("PSNR (dB)", "IV-PSNR (dB)", "PSNR pooled (dB)", "PSNR clean (dB)", "SSIM", "FLIP", "tears", "ms / frame",
+           "ms synthesis", "fps", "paper fps")
 """Headings of the numeric columns of the strategy table."""
 
 
@@ -115,6 +115,7 @@ def _strategy_row(s: StrategyResult, *, reference: bool = False) -> Row:
     paper = PAPER_FPS.get(s.name)
     return Row(s.name, s.source, (
         _estimate_cell(s.psnr, 2, [f.psnr for f in s.frames]),
+        _estimate_cell(s.iv_psnr, 2, [f.iv_psnr for f in s.frames]),
         _value_cell(s.psnr_pooled, 2, POOLED),
         _clean_cell(s),
         _estimate_cell(s.ssim, 4, [f.ssim for f in s.frames]),
@@ -135,7 +136,8 @@ def strategy_rows(result: RunResult) -> tuple[Row, ...]:
     nf = result.noise_floor
     na = TableCell(DASH, "not applicable to two ground-truth renders")
     rows.append(Row("noise floor", f"ground truth vs. a second seed, frames {frame_list(nf.frames)}", (
-        _estimate_cell(nf.psnr, 2), _value_cell(nf.psnr_pooled, 2, POOLED + " rendered twice"),
+        _estimate_cell(nf.psnr, 2), TableCell(DASH, "not measured for two ground-truth renders"),
+        _value_cell(nf.psnr_pooled, 2, POOLED + " rendered twice"),
         _value_cell(nf.perfect_psnr, 2, "not a clean score: where a perfect synthesis sits against one noisy truth "
                     "(the PSNR of the truth's noise variance, 3 dB above the two renders' pooled PSNR)"),
         _estimate_cell(nf.ssim, 4), _estimate_cell(nf.flip, 4),

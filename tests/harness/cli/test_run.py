@@ -206,3 +206,31 @@ def test_check_on_another_platform_compares_with_tolerances(tmp_path, mitsuba_va
     assert [p["gl_renderer"] for p in both["platforms"]] == ["softpipe"]
     own = _check(tmp_path, render_cache, mitsuba_variant, "--same-platform", env_var=other)
     assert own.returncode == 0 and "its entry for this platform" in own.stdout, own.stdout + own.stderr
+
+
+@pytest.mark.slow
+def test_quality_best_places_nodes_sized_for_their_views_and_an_option_beside_it_wins(tmp_path, capsys,
+                                                                                      mitsuba_variant, render_cache):
+    from harness.evaluate.config import RunConfig
+    from harness.placement.scene_toml import load_for_placement
+    from harness.render.plan import node_face_sizes
+    from harness.scene.spec import with_settings
+
+    out = tmp_path / "out"
+    rc, stdout, err = run_cli(capsys, "run", "spheres", "--path", "short", "--out", out, "--cache-dir", render_cache,
+                              "--strategies", "mesh_layering", "--variant", mitsuba_variant, "--quality", "best",
+                              "--spp", "4", "--workers", "0", "--supersample", "1")
+    assert rc == 0, err
+    doc = json.loads((out / "metrics.json").read_text())
+    placed = with_settings(load_for_placement(out / "placed.toml"), face_resolution="auto")
+    # placement and auto faces compose: the placed nodes, each sized for the views that draw it among them
+    assert "placed" in stdout and len(doc["node_face_resolutions"]) == len(placed.nodes)
+    expected = node_face_sizes(placed, [placed.path("short")],
+                               nodes_per_view=RunConfig(strategies=("mesh_layering",)).nodes_drawn)
+    assert tuple(doc["node_face_resolutions"]) == expected
+    assert doc["supersample"] == 1  # given beside the preset, --supersample wins over its 2
+
+
+def test_quality_is_checked_before_any_work(capsys):
+    rc, _, err = run_cli(capsys, "run", "spheres", "--quality", "fastest")
+    assert rc == 2 and "--quality must be one of paper, best" in err and len(err.strip().splitlines()) == 1

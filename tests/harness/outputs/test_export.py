@@ -1,5 +1,6 @@
 """``ibr-harness export``: the conventions by reprojection against exact ray casts of the emitting box room, both
-formats read back from what they wrote; atomic writes, links and bad input.
+formats read back from what they wrote (the COLMAP models, depth-derived points included, by pycolmap too);
+atomic writes, links and bad input.
 
 Depth agrees with the analytic ray cast to `DEPTH_REL` (relative): a few float32 roundings, far below what a
 half-pixel error in the intrinsics moves it by on the walls seen at an angle (each check also shows that the wrong,
@@ -11,11 +12,12 @@ import json
 import math
 
 import numpy as np
+import pycolmap
 import pytest
 from PIL import Image
 
 from harness.cli import main
-from harness.outputs.export import quaternion
+from harness.outputs.export import point_stride, quaternion
 from tests.harness.cli_helpers import run_cli
 from tests.harness.scenes import NODES, PATHS, room_depth, room_xml, write_scene
 
@@ -23,6 +25,8 @@ DEPTH_REL = 2e-6
 """Largest relative difference between an exported depth and the analytic one."""
 FACE = 16
 """Face size of the exported nodes."""
+REPROJECTION_PX = 1e-3
+"""Largest distance, in pixels, between a COLMAP point's projection (by pycolmap) and its recorded observation."""
 
 
 @pytest.fixture(scope="module")
@@ -181,6 +185,106 @@ def test_conventions_as_written(exported):
     assert not [p for out in outs.values() for p in out.rglob(".*")]  # no temporary file left
 
 
+# ---- COLMAP's points3D.txt: the faces' depth back-projected, read back by pycolmap -------------------------
+
+def _colmap_points(model):
+    """Per point of a COLMAP model read by pycolmap: its position, colour, error, image, 2D observation (x, y),
+    the observation's depth in that camera, its projection there and the camera's centre."""
+    rec = pycolmap.Reconstruction(str(model))
+    rows = []
+    for pid, p in rec.points3D.items():
+        (el,) = p.track.elements  # one observation: the face it came from
+        image = rec.images[el.image_id]
+        obs = image.points2D[el.point2D_idx]
+        assert obs.point3D_id == pid
+        local = image.cam_from_world() * p.xyz
+        rows.append(dict(xyz=np.asarray(p.xyz), rgb=np.asarray(p.color), error=p.error, image=image.name,
+                         xy=np.asarray(obs.xy), z=local[2], proj=np.asarray(image.camera.img_from_cam(local)),
+                         eye=np.asarray(image.projection_center())))
+    return rec, rows
+
+
+def _check_points(out, rows):
+    """Each point: on its observation's pixel centre, at that pixel's exported depth and colour, and on the
+    room's true surface along that pixel's ray."""
+    for r in rows:
+        stem = r["image"].rsplit(".", 1)[0]
+        col, row = (r["xy"] - 0.5).astype(int)
+        assert np.array_equal(r["xy"], [col + 0.5, row + 0.5])  # a pixel centre, at +0.5
+        assert np.linalg.norm(r["proj"] - r["xy"]) < REPROJECTION_PX
+        depth = float(np.load(out / "depth" / f"{stem}.npy")[row, col])
+        assert r["z"] == pytest.approx(depth, rel=1e-9)
+        assert np.array_equal(r["rgb"], np.asarray(Image.open(out / "images" / r["image"]))[row, col])
+        assert r["error"] == 0
+        # Scaled by the ray cast's distance the point's offset from the camera is 1: it lies on the true wall.
+        t, _ = room_depth(r["eye"], (r["xyz"] - r["eye"])[None])
+        assert abs(t[0] - 1) < DEPTH_REL, r
+
+
+def test_colmap_points_are_the_faces_depth_read_back_by_pycolmap(exported):
+    out = exported[1]["colmap"]
+    rec, rows = _colmap_points(out / "sparse" / "0")
+    masks = [np.asarray(Image.open(p)) == 255 for p in sorted((out / "masks").glob("*.png"))]
+    # The default budget is far above the faces' pixels: every pixel that saw geometry is a point.
+    assert len(rows) == rec.num_points3D() == sum(int(m.sum()) for m in masks) > 0
+    assert rec.num_images() == len(masks) and all(im.num_points3D > 0 for im in rec.images.values())
+    _check_points(out, rows)
+    test = pycolmap.Reconstruction(str(out / "sparse" / "test"))
+    assert test.num_images() == 3 and test.num_points3D() == 0
+    # The point IDs, the tracks and the POINTS2D lines are one numbering: 1..n over the images in order.
+    ids = [p.point3D_id for i in sorted(rec.images) for p in rec.images[i].points2D]
+    assert ids == list(range(1, len(rows) + 1)) == sorted(rec.points3D)
+    # COLMAP's own header lines, with its counts.
+    model = out / "sparse" / "0"
+    assert (model / "points3D.txt").read_text().splitlines()[2] == \
+        f"# Number of points: {len(rows)}, mean track length: 1"
+    assert (model / "images.txt").read_text().splitlines()[3] == \
+        f"# Number of images: {len(masks)}, mean observations per image: {len(rows) / len(masks):.6g}"
+
+
+def test_points_are_subsampled_evenly_within_the_budget(exported, tmp_path, capsys, mitsuba_variant):
+    toml, outs = exported
+    texts, said = [], []
+    for name, n in (("a", 300), ("b", 300), ("none", 0), ("few", 3)):
+        rc, stdout, err = run_cli(capsys, "export", toml, "--path", "short", "--format", "colmap", "--points", n,
+                                  "--out", tmp_path / name, "--cache-dir", outs["colmap"].parent / "cache",
+                                  "--variant", mitsuba_variant)
+        assert rc == 0 and "0 rendered" in stdout, err
+        said.append(stdout)
+        texts.append([(tmp_path / name / "sparse" / "0" / f).read_text() for f in ("images.txt", "points3D.txt")])
+    assert texts[0] == texts[1]  # deterministic
+    rec, rows = _colmap_points(tmp_path / "a" / "sparse" / "0")
+    faces = rec.num_images()
+    stride = point_stride([FACE] * faces, 300)
+    per_face = math.ceil(FACE / stride) ** 2
+    assert stride > 1 and faces * per_face <= 300 < faces * math.ceil(FACE / (stride - 1)) ** 2
+    # The room is closed: every grid pixel saw a wall, so each face holds the whole grid, centred in the face.
+    assert len(rows) == faces * per_face and f", {len(rows)} point(s) as colmap" in said[0]
+    assert ", 0 point(s) as colmap" in said[2]
+    start = (FACE - 1 - stride * ((FACE - 1) // stride)) // 2
+    grid = set((np.arange(start, FACE, stride) + 0.5).tolist())
+    assert {x for r in rows for x in r["xy"].tolist()} == grid
+    _check_points(tmp_path / "a", rows)
+    empty = pycolmap.Reconstruction(str(tmp_path / "none" / "sparse" / "0"))
+    assert empty.num_points3D() == 0 and empty.num_images() == faces
+    assert texts[2][1].splitlines()[2] == "# Number of points: 0, mean track length: 0"
+    # Fewer points than faces: one centre sample a face, evenly spaced faces kept.
+    _, few = _colmap_points(tmp_path / "few" / "sparse" / "0")
+    assert len(few) == 3 and all(np.array_equal(r["xy"], [FACE / 2 - 0.5] * 2) for r in few)
+    _check_points(tmp_path / "few", few)
+
+
+def test_point_stride_is_the_smallest_within_the_budget():
+    rng = np.random.default_rng(2)
+    for _ in range(200):
+        sizes, budget = rng.integers(1, 300, size=rng.integers(1, 20)).tolist(), int(rng.integers(1, 10 ** 6))
+        g = point_stride(sizes, budget)
+        assert sum(math.ceil(s / g) ** 2 for s in sizes) <= budget or g >= max(sizes)
+        assert g == 1 or sum(math.ceil(s / (g - 1)) ** 2 for s in sizes) > budget
+    assert point_stride([16, 16], 0) == 0 and point_stride([], 10) == 0 and point_stride([16], 10 ** 6) == 1
+    assert point_stride([16, 9, 16], 2) == 16  # fewer samples than faces: one a face (then thinned)
+
+
 def test_quaternion_round_trips():
     rng = np.random.default_rng(1)
     for _ in range(50):
@@ -216,9 +320,10 @@ def test_a_linked_output_subfolder_is_refused(exported, tmp_path, capsys, mitsub
     assert not any((tmp_path / "elsewhere").iterdir())
 
 
-def test_a_bad_format_is_one_line_and_exit_2(tmp_path, capsys):
-    rc, _, err = run_cli(capsys, "export", "spheres", "--format", "ply", "--out", tmp_path / "out")
-    assert rc == 2 and len(err.strip().splitlines()) == 1 and "--format 'ply'" in err, err
+@pytest.mark.parametrize("bad, says", [(("--format", "ply"), "--format 'ply'"), (("--points", "-1"), "--points -1")])
+def test_a_bad_format_or_point_count_is_one_line_and_exit_2(tmp_path, capsys, bad, says):
+    rc, _, err = run_cli(capsys, "export", "spheres", *bad, "--out", tmp_path / "out")
+    assert rc == 2 and len(err.strip().splitlines()) == 1 and says in err, err
     assert not (tmp_path / "out").exists()
 
 

@@ -224,7 +224,7 @@ def test_tolerance_options_take_defaults_and_help_from_the_dataclass():
     check = build_parser(check_command)._subparsers._group_actions[0].choices["check"]
     for f in fields(gate.Tolerances):
         action = next(a for a in check._actions if f.metadata["option"] in a.option_strings)
-        assert action.default == f.default and f"(default {f.default:g})" in action.help
+        assert action.default is None and f"(default: the baseline's, else {f.default:g})" in action.help
     assert {f.metadata["option"] for f in fields(gate.Tolerances)} == {
         "--tolerance-db", "--tolerance-ssim", "--tolerance-flip", "--tolerance-tears"}
 
@@ -408,11 +408,11 @@ def test_check_passes_and_writes_verdict_files(tiny, tmp_path, capsys):
     rc, out, err = run_cli(capsys, "check", *common, "--baseline", baseline, "--json", tmp_path / "v.json",
                            "--junit", tmp_path / "v.xml")
     assert rc == 0, err
-    assert out.splitlines()[-2:] == ["all checks passed", f"spheres/short: 8 of 8 checks passed against {baseline}"]
+    assert out.splitlines()[-2:] == ["all checks passed", f"spheres/short: 12 of 12 checks passed against {baseline}"]
     assert json.loads((tmp_path / "v.json").read_text())["passed"] is True
     suite = ET.parse(tmp_path / "v.xml").getroot().find("testsuite")
     assert suite.get("name") == "ibr-harness check spheres/short"
-    assert (suite.get("tests"), suite.get("failures")) == ("8", "0")
+    assert (suite.get("tests"), suite.get("failures")) == ("12", "0")
     assert {c.get("classname") for c in suite.iter("testcase")} == {"mesh_layering", "positional_weighted"}
 
 
@@ -425,12 +425,12 @@ def test_check_regression_is_exit_1_with_failures_in_both_files(tiny, tmp_path, 
                            "--junit", tmp_path / "v.xml")
     assert rc == 1, err
     assert "positional_weighted" in out and "worse by" in out and out.splitlines()[-1].endswith(
-        f"7 of 8 checks passed against {better}")
+        f"11 of 12 checks passed against {better}")
     d = json.loads((tmp_path / "v.json").read_text())
     assert d["passed"] is False and d["counts"]["failed"] == 1
     assert [(f["strategy"], f["metric"]) for f in d["findings"] if not f["passed"]] == [("positional_weighted", "psnr")]
     suite = ET.parse(tmp_path / "v.xml").getroot().find("testsuite")
-    assert (suite.get("tests"), suite.get("failures")) == ("8", "1")
+    assert (suite.get("tests"), suite.get("failures")) == ("12", "1")
     failed = [c for c in suite.iter("testcase") if c.find("failure") is not None]
     assert [(c.get("classname"), c.get("name")) for c in failed] == [("positional_weighted", "psnr")]
 

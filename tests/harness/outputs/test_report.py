@@ -340,7 +340,7 @@ def test_headline_has_pooled_psnr_and_the_reference_row(written):
     assert [r.name for r in rows] == [*NAMES, "nearest_node", "noise floor"]
     assert [r.reference for r in rows] == [False] * len(NAMES) + [True, False]
     pooled = report.COLUMNS.index("PSNR pooled (dB)")
-    assert pooled == report.COLUMNS.index("PSNR (dB)") + 1
+    assert pooled == report.COLUMNS.index("IV-PSNR (dB)") + 1 == report.COLUMNS.index("PSNR (dB)") + 2
     assert [r.cells[pooled].text for r in rows] == ["29.50", "30.50", "31.50", "31.00", "38.15"]
     table = _section(_html(written), "Strategies")
     # the reference row is marked as such, not as a strategy
