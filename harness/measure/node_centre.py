@@ -207,6 +207,86 @@ def _log(quiet: bool, msg: str) -> None:
         print(msg, file=sys.stderr, flush=True)
 
 
+def _frame_records(spec: SceneSpec, frames, cams, own, dist, at_centre, *, variant: str, cache: Cache,
+                   quiet: bool) -> tuple[list, list, list[dict]]:
+    """Per frame: its truth's display image, its error parts (`_frame_parts`) and its record (pose, node, noise)."""
+    centres = np.asarray(spec.nodes, dtype=np.float64).reshape(-1, 3)
+    displays, parts, records = [], [], []
+    for f, cam, k, d, c in zip(frames, cams, own, dist, at_centre):
+        _log(quiet, f"frame {f}: nearest node {k} at {d:.3g} (node centre: {c}); truth and noise floor")
+        truth = render_truth(spec, cam, variant=variant, cache=cache)
+        displays.append(metrics.display_floats(truth.color))
+        parts.append(_frame_parts(truth))
+        records.append({"frame": f, "eye": list(cam.eye), "forward": list(cam.forward), "node": k,
+                        "node_centre": list(map(float, centres[k])), "distance": d, "at_node_centre": c,
+                        "lookup_faces": [FACE_NAMES[i] for i, x in enumerate(lookup_faces(cam)) if x],
+                        "noise": _noise(spec, cam, variant=variant, cache=cache), "sizes": []})
+    return displays, parts, records
+
+
+def _lookup_rows(s: int, nodes, cams, own, displays, parts) -> list[dict]:
+    """Per frame at face size ``s``: the plain lookup of its node at each supersampling, scored."""
+    rows = [{"size": s, "magnification": frame_magnification(cam, s), "lookup": {}, "synthesis": {},
+             "error_budget": {}} for cam in cams]
+    for i, (cam, k) in enumerate(zip(cams, own)):
+        for K in SUPERSAMPLES:
+            image = lookup_supersampled(nodes[k], cam, K)
+            rows[i]["lookup"][str(K)] = _scores(displays[i], image)
+            if K == 1:
+                rows[i]["error_budget"]["lookup"] = _error_budget(displays[i], image, parts[i])
+    return rows
+
+
+def _synthesis_rows(rows: list[dict], nodes, meshes, cams, displays, parts, *, config: RunConfig, s: int,
+                    quiet: bool) -> None:
+    """Each row's synthesis at each supersampling: the node alone, every strategy, the best."""
+    strategies = tuple(config.strategies)
+    for K in SUPERSAMPLES:
+        _log(quiet, f"faces {s} px: synthesis, supersample {K}")
+        options = dataclasses.replace(config.options, supersample=K)
+        with Synthesizer(get_context(), nodes, meshes, options=options) as syn:
+            for i, cam in enumerate(cams):
+                fv = syn.render_frame(cam, strategies, nearest=REFERENCE_STRATEGY)
+                per = {name: _scores(displays[i], v.color) for name, v in zip(strategies, fv.views)}
+                alone = _scores(displays[i], fv.nearest.color)
+                best_name, best = _best(per)
+                psnrs = [v["psnr"] for v in per.values() if v["psnr"] is not None]
+                rows[i]["synthesis"][str(K)] = {
+                    "node_alone": {**alone, "node": int(fv.nearest.nodes[0])},
+                    "strategies": per, "best_strategy": best_name, "best": best,
+                    "mean_psnr_over_strategies": float(np.mean(psnrs)) if psnrs else None}
+                rows[i]["error_budget"][f"node_alone_k{K}"] = _error_budget(displays[i], fv.nearest.color, parts[i])
+
+
+def _add_margins(row: dict, noise_psnr: float | None) -> None:
+    """A row's margins: the node alone and the best strategy over the lookup, and the noise level's gap."""
+    lk, syn = row["lookup"]["1"]["psnr"], row["synthesis"]
+    alone = {str(K): syn[str(K)]["node_alone"]["psnr"] for K in SUPERSAMPLES}
+    row["margin_db"] = {K: _margin(v, lk) for K, v in alone.items()}
+    row["margin_best_db"] = {str(K): _margin(syn[str(K)]["best"]["psnr"], lk) for K in SUPERSAMPLES}
+    row["margin_vs_supersampled_lookup_db"] = {K: _margin(v, row["lookup"][K]["psnr"]) for K, v in alone.items()}
+    row["noise_gap_db"] = {K: _margin(noise_psnr, v) for K, v in alone.items()}
+
+
+def _measure_size(spec: SceneSpec, s: int, faces, cams, own, displays, parts, records: list[dict], *,
+                  config: RunConfig, variant: str, cache: Cache, quiet: bool) -> dict:
+    """Every frame at face size ``s`` (its rows appended to ``records``); returns the size's timings."""
+    ts = time.perf_counter()
+    _log(quiet, f"faces {s} px: nodes ({', '.join(str(sum(f)) for f in faces)} faces)")
+    nodes = [render_node(spec, k, faces=faces[k], size=s, variant=variant, cache=cache)
+             for k in range(len(spec.nodes))]
+    tr = time.perf_counter()
+    meshes = [cached_triangulate(n, method=config.method, max_error=config.max_error, cache=cache) for n in nodes]
+    tm = time.perf_counter()
+    rows = _lookup_rows(s, nodes, cams, own, displays, parts)
+    _synthesis_rows(rows, nodes, meshes, cams, displays, parts, config=config, s=s, quiet=quiet)
+    for i, row in enumerate(rows):
+        _add_margins(row, records[i]["noise"]["psnr"])
+        records[i]["sizes"].append(row)
+    return {"size": s, "nodes_s": tr - ts, "triangulate_s": tm - tr, "synthesis_and_scoring_s":
+            time.perf_counter() - tm, "triangles": [m.num_triangles for m in meshes]}
+
+
 def measure_node_centres(spec: SceneSpec, path_name: str | None, frames, sizes, *, variant: str, cache: Cache,
                          config: RunConfig = RunConfig(), quiet: bool = False) -> dict:
     """The node-centre measurement's document (what ``node_centre.json`` holds; the module docstring says what).
@@ -241,65 +321,10 @@ def measure_node_centres(spec: SceneSpec, path_name: str | None, frames, sizes, 
     dist = [float(np.linalg.norm(np.asarray(c.eye) - centres[k])) for c, k in zip(cams, own)]
     at_centre = [d <= CENTRE_TOL * max(1.0, float(np.linalg.norm(centres[k]))) for d, k in zip(dist, own)]
     faces = _needed_faces(spec, cams, own, variant=variant)
-    strategies = tuple(config.strategies)
-
-    truths, displays, parts, records = [], [], [], []
-    for f, cam, k, d, c in zip(frames, cams, own, dist, at_centre):
-        _log(quiet, f"frame {f}: nearest node {k} at {d:.3g} (node centre: {c}); truth and noise floor")
-        truth = render_truth(spec, cam, variant=variant, cache=cache)
-        truths.append(truth)
-        displays.append(metrics.display_floats(truth.color))
-        parts.append(_frame_parts(truth))
-        records.append({"frame": f, "eye": list(cam.eye), "forward": list(cam.forward), "node": k,
-                        "node_centre": list(map(float, centres[k])), "distance": d, "at_node_centre": c,
-                        "lookup_faces": [FACE_NAMES[i] for i, x in enumerate(lookup_faces(cam)) if x],
-                        "noise": _noise(spec, cam, variant=variant, cache=cache), "sizes": []})
-
-    ctx = get_context()
-    timings = []
-    for s in sizes:
-        ts = time.perf_counter()
-        _log(quiet, f"faces {s} px: nodes ({', '.join(str(sum(f)) for f in faces)} faces)")
-        nodes = [render_node(spec, k, faces=faces[k], size=s, variant=variant, cache=cache)
-                 for k in range(len(spec.nodes))]
-        tr = time.perf_counter()
-        meshes = [cached_triangulate(n, method=config.method, max_error=config.max_error, cache=cache) for n in nodes]
-        tm = time.perf_counter()
-        rows = [{"size": s, "magnification": frame_magnification(cam, s), "lookup": {}, "synthesis": {},
-                 "error_budget": {}} for cam in cams]
-        for i, (cam, k) in enumerate(zip(cams, own)):
-            for K in SUPERSAMPLES:
-                image = lookup_supersampled(nodes[k], cam, K)
-                rows[i]["lookup"][str(K)] = _scores(displays[i], image)
-                if K == 1:
-                    rows[i]["error_budget"]["lookup"] = _error_budget(displays[i], image, parts[i])
-        for K in SUPERSAMPLES:
-            _log(quiet, f"faces {s} px: synthesis, supersample {K}")
-            options = dataclasses.replace(config.options, supersample=K)
-            with Synthesizer(ctx, nodes, meshes, options=options) as syn:
-                for i, cam in enumerate(cams):
-                    fv = syn.render_frame(cam, strategies, nearest=REFERENCE_STRATEGY)
-                    per = {name: _scores(displays[i], v.color) for name, v in zip(strategies, fv.views)}
-                    alone = _scores(displays[i], fv.nearest.color)
-                    best_name, best = _best(per)
-                    psnrs = [v["psnr"] for v in per.values() if v["psnr"] is not None]
-                    rows[i]["synthesis"][str(K)] = {
-                        "node_alone": {**alone, "node": int(fv.nearest.nodes[0])},
-                        "strategies": per, "best_strategy": best_name, "best": best,
-                        "mean_psnr_over_strategies": float(np.mean(psnrs)) if psnrs else None}
-                    rows[i]["error_budget"][f"node_alone_k{K}"] = _error_budget(displays[i], fv.nearest.color, parts[i])
-        for i, row in enumerate(rows):
-            lk, syn = row["lookup"]["1"]["psnr"], row["synthesis"]
-            alone = {str(K): syn[str(K)]["node_alone"]["psnr"] for K in SUPERSAMPLES}
-            row["margin_db"] = {K: _margin(v, lk) for K, v in alone.items()}
-            row["margin_best_db"] = {str(K): _margin(syn[str(K)]["best"]["psnr"], lk) for K in SUPERSAMPLES}
-            row["margin_vs_supersampled_lookup_db"] = {K: _margin(v, row["lookup"][K]["psnr"]) for K, v in alone.items()}
-            row["noise_gap_db"] = {K: _margin(records[i]["noise"]["psnr"], v) for K, v in alone.items()}
-            records[i]["sizes"].append(row)
-        timings.append({"size": s, "nodes_s": tr - ts, "triangulate_s": tm - tr, "synthesis_and_scoring_s":
-                        time.perf_counter() - tm, "triangles": [m.num_triangles for m in meshes]})
-        del nodes, meshes
-
+    displays, parts, records = _frame_records(spec, frames, cams, own, dist, at_centre, variant=variant, cache=cache,
+                                              quiet=quiet)
+    timings = [_measure_size(spec, s, faces, cams, own, displays, parts, records, config=config, variant=variant,
+                             cache=cache, quiet=quiet) for s in sizes]
     return {"scene": spec.name, "path": path.name, "criterion": CRITERIA_TEXT,
             "synthesis_judged": f"{REFERENCE} (the frame's node alone: {REFERENCE_STRATEGY} with one node, gap fill "
                                 "on); best strategy with the scene's nodes reported beside it",
