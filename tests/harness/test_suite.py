@@ -8,7 +8,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy import stats
 
 from harness.errors import UserError
 from harness.scene.spec import BUILTIN_SUITE, SCENES_DIR, builtin_names
@@ -50,6 +49,25 @@ def test_node_layouts_are_runs_of_one_scene(tmp_path):
     assert suite.runs[1].nodes == ((0.0, 1.65, 5.0), (-2.2, 1.65, 6.0))
     with pytest.raises(UserError, match="one scene"):
         _parse('[[run]]\nscenes = ["torus", "spheres"]\nnodes = [[[0.0, 1.0, 0.0]]]\n', tmp_path)
+
+
+def test_quality_best_gives_auto_faces_placed_nodes_and_supersampling_where_the_file_gives_none(tmp_path):
+    from harness.evaluate.config import QUALITIES
+
+    best = QUALITIES["best"]
+    text = ('[[run]]\nscenes = ["torus"]\npaths = ["short"]\nspp = 4\n\n'
+            '[[run]]\nscenes = ["torus"]\npaths = ["short"]\nspp = 4\nface_resolution = 64\n'
+            'nodes = [[[0.0, 1.65, 5.0]]]\n')
+    (tmp_path / "s.toml").write_text(text)
+    runs = load_suite(tmp_path / "s.toml", quality=best).runs
+    assert [r.name for r in runs] == [f"torus-short-auto-4spp-placed-ss{best.supersample}",
+                                      f"torus-short-64px-4spp-nodes0-ss{best.supersample}"]
+    assert runs[0].placed and runs[0].face_resolution == "auto" and runs[0].nodes is None
+    assert not runs[1].placed and runs[1].face_resolution == 64  # what the file gives wins over the preset
+    assert {r.supersample for r in runs} == {best.supersample}
+    plain = load_suite(tmp_path / "s.toml").runs  # the paper preset: the names and settings of before
+    assert [r.name for r in plain] == ["torus-short-128px-4spp", "torus-short-64px-4spp-nodes0"]
+    assert not any(r.placed for r in plain) and {r.supersample for r in plain} == {1}
 
 
 def test_a_scene_file_is_found_next_to_the_suite(tmp_path):
@@ -204,6 +222,8 @@ def _runs(means, *, a="mesh_layering", b="soft_z") -> list[tuple[RunDiff, ...]]:
     ((0.01, 0.02, 0.015, 0.012, 0.018), TIED),  # significant, but all within the margin
 ])
 def test_runs_pool_into_a_t_interval_over_the_runs_and_a_verdict(means, outcome):
+    from scipy import stats  # here, not at the top: scipy.stats takes a second to import at collection
+
     (p,) = pool_runs(_runs(means))
     assert (p.a, p.b, p.runs, p.diff.n, p.outcome) == ("mesh_layering", "soft_z", 5, 5, outcome)
     assert p.winner == (outcome.removesuffix(" better") if outcome.endswith("better") else None)

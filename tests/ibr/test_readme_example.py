@@ -6,7 +6,6 @@ from pathlib import Path
 
 import numpy as np
 from PIL import Image
-from skimage.metrics import peak_signal_noise_ratio
 
 import ibr
 from ibr.analytic import Box, cast_node, smooth_pattern
@@ -57,6 +56,8 @@ def test_the_readme_python_example_runs_and_saves_the_view(tmp_path, monkeypatch
     camera = scope["camera"]
     assert png.shape == (camera.height, camera.width, 3) and png.dtype == np.uint8
     truth = np.rint(display_values(_truth(camera)) * 255).astype(np.uint8)
+    from skimage.metrics import peak_signal_noise_ratio  # here: it imports scipy.stats, a second of collection
+
     # The 64 px faces' texture sampling leaves ~34 dB; a mirrored or misplaced view scores under 20.
     assert peak_signal_noise_ratio(truth, png, data_range=255) > 30.0
     assert peak_signal_noise_ratio(truth, png[:, ::-1], data_range=255) < 20.0

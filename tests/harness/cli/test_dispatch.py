@@ -125,9 +125,11 @@ def _stop_after_first_entry(proc: subprocess.Popen, cache: Path, sig: int) -> tu
 
 @pytest.fixture()
 def slow_scene(tmp_path):
-    """Enough samples that the run takes seconds after its first cache entry appears."""
+    """Enough samples that the run takes a second or more after its first cache entry appears (14 renders of
+    32 x 32 x 256 samples each, about 0.1 s apiece here), a window far wider than the 2 ms the test polls at;
+    not so many that the three renders of a test take half a minute each, as 2048 spp did."""
     return write_scene(tmp_path / "slow", markers_xml(NODES[0]) + room_xml(), nodes=NODES, paths=PATHS[:1],
-                       face_resolution=32, spp=2048)
+                       face_resolution=32, spp=256)
 
 
 def test_kill_mid_render_leaves_a_usable_cache(slow_scene, tmp_path, mitsuba_variant):
@@ -144,9 +146,9 @@ def test_kill_mid_render_leaves_a_usable_cache(slow_scene, tmp_path, mitsuba_var
     out, err = resumed.communicate(timeout=300)
     assert resumed.returncode == 0, err
     assert f"{15 - len(entries)} rendered, {len(entries)} from cache" in out, out
-    clean = _cli(*args[:2], "--no-cache", "--variant", mitsuba_variant, "--out", tmp_path / "clean")
-    out, err = clean.communicate(timeout=300)
-    assert clean.returncode == 0, err
+    # The reference renders in this process: what is compared is the files, not how a process ends.
+    assert main([*map(str, args[:2]), "--no-cache", "--variant", mitsuba_variant, "--out", str(tmp_path / "clean"),
+                 "-q"]) == 0
     assert_same_outputs(tmp_path / "resumed", tmp_path / "clean")
 
 

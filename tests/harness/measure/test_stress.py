@@ -23,9 +23,10 @@ CASES = ["scale_1e-3", "scale_1e3", "scale_1e4", "translate_1e5", "translate_1e6
 
 
 @pytest.fixture(scope="module")
-def quick_run(tmp_path_factory, gl_ctx, mitsuba_variant):
+def quick_run(tmp_path_factory, gl_ctx, mitsuba_variant, render_cache):
     """One ``stress --quick`` run (a few seconds): exit status, printed table, output folder and the
-    cases `stress.run_all` returned to the command."""
+    cases `stress.run_all` returned to the command. Its renders go to the session's cache, where the topdown
+    run below finds them."""
     out = tmp_path_factory.mktemp("stress")
     import contextlib
     import io
@@ -40,7 +41,7 @@ def quick_run(tmp_path_factory, gl_ctx, mitsuba_variant):
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf), pytest.MonkeyPatch.context() as mp:
         mp.setattr(stress, "run_all", recording)
-        rc = main(["stress", "--quick", "--out", str(out), "--cache-dir", str(out / "cache"),
+        rc = main(["stress", "--quick", "--out", str(out), "--cache-dir", str(render_cache),
                    "--variant", mitsuba_variant])
     return rc, buf.getvalue(), out, cases
 
@@ -117,7 +118,7 @@ def test_reports_show_failures():
 
 
 @pytest.mark.slow
-def test_method_triangulates_every_node_the_cases_build(tmp_path, gl_ctx, mitsuba_variant):
+def test_method_triangulates_every_node_the_cases_build(tmp_path, gl_ctx, mitsuba_variant, render_cache):
     # Every mesh of the suite goes through `triangulate` (the stress module's name for it): record the methods.
     methods = []
 
@@ -128,7 +129,7 @@ def test_method_triangulates_every_node_the_cases_build(tmp_path, gl_ctx, mitsub
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(stress, "triangulate", recording)
         rc = main(["stress", "--quick", "--method", "topdown", "--out", str(tmp_path),
-                   "--cache-dir", str(tmp_path / "cache"), "--variant", mitsuba_variant])
+                   "--cache-dir", str(render_cache), "--variant", mitsuba_variant])
     doc = json.loads((tmp_path / "stress.json").read_text())
     # topdown passes every case as bottomup does (the collapse method does not yet: see stress.md of
     # `ibr-harness stress --quick --method collapse`).

@@ -48,7 +48,8 @@ def test_committed_baselines_load(path):
     b = gate.load_baseline(path)
     assert b.scene and b.path and len(b.scene_hash) == 64 and set(b.settings) == set(gate.SETTINGS)
     assert b.strategies and all(isinstance(m.value, float) for s in b.strategies.values() for m in s.values())
-    assert b.platform.gl_renderer and b.platform.cpu is None and b.platforms == ()  # older than both
+    assert b.platform.gl_renderer and b.platform.cpu and b.platforms == ()  # one platform's numbers
+    assert b.frames_store is not None  # and its frames, for per-frame drift
 
 
 def test_null_metric_with_a_reason_is_legitimate_and_not_checked():

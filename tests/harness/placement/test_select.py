@@ -23,6 +23,22 @@ SMALL = PlacementSettings(face_size=16, frame_size=16, stations=8)
 """Cost-model sizes for the tests: a few thousand rays per candidate."""
 
 
+@pytest.fixture(autouse=True)
+def _small_cost_model(monkeypatch):
+    """``place`` and ``run --nodes auto`` build their cost model at `SMALL` sizes here too: at the default sizes
+    (96 px faces, 24 stations) each model costs about 5 s of casts, and what the command-line tests check (the
+    options, the scene file written, the runs that verify a target) does not depend on the model's sizes.
+    A test that calls `build_model` itself passes its settings, which this leaves as they are."""
+    import functools
+
+    from harness.cli import place as place_command
+    from harness.placement import candidates
+
+    small = functools.partial(candidates.build_model, settings=SMALL)
+    monkeypatch.setattr(place_command, "build_model", small)
+    monkeypatch.setattr(candidates, "build_model", small)
+
+
 def _box_distance(p: np.ndarray, lo, hi) -> np.ndarray:
     """Signed distance of points (n, 3) to the box [lo, hi]: negative inside."""
     lo, hi = np.asarray(lo), np.asarray(hi)
@@ -205,7 +221,15 @@ def test_run_nodes_auto_places_first_and_keeps_the_scene(tmp_path, capsys, mitsu
 
 
 @pytest.mark.slow
-def test_target_db_verifies_by_runs_and_exit_1_when_unreachable(tmp_path, capsys, mitsuba_variant):
+def test_target_db_verifies_by_runs_and_exit_1_when_unreachable(tmp_path, capsys, mitsuba_variant, monkeypatch):
+    import dataclasses
+
+    from harness.cli import options
+
+    # place has no --workers: its verifying runs score in this process here, as every other command-line test's
+    # runs do (--workers 0), instead of spawning scoring processes that import everything again for each run
+    made = options.run_config
+    monkeypatch.setattr(options, "run_config", lambda args: dataclasses.replace(made(args), workers=0))
     toml = around_wall_scene(tmp_path / "scene")  # disocclusions: errors the room alone would not have
     common = ("--path", "around", "--strategies", "mesh_layering", "--cache-dir", tmp_path / "cache",
               "--variant", mitsuba_variant)

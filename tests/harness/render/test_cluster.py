@@ -18,7 +18,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from distributed.diagnostics.plugin import SchedulerPlugin
 
 from harness.render import cluster
 from harness.render.cache import Cache
@@ -132,45 +131,59 @@ def test_a_worker_killed_mid_task_is_replaced_and_the_results_are_identical(scen
 
     with cluster.spawn(2, logs=tmp_path) as procs:
         with Client(procs.address, set_as_default=False) as c:
-            c.register_plugin(_KillTheScenesSoleHolder({f"w{i}": p.pid for i, p in enumerate(procs.workers)}))
+            c.register_plugin(_kill_the_scenes_sole_holder()({f"w{i}": p.pid for i, p in enumerate(procs.workers)}))
             rc = _render(scene, tmp_path, "--scheduler", procs.address)
-            killed = c.run_on_scheduler(lambda dask_scheduler: dask_scheduler.plugins[_KillTheScenesSoleHolder.name].killed)
+            killed = c.run_on_scheduler(lambda dask_scheduler: dask_scheduler.plugins[KILL_PLUGIN].killed)
         assert rc == 0, capsys.readouterr().err
         assert killed and killed["tasks"] >= 1, f"killed {killed}: not the scene's only holder, mid-task"
         assert [p.poll() is not None for p in procs.workers] == [f"w{i}" == killed["worker"] for i in range(2)]
     assert _assert_identical(tmp_path / "out", reference / "out") == 2 + 24
 
 
-class _KillTheScenesSoleHolder(SchedulerPlugin):
-    """On the scheduler: SIGKILL the worker that holds the only copy of the scene's files the moment it is
-    given a render task, so the scene and that worker's tasks are lost together; records which worker and how
-    many tasks it held. Deciding inside the scheduler's own transition makes this deterministic: polling
-    from a client raced the second worker's fetch of the scene, which ends the window."""
-
-    name = "kill-the-scenes-sole-holder"
-
-    def __init__(self, pids: dict[str, int]):
-        self.pids, self.killed = pids, None
-
-    async def start(self, scheduler) -> None:
-        self.scheduler = scheduler
-
-    def transition(self, key, start, finish, *args, **kwargs) -> None:
-        if self.killed is not None or finish != "processing" or not str(key).startswith("ibr-render-"):
-            return
-        ts = self.scheduler.tasks[key]
-        holder = ts.processing_on
-        scenes = [d for d in ts.dependencies if str(d.key).startswith("ibr-scene-")]
-        if holder is not None and scenes and scenes[0].who_has == {holder}:
-            os.kill(self.pids[holder.name], signal.SIGKILL)
-            self.killed = {"worker": holder.name, "tasks": len(holder.processing)}
+KILL_PLUGIN = "kill-the-scenes-sole-holder"
+"""The name of `_kill_the_scenes_sole_holder`'s plugin on the scheduler."""
 
 
-def test_a_lost_scheduler_is_one_line_exit_2_and_the_cache_keeps_what_was_finished(scene, reference, tmp_path):
+def _kill_the_scenes_sole_holder() -> type:
+    """The scheduler plugin class below; made when a test needs it, so that collecting this module does not
+    import distributed (most of a second)."""
+    from distributed.diagnostics.plugin import SchedulerPlugin
+
+    class KillTheScenesSoleHolder(SchedulerPlugin):
+        """On the scheduler: SIGKILL the worker that holds the only copy of the scene's files the moment it is
+        given a render task, so the scene and that worker's tasks are lost together; records which worker and
+        how many tasks it held. Deciding inside the scheduler's own transition makes this deterministic: polling
+        from a client raced the second worker's fetch of the scene, which ends the window."""
+
+        name = KILL_PLUGIN
+
+        def __init__(self, pids: dict[str, int]):
+            self.pids, self.killed = pids, None
+
+        async def start(self, scheduler) -> None:
+            self.scheduler = scheduler
+
+        def transition(self, key, start, finish, *args, **kwargs) -> None:
+            if self.killed is not None or finish != "processing" or not str(key).startswith("ibr-render-"):
+                return
+            ts = self.scheduler.tasks[key]
+            holder = ts.processing_on
+            scenes = [d for d in ts.dependencies if str(d.key).startswith("ibr-scene-")]
+            if holder is not None and scenes and scenes[0].who_has == {holder}:
+                os.kill(self.pids[holder.name], signal.SIGKILL)
+                self.killed = {"worker": holder.name, "tasks": len(holder.processing)}
+
+    return KillTheScenesSoleHolder
+
+
+def test_a_lost_scheduler_is_one_line_exit_2_and_the_cache_keeps_what_was_finished(scene, reference, tmp_path,
+                                                                                    mitsuba_variant):
     cache = tmp_path / "cache"
     with cluster.spawn(2, logs=tmp_path) as procs:
+        # --variant: no variant probe (another interpreter that imports Mitsuba and renders) beside the command
         argv = [sys.executable, "-m", "harness.cli", "render", str(scene), "--path", "default", "--scheduler",
-                procs.address, "--cache-dir", str(cache), "--out", str(tmp_path / "out"), "-q"]
+                procs.address, "--cache-dir", str(cache), "--out", str(tmp_path / "out"), "-q",
+                "--variant", mitsuba_variant]
         run = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         while run.poll() is None and len(Cache(cache).entries()) < 2:
             time.sleep(0.01)
@@ -239,10 +252,12 @@ SCHEDULER_TIMEOUT_S = 2
 
 
 @pytest.mark.parametrize("kind", ["silent", "http", "garbage"])
-def test_an_address_that_is_no_scheduler_is_one_line_exit_2_within_the_timeout(kind, tmp_path):
+def test_an_address_that_is_no_scheduler_is_one_line_exit_2_within_the_timeout(kind, tmp_path, mitsuba_variant):
     with _not_a_scheduler(kind) as address:
+        # --variant: the command starts no variant probe (a second interpreter that imports Mitsuba and renders)
         argv = [sys.executable, "-m", "harness.cli", "render", "torus", "--path", "short", "--no-cache", "--out",
-                str(tmp_path / "out"), "--scheduler", address, "--scheduler-timeout", str(SCHEDULER_TIMEOUT_S)]
+                str(tmp_path / "out"), "--scheduler", address, "--scheduler-timeout", str(SCHEDULER_TIMEOUT_S),
+                "--variant", mitsuba_variant]
         t0 = time.monotonic()
         # Interpreter start and the scene's checks take a few seconds of the bound; without one it hung.
         run = subprocess.run(argv, capture_output=True, text=True, timeout=SCHEDULER_TIMEOUT_S + 10)

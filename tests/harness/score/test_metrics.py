@@ -2,9 +2,23 @@
 tests compare the FLIP maps)."""
 import numpy as np
 import pytest
-from skimage.metrics import peak_signal_noise_ratio, structural_similarity
 
 from harness.score import metrics
+
+
+def peak_signal_noise_ratio(*args, **kwargs):
+    """scikit-image's, imported on first use: importing skimage.metrics imports scipy.stats, a second of every
+    collection of the suite."""
+    from skimage.metrics import peak_signal_noise_ratio
+
+    return peak_signal_noise_ratio(*args, **kwargs)
+
+
+def structural_similarity(*args, **kwargs):
+    """scikit-image's, imported on first use (as `peak_signal_noise_ratio`)."""
+    from skimage.metrics import structural_similarity
+
+    return structural_similarity(*args, **kwargs)
 
 
 @pytest.fixture

@@ -6,13 +6,14 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 from scipy import special
-from scipy import stats as sps
 
 from harness.score.stats import (EQUIVALENCE_DB, INCONCLUSIVE, MIN_EFFECTIVE_FRAMES, TIED, TOO_CORRELATED, TOO_FEW,
                                  UNBOUNDED, mean_ci, paired, serial_dependence)
 
 
 def test_interval_matches_scipy():
+    from scipy import stats as sps  # here, not at the top: scipy.stats takes a second to import at collection
+
     rng = np.random.default_rng(11)
     x = rng.normal(30, 2, size=25)
     est = mean_ci(list(x))
@@ -22,6 +23,8 @@ def test_interval_matches_scipy():
 
 
 def test_unbounded_independent_interval_is_bit_identical_to_the_t_interval():
+    from scipy import stats as sps
+
     x = np.random.default_rng(12).normal(30, 2, size=25)
     h = float(sps.t.ppf(0.975, 24)) * (float(x.std(ddof=1)) / math.sqrt(25))
     m = float(x.mean())
