@@ -9,27 +9,18 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from tqdm import tqdm
+from harness.scene.spec import with_settings
 
-from harness.evaluate.config import FrameWriter, RunConfig
-from harness.evaluate.methods import MethodImages
-from harness.evaluate.results import RunResult
-from harness.evaluate.run import evaluate
-from harness.outputs import images, preflight
-from harness.outputs.folders import OutputDir
-from harness.outputs.report import write_report
-from harness.outputs.store import frames_csv, to_document, write_json
-from harness.placement.scene_toml import write_placed
-from harness.placement.select import Placement, auto_place, describe_placement, place_for_psnr
-from harness.render import cluster
-from harness.render.cache import Cache
-from harness.render.plan import node_face_sizes
-from harness.render.mitsuba import (effective_settings, render_node, render_truth, validate_nodes, validate_path,
-                                    write_frame)
-from harness.scene.spec import PathSpec, SceneSpec, with_settings
-from ibr.atomic import write_text_atomic
-from ibr.node import write_node
+if TYPE_CHECKING:  # the heavy modules are imported by the functions that use them: the CLI imports this module
+    from harness.evaluate.config import FrameWriter, RunConfig
+    from harness.evaluate.methods import MethodImages
+    from harness.evaluate.results import RunResult
+    from harness.outputs.folders import OutputDir
+    from harness.placement.select import Placement
+    from harness.render.cache import Cache
+    from harness.scene.spec import PathSpec, SceneSpec
 
 
 @dataclass(frozen=True)
@@ -48,6 +39,10 @@ def prepare_run(named: SceneSpec, path: str | None, *, face_resolution: int | st
     """``named`` with the run's settings (and ``nodes``, when given), every input checked before any work:
     folders, free space and memory (`harness.outputs.preflight`; ``"auto"`` faces fitted to it, each view drawing
     ``nodes_per_view`` nodes at ``supersample``), node centres and path eyes in free space."""
+    from harness.outputs import preflight
+    from harness.render.mitsuba import effective_settings, validate_nodes, validate_path
+    from harness.render.plan import node_face_sizes
+
     spec = with_settings(named, face_resolution=face_resolution, spp=spp)
     if nodes is not None:
         spec = replace(spec, nodes=nodes)
@@ -71,6 +66,10 @@ def evaluate_run(run: PreparedRun, config: RunConfig, *, variant: str, cache: Ca
     earlier run's frame images there are removed, and with ``save_images`` every frame's images are written there.
     ``methods`` and ``show_strategies``: imported methods scored beside the strategies (``ibr-harness score``);
     ``writers``: further writers handed every frame (``check``'s frame collector)."""
+    from harness.evaluate.run import evaluate
+    from harness.outputs import images
+    from harness.render import cluster
+
     every = [*writers, *([images.ImageWriter(out, config.strategies)] if save_images else [])]
     writer = images.AllWriters(every) if every else None
     cache = cluster.prefetch_run(scheduler, run.spec, run.path, noise_frames=config.noise_frames,
@@ -88,6 +87,10 @@ def evaluate_run(run: PreparedRun, config: RunConfig, *, variant: str, cache: Ca
 def write_run(out: OutputDir, result: RunResult, *folder: str) -> Path:
     """A run's files in ``out`` (under ``folder``): metrics.json, frames.csv, report.html and report.md;
     returns report.html's path."""
+    from harness.outputs.report import write_report
+    from harness.outputs.store import frames_csv, to_document, write_json
+    from ibr.atomic import write_text_atomic
+
     write_json(out.file(*folder, "metrics.json"), to_document(result))
     write_text_atomic(out.file(*folder, "frames.csv"), frames_csv(result))
     html, _ = write_report(result, out.file(*folder, "report.html").parent)
@@ -98,6 +101,11 @@ def write_renders(spec: SceneSpec, faces: Sequence[tuple[bool, ...]], sizes: Seq
                   *, variant: str, cache: Cache, out: OutputDir, quiet: bool) -> list[Path]:
     """Every node (its ``faces`` at its ``sizes`` px) and every frame of ``paths``, rendered or from the cache,
     written under ``out`` (``nodes/<k>.exr``, ``truth/<path>/<i>.exr``); returns the files of an earlier run removed."""
+    from tqdm import tqdm
+
+    from harness.render.mitsuba import render_node, render_truth, write_frame
+    from ibr.node import write_node
+
     total = sum(sum(f) for f in faces) + sum(p.frames for p in paths)
     with tqdm(total=total, desc=f"render {spec.name}", unit="img", disable=True if quiet else None) as bar:
         for k, (f, s) in enumerate(zip(faces, sizes)):
@@ -126,6 +134,10 @@ class AutoNodes:
 def auto_nodes(spec: SceneSpec, path: PathSpec, *folder: str, variant: str, out: OutputDir) -> AutoNodes:
     """Nodes placed for ``path`` (`harness.placement.select.auto_place`), the scene with them written to
     ``out``'s placed.toml (under ``folder``)."""
+    from harness.placement.scene_toml import write_placed
+    from harness.placement.select import auto_place, describe_placement
+    from harness.render.mitsuba import validate_path
+
     out.check()
     validate_path(spec, path, variant=variant)
     placement = auto_place(spec, path, variant=variant)
@@ -138,6 +150,10 @@ def psnr_search(spec: SceneSpec, path: PathSpec, placement: Placement, target_db
                 variant: str, cache: Cache, quiet: bool, show: Callable):
     """`harness.placement.select.place_for_psnr` verified by `harness.evaluate.run.evaluate` runs; ``show``
     is called with each run's outcome."""
+    from harness.evaluate.run import evaluate
+    from harness.placement.select import place_for_psnr
+    from harness.render.mitsuba import effective_settings
+
     spec = effective_settings(spec, variant=variant)
 
     def run(selection):

@@ -33,7 +33,7 @@ import datetime
 import hashlib
 import sys
 from collections.abc import Iterable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from itertools import product
 from pathlib import Path
 
@@ -42,7 +42,7 @@ from tqdm import tqdm
 from harness.errors import UserError
 from harness.evaluate.config import DEFAULT_QUALITY, QUALITIES, Quality, RunConfig
 from harness.jobs import PreparedRun, auto_nodes, evaluate_run, prepare_run, write_run
-from harness.outputs import gate
+from harness.outputs import gate, gate_frames
 from harness.outputs.html import ENV
 from harness.outputs.store import to_document, write_json
 from harness.processes import safe_points
@@ -439,25 +439,47 @@ def _config(run: SuiteRun, workers: int = RunConfig.workers) -> RunConfig:
     return RunConfig(strategies=run.strategies, workers=workers, options=MergeOptions(supersample=run.supersample))
 
 
-def _baseline(p: _Prepared, g: Gate) -> gate.Baseline:
+@dataclass(frozen=True, eq=False)
+class _Held:
+    """A run's baseline as ``check`` holds a run to one: its numbers, its levels and its frames."""
+
+    baseline: gate.Baseline
+    """The baseline, checked against the run before rendering."""
+    levels: gate.Levels
+    """The fail and warn levels: the suite's tolerances, else the baseline file's, else the defaults."""
+    store: gate_frames.FrameStore | None
+    """Its frames store (None: it keeps none)."""
+    no_store: str
+    """Why there is no store (the ``frames:`` line), else empty."""
+
+
+def _baseline(p: _Prepared, g: Gate) -> _Held:
     """The run's baseline, checked as ``check`` checks one before rendering; UserError if not comparable."""
-    b = gate.load_baseline(g.baselines / f"{p.run.name}.json")
+    path = g.baselines / f"{p.run.name}.json"
+    b = gate.load_baseline(path)
     gate.check_identity(b, scene=p.spec.name, path=p.path.name, scene_hash=scene_hash(p.spec))
     gate.check_strategies(b, p.run.strategies)
-    return b
+    given = {f.name: getattr(g.tolerances, f.name) for f in fields(g.tolerances)
+             if getattr(g.tolerances, f.name) != f.default}
+    store, no_store = gate.baseline_store(path, b)
+    return _Held(baseline=b, levels=gate.resolve_levels(b.levels, given, {}), store=store, no_store=no_store)
 
 
-def _evaluate(p: _Prepared, *, variant: str, cache, out, workers: int, quiet: bool):
-    """Evaluate one run and write its files into ``runs/<name>/`` of ``out`` (an
-    `harness.outputs.folders.OutputDir`); returns the result, its baseline document and its report's link."""
-    result = evaluate_run(p.prepared, _config(p.run, workers), variant=variant,
-                          cache=cache, quiet=quiet)
+def _evaluate(p: _Prepared, *, variant: str, cache, out, workers: int, quiet: bool,
+              collector: gate_frames.FrameCollector | None):
+    """Evaluate one run (each frame also handed to ``collector``, where a gate keeps frames) and write its files into
+    ``runs/<name>/`` of ``out`` (an `harness.outputs.folders.OutputDir`); returns the result, its baseline document
+    (with its per-frame numbers) and its report's link."""
+    result = evaluate_run(p.prepared, _config(p.run, workers), variant=variant, cache=cache, quiet=quiet,
+                          writers=() if collector is None else (collector,))
     html = write_run(out, result, RUNS, p.run.name)
-    return result, to_document(result, per_frame=False), html.relative_to(out.root).as_posix()
+    doc = {**to_document(result, per_frame=False), gate.PER_FRAME_KEY: gate.per_frame_document(result)}
+    return result, doc, html.relative_to(out.root).as_posix()
 
 
-def _outcome(p: _Prepared, result, doc: dict, report: str, g: Gate | None, baseline) -> Outcome:
-    """The run's cells and, with a gate, its verdict (or its baseline rewritten)."""
+def _outcome(p: _Prepared, result, doc: dict, report: str, g: Gate | None, held: _Held | None,
+             collector: gate_frames.FrameCollector | None) -> Outcome:
+    """The run's cells and, with a gate, its verdict with its frames' drift (or its baseline and frames rewritten)."""
     cells = tuple(Cell(strategy=s.name, psnr=s.psnr.mean, tear_coverage=s.tear_coverage.mean)
                   for s in result.strategies)
     done = Outcome(run=p.run, status=DONE, message="", cells=cells, noise_floor_psnr=result.noise_floor.psnr.mean,
@@ -466,13 +488,15 @@ def _outcome(p: _Prepared, result, doc: dict, report: str, g: Gate | None, basel
         return done
     if g.update:
         target = g.baselines / f"{p.run.name}.json"
-        gate.update_baseline(target, doc)
+        gate.update_with_frames(target, doc, collector, result)
         return replace(done, status=WRITTEN, message=str(target))
     try:
-        verdict = gate.verdict(baseline, doc, g.tolerances, same_platform=g.same_platform)
+        verdict = gate.verdict(held.baseline, doc, held.levels, same_platform=g.same_platform)
     except UserError as e:  # other settings (or, with same_platform, another platform): known only once run
         return replace(done, status=NOT_COMPARABLE, message=str(e))
-    return replace(done, status=PASSED if verdict.passed else REGRESSION, message=verdict.summary(),
+    drift = None if held.store is None else gate_frames.compare_frames(held.store, collector)
+    frames = held.no_store if drift is None else drift.document()["line"]
+    return replace(done, status=PASSED if verdict.passed else REGRESSION, message=f"{verdict.summary()}; {frames}",
                    failed=verdict.failed)
 
 
@@ -537,8 +561,12 @@ def run_suite(suite: Suite, *, out, variant: str, cache, scheduler: str | None =
     outcomes = dict(skipped)
     # A bar over the runs (each run draws its own over its frames): a suite of thousands shows where it is.
     for p in safe_points(tqdm(todo, desc=f"suite {suite.name}", unit="run", disable=True if quiet else None)):
-        result, doc, report = _evaluate(p, variant=variant, cache=cache, out=out, workers=workers, quiet=quiet)
-        outcomes[p.run.name] = _outcome(p, result, doc, report, check, baselines.get(p.run.name))
+        held = baselines.get(p.run.name)
+        collector = None if check is None else gate_frames.collector_for(
+            p.run.strategies, p.path.frames, None if held is None else held.store, update=check.update)
+        result, doc, report = _evaluate(p, variant=variant, cache=cache, out=out, workers=workers, quiet=quiet,
+                                        collector=collector)
+        outcomes[p.run.name] = _outcome(p, result, doc, report, check, held, collector)
     created = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
     ordered = tuple(outcomes[r.name] for r in suite.runs)
     result = SuiteResult(suite=suite, variant=variant, created=created, gated=check is not None and not check.update,

@@ -96,21 +96,6 @@ def update_command(args: argparse.Namespace) -> str:
     return shlex.join([*words, "--baseline", str(args.baseline), "--update-baseline"])
 
 
-def _store(args: argparse.Namespace, baseline: gate.Baseline) -> tuple[gate_frames.FrameStore | None, str]:
-    """The baseline's frames store, checked against it, or None and why there is none (the line ``check``
-    prints); a store that is there but not the one the baseline names is bad input."""
-    fix = "rewrite it with --update-baseline to keep them"
-    if baseline.frames_store is None:
-        return None, f"frames: per-frame drift unavailable: baseline {baseline.source} keeps no frames; {fix}"
-    path = gate_frames.store_path(args.baseline)
-    if not path.exists():  # a baseline copied or renamed without its store: its numbers still gate
-        return None, f"frames: per-frame drift unavailable: baseline {baseline.source} names a frames store, and " \
-                     f"{path} is not there; {fix}"
-    w, h = baseline.settings["resolution"]
-    return gate_frames.read_store(path, sha256=baseline.frames_store, strategies=list(baseline.strategies),
-                                  frames=baseline.settings["frames"], resolution=(w, h)), ""
-
-
 def run(args: argparse.Namespace) -> int:
     """Exit 0 comparable and not worse (warnings said), 1 comparable and worse (with a table of what fell short and,
     with ``--out``, check.html), 2 (`UserError`) not comparable or bad input."""
@@ -125,17 +110,13 @@ def run(args: argparse.Namespace) -> int:
         gate.check_identity(baseline, scene=named.name, path=named.path(args.path).name, scene_hash=scene_hash(named))
         gate.check_strategies(baseline, options.requested_strategies(args.strategies) or RunConfig.strategies)
         levels = _levels(args, baseline)
-        store, no_store = _store(args, baseline)
+        store, no_store = gate.baseline_store(args.baseline, baseline)
     out = None
     if args.save_images or args.out is not None:
         out = OutputDir(args.out or default_out(named.name, named.path(args.path).name, "check")).refuse_links(
             images.FOLDER)
     strategies = options.run_config(args).strategies
-    if args.update_baseline:
-        keep = gate_frames.kept_frames(named.path(args.path).frames)  # the worst frames come from the strips
-    else:
-        keep = () if store is None else store.frames.tolist()
-    collector = gate_frames.FrameCollector(strategies, keep)
+    collector = gate_frames.collector_for(strategies, named.path(args.path).frames, store, update=args.update_baseline)
     prepared, result = options.evaluate_as_asked(args, named, out, writers=(collector,))
     doc = {**to_document(result, per_frame=False), gate.PER_FRAME_KEY: gate.per_frame_document(result)}
     if args.update_baseline:
@@ -161,16 +142,8 @@ def _with_frames(v: gate.Verdict, frames: dict) -> gate.Verdict:
 
 def _update(args: argparse.Namespace, doc: dict, collector, result, prepared) -> int:
     """``--update-baseline``: the baseline JSON and, where its top level is rewritten, its frames store."""
-    platform = gate.platform_of(doc).label()
-    target = gate_frames.store_path(args.baseline)
-    wrote = []
-
-    def frames() -> dict:
-        wrote.append(target)
-        return gate_frames.write_store(target, gate_frames.build_store(collector, result, platform))
-
-    done = gate.update_baseline(args.baseline, doc, frames)
-    kept = f"; frames in {target}" if wrote else "; frames store left as it is (it is the primary platform's)"
+    done, wrote = gate.update_with_frames(args.baseline, doc, collector, result)
+    kept = f"; frames in {wrote}" if wrote else "; frames store left as it is (it is the primary platform's)"
     print(f"baseline {args.baseline} written ({len(doc['strategies'])} strategies, {prepared.spec.name}/"
           f"{prepared.path.name}; {done}{kept})")
     return 0

@@ -5,6 +5,7 @@ import argparse
 from collections.abc import Callable
 from dataclasses import dataclass, fields
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import mitsuba as mi
 
@@ -12,8 +13,6 @@ from harness import jobs
 from harness.errors import UserError
 from harness.evaluate.config import (DEFAULT_QUALITY, ERROR_SPACES, QUALITIES, REFERENCE, WORKERS_PER_CORE,
                                      FrameWriter, Quality, RunConfig)
-from harness.evaluate.methods import MethodImages
-from harness.evaluate.results import RunResult
 from harness.outputs import preflight
 from harness.outputs.folders import OutputDir, check_folder
 from harness.outputs.gate import Tolerances
@@ -29,6 +28,10 @@ from ibr.options import SUPERSAMPLE_FACTORS, MergeOptions
 from ibr.probe import probe
 from ibr.strategies import load_plugin
 from ibr.triangulation import METHODS
+
+if TYPE_CHECKING:  # annotations only: the heavy modules load when a command runs
+    from harness.evaluate.methods import MethodImages
+    from harness.evaluate.results import RunResult
 
 MITSUBA_LOG = ("Error", "Warn", "Info", "Debug")
 """Mitsuba's log level by ``-v`` count: errors only by default (its warnings, such as the sampler rounding

@@ -6,6 +6,7 @@ from pathlib import Path
 
 from harness import jobs
 from harness.cli import options
+from harness.errors import UserError
 from harness.outputs.folders import check_file
 from harness.placement.candidates import build_model
 from harness.placement.scene_toml import load_for_placement, write_placed
@@ -39,6 +40,8 @@ def _show(v) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Place nodes for a path and write the scene with them; exit 1 if a target was not reached."""
+    if args.out.suffix != ".toml":  # before any work: the cost model alone takes a while
+        raise UserError(f"--out {args.out} must be a .toml file (the placed scene)")
     options.start(args)
     goal = Goal(nodes=args.nodes, target_db=args.target_db, max_tears=args.max_tears, max_nodes=args.max_nodes)
     check_file(args.out, "--out")

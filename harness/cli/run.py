@@ -8,7 +8,7 @@ from harness import jobs
 from harness.cli import options
 from harness.outputs import images
 from harness.outputs.folders import OutputDir, default_out
-from harness.outputs.report.tables import best_strategy
+from harness.outputs import report  # its lazy face: the tables load when a run is summed up
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -40,7 +40,7 @@ def summary_line(result) -> str:
 
 def _best_text(result) -> str:
     """The best strategy by mean PSNR, its interval and the effective frames it rests on."""
-    best = best_strategy(result)
+    best = report.best_strategy(result)
     if best is None:
         return f"best {result.strategies[0].name}, PSNR undefined over {result.frames} frames"
     e = best.psnr

@@ -11,8 +11,9 @@ machine):
 - the paper's four strategies over every frame of the path at the paper's sizes, for its fps table;
 - one node's reprojection against the plain draw of its triangles (`harness.measure.raster_floor`, the paper's sizes
   in either mode: ``reprojection_vs_floor``);
-- then, as subprocesses, ``ibr-harness run`` cold (a fresh empty cache) and warm (the same again): the
-  full default run, or in ``--quick`` mode a tiny one.
+- then, as subprocesses, ``ibr-harness run`` cold (a fresh empty cache) and warm (the same again) with each
+  accuracy lever (`harness.measure.levers`): the full default run and its levers, or in ``--quick`` mode a tiny
+  one and ``--quality best``.
 
 `run_bench` returns a `BenchResult` and `bench_document` its bench.json; `harness.measure.bench_report` draws
 the figures and writes bench.json and bench.html.
@@ -26,12 +27,8 @@ import math
 import os
 import platform
 import resource
-import subprocess
-import sys
-import tempfile
 import time
 from dataclasses import dataclass
-from pathlib import Path
 from typing import ClassVar
 
 import numpy as np
@@ -41,8 +38,10 @@ import harness
 from harness.score import metrics
 from harness.evaluate.error_bounds import node_error_bounds
 from harness.render.cache import Cache
-from harness.errors import UserError
+from harness.evaluate.config import DEFAULT_QUALITY
 from harness.machine import cpu_name
+from harness.measure.levers import (LEVERS, LEVERS_NOTE, SUPERSAMPLE_LEVER, Lever, LeverPoint, measure_levers,
+                                    quality_lever)
 from harness.measure.raster_floor import FloorTiming, measure_floor
 from harness.scene.spec import SceneSpec, load_scene, with_settings
 from ibr.merge import PAPER_STRATEGIES, STRATEGIES, Synthesizer
@@ -99,6 +98,8 @@ class BenchPlan:
     """Extra arguments of the end-to-end ``ibr-harness run`` besides ``--path`` (``path``): none, the default run."""
     paper_note: str
     """Why ``paper`` is the triangulation it is."""
+    levers: tuple[Lever, ...] = LEVERS
+    """The levers table's rows (`harness.measure.levers`), the paper's configuration first."""
 
 
 def full_plan() -> BenchPlan:
@@ -116,12 +117,13 @@ def full_plan() -> BenchPlan:
 
 
 def quick_plan() -> BenchPlan:
-    """A smoke test (well under a minute): the ``short`` path at tiny sizes."""
+    """A smoke test (well under a minute): the ``short`` path at tiny sizes; of the levers, the paper's
+    configuration and supersampling (the cheapest), the table's smoke test."""
     return BenchPlan("short", 2, Triangulation(64, "bottomup", 0.5),
                      (Triangulation(64, "topdown", 0.5), Triangulation(32, "bottomup", 0.5),
                       Triangulation(64, "bottomup", 0.5, "path")), 4,
                      ("--face-resolution", "32", "--spp", "4", "--workers", "0"),
-                     "quick mode: small sizes, not the paper's")
+                     "quick mode: small sizes, not the paper's", (LEVERS[0], SUPERSAMPLE_LEVER))
 
 
 @dataclass(frozen=True)
@@ -376,6 +378,8 @@ class BenchResult:
     """The headline numbers."""
     points: tuple[BenchPoint, ...]
     """One per configuration; the paper configuration's strategies first, in `STRATEGIES` order."""
+    levers: tuple[LeverPoint, ...]
+    """The whole run with each accuracy lever (`harness.measure.levers.LEVERS`), the paper's configuration first."""
 
     timing_note: ClassVar[str] = (
         "ms_per_frame and render ms are medians over the sweep frames (synthesis + readback), robust to other "
@@ -415,7 +419,15 @@ def bench_document(result: BenchResult) -> dict:
         "synthesis_vs_render": result.synthesis_vs_render, "timing_note": result.timing_note,
         "memory_peak_rss_bytes": result.memory_peak_rss_bytes, "end_to_end": _with_note(result.end_to_end),
         "floor": dataclasses.asdict(result.floor), "points": [_point_document(p) for p in result.points],
+        "levers": [_lever_document(p) for p in result.levers], "levers_note": LEVERS_NOTE,
     }
+
+
+def _lever_document(p: LeverPoint) -> dict:
+    """A row of bench.json's levers table (lists, as JSON reads them back)."""
+    d = dataclasses.asdict(p)
+    d["face_resolutions"] = list(p.face_resolutions)
+    return d
 
 
 def _point_document(p: BenchPoint) -> dict:
@@ -428,20 +440,10 @@ def _point_document(p: BenchPoint) -> dict:
 
 # ---- measurement ---------------------------------------------------------------------------
 
-def _end_to_end(scene: str, plan: BenchPlan, variant: str) -> EndToEnd:
-    """Wall time of ``ibr-harness run`` as a subprocess, cold (fresh empty cache) then warm."""
-    with tempfile.TemporaryDirectory(prefix="ibr-bench-") as tmp:
-        argv = [sys.executable, "-m", "harness.cli", "run", scene, "--cache-dir", str(Path(tmp) / "cache"),
-                "--out", str(Path(tmp) / "out"), "--variant", variant, "--path", plan.path, *plan.run_args]
-        times = {}
-        for label in ("cold", "warm"):
-            t0 = time.perf_counter()
-            r = subprocess.run(argv, capture_output=True, text=True)
-            times[label] = time.perf_counter() - t0
-            if r.returncode != 0:
-                tail = (r.stderr.strip().splitlines() or ["(no output)"])[-1]
-                raise UserError(f"the end-to-end run failed ({label}, exit {r.returncode}): {tail}")
-    return EndToEnd(command=" ".join(["ibr-harness", *argv[3:]]), cold_run_s=times["cold"], warm_run_s=times["warm"])
+def _end_to_end(plan: BenchPlan, levers: tuple[LeverPoint, ...], quality: str) -> EndToEnd:
+    """The wall times of the run of ``quality`` (the headline's, held to the targets): its row of the levers table."""
+    row = plan.levers.index(quality_lever(quality))
+    return EndToEnd(command=levers[row].command, cold_run_s=levers[row].cold_run_s, warm_run_s=levers[row].warm_run_s)
 
 
 def _render_nodes(base: SceneSpec, path, tris, *, variant: str, cache: Cache) -> dict[int, list[Node]]:
@@ -611,6 +613,11 @@ def _machine(variant: str, load_start: float) -> Machine:
                    load_average_start=load_start, load_average_end=os.getloadavg()[0])
 
 
+def _with_lever(plan: BenchPlan, lever: Lever) -> BenchPlan:
+    """``plan`` with ``lever`` among its levers (the headline's run is always a row of the table)."""
+    return plan if lever in plan.levers else dataclasses.replace(plan, levers=plan.levers + (lever,))
+
+
 def on_path(plan: BenchPlan, spec: SceneSpec, path: str | None) -> BenchPlan:
     """``plan`` on the path named ``path`` of ``spec``; None: the plan's own where the scene has a path of
     that name (``paper``, ``short``), else the scene's first."""
@@ -621,7 +628,7 @@ def on_path(plan: BenchPlan, spec: SceneSpec, path: str | None) -> BenchPlan:
 
 
 def run_bench(scene: str = "stonehenge", *, quick: bool = False, path: str | None = None, variant: str,
-              cache: Cache) -> BenchResult:
+              cache: Cache, quality: str = DEFAULT_QUALITY) -> BenchResult:
     """Measure everything bench.json holds.
 
     Parameters
@@ -636,6 +643,8 @@ def run_bench(scene: str = "stonehenge", *, quick: bool = False, path: str | Non
         Mitsuba variant (`harness.render.variant.resolve_variant`).
     cache : Cache
         Render cache for the nodes (ground truth is always rendered afresh: its time is measured).
+    quality : str
+        The preset (`harness.evaluate.config.QUALITIES`) whose levers-table row is the headline's end-to-end run.
 
     Returns
     -------
@@ -666,7 +675,9 @@ def run_bench(scene: str = "stonehenge", *, quick: bool = False, path: str | Non
         memory["fps_table"] = _peak_rss()
     points = _points(configs, nodes, meshes, tri_s, sweep)
     floor = measure_floor()  # the paper's sizes in either mode: a few seconds
-    e2e = _end_to_end(scene, plan, variant)
+    plan = _with_lever(plan, quality_lever(quality))
+    levers = measure_levers(scene, path=plan.path, run_args=plan.run_args, variant=variant, levers=plan.levers)
+    e2e = _end_to_end(plan, levers, quality)
     memory["end"] = _peak_rss()
     return BenchResult(
         scene=base.name, quick=quick,
@@ -677,4 +688,4 @@ def run_bench(scene: str = "stonehenge", *, quick: bool = False, path: str | Non
         render=RenderTiming(spp=base.render.spp, integrator=base.render.integrator,
                             ms_per_frame=float(np.median(sweep.render_ms)), ms_per_frame_each=sweep.render_ms),
         end_to_end=e2e, floor=floor, memory_peak_rss_bytes=memory,
-        headline=_headline(plan, points, sweep, fps_s, e2e, floor), points=points)
+        headline=_headline(plan, points, sweep, fps_s, e2e, floor), points=points, levers=levers)

@@ -11,9 +11,11 @@ from pathlib import Path
 import numpy as np
 from matplotlib import colormaps
 from matplotlib.figure import Figure
-from matplotlib.ticker import FuncFormatter
+from matplotlib.ticker import FuncFormatter, NullFormatter
 
 from harness.measure.bench import TARGETS, BenchPoint, BenchResult, Headline, bench_document
+from harness.measure.levers import LEVERS_NOTE, LeverPoint
+from harness.measure.scaling import FACTORS, SIZES, ScalingResult, fit_slope, scaling_document
 from harness.outputs.html import ENV, figure_uri, num, place_labels
 from harness.outputs.folders import check_folder
 from harness.outputs.store import write_json
@@ -110,6 +112,26 @@ def time_figure(result: BenchResult) -> str:
     return figure_uri(fig)
 
 
+def levers_figure(levers: Sequence[LeverPoint]) -> str:
+    """Each lever's warm run time and synthesis time per frame against its best pooled PSNR."""
+    fig = Figure(figsize=(11, 3.8), layout="constrained")
+    axes = fig.subplots(1, 2)
+    shown = [p for p in levers if p.best_pooled_psnr is not None]
+    for ax, (key, label) in zip(axes, (("warm_run_s", "warm ibr-harness run, s"),
+                                       ("ms_synthesis", "synthesis ms per frame (best strategy)"))):
+        points = [(getattr(p, key), p.best_pooled_psnr, p.lever) for p in shown if getattr(p, key) is not None]
+        ax.scatter([x for x, _, _ in points], [y for _, y, _ in points], color="#3b6db3", zorder=3)
+        ax.set_xscale("log")
+        ax.xaxis.set_major_formatter(_PLAIN)
+        ax.xaxis.set_minor_formatter(_PLAIN)
+        ax.tick_params(axis="x", which="minor", labelsize=7)
+        ax.set_xlabel(f"{label} (log) \u2190 faster")
+        ax.set_ylabel("best pooled PSNR (dB) \u2191")
+        ax.grid(alpha=0.3, which="both")
+        place_labels(ax, [(x, y) for x, y, _ in points], [name for *_, name in points], fontsize=7)
+    return figure_uri(fig)
+
+
 _HTML = ENV.get_template("bench.html.j2")
 
 
@@ -134,7 +156,8 @@ def render_bench_html(result: BenchResult) -> str:
     h = result.headline
     fps_rows = [(s, h.paper_fps[s], h.fps[s]) for s in PAPER_STRATEGIES]
     return _HTML.render(d=result, headline=_headline_rows(h, quick=result.quick), fps_rows=fps_rows, pareto=pareto_figure(result.points),
-                        fps=fps_figure(h), times=time_figure(result))
+                        fps=fps_figure(h), times=time_figure(result),
+                        levers=levers_figure(result.levers), levers_note=LEVERS_NOTE)
 
 
 def write_bench(result: BenchResult, out_dir: Path) -> tuple[Path, Path]:
@@ -146,3 +169,81 @@ def write_bench(result: BenchResult, out_dir: Path) -> tuple[Path, Path]:
     write_json(out_dir / "bench.json", bench_document(result))
     write_text_atomic(out_dir / "bench.html", html)
     return out_dir / "bench.json", out_dir / "bench.html"
+
+
+def _fit_line_points(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """The log-log least-squares line through (x, y) over x's range; None where the slope is undefined (as
+    `harness.measure.scaling.fit_slope`: any cost not positive), so no line stands for a slope the table lacks."""
+    if fit_slope(x, y) is None:
+        return None
+    slope, icept = np.polyfit(np.log(x), np.log(y), 1)
+    xs = np.geomspace(x.min(), x.max(), 32)
+    return xs, np.exp(icept + slope * np.log(xs))
+
+
+def _scaling_series(name: str, f: dict) -> tuple[tuple[str, list, float | None], ...]:
+    """(label, costs, slope) of wall and CPU: the total time for frames, the cost per frame otherwise."""
+    if name == "frames":
+        return (("wall", [p["wall_s"][-1] for p in f["points"]], f["slope"]),
+                ("CPU", [p["cpu_s"][-1] for p in f["points"]], f["cpu_slope"]))
+    return (("wall", [p["wall_per_frame_s"] for p in f["points"]], f["slope"]),
+            ("CPU", [p["cpu_per_frame_s"] for p in f["points"]], f["cpu_slope"]))
+
+
+def scaling_figure(table: dict) -> str:
+    """One log-log panel per factor of a ``scaling`` table: wall (filled) and CPU (hollow) cost against size, each
+    with its fitted line and slope in the legend."""
+    fig = Figure(figsize=(16, 3.6), layout="constrained")
+    axes = fig.subplots(1, len(FACTORS))
+    for ax, name in zip(axes, FACTORS):
+        f = table["factors"][name]
+        x = np.asarray([p["value"] for p in f["points"]], dtype=np.float64)
+        ax.set_title(name.replace("_", " "), fontsize=10)
+        shown = 0
+        for (label, ys, slope), colour, face in zip(_scaling_series(name, f), ("#3b6db3", "#b33b3b"),
+                                                    ("#3b6db3", "none")):
+            y = np.asarray([np.nan if v is None else v for v in ys], dtype=np.float64)
+            ok = y > 0  # a marginal cost lost in the noise has no place on a log axis
+            shown += int(ok.sum())
+            line = _fit_line_points(x, y)
+            legend = f"{label}: slope {num(slope, 2)}"
+            ax.scatter(x[ok], y[ok], facecolors=face, edgecolors=colour, zorder=3, label=None if line else legend)
+            if line is not None:
+                ax.plot(*line, color=colour, lw=1.2, label=legend)
+        if not shown:
+            ax.text(0.5, 0.5, "no positive cost\n(lost in the timing noise)", ha="center", va="center",
+                    transform=ax.transAxes, fontsize=8)
+            ax.set_xticks([])
+            ax.set_yticks([])
+            continue
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.xaxis.set_minor_formatter(NullFormatter())
+        ax.yaxis.set_major_formatter(_PLAIN)
+        ax.yaxis.set_minor_formatter(_PLAIN)
+        ax.tick_params(axis="y", which="both", labelsize=7)
+        ticks = [f"{round(v ** 0.5)}x{round(v ** 0.5)}" if name == "face_resolution" else p["label"].split(" ")[0]
+                 for v, p in zip(x, f["points"])]
+        ax.set_xticks(x, ticks, fontsize=7)
+        ax.set_xlabel(f"{SIZES[name]} (log)", fontsize=8)
+        ax.set_ylabel("total s (log)" if name == "frames" else "s per frame (log)", fontsize=8)
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=7)
+    return figure_uri(fig)
+
+
+def render_scaling_html(doc: dict) -> str:
+    """The self-contained scaling.html of a scaling.json document."""
+    return _HTML.render(d=doc, scaling_only=True, scaling=doc["scaling"], scaling_plot=scaling_figure(doc["scaling"]))
+
+
+def write_scaling(result: ScalingResult, out_dir: Path) -> tuple[Path, Path]:
+    """Write ``out_dir/scaling.json`` and ``out_dir/scaling.html`` (each atomically); returns both paths."""
+    out_dir = Path(out_dir)
+    check_folder(out_dir, "output folder")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    doc = scaling_document(result)
+    html = render_scaling_html(doc)  # drawn before anything is written: a failure leaves the old files
+    write_json(out_dir / "scaling.json", doc)
+    write_text_atomic(out_dir / "scaling.html", html)
+    return out_dir / "scaling.json", out_dir / "scaling.html"

@@ -1,6 +1,7 @@
 """Stage 5, the outputs: the output folder a run writes into (`OutputDir`), the checks before any work
 (`harness.outputs.preflight`), metrics.json and frames.csv (`harness.outputs.store`), the per-frame images
-(`ImageWriter`), the report (`write_report`) and the regression gate (`harness.outputs.gate`)."""
+(`ImageWriter`), the report (`write_report`) and the regression gate (`harness.outputs.gate`), with a baseline's
+stored frames (`FrameStore`, `compare_frames`) and its diff report (`write_check_report`)."""
 from ibr.lazy import attach
 
 __getattr__, __dir__, __all__ = attach(__name__, {
@@ -14,4 +15,7 @@ __getattr__, __dir__, __all__ = attach(__name__, {
     "read_json": "store:read_json", "region_image": "images:region_image",
     "save_display_png": "images:save_display_png", "to_document": "store:to_document",
     "write_json": "store:write_json", "write_report": "report:write_report", "write_verdict": "gate:write_verdict",
+    "FrameStore": "gate_frames:FrameStore", "FrameCollector": "gate_frames:FrameCollector",
+    "compare_frames": "gate_frames:compare_frames", "read_store": "gate_frames:read_store",
+    "write_check_report": "check_report:write_check_report",
 })

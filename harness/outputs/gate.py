@@ -33,10 +33,14 @@ import xml.etree.ElementTree as ET
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from types import MappingProxyType
-from typing import Callable, Iterable, Mapping, Sequence
+from typing import TYPE_CHECKING, Callable, Iterable, Mapping, Sequence
 
 from harness.errors import UserError
+from harness.outputs import gate_frames
 from ibr.atomic import write_text_atomic
+
+if TYPE_CHECKING:
+    from harness.evaluate.results import RunResult
 
 
 @dataclass(frozen=True)
@@ -422,13 +426,12 @@ def parse_baseline(doc: Mapping, source: str) -> Baseline:
             raise UserError(f"baseline {source}: '{key}' must be {expected}, got {_shown(doc[key])}; {_FIX}")
     strategies = _strategy_table(doc["strategies"], "", source)
     settings = {k: tuple(doc[k]) if k == "resolution" else doc.get(k, ADDED_SETTINGS.get(k)) for k in SETTINGS}
-    from harness.outputs.gate_frames import STORE_KEY, check_reference
 
     return Baseline(source=source, scene=doc["scene"], path=doc["path"], scene_hash=doc["scene_hash"],
                     settings=MappingProxyType(settings), platform=platform_of(doc), strategies=strategies,
                     platforms=_platforms(doc, source),
                     per_frame=_per_frame(doc, strategies, doc["frames"], "", source), levels=_levels(doc, source),
-                    frames_store=check_reference(doc.get(STORE_KEY), source))
+                    frames_store=gate_frames.check_reference(doc.get(gate_frames.STORE_KEY), source))
 
 
 def load_baseline(path: Path) -> Baseline:
@@ -857,7 +860,6 @@ def update_baseline(path: Path, doc: Mapping, frames: Callable[[], Mapping] | No
     it is called only where the top level is rewritten (`rewrites_top_level`), as the store is of the primary
     platform, and before the JSON is, so the JSON never names a store that is not there.
     """
-    from harness.outputs.gate_frames import STORE_KEY
     from harness.outputs.store import read_json, write_json
 
     try:
@@ -865,7 +867,36 @@ def update_baseline(path: Path, doc: Mapping, frames: Callable[[], Mapping] | No
     except UserError:  # missing or unreadable: written anew, as a rewrite always was
         old = None
     if frames is not None and rewrites_top_level(old, doc):
-        doc = {**doc, STORE_KEY: dict(frames())}
+        doc = {**doc, gate_frames.STORE_KEY: dict(frames())}
     new, done = updated_document(old, doc)
     write_json(path, new)
     return done
+
+
+def baseline_store(path: Path, baseline: Baseline) -> tuple[gate_frames.FrameStore | None, str]:
+    """The frames store of the baseline read from ``path``, checked against it, or None and why there is none (the
+    line ``check`` prints); a store that is there but not the one the baseline names is bad input."""
+    fix = "rewrite it with --update-baseline to keep them"
+    if baseline.frames_store is None:
+        return None, f"frames: per-frame drift unavailable: baseline {baseline.source} keeps no frames; {fix}"
+    store = gate_frames.store_path(path)
+    if not store.exists():  # a baseline copied or renamed without its store: its numbers still gate
+        return None, f"frames: per-frame drift unavailable: baseline {baseline.source} names a frames store, and " \
+                     f"{store} is not there; {fix}"
+    w, h = baseline.settings["resolution"]
+    return gate_frames.read_store(store, sha256=baseline.frames_store, strategies=list(baseline.strategies),
+                      frames=baseline.settings["frames"], resolution=(w, h)), ""
+
+
+def update_with_frames(path: Path, doc: Mapping, collector: gate_frames.FrameCollector,
+                       result: RunResult) -> tuple[str, Path | None]:
+    """`update_baseline` of ``path`` with the run's frames store beside it where the top level
+    is rewritten; what it did in words, and the store written (None: left as it is)."""
+    target, wrote = gate_frames.store_path(path), []
+
+    def frames() -> dict:
+        wrote.append(target)
+        return gate_frames.write_store(target, gate_frames.build_store(collector, result, platform_of(doc).label()))
+
+    done = update_baseline(path, doc, frames)
+    return done, (target if wrote else None)

@@ -361,3 +361,11 @@ def compare_frames(store: FrameStore, collector: FrameCollector) -> Drift:
     moved = tuple(sorted((i for i in worst if worst[i] > 0), key=lambda i: (-worst[i], i))[:MOVED])
     return Drift(platform=store.platform, strategies=tuple(out), deltas=tuple(deltas), moved=moved, store=store,
                  collector=collector)
+
+
+def collector_for(strategies: Sequence[str], frames: int, store: FrameStore | None, *, update: bool) -> FrameCollector:
+    """What a run keeps of its frames: for an update, the store's frames of a ``frames``-frame path (the worst come
+    from the picture strips); for a check, the frames ``store`` holds (none without one)."""
+    keep = kept_frames(frames) if update else (() if store is None else store.frames.tolist())
+    return FrameCollector(strategies, keep)
+

@@ -4,7 +4,7 @@ Both report.html of a run (`harness.outputs.report`) and bench.html (`harness.me
 ``page.html.j2`` of `ENV`: it holds the document head and the CSS they share; a report fills the
 blocks ``title``, ``style`` (its own CSS) and ``body``. Pictures are embedded as base64 PNG data URIs,
 so a report needs no other file and no network (a script, where one has it, is inline). `place_labels`
-labels the points of a plot without overlaps.
+labels the points of a plot without overlaps; `settle_layout` lays a figure out once for all its later draws.
 """
 from __future__ import annotations
 
@@ -16,8 +16,12 @@ from pathlib import Path
 
 import jinja2
 import numpy as np
+from matplotlib import image as mimage
+from matplotlib import rcParams
 from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.colors import to_rgba
 from matplotlib.figure import Figure
+from matplotlib.layout_engine import PlaceHolderLayoutEngine
 from matplotlib.transforms import Bbox
 
 DASH = "\u2014"
@@ -41,10 +45,66 @@ def num(x: float | None, digits: int, *, scale: float = 1.0) -> str:
 ENV.globals["num"] = num
 
 
+FIGURE_DPI = 110
+"""Resolution of the plots that `figure_uri` embeds (dots per inch)."""
+
+
+def _agg_canvas(fig: Figure) -> FigureCanvasAgg:
+    return fig.canvas if isinstance(fig.canvas, FigureCanvasAgg) else FigureCanvasAgg(fig)
+
+
+def _laying_out(fig: Figure) -> bool:
+    """Whether drawing ``fig`` runs a layout engine (one that `settle_layout` has not fixed yet)."""
+    engine = fig.get_layout_engine()
+    return engine is not None and not isinstance(engine, PlaceHolderLayoutEngine)
+
+
+def settle_layout(fig: Figure) -> None:
+    """Run ``fig``'s layout engine (constrained layout) once and keep the axes where it put them.
+
+    Each draw of a figure with a layout engine lays it out again, and that is most of a plot's drawing time;
+    after this, `place_labels`' measurements and `figure_uri`'s one render reuse this layout. Call it once the
+    figure holds everything that takes room (data, axis labels, legends, colour bars). A figure without a
+    layout engine, or one already settled, is left as it is.
+    """
+    if _laying_out(fig):
+        _agg_canvas(fig)  # the renderer that measures the text is the one that draws it
+        fig.get_layout_engine().execute(fig)
+        fig.set_layout_engine("none")  # keeps the axes where they are, and colour bars valid
+
+
 def figure_uri(fig: Figure) -> str:
-    """A matplotlib figure as a PNG data URI (for self-contained HTML)."""
+    """A matplotlib figure as a PNG data URI (for self-contained HTML), at `FIGURE_DPI`, cropped to what it shows.
+
+    A figure with a layout engine (settled or not) is drawn once and cropped to its drawn pixels plus
+    ``savefig.pad_inches``: its layout keeps everything inside it. Any other figure goes through
+    ``savefig(bbox_inches="tight")``, which also takes in artists outside the figure (and draws twice).
+    """
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight", pil_kwargs={"compress_level": 1})
+    if fig.get_layout_engine() is None:
+        fig.savefig(buf, format="png", dpi=FIGURE_DPI, bbox_inches="tight", pil_kwargs={"compress_level": 1})
+        return png_data_uri(buf.getvalue())
+    canvas = _agg_canvas(fig)
+    dpi = fig.dpi
+    fig.dpi = FIGURE_DPI
+    try:
+        canvas.draw()
+        rgba = np.asarray(canvas.buffer_rgba())
+    finally:
+        fig.dpi = dpi
+    background = np.round(255 * np.asarray(to_rgba(fig.get_facecolor()))).astype(np.uint8)
+    drawn = np.ascontiguousarray(rgba).view(np.uint32)[..., 0] != background.view(np.uint32)[0]  # a pixel at a time
+    rows, cols = np.flatnonzero(drawn.any(axis=1)), np.flatnonzero(drawn.any(axis=0))
+    if len(rows):
+        pad = round(float(rcParams["savefig.pad_inches"]) * FIGURE_DPI)
+        r0, r1, c0, c1 = rows[0] - pad, rows[-1] + 1 + pad, cols[0] - pad, cols[-1] + 1 + pad
+        out = np.empty((r1 - r0, c1 - c0, 4), dtype=np.uint8)
+        out[...] = background
+        h, w = drawn.shape
+        out[max(0, -r0):out.shape[0] - max(0, r1 - h), max(0, -c0):out.shape[1] - max(0, c1 - w)] = \
+            rgba[max(0, r0):min(h, r1), max(0, c0):min(w, c1)]
+        rgba = out
+    mimage.imsave(buf, rgba, format="png", dpi=FIGURE_DPI, pil_kwargs={"compress_level": 1})
     return png_data_uri(buf.getvalue())
 
 
@@ -73,13 +133,16 @@ def place_labels(ax, points: Sequence[tuple[float, float]], texts: Sequence[str]
     Greedy, in order: each label takes the first of `LABEL_OFFSETS` where it overlaps no text already in
     the axes (labels of an earlier call included), no legend, no label placed before it and no point, and
     stays inside the axes; else the offset where it overlaps least. Call it once the axes hold their data
-    and legend; ``text_kw`` goes to ``annotate`` (font size, colour).
+    and legend; ``text_kw`` goes to ``annotate`` (font size, colour). A figure whose layout engine still runs
+    is laid out (drawn without rendering) by each call; after `settle_layout` no call draws.
     """
     fig = ax.figure
-    if not isinstance(fig.canvas, FigureCanvasAgg):
-        FigureCanvasAgg(fig)  # a renderer to measure text with
-    fig.draw_without_rendering()  # the layout first: it moves the axes, and so the points
-    renderer = fig.canvas.get_renderer()
+    renderer = _agg_canvas(fig).get_renderer()  # a renderer to measure text with
+    if _laying_out(fig):
+        fig.draw_without_rendering()  # the layout first: it moves the axes, and so the points
+    else:  # a fixed layout (`settle_layout`): only what a draw does to these axes before it places them
+        ax.viewLim  # noqa: B018 (autoscales the limits the data left stale)
+        ax.apply_aspect()
     xy = ax.transData.transform(np.asarray(points, dtype=np.float64).reshape(-1, 2))
     taken = [Bbox.from_extents(x - MARKER_PX, y - MARKER_PX, x + MARKER_PX, y + MARKER_PX) for x, y in xy]
     taken += [t.get_window_extent(renderer) for t in ax.texts]

@@ -14,7 +14,6 @@ from pathlib import Path
 
 from harness.errors import UserError
 from harness.outputs.folders import check_folder, format_bytes
-from harness.render.plan import node_face_sizes
 from harness.scene.spec import AUTO, PathSpec, SceneSpec
 
 NODE_PEAK_BYTES = 224
@@ -62,6 +61,8 @@ def fit_memory(spec: SceneSpec, paths: list[PathSpec], *, nodes_per_view: int, s
     (said in a warning); `check` reports a run that fits at no size."""
     if spec.render.face_resolution != AUTO:
         return spec
+    from harness.render.plan import node_face_sizes  # call time: the command line's parser imports this module
+
     # Capping every node's size at c is the same as sizing them under max_face_resolution = c.
     sizes = node_face_sizes(spec, paths, nodes_per_view=nodes_per_view, supersample=supersample)
     have, cap = available_memory(), spec.render.max_face_resolution

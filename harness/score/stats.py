@@ -12,7 +12,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import special
 
 UNBOUNDED = (-math.inf, math.inf)
 """`mean_ci`'s default ``bounds``: no range."""
@@ -265,11 +264,17 @@ def mean_ci(values, *, confidence: float = 0.95, bounds=UNBOUNDED, serial: bool 
         se, n_eff = math.sqrt(dep.variance_of_mean), dep.n_eff
     else:
         se, n_eff = float(x.std(ddof=1)) / math.sqrt(x.size), float(x.size)
-    # Student's t quantile: scipy.stats.t.ppf's own function, without importing scipy.stats (a slow import in
-    # every process).
-    h = float(special.stdtrit(max(n_eff - 1.0, 1.0), 0.5 + confidence / 2)) * se
+    h = _t_quantile(max(n_eff - 1.0, 1.0), 0.5 + confidence / 2) * se
     a, b = _transformed(m, h, lo, hi)
     return Estimate(m, min(max(a, lo), hi), min(max(b, lo), hi), int(x.size), n_eff)
+
+
+def _t_quantile(df: float, p: float) -> float:
+    """Student's t quantile: scipy.stats.t.ppf's own function, without importing scipy.stats (a slow import in every
+    process); scipy.special itself imported here, not by the command line's parser."""
+    from scipy import special
+
+    return float(special.stdtrit(df, p))
 
 
 def _transformed(m: float, h: float, lo: float, hi: float) -> tuple[float, float]:
@@ -277,6 +282,8 @@ def _transformed(m: float, h: float, lo: float, hi: float) -> tuple[float, float
     if (lo, hi) == UNBOUNDED or not lo < m < hi:
         return m - h, m + h
     if math.isfinite(lo) and math.isfinite(hi):
+        from scipy import special
+
         u = (m - lo) / (hi - lo)
         w = h / ((hi - lo) * u * (1.0 - u))
         a, b = (lo + (hi - lo) * float(special.expit(special.logit(u) + s * w)) for s in (-1.0, 1.0))

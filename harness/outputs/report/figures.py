@@ -12,7 +12,7 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
 from harness.evaluate.results import RunResult, StrategyResult
-from harness.outputs.html import figure_uri, place_labels
+from harness.outputs.html import FIGURE_DPI, figure_uri, place_labels, settle_layout
 from harness.outputs.images import REGION_COLOURS
 from harness.outputs.report.tables import best_strategy, scored_rows
 from harness.score.metrics import Value
@@ -25,7 +25,7 @@ def _as_float(v: Value) -> float:
 
 def curves_figure(result: RunResult) -> str:
     """PSNR, SSIM, FLIP and tear coverage per frame, one line per strategy (data URI)."""
-    fig = Figure(figsize=(11, 7), layout="constrained")
+    fig = Figure(figsize=(11, 7), dpi=FIGURE_DPI, layout="constrained")
     axes = fig.subplots(2, 2, sharex=True)
     panels = (("psnr", "PSNR (dB) \u2191", 1.0), ("ssim", "SSIM \u2191", 1.0),
               ("flip", "FLIP \u2193", 1.0), ("tear_coverage", "tear coverage (%) \u2193", 100.0))
@@ -74,7 +74,7 @@ def _stacked_shares(ax, rows: list[StrategyResult], parts: tuple[str, ...], attr
         for yi, x0, wi in zip(y, left, w):
             if wi >= 7.0:
                 ax.text(x0 + wi / 2, yi, f"{wi:.0f}%", ha="center", va="center", fontsize=8,
-                        color=_bar_text_colour(REGION_COLOURS[region]))
+                        color=_bar_text_colour(REGION_COLOURS[region]), in_layout=False)  # inside its bar
         left += w
     ax.set_xlim(0, 100)
     ax.set_xlabel("share of the squared error (%)")
@@ -90,7 +90,7 @@ def budget_figure(result: RunResult) -> str | None:
     rows = [(s, ref) for s, ref in scored_rows(result) if s.budget is not None]
     if not rows:
         return None
-    fig = Figure(figsize=(10, 1.4 + 0.42 * len(rows)), layout="constrained")
+    fig = Figure(figsize=(10, 1.4 + 0.42 * len(rows)), dpi=FIGURE_DPI, layout="constrained")
     left, right = fig.subplots(1, 2, sharey=True, width_ratios=(2, 1))
     _stacked_shares(left, [s for s, _ in rows], CLASSES, "classes")
     _stacked_shares(right, [s for s, _ in rows], SPLIT, "split")
@@ -145,7 +145,7 @@ def top_view_figure(result: RunResult) -> str | None:
     if plane is None:
         return None
     (eyes, centers), (a, b) = _top_view_points(result), plane
-    fig = Figure(figsize=(6, 4.4), layout="constrained")
+    fig = Figure(figsize=(6, 4.4), dpi=FIGURE_DPI, layout="constrained")
     ax = fig.subplots()
     best = best_strategy(result)
     psnr = np.array([_as_float(f.psnr) for f in best.frames]) if best is not None else np.array([])
@@ -167,6 +167,7 @@ def top_view_figure(result: RunResult) -> str | None:
         ax.invert_yaxis()  # x right and z down: seen from +y, the built-in scenes' up
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="best")
+    settle_layout(fig)  # once: the labels go into this layout, and the render keeps it
     place_labels(ax, [(c[a], c[b]) for c in centers], [f"node {n.index}" for n in result.nodes], fontsize=9,
                  fontweight="bold")
     if len(eyes):
@@ -179,7 +180,7 @@ def top_view_figure(result: RunResult) -> str | None:
 
 def tradeoff_figure(result: RunResult) -> str:
     """ms per frame against mean PSNR per strategy, with 95% error bars (data URI)."""
-    fig = Figure(figsize=(7, 4.5), layout="constrained")
+    fig = Figure(figsize=(7, 4.5), dpi=FIGURE_DPI, layout="constrained")
     ax = fig.subplots()
     colours = colormaps["tab10"].colors
     labelled = []
@@ -205,5 +206,6 @@ def tradeoff_figure(result: RunResult) -> str:
     if ax.get_legend_handles_labels()[0]:  # a run without timings or a floor has nothing to name
         ax.legend(fontsize=8)
     if labelled:
+        settle_layout(fig)  # once: the labels go into this layout, and the render keeps it
         place_labels(ax, *zip(*labelled), fontsize=8)
     return figure_uri(fig)

@@ -12,7 +12,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
 from harness.evaluate.results import NodeSummary, RunResult, StrategyImages, Strip
-from harness.outputs.html import DASH, figure_uri, num, percent, png_data_uri
+from harness.outputs.html import DASH, FIGURE_DPI, figure_uri, num, percent, png_data_uri
 from harness.outputs.images import REGION_COLOURS, region_image
 from harness.outputs.report.tables import REGION_TEXT
 from harness.score.regions import CLASSES, Regions
@@ -183,7 +183,8 @@ def _label_faces(ax, node: NodeSummary, size: int) -> None:
                                    hatch=SKIPPED_HATCH, lw=0.0))
         ax.text(c + size / 2 - 0.5, r + size / 2 - 0.5, FACE_NAMES[f] + ("\nskipped" if skipped else ""),
                 ha="center", va="center", fontsize=8, color="black", fontweight="bold",
-                bbox=dict(boxstyle="round,pad=0.15", facecolor="white", alpha=0.7, lw=0))
+                bbox=dict(boxstyle="round,pad=0.15", facecolor="white", alpha=0.7, lw=0),
+                in_layout=False)  # inside its face: the layout need not measure it
 
 
 def _wireframe_panel(ax, node: NodeSummary, size: int) -> None:
@@ -211,7 +212,7 @@ def node_figure(node: NodeSummary) -> str:
     """The unfolded colour cube map and its |N.V| map, faces named (skipped ones marked), with a colour bar;
     then the face with the most triangles under its wireframe (data URI)."""
     size = node.color_image.shape[0] // 3
-    fig = Figure(figsize=(13, 3.3), layout="constrained")
+    fig = Figure(figsize=(13, 3.3), dpi=FIGURE_DPI, layout="constrained")
     left, right, wire = fig.subplots(1, 3, width_ratios=(4, 4, 3))
     left.imshow(np.clip(np.nan_to_num(node.color_image), 0, 1), interpolation="nearest")
     left.set_title("colour", fontsize=10)

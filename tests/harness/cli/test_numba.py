@@ -18,6 +18,10 @@ TINY = ("from ibr.jit import jit\n\n\n@jit\ndef add(a, b):\n    return a + b\n\n
 CALL_TINY = "import tiny; print(tiny.add(2, 3), tiny.mul(2, 3))"
 
 
+LOAD_FLIP = "import harness.score.flip; from harness.cli import main; main(['run', '--help'])"
+"""A process that loads FLIP's compiled functions and then starts a command (``run --help``)."""
+
+
 def _python(*argv: str, cache: Path, tiny: Path, **env: str) -> subprocess.CompletedProcess:
     """``python argv...`` in the checkout, with numba's cache folder ``cache`` and the module ``tiny`` importable."""
     env = {**os.environ, "NUMBA_CACHE_DIR": str(cache), "PYTHONPATH": str(tiny), **env}
@@ -37,6 +41,7 @@ def filled(tmp_path_factory, tiny) -> Path:
     """A numba cache folder that every command's start and ``tiny``'s two functions have filled."""
     cache = tmp_path_factory.mktemp("filled") / "numba"
     assert _python("-m", "harness.cli", "run", "--help", cache=cache, tiny=tiny).returncode == 0
+    assert _python("-c", LOAD_FLIP, cache=cache, tiny=tiny).returncode == 0
     assert _python("-c", CALL_TINY, cache=cache, tiny=tiny).stdout.split() == ["5", "6"]
     return cache
 
@@ -63,8 +68,8 @@ def test_a_corrupt_numba_cache_is_removed_and_compiled_again(filled, tiny, tmp_p
     for (function, which), data in damaged.items():
         f = _files(cache, function)[which]
         f.write_bytes(f.read_bytes()[:f.stat().st_size // 2] if data is None else data)
-    # Every command's start compiles FLIP's two functions (the scoring metrics' module runs them at import).
-    help = _python("-m", "harness.cli", "run", "--help", cache=cache, tiny=tiny)
+    # Loading the scoring metrics compiles FLIP's two functions (its module runs them at import), as a run does.
+    help = _python("-c", LOAD_FLIP, cache=cache, tiny=tiny)
     assert help.returncode == 0 and "usage: ibr-harness run" in help.stdout
     lines = _warnings(help.stderr)
     assert len(lines) == 2 and all(str(cache) in line and "compiling again" in line for line in lines), help.stderr

@@ -11,6 +11,7 @@ from harness.measure import bench
 from harness.measure import bench_report
 from harness.measure.bench import pareto_front
 from harness.cli import main
+from harness.measure.levers import LeverPoint
 from harness.measure.raster_floor import FloorTiming
 from ibr.strategies import PAPER_FPS
 from ibr.merge import PAPER_STRATEGIES, STRATEGIES
@@ -24,7 +25,9 @@ HEADLINE_KEYS = ["synthesis_vs_render", "synthesis_vs_render_strategy", "render_
                  "paper_triangulation", "warm_run_s", "cold_run_s", "reprojection_vs_floor", "scoring_ms_per_frame"]
 DOCUMENT_KEYS = ["format", "benchmark", "quick", "scene", "created", "package_version", "machine", "headline",
                  "targets", "targets_met", "frames", "render", "synthesis_vs_render", "timing_note",
-                 "memory_peak_rss_bytes", "end_to_end", "floor", "points"]
+                 "memory_peak_rss_bytes", "end_to_end", "floor", "points", "levers", "levers_note"]
+LEVER_KEYS = ["lever", "command", "best_strategy", "best_pooled_psnr", "tear_coverage", "ms_synthesis",
+              "face_resolutions", "nodes", "cold_run_s", "warm_run_s", "cold_cpu_s", "warm_cpu_s"]
 
 
 def _point(j: int, strategy: str, nodes: int = 2) -> bench.BenchPoint:
@@ -58,7 +61,14 @@ def _result() -> bench.BenchResult:
             fps_of_median_frame={s: 101.0 + k for k, s in enumerate(PAPER_STRATEGIES)}, paper_fps=dict(PAPER_FPS),
             paper_triangles=points[0].triangles, paper_triangulation=plan.paper, warm_run_s=70.0, cold_run_s=20.0,
             reprojection_vs_floor=2.0, scoring_ms_per_frame=120.0),
-        points=points)
+        points=points, levers=tuple(_lever(lever, k) for k, lever in enumerate(plan.levers)))
+
+
+def _lever(lever, k: int) -> LeverPoint:
+    return LeverPoint(lever=lever.name, command="ibr-harness run stonehenge " + " ".join(lever.args),
+                      best_strategy="soft_z", best_pooled_psnr=22.0 + k, tear_coverage=0.01, ms_synthesis=10.0 + k,
+                      face_resolutions=(256, 256), nodes=2, cold_run_s=20.0, warm_run_s=70.0, cold_cpu_s=30.0,
+                      warm_cpu_s=60.0)
 
 
 def test_document_keeps_the_bench_json_keys():
@@ -73,6 +83,7 @@ def test_document_keeps_the_bench_json_keys():
     assert doc["targets_met"] == {"synthesis_vs_render": False, "warm_run_s": False, "cold_run_s": True,
                                   "reprojection_vs_floor": False}
     assert doc["floor"]["ratio"] == 2.0 and doc["floor"]["triangles"] == 30000
+    assert all(list(p) == LEVER_KEYS for p in doc["levers"]) and doc["levers"][0]["lever"] == "paper configuration"
     assert list(doc["synthesis_vs_render"]) == list(STRATEGIES)
     assert doc["synthesis_vs_render"]["mesh_layering"] == pytest.approx(400.0 / 2.0)
     assert doc["frames"]["sweep_frames"] == [0, 2, 4] and doc["frames"]["resolution"] == [64, 48]
@@ -86,8 +97,9 @@ def test_write_bench_writes_both_files_from_a_typed_result(tmp_path):
     json_path, html_path = bench_report.write_bench(_result(), tmp_path / "out")
     assert json.loads(json_path.read_text()) == bench.bench_document(_result())
     html = html_path.read_text()
-    assert len(re.findall(r'<img[^>]*\ssrc="data:image/png;base64,', html)) == 3
+    assert len(re.findall(r'<img[^>]*\ssrc="data:image/png;base64,', html)) == 4  # levers, Pareto, fps, times
     assert "<td>\u2014</td>" in html  # the undefined PSNR
+    assert "+ supersample 2</td><td class=\"l\">soft_z</td><td>23.00</td>" in html  # the levers table's 2nd row
     assert html.count('<tr class="front">') == 3 and "warm ibr-harness run</td><td>70.0 s" in html
 
 
@@ -131,6 +143,12 @@ def test_bench_quick_writes_json_and_self_contained_html(tmp_path, capsys, mitsu
     assert h["scoring_ms_per_frame"] > 0
     assert h["render_ms_per_frame"] == pytest.approx(np.median(doc["render"]["ms_per_frame_each"]))
     assert doc["quick"] is True and doc["frames"]["path"] == "short" and doc["frames"]["step"] >= 1
+    # The levers: the paper's configuration (the headline's end-to-end run) and supersampling on the same faces.
+    paper, k2 = doc["levers"]
+    assert paper["lever"] == "paper configuration" and k2["lever"] == "+ supersample 2"
+    assert (h["cold_run_s"], h["warm_run_s"]) == (paper["cold_run_s"], paper["warm_run_s"])
+    assert "--supersample 2" in k2["command"] and k2["face_resolutions"] == paper["face_resolutions"]
+    assert all(p["best_pooled_psnr"] > 10 and p["ms_synthesis"] > 0 and 0 < p["warm_cpu_s"] for p in (paper, k2))
 
     points = doc["points"]
     assert len(points) >= 8
