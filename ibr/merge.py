@@ -129,8 +129,15 @@ def box_mean(image: np.ndarray, k: int) -> np.ndarray:
     """The mean of each ``k`` x ``k`` block of an (H k, W k, ...) image, float32 (H, W, ...): accumulated in
     float64 and rounded to float32 once; a bool image gives each block's share of True."""
     h, w = image.shape[0] // k, image.shape[1] // k
-    blocks = image.reshape(h, k, w, k, *image.shape[2:])
-    return blocks.mean(axis=(1, 3), dtype=np.float64).astype(np.float32)
+    a = image.view(np.uint8) if image.dtype == bool else image
+    # One strided add per sample of the block: a reduction over a reshaped 6-D view costs several times more.
+    # Float32 samples add exactly in float64, so the order of the additions cannot change the result.
+    acc = np.zeros((h, w, *image.shape[2:]), np.float64)
+    for i in range(k):
+        for j in range(k):
+            acc += a[i:h * k:k, j:w * k:k]
+    acc /= k * k
+    return acc.astype(np.float32)
 
 
 def _downsampled_view(view: View, k: int) -> View:
