@@ -32,8 +32,8 @@ from __future__ import annotations
 import datetime
 import hashlib
 import sys
-from collections.abc import Iterable
-from dataclasses import dataclass, fields, replace
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, replace
 from itertools import product
 from pathlib import Path
 
@@ -123,8 +123,9 @@ class Gate:
     """Folder of baselines, ``<run name>.json`` each."""
     update: bool
     """Rewrite the baselines from this suite's runs instead of comparing."""
-    tolerances: gate.Tolerances
-    """How far each metric may worsen."""
+    tolerances: Mapping[str, float]
+    """The tolerances given on the command line, by `harness.outputs.gate.Tolerances` field (the others: each
+    baseline file's, else the defaults)."""
     same_platform: bool
     """Refuse a baseline with no numbers of this platform (`harness.outputs.gate.check_platform`)."""
 
@@ -459,10 +460,8 @@ def _baseline(p: _Prepared, g: Gate) -> _Held:
     b = gate.load_baseline(path)
     gate.check_identity(b, scene=p.spec.name, path=p.path.name, scene_hash=scene_hash(p.spec))
     gate.check_strategies(b, p.run.strategies)
-    given = {f.name: getattr(g.tolerances, f.name) for f in fields(g.tolerances)
-             if getattr(g.tolerances, f.name) != f.default}
     store, no_store = gate.baseline_store(path, b)
-    return _Held(baseline=b, levels=gate.resolve_levels(b.levels, given, {}), store=store, no_store=no_store)
+    return _Held(baseline=b, levels=gate.resolve_levels(b.levels, g.tolerances, {}), store=store, no_store=no_store)
 
 
 def _evaluate(p: _Prepared, *, variant: str, cache, out, workers: int, quiet: bool,

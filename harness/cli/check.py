@@ -117,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
             images.FOLDER)
     strategies = options.run_config(args).strategies
     collector = gate_frames.collector_for(strategies, named.path(args.path).frames, store, update=args.update_baseline)
-    prepared, result = options.evaluate_as_asked(args, named, out, writers=(collector,))
+    prepared, result = options.evaluate_as_asked(args, named, out, writers=() if collector is None else (collector,))
     doc = {**to_document(result, per_frame=False), gate.PER_FRAME_KEY: gate.per_frame_document(result)}
     if args.update_baseline:
         return _update(args, doc, collector, result, prepared)

@@ -86,10 +86,16 @@ def add_tolerances(p: argparse.ArgumentParser) -> None:
                         "CPU) instead of comparing its numbers with the tolerances")
 
 
+def given_tolerances(args: argparse.Namespace) -> dict[str, float]:
+    """The ``--tolerance-*`` options given (`add_tolerances`), by `Tolerances` field, each checked."""
+    given = {f.name: v for f in fields(Tolerances) if (v := getattr(args, f"tolerance_{f.name}")) is not None}
+    Tolerances(**given)  # UserError naming a negative or non-finite one
+    return given
+
+
 def tolerances(args: argparse.Namespace) -> Tolerances:
-    """The `Tolerances` of parsed ``--tolerance-*`` options (`add_tolerances`)."""
-    given = {f.name: getattr(args, f"tolerance_{f.name}") for f in fields(Tolerances)}
-    return Tolerances(**{k: v for k, v in given.items() if v is not None})
+    """The `Tolerances` of parsed ``--tolerance-*`` options (`add_tolerances`); a missing one takes its default."""
+    return Tolerances(**given_tolerances(args))
 
 
 def add_evaluation(p: argparse.ArgumentParser) -> None:

@@ -40,7 +40,7 @@ def run(args: argparse.Namespace) -> int:
                         "ibr-harness suite check SUITE.toml --baseline DIR")
     if checking and args.baseline is None:
         raise UserError("suite check needs --baseline DIR (the folder of the runs' baselines)")
-    gate = suite.Gate(baselines=args.baseline, update=args.update_baseline, tolerances=options.tolerances(args),
+    gate = suite.Gate(baselines=args.baseline, update=args.update_baseline, tolerances=options.given_tolerances(args),
                       same_platform=args.same_platform) if checking else None
     if checking and args.update_baseline:
         check_folder(args.baseline, "--baseline")

@@ -363,9 +363,12 @@ def compare_frames(store: FrameStore, collector: FrameCollector) -> Drift:
                  collector=collector)
 
 
-def collector_for(strategies: Sequence[str], frames: int, store: FrameStore | None, *, update: bool) -> FrameCollector:
+def collector_for(strategies: Sequence[str], frames: int, store: FrameStore | None, *,
+                  update: bool) -> FrameCollector | None:
     """What a run keeps of its frames: for an update, the store's frames of a ``frames``-frame path (the worst come
-    from the picture strips); for a check, the frames ``store`` holds (none without one)."""
-    keep = kept_frames(frames) if update else (() if store is None else store.frames.tolist())
-    return FrameCollector(strategies, keep)
+    from the picture strips); for a check, the frames ``store`` holds; None for a check without a store, which has
+    nothing to compare them with."""
+    if not update and store is None:
+        return None
+    return FrameCollector(strategies, kept_frames(frames) if update else store.frames.tolist())
 

@@ -166,9 +166,9 @@ def driver_views(tmp_path_factory):
 
 
 def _rendered(driver_views, name: str):
-    """``driver_views[name]``, or skip the test where that driver made no context."""
-    if driver_views[name] is None:
-        pytest.skip(f"no Mesa {name} context here")
+    """``driver_views[name]``; a test fails where that driver made no context (Mesa's drivers are on every machine
+    ``make setup`` prepares, and these tests are what says they work)."""
+    assert driver_views[name] is not None, f"no Mesa {name} context here: install Mesa's EGL drivers (make setup)"
     return driver_views[name]
 
 
@@ -216,8 +216,7 @@ def test_a_driver_short_of_3_3_core_is_one_line_naming_its_version():
     env = {**os.environ, "GALLIUM_DRIVER": "llvmpipe", "MESA_GL_VERSION_OVERRIDE": "3.1"}
     proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True,
                           timeout=60)
-    if "llvmpipe" not in proc.stdout:  # another driver made its context, or EGL none at all
-        assert proc.returncode == 0 or "cannot create a headless OpenGL context" in proc.stderr, proc.stderr[-3000:]
-        pytest.skip("no Mesa llvmpipe here to offer OpenGL 3.1")
+    # GALLIUM_DRIVER=llvmpipe: Mesa's llvmpipe, on every machine make setup prepares, offers the overridden version.
+    assert "llvmpipe" in proc.stdout, proc.stdout + proc.stderr[-3000:]
     assert proc.stdout.startswith("the OpenGL driver offers OpenGL 3.1 ") and "needs OpenGL 3.3 core" in proc.stdout
     assert proc.stdout.count("\n") == 1

@@ -105,8 +105,8 @@ def test_another_llvmpipe_vector_width_passes_and_states_the_platform_and_the_dr
     made = _check_in_process(tmp_path, render_cache, mitsuba_variant, "--update-baseline")
     assert made.returncode == 0, made.stderr
     renderer = json.loads((tmp_path / "b.json").read_text())["gl_renderer"]
-    if "llvmpipe" not in renderer:
-        pytest.skip(f"the GL renderer here is {renderer}, not llvmpipe")  # LP_NATIVE_VECTOR_WIDTH is llvmpipe's
+    # LP_NATIVE_VECTOR_WIDTH is llvmpipe's, the default renderer of every machine make setup prepares.
+    assert "llvmpipe" in renderer, renderer
     there = _check_in_process(tmp_path, render_cache, mitsuba_variant, "--json", str(tmp_path / "v.json"),
                               env_var="LP_NATIVE_VECTOR_WIDTH=128")
     assert there.returncode == 0, there.stdout + there.stderr

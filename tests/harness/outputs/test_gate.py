@@ -19,20 +19,10 @@ from harness.cli import check as check_command
 from harness.errors import UserError
 from harness.outputs.folders import check_file
 from tests.harness.cli_helpers import run_cli
+from tests.harness.outputs.baselines import doc
 
 REPO = REPO_ROOT
 COMMITTED = sorted((REPO / "reports" / "baselines").glob("*.json"))
-
-
-def doc(**changes) -> dict:
-    """A small valid baseline (and metrics) document, with top-level ``changes``."""
-    d = {"format": 1, "scene": "spheres", "path": "short", "scene_hash": "ab" * 32, "variant": "scalar_rgb",
-         "gl_renderer": "llvmpipe (LLVM 15.0.6, 256 bits)", "resolution": [64, 64], "spp": 4,
-         "face_resolution": 16, "frames": 4, "triangulation": "bottomup 0.5 px",
-         "strategies": {"a": {"psnr": 30.0, "ssim": 0.9, "flip": 0.05, "tear_coverage": 0.01},
-                        "b": {"psnr": 28.0, "ssim": 0.8, "flip": 0.07, "tear_coverage": 0.02}}}
-    d.update(changes)
-    return d
 
 
 def written(tmp_path, text: str) -> Path:

@@ -8,7 +8,7 @@ import pytest
 
 from harness.errors import UserError
 from harness.outputs import gate, gate_frames
-from tests.harness.outputs.test_gate import doc
+from tests.harness.outputs.baselines import doc
 
 
 def framed(psnr_a, flip_a=None, **changes) -> dict:
